@@ -1,0 +1,70 @@
+//! Worked example frames of PROTOCOL.md, checked byte for byte so the document stays true.
+
+use protocol::v2::*;
+
+fn hex(b: &[u8]) -> String {
+    b.iter()
+        .map(|x| format!("{x:02X}"))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+fn check(f: Frame, expect: &str) {
+    let w = encode_frame(&f).unwrap();
+    println!("{f:?}\n  {}", hex(&w));
+    assert_eq!(hex(&w), expect, "{f:?}");
+    assert_eq!(decode_frame(&w), Ok(f));
+}
+
+#[test]
+fn worked_examples() {
+    check(
+        Frame::Request {
+            to: Address::Board(3),
+            msg: Request::Identify,
+        },
+        "02 43 03 90 45 00",
+    );
+    check(
+        Frame::Request {
+            to: Address::Board(1),
+            msg: Request::SetDuty { duty: -500 },
+        },
+        "07 41 02 E7 07 4A 0B 00",
+    );
+    check(
+        Frame::Request {
+            to: Address::Broadcast,
+            msg: Request::EmergencyStop,
+        },
+        "05 40 07 24 60 00",
+    );
+    check(
+        Frame::Request {
+            to: Address::Broadcast,
+            msg: Request::Sync(Sync {
+                duties: heapless::Vec::from_slice(&[100, -100, 0, 1000, -1000, 5]).unwrap(),
+            }),
+        },
+        "08 40 08 06 C8 01 C7 01 08 D0 0F CF 0F 0A 50 83 00",
+    );
+    check(
+        Frame::Response {
+            from: 2,
+            msg: Response::Sync(SyncState {
+                position: -70_000,
+                faults: Faults::NONE,
+            }),
+        },
+        "06 52 05 DF C5 08 03 D0 EE 00",
+    );
+    check(
+        Frame::Response {
+            from: 1,
+            msg: Response::Ack {
+                faults: Faults::WATCHDOG,
+            },
+        },
+        "06 51 02 01 21 D3 00",
+    );
+}
