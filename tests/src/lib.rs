@@ -1,1 +1,10 @@
-#![cfg_attr(not(test), no_std)]
+//! Harnesses for the system tests in `tests/tests/`: a multi-drop hub that plays the wire
+//! between the host and several boards, the QEMU launcher for the joint firmware, and the gpsim
+//! launcher for the legacy PIC boards.
+//!
+//! Every harness fails loudly (never skips) when a tool it needs is missing; the README's test
+//! command installs them.
+
+pub mod gpsim;
+pub mod hub;
+pub mod qemu;

@@ -1,0 +1,1 @@
+//! Launches legacy PIC18F1220 boards under gpsim.

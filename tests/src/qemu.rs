@@ -1,0 +1,1 @@
+//! Launches joint firmware under `qemu-system-arm -machine netduinoplus2`.
