@@ -1,0 +1,65 @@
+#!/usr/bin/env bash
+# The whole test suite, from a fresh clone on a fresh machine (README: "Run the tests").
+#
+# It installs what it needs (rustup target, Debian packages) and then builds and tests
+# everything: the protocol crate for the MCU target, the joint firmware (real and QEMU
+# variants, built once), the legacy PIC firmware, and the workspace's tests, which include the
+# system tests against six QEMU boards and six gpsim PIC boards.
+#
+# Nothing is skipped: a missing tool is an error. Under CI=true that is also the rule.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$(pwd)
+
+step() { printf '\n==> %s\n' "$*"; }
+die() { printf 'error: %s\n' "$*" >&2; exit 1; }
+
+# --- tools -------------------------------------------------------------------------------
+APT_PACKAGES=(qemu-system-arm gputils gpsim gpsim-dev g++ pkg-config)
+missing=()
+for p in "${APT_PACKAGES[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if ((${#missing[@]})); then
+  step "installing Debian packages: ${missing[*]}"
+  sudo_=""
+  [ "$(id -u)" -eq 0 ] || sudo_="sudo"
+  $sudo_ apt-get update -qq || die "apt-get update failed; cannot install ${missing[*]}"
+  DEBIAN_FRONTEND=noninteractive $sudo_ apt-get install -y -qq "${missing[@]}" \
+    || die "could not install ${missing[*]} (needed by the QEMU and gpsim system tests)"
+fi
+for t in qemu-system-arm gpasm gpsim g++; do
+  command -v "$t" >/dev/null || die "$t not found after installing packages"
+done
+if ! rustup target list --installed | grep -qx thumbv7em-none-eabihf; then
+  step "adding the rustup target thumbv7em-none-eabihf"
+  rustup target add thumbv7em-none-eabihf || die "rustup could not add thumbv7em-none-eabihf"
+fi
+
+# --- static checks -----------------------------------------------------------------------
+step "cargo fmt --check"
+cargo fmt --all -- --check || die "unformatted files: run cargo fmt --all"
+
+step "protocol crate for the MCU (thumbv7em-none-eabihf, no_std)"
+cargo build -p protocol --target thumbv7em-none-eabihf
+cargo build -p joint-fw --target thumbv7em-none-eabihf
+
+# --- firmware, built once ----------------------------------------------------------------
+if [ -x joint-fw/build.sh ]; then
+  step "joint firmware (STM32F405: real board and QEMU variants)"
+  eval "$(joint-fw/build.sh --print-env)"
+fi
+if [ -x legacy-pic-asm/build.sh ]; then
+  step "legacy PIC18F1220 firmware (gpasm) and the gpsim bridge"
+  eval "$(legacy-pic-asm/build.sh --print-env)"
+fi
+
+# --- the workspace's tests ---------------------------------------------------------------
+step "clippy (benches and tests included)"
+cargo clippy --workspace --all-targets -- -D warnings
+
+step "cargo test --workspace (unit, property, system tests)"
+cargo test --workspace --no-fail-fast
+
+echo
+echo "all tests passed"
