@@ -1,0 +1,204 @@
+//! The PUMA 560 parameter set (`shared/spec/puma560.md`): standard DH, SI units, rigid-body
+//! inertial parameters and motor data as in Corke's Robotics Toolbox `Puma560`.
+
+use nalgebra::{Matrix3, Vector3, Vector6};
+
+/// One link: standard (distal) DH parameters, inertial parameters in the link frame, and the
+/// motor/gear data of the joint that moves it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Link {
+    /// DH link length a (m).
+    pub a: f64,
+    /// DH link offset d (m).
+    pub d: f64,
+    /// DH link twist alpha (rad).
+    pub alpha: f64,
+    /// Joint limits (rad), (min, max).
+    pub qlim: (f64, f64),
+    /// Mass (kg).
+    pub m: f64,
+    /// Centre of mass in the link frame (m).
+    pub r: Vector3<f64>,
+    /// Inertia tensor about the centre of mass, in the link frame (kg m^2).
+    pub inertia: Matrix3<f64>,
+    /// Motor armature inertia, motor side (kg m^2).
+    pub jm: f64,
+    /// Gear ratio, motor turns per joint turn; the sign gives the direction.
+    pub gear: f64,
+    /// Viscous friction, motor side (N m s/rad).
+    pub b: f64,
+    /// Coulomb friction, motor side (N m), for positive and negative velocity.
+    pub tc: (f64, f64),
+}
+
+/// A 6-joint serial arm: its links, gravity and whether the motor terms (armature inertia and
+/// friction) are part of the dynamics. Base and tool transforms are identity (puma560.md).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Robot {
+    /// The six links, base to tool.
+    pub links: [Link; 6],
+    /// Gravity in the base frame (m/s^2).
+    pub gravity: Vector3<f64>,
+    /// Include joint-side armature inertia Jm G^2 and friction in the dynamics. The reference
+    /// values of puma560.md are rigid-body only; the simulated arm has them on.
+    pub motor_terms: bool,
+}
+
+/// Zero angles.
+pub const QZ: [f64; 6] = [0.0; 6];
+/// The "ready" pose: arm straight up.
+pub const QR: [f64; 6] = [
+    0.0,
+    std::f64::consts::FRAC_PI_2,
+    -std::f64::consts::FRAC_PI_2,
+    0.0,
+    0.0,
+    0.0,
+];
+/// The "nominal" pose used by the reference values of puma560.md.
+pub const QN: [f64; 6] = [
+    0.0,
+    std::f64::consts::FRAC_PI_4,
+    -std::f64::consts::PI,
+    0.0,
+    std::f64::consts::FRAC_PI_4,
+    0.0,
+];
+
+fn link(
+    a: f64,
+    d: f64,
+    alpha: f64,
+    qlim: (f64, f64),
+    m: f64,
+    r: [f64; 3],
+    i: [f64; 3],
+    jm: f64,
+    gear: f64,
+    b: f64,
+    tc: (f64, f64),
+) -> Link {
+    Link {
+        a,
+        d,
+        alpha,
+        qlim,
+        m,
+        r: Vector3::from(r),
+        inertia: Matrix3::from_diagonal(&Vector3::from(i)),
+        jm,
+        gear,
+        b,
+        tc,
+    }
+}
+
+impl Robot {
+    /// The PUMA 560 of puma560.md with motor inertia and friction switched on (the toolbox's
+    /// default, and what the simulation uses).
+    pub fn puma560() -> Robot {
+        use std::f64::consts::FRAC_PI_2 as H;
+        let links = [
+            link(
+                0.0,
+                0.67183,
+                H,
+                (-2.792527, 2.792527),
+                0.0,
+                [0.0; 3],
+                [0.0, 0.35, 0.0],
+                2.0e-4,
+                -62.6111,
+                1.48e-3,
+                (0.395, -0.435),
+            ),
+            link(
+                0.4318,
+                0.0,
+                0.0,
+                (-0.785398, 3.926991),
+                17.4,
+                [-0.3638, 0.006, 0.2275],
+                [0.13, 0.524, 0.539],
+                2.0e-4,
+                107.815,
+                8.17e-4,
+                (0.126, -0.071),
+            ),
+            link(
+                0.0203,
+                0.15005,
+                -H,
+                (-3.926991, 0.785398),
+                4.8,
+                [-0.0203, -0.0141, 0.070],
+                [0.066, 0.086, 0.0125],
+                2.0e-4,
+                -53.7063,
+                1.38e-3,
+                (0.132, -0.105),
+            ),
+            link(
+                0.0,
+                0.4318,
+                H,
+                (-1.919862, 2.96706),
+                0.82,
+                [0.0, 0.019, 0.0],
+                [1.8e-3, 1.3e-3, 1.8e-3],
+                3.3e-5,
+                76.0364,
+                7.12e-5,
+                (0.0112, -0.0169),
+            ),
+            link(
+                0.0,
+                0.0,
+                -H,
+                (-1.745329, 1.745329),
+                0.34,
+                [0.0; 3],
+                [3e-4, 4e-4, 3e-4],
+                3.3e-5,
+                71.923,
+                8.26e-5,
+                (0.00926, -0.0145),
+            ),
+            link(
+                0.0,
+                0.0,
+                0.0,
+                (-4.642576, 4.642576),
+                0.09,
+                [0.0, 0.0, 0.032],
+                [1.5e-4, 1.5e-4, 4e-5],
+                3.3e-5,
+                76.686,
+                3.67e-5,
+                (0.00396, -0.0105),
+            ),
+        ];
+        Robot {
+            links,
+            gravity: Vector3::new(0.0, 0.0, -9.81),
+            motor_terms: true,
+        }
+    }
+
+    /// The same arm without armature inertia and friction: the model puma560.md's reference
+    /// values are for.
+    pub fn rigid_body(mut self) -> Robot {
+        self.motor_terms = false;
+        self
+    }
+
+    /// Gear ratios G (motor turns per joint turn).
+    pub fn gears(&self) -> Vector6<f64> {
+        Vector6::from_fn(|i, _| self.links[i].gear)
+    }
+
+    /// True when every joint of `q` is inside its limits.
+    pub fn within_limits(&self, q: &Vector6<f64>) -> bool {
+        (0..6).all(|i| q[i] >= self.links[i].qlim.0 && q[i] <= self.links[i].qlim.1)
+    }
+}
