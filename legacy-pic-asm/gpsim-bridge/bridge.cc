@@ -1,0 +1,456 @@
+// gpsim-bridge: a gpsim module that connects one simulated PIC18F1220 joint
+// board to the outside world, so that host programs and tests can talk to the
+// legacy firmware over real sockets.
+//
+// Why a module: stock gpsim has no external link to a simulated UART, and its
+// own `usart` module only talks to a console. This module is a pin-level UART
+// (it drives the PIC's RX pin and decodes the PIC's TX pin bit by bit, in
+// simulated cycles), bridged to a TCP socket, plus a line-based control port
+// that injects encoder edges, sets the AN0 voltage and reads registers.
+//
+// Pins of the module (attach them to the PIC with gpsim `node`/`attach`):
+//   tx     -> PIC RB4/RX   (bytes from the host, serialised 8N1)
+//   rx     <- PIC RB1/TX   (bytes to the host, decoded 8N1)
+//   enc_a  -> PIC RB0/INT0 (encoder channel A, idles high)
+//   enc_b  -> PIC RA3      (encoder channel B: the direction)
+//   an0    -> PIC RA0/AN0  (a voltage source, 0..5 V)
+//
+// Configuration comes from the environment (one gpsim process per board, so
+// the launcher sets these per process):
+//   BRIDGE_TX_CYCLES   instruction cycles per bit towards the PIC (default 16:
+//                      gpsim's EUSART receiver samples early and misreads
+//                      bytes at the nominal 17 cycles of SPBRG = 0x10; 16
+//                      cycles, i.e. 125000 baud, is within the 2-3 % any real
+//                      UART tolerates and is read correctly)
+//   BRIDGE_RX_CYCLES   cycles per bit from the PIC (default 17: 117647 baud)
+//   BRIDGE_SPEED       1 = pace the simulation to real time (default),
+//                      0 = free-running (about 30x real time on a 2 GHz core)
+//   BRIDGE_POLL_CYCLES how often sockets are polled (default 100 = 50 us)
+//   BRIDGE_EDGE_CYCLES half period of injected encoder pulses (default 40)
+//
+// At start-up the module listens on two ephemeral TCP ports on 127.0.0.1 and
+// prints one line to stdout:  BRIDGE-READY uart=<port> ctrl=<port>
+// The UART port carries raw bytes both ways. The control port takes one
+// command per line and answers one line, "ok ..." or "err ...":
+//   ping                  -> ok <cycle count>
+//   reg <hex address>     -> ok <hex value>   (e.g. reg fbe = CCPR1L)
+//   edges <n> <b>         -> ok <n>  after n falling edges of A with B = b
+//                            (0 or 1) have been delivered, so the reply
+//                            means "counted"
+//   an0 <volts>           -> ok <volts>
+//   quit                  -> ok, then gpsim exits
+//
+// The module exits gpsim when its parent process goes away, so a test run
+// that dies cannot leave simulators running.
+
+#define IN_MODULE
+
+#include <arpa/inet.h>
+#include <fcntl.h>
+#include <netinet/in.h>
+#include <netinet/tcp.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <deque>
+#include <string>
+#include <thread>
+
+#include <gpsim/gpsim_time.h>
+#include <gpsim/modules.h>
+#include <gpsim/processor.h>
+#include <gpsim/registers.h>
+#include <gpsim/stimuli.h>
+#include <gpsim/trigger.h>
+
+namespace {
+
+long env_long(const char *name, long fallback) {
+  const char *v = getenv(name);
+  if (!v || !*v) return fallback;
+  char *end = nullptr;
+  long x = strtol(v, &end, 10);
+  if (*end || x < 0) {
+    fprintf(stderr, "gpsim-bridge: bad %s=%s, using %ld\n", name, v, fallback);
+    return fallback;
+  }
+  return x;
+}
+
+// A listening TCP socket with at most one client, all non-blocking.
+struct TcpPort {
+  int listen_fd = -1;
+  int client_fd = -1;
+  int port = 0;
+
+  bool open_listener() {
+    listen_fd = socket(AF_INET, SOCK_STREAM, 0);
+    if (listen_fd < 0) return false;
+    int one = 1;
+    setsockopt(listen_fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
+    sockaddr_in a{};
+    a.sin_family = AF_INET;
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    a.sin_port = 0;
+    if (bind(listen_fd, (sockaddr *)&a, sizeof a) < 0) return false;
+    if (listen(listen_fd, 1) < 0) return false;
+    socklen_t len = sizeof a;
+    getsockname(listen_fd, (sockaddr *)&a, &len);
+    port = ntohs(a.sin_port);
+    fcntl(listen_fd, F_SETFL, O_NONBLOCK);
+    return true;
+  }
+
+  // Accepts a waiting client (a new one replaces the old one).
+  void accept_client() {
+    int fd = accept(listen_fd, nullptr, nullptr);
+    if (fd < 0) return;
+    if (client_fd >= 0) close(client_fd);
+    fcntl(fd, F_SETFL, O_NONBLOCK);
+    int one = 1;
+    setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+    client_fd = fd;
+  }
+
+  // Reads what is available into `out`; false if the client went away.
+  void read_into(std::string &out) {
+    if (client_fd < 0) return;
+    char buf[256];
+    for (;;) {
+      ssize_t n = recv(client_fd, buf, sizeof buf, 0);
+      if (n > 0) {
+        out.append(buf, (size_t)n);
+        continue;
+      }
+      if (n == 0 || (errno != EAGAIN && errno != EWOULDBLOCK)) {
+        close(client_fd);
+        client_fd = -1;
+      }
+      return;
+    }
+  }
+
+  void write_all(const std::string &s) {
+    if (client_fd < 0) return;
+    size_t off = 0;
+    // Loopback with tiny messages: the socket buffer never fills in practice;
+    // the bounded retry only guards against a stuck client.
+    for (int tries = 0; off < s.size() && tries < 1000; tries++) {
+      ssize_t n = send(client_fd, s.data() + off, s.size() - off, MSG_NOSIGNAL);
+      if (n > 0) off += (size_t)n;
+      else if (errno != EAGAIN) break;
+    }
+  }
+};
+
+class Bridge;
+
+// Forwards a cycle-counter break to one member function of the bridge
+// (a class can only be one TriggerObject, and the bridge needs several).
+class Timer : public TriggerObject {
+public:
+  Timer(Bridge *b, void (Bridge::*f)()) : bridge(b), fn(f) {}
+  void callback() override;
+  void at_delta(guint64 cycles) { get_cycles().set_break_delta(cycles, this); }
+
+private:
+  Bridge *bridge;
+  void (Bridge::*fn)();
+};
+
+// The module's input pin on the PIC's TX line: reports every level change.
+class RxPin : public IO_bi_directional {
+public:
+  RxPin(Bridge *b, const char *n) : IO_bi_directional(n), bridge(b) {
+    bDrivenState = true;  // the line idles high
+    update_direction(0, true);
+  }
+  void setDrivenState(bool s) override;
+
+private:
+  Bridge *bridge;
+};
+
+// A pin the module drives (UART tx, encoder A/B, AN0).
+class OutPin : public IO_bi_directional {
+public:
+  OutPin(const char *n, bool level) : IO_bi_directional(n) {
+    bDrivingState = level;
+    update_direction(1, true);
+  }
+  void drive(bool level) { putState(level); }
+  void drive_volts(double v) {
+    set_Vth(v);
+    setDrivingState(true);
+    updateNode();
+  }
+};
+
+class Bridge : public Module {
+public:
+  explicit Bridge(const char *name) : Module(name, "UART/encoder/AN0 bridge to TCP") {
+    tx_cycles = env_long("BRIDGE_TX_CYCLES", 16);
+    rx_cycles = env_long("BRIDGE_RX_CYCLES", 17);
+    speed = env_long("BRIDGE_SPEED", 1);
+    poll_cycles = env_long("BRIDGE_POLL_CYCLES", 100);
+    edge_cycles = env_long("BRIDGE_EDGE_CYCLES", 40);
+    if (tx_cycles < 4 || rx_cycles < 4 || poll_cycles < 1 || edge_cycles < 1) {
+      fprintf(stderr, "gpsim-bridge: cycle settings too small\n");
+      exit(2);
+    }
+
+    create_pkg(5);
+    tx = new OutPin("tx", true);
+    rx = new RxPin(this, "rx");
+    enc_a = new OutPin("enc_a", true);
+    enc_b = new OutPin("enc_b", false);
+    an0 = new OutPin("an0", false);
+    IOPIN *pins[] = {tx, rx, enc_a, enc_b, an0};
+    for (unsigned i = 0; i < 5; i++) {
+      addSymbol(pins[i]);
+      assign_pin(i + 1, pins[i]);
+    }
+    an0->set_Vth(0.0);
+
+    if (!uart.open_listener() || !ctrl.open_listener()) {
+      fprintf(stderr, "gpsim-bridge: cannot listen on 127.0.0.1: %s\n", strerror(errno));
+      exit(2);
+    }
+    parent = getppid();
+    printf("BRIDGE-READY uart=%d ctrl=%d\n", uart.port, ctrl.port);
+    fflush(stdout);
+
+    poll_timer.at_delta(poll_cycles);
+  }
+
+  static Module *construct(const char *name) { return new Bridge(name ? name : "bridge"); }
+
+  // --- PIC TX line -> host -------------------------------------------------
+  void rx_edge(bool level) {
+    if (!level && !rx_busy) {  // falling edge of a start bit
+      rx_busy = true;
+      rx_bit = 0;
+      rx_shift = 0;
+      rx_timer.at_delta((guint64)rx_cycles / 2);  // middle of the start bit
+    }
+  }
+
+  void rx_sample() {
+    bool level = rx->getDrivenState();
+    if (rx_bit == 0) {
+      if (level) {  // glitch, not a start bit
+        rx_busy = false;
+        return;
+      }
+    } else if (rx_bit <= 8) {
+      rx_shift |= (level ? 1u : 0u) << (rx_bit - 1);
+    } else {
+      rx_busy = false;
+      if (level) uart_out.push_back((char)rx_shift);  // good stop bit
+      else framing_errors++;
+      return;
+    }
+    rx_bit++;
+    rx_timer.at_delta((guint64)rx_cycles);
+  }
+
+  // --- host -> PIC RX line ---------------------------------------------------
+  void tx_start_next() {
+    if (tx_busy || uart_in.empty()) return;
+    tx_byte = (unsigned char)uart_in.front();
+    uart_in.pop_front();
+    tx_busy = true;
+    tx_bit = 0;
+    tx->drive(false);  // start bit
+    tx_timer.at_delta((guint64)tx_cycles);
+  }
+
+  void tx_next_bit() {
+    tx_bit++;
+    if (tx_bit <= 8) {
+      tx->drive((tx_byte >> (tx_bit - 1)) & 1);
+      tx_timer.at_delta((guint64)tx_cycles);
+    } else if (tx_bit == 9) {
+      tx->drive(true);  // stop bit
+      tx_timer.at_delta((guint64)tx_cycles);
+    } else {
+      tx_busy = false;
+      tx_start_next();  // back to back, as a PC UART sends a buffer
+    }
+  }
+
+  // --- encoder pulses ---------------------------------------------------------
+  void edge_step() {
+    // A idles high; each pulse is A low for edge_cycles, then high again.
+    if (enc_a->getDrivingState()) {
+      enc_a->drive(false);  // the falling edge the PIC counts
+    } else {
+      enc_a->drive(true);
+      if (--edges_left == 0) {
+        ctrl_reply("ok " + std::to_string(edges_total));
+        return;
+      }
+    }
+    edge_timer.at_delta((guint64)edge_cycles);
+  }
+
+  // --- sockets, control, pacing -------------------------------------------
+  void poll() {
+    uart.accept_client();
+    ctrl.accept_client();
+
+    std::string in;
+    uart.read_into(in);
+    for (char c : in) uart_in.push_back(c);
+    tx_start_next();
+    if (!uart_out.empty()) {
+      uart.write_all(std::string(uart_out.begin(), uart_out.end()));
+      uart_out.clear();
+    }
+
+    ctrl.read_into(ctrl_buf);
+    size_t nl;
+    while ((nl = ctrl_buf.find('\n')) != std::string::npos) {
+      std::string line = ctrl_buf.substr(0, nl);
+      ctrl_buf.erase(0, nl + 1);
+      if (!line.empty() && line.back() == '\r') line.pop_back();
+      control(line);
+    }
+
+    pace();
+    poll_timer.at_delta((guint64)poll_cycles);
+  }
+
+  void control(const std::string &line) {
+    char word[32] = {0};
+    if (sscanf(line.c_str(), "%31s", word) != 1) return;
+    std::string cmd = word;
+    if (cmd == "ping") {
+      ctrl_reply("ok " + std::to_string(get_cycles().get()));
+    } else if (cmd == "reg") {
+      unsigned addr = 0;
+      Processor *cpu = get_active_cpu();
+      if (sscanf(line.c_str(), "%*s %x", &addr) != 1 || !cpu || addr >= cpu->register_memory_size()) {
+        ctrl_reply("err reg needs a hex address inside register memory");
+        return;
+      }
+      char buf[32];
+      snprintf(buf, sizeof buf, "ok %02x", cpu->rma[addr].get_value() & 0xFF);
+      ctrl_reply(buf);
+    } else if (cmd == "edges") {
+      long n = 0;
+      int b = 0;
+      if (sscanf(line.c_str(), "%*s %ld %d", &n, &b) != 2 || n < 1 || (b != 0 && b != 1)) {
+        ctrl_reply("err edges needs <count >= 1> <B level 0|1>");
+        return;
+      }
+      if (edges_left > 0) {
+        ctrl_reply("err edges already in progress");
+        return;
+      }
+      enc_b->drive(b == 1);
+      edges_left = edges_total = n;
+      edge_timer.at_delta((guint64)edge_cycles);  // let B settle first
+    } else if (cmd == "an0") {
+      double v = 0;
+      if (sscanf(line.c_str(), "%*s %lf", &v) != 1 || v < 0.0 || v > 5.0) {
+        ctrl_reply("err an0 needs a voltage 0..5");
+        return;
+      }
+      an0->drive_volts(v);
+      char buf[32];
+      snprintf(buf, sizeof buf, "ok %.4f", v);
+      ctrl_reply(buf);
+    } else if (cmd == "stats") {
+      ctrl_reply("ok framing_errors=" + std::to_string(framing_errors));
+    } else if (cmd == "quit") {
+      ctrl_reply("ok");
+      exit(0);
+    } else {
+      ctrl_reply("err unknown command: " + cmd);
+    }
+  }
+
+  void ctrl_reply(const std::string &s) { ctrl.write_all(s + "\n"); }
+
+  // Keeps simulated time from running ahead of wall-clock time (speed 1).
+  void pace() {
+    auto now = std::chrono::steady_clock::now();
+    guint64 cyc = get_cycles().get();
+    if (!paced_once) {
+      paced_once = true;
+      t0 = now;
+      c0 = cyc;
+    }
+    if (++polls_since_parent_check >= 2000) {
+      polls_since_parent_check = 0;
+      if (getppid() != parent) {
+        fprintf(stderr, "gpsim-bridge: parent process gone, exiting\n");
+        exit(0);
+      }
+    }
+    if (speed == 0) return;
+    double sim_s = (double)(cyc - c0) / get_cycles().instruction_cps();
+    double wall_s = std::chrono::duration<double>(now - t0).count();
+    double ahead = sim_s - wall_s;
+    if (ahead > 200e-6) {
+      std::this_thread::sleep_for(std::chrono::duration<double>(ahead));
+    } else if (ahead < -0.05) {
+      // Starved of CPU for a while: do not race to catch up, start afresh.
+      t0 = now;
+      c0 = cyc;
+    }
+  }
+
+private:
+  long tx_cycles, rx_cycles, speed, poll_cycles, edge_cycles;
+  OutPin *tx, *enc_a, *enc_b, *an0;
+  RxPin *rx;
+  TcpPort uart, ctrl;
+  std::string ctrl_buf;
+  std::deque<char> uart_in, uart_out;
+  pid_t parent;
+
+  Timer poll_timer{this, &Bridge::poll};
+  Timer rx_timer{this, &Bridge::rx_sample};
+  Timer tx_timer{this, &Bridge::tx_next_bit};
+  Timer edge_timer{this, &Bridge::edge_step};
+
+  bool rx_busy = false;
+  unsigned rx_bit = 0, rx_shift = 0;
+  unsigned long framing_errors = 0;
+  bool tx_busy = false;
+  unsigned tx_bit = 0;
+  unsigned char tx_byte = 0;
+  long edges_left = 0, edges_total = 0;
+
+  bool paced_once = false;
+  std::chrono::steady_clock::time_point t0;
+  guint64 c0 = 0;
+  unsigned polls_since_parent_check = 0;
+};
+
+void Timer::callback() { (bridge->*fn)(); }
+
+void RxPin::setDrivenState(bool s) {
+  bool changed = s != bDrivenState;
+  IOPIN::setDrivenState(s);
+  if (changed) bridge->rx_edge(s);
+}
+
+Module_Types available_modules[] = {
+    {{"gpsim_bridge", "bridge"}, Bridge::construct},
+    {{nullptr, nullptr}, nullptr},
+};
+
+}  // namespace
+
+extern "C" {
+Module_Types *get_mod_list(void) { return available_modules; }
+void mod_list(void) { printf("gpsim_bridge\n"); }
+}
