@@ -1,0 +1,738 @@
+//! The artificial-immune-system (AIS) feature tracker, thesis-facts §4 [3.22-3.30].
+//!
+//! Each tracked feature is a *B-cell*: N memory cells with weights. Cell 1 is the feature as
+//! first seen and never changes; the others start as copies and adapt by somatic mutation, so
+//! the tracker follows slow appearance change (rotation, lighting) while cell 1 anchors it to
+//! what it was asked to track. Per frame and feature ([`Tracker::update`]):
+//!
+//! 1. predict the search centre with constant velocity, `s_hat = s(k) + (s(k) - s(k-1))`, or
+//!    take it from the caller ([`Tracker::update_with_hints`]: the control loop knows how the
+//!    camera moved between frames);
+//! 2. sample L clone positions uniformly in the square ROI of half-side `search_radius` around
+//!    `s_hat` (doubled while the feature is lost, to find it again);
+//! 3. score each clone by the total affinity `A = sum_i w_i f(x_i, Y)` [3.22], f in [0, 1],
+//!    optionally times the dynamics factor `exp(-||s - s_hat|| / scale)` [3.27];
+//! 4. take the best clone; then (not in the reference, which stopped here and so was only as
+//!    exact as its random sampling) climb to the local maximum of A over the 8-neighbourhood
+//!    and fit a parabola through A at +-1 px in u and v for a sub-pixel position;
+//! 5. somatic mutation [3.28]: `x_i <- a x_i + (1 - a) Y_best` for every cell but cell 1, a
+//!    fixed (the reference: 0.15) or uniform in [0, a_max] (the reference's range: 0.3);
+//! 6. weights [3.29, 3.30]: `w_i = sum_l g(f(x_i, Y_l)) / sum_i sum_l g(f(x_i, Y_l))` with
+//!    `g(f) = 1 if f > e else 0` (kept unchanged when no clone passes for any cell).
+//!
+//! The reported score is the appearance affinity `sum_i w_i f_i` of the result (no dynamics
+//! factor). Below `lost_threshold` the feature is flagged lost (occluded or gone): its cells
+//! and weights are frozen so they do not learn the occluder, its search centre stays at its
+//! last confident position with zero velocity, and the ROI doubles until it is found again.
+//! The reference had no occlusion handling.
+//!
+//! Representations: 25x25 template with zero-mean NCC [3.16] (via integral images, see
+//! [`super::similarity`]); 15-bin histogram of the same window with the Hellinger affinity
+//! [3.13]; contour of 12 control points (see [`super::contour`]). Features are independent and
+//! run in parallel (rayon); each has its own ChaCha8 stream derived from the seed and its
+//! index, so results do not depend on the thread count.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use super::align::Aligner;
+use super::contour::ContourVector;
+use super::features::Gradients;
+use super::image::GreyImage;
+use super::integral::Integral;
+use super::similarity::{ncc_affinity, Histogram, NccTemplate};
+use super::VisionError;
+
+/// What a memory cell holds and how it is compared with an antigen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Representation {
+    /// `size x size` grey patch, zero-mean NCC mapped to [0, 1].
+    Template,
+    /// 15-bin grey histogram of the window, Hellinger affinity.
+    Histogram,
+    /// 12 normal-gradient responses on a circle ([`super::contour`]).
+    Contour,
+}
+
+/// The mutation rate a of [3.28].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Mutation {
+    /// The same a every frame (the reference's experiments: 0.15).
+    Fixed(f32),
+    /// a drawn uniformly from [0, max] per cell and frame (the reference: max = 0.3).
+    Random {
+        /// Upper end of the range.
+        max: f32,
+    },
+}
+
+/// Tracker parameters. [`TrackerConfig::new`] gives the defaults for a representation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackerConfig {
+    /// Cell representation.
+    pub representation: Representation,
+    /// Window side in pixels (template and histogram).
+    pub size: usize,
+    /// Clones L per frame.
+    pub clones: usize,
+    /// Memory cells N per B-cell (>= 1; cell 1 is fixed).
+    pub cells: usize,
+    /// Half-side of the square ROI in which clones are sampled, pixels.
+    pub search_radius: usize,
+    /// Somatic mutation rate [3.28].
+    pub mutation: Mutation,
+    /// Threshold e of the weight update [3.30].
+    pub weight_threshold: f32,
+    /// Length scale in pixels of the dynamics factor [3.27]; `None` turns it off,
+    /// `Some(1.0)` is the reference's literal `exp(-||s - s_hat||)`.
+    pub dynamics: Option<f32>,
+    /// Appearance affinity below which a feature is reported lost.
+    pub lost_threshold: f32,
+    /// Local hill-climb plus parabolic sub-pixel refinement of the winning clone.
+    pub refine: bool,
+    /// Circle radius of the contour representation, pixels (the reference: 20).
+    pub contour_radius: f32,
+    /// Template only: re-align each result with cell 1 under rotation + translation to stop
+    /// drift ([`super::align`]); kept only if NCC >= 0.85 inside the ROI. Cell 1 never
+    /// changes, so a fit that good is more trustworthy than the adapted cells' best clone.
+    pub drift_correction: bool,
+    /// Seed of the clone sampler.
+    pub seed: u64,
+}
+
+impl TrackerConfig {
+    /// The reference's settings (3 cells, 250 clones, a = 0.15, 25x25 window) with a 20 px
+    /// ROI and thresholds suited to each representation's affinity scale.
+    pub fn new(representation: Representation) -> Self {
+        let (weight_threshold, lost_threshold) = match representation {
+            // NCC 0.6 / NCC 0.3
+            Representation::Template => (0.8, 0.65),
+            Representation::Histogram => (0.7, 0.45),
+            Representation::Contour => (0.6, 0.3),
+        };
+        Self {
+            representation,
+            size: 25,
+            clones: 250,
+            cells: 3,
+            search_radius: 20,
+            mutation: Mutation::Fixed(0.15),
+            weight_threshold,
+            dynamics: None,
+            lost_threshold,
+            refine: true,
+            contour_radius: 20.0,
+            drift_correction: true,
+            seed: 0,
+        }
+    }
+
+    fn validate(&self) -> Result<(), VisionError> {
+        let bad = |m: &str| Err(VisionError::Config(m.to_string()));
+        if self.size < 3 {
+            return bad("window size must be at least 3 px");
+        }
+        if self.clones == 0 {
+            return bad("need at least one clone");
+        }
+        if self.cells == 0 {
+            return bad("need at least one memory cell");
+        }
+        let a = match self.mutation {
+            Mutation::Fixed(a) => a,
+            Mutation::Random { max } => max,
+        };
+        if !(0.0..=1.0).contains(&a) {
+            return bad("mutation rate must be in [0, 1]");
+        }
+        if self.dynamics.is_some_and(|s| s.is_nan() || s <= 0.0) {
+            return bad("dynamics scale must be positive");
+        }
+        if self.representation == Representation::Contour
+            && self.contour_radius.partial_cmp(&1.0) != Some(std::cmp::Ordering::Greater)
+        {
+            return bad("contour radius must exceed 1 px");
+        }
+        Ok(())
+    }
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self::new(Representation::Template)
+    }
+}
+
+/// One feature's result for one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FeatureState {
+    /// Column, pixels.
+    pub u: f32,
+    /// Row, pixels.
+    pub v: f32,
+    /// Confidence: appearance affinity `sum_i w_i f_i` in [0, 1].
+    pub score: f32,
+    /// True when the score fell below the lost threshold (occluded or out of view); `u, v` are
+    /// then the best candidate seen, not a confident position.
+    pub lost: bool,
+}
+
+/// The memory cells of one B-cell, in the chosen representation.
+#[derive(Debug, Clone)]
+enum Cells {
+    Template {
+        raw: Vec<Vec<f32>>,
+        prepared: Vec<NccTemplate>,
+    },
+    Histogram(Vec<Histogram>),
+    Contour(Vec<ContourVector>),
+}
+
+/// One tracked feature.
+#[derive(Debug, Clone)]
+struct BCell {
+    cells: Cells,
+    weights: Vec<f32>,
+    pos: (f32, f32),
+    prev: (f32, f32),
+    state: FeatureState,
+    rng: ChaCha8Rng,
+    /// Cell 1 prepared for drift correction (template only), and the target's rotation.
+    aligner: Option<Aligner>,
+    theta: f32,
+}
+
+/// Per-frame, per-feature evaluator of f(x_i, Y) at integer centres.
+enum Scorer<'a> {
+    Template {
+        img: &'a GreyImage,
+        ii: Integral,
+        cells: &'a [NccTemplate],
+        half: isize,
+    },
+    Histogram {
+        img: &'a GreyImage,
+        cells: &'a [Histogram],
+        half: usize,
+        size: usize,
+    },
+    Contour {
+        g: Gradients,
+        cells: &'a [ContourVector],
+        radius: f32,
+    },
+}
+
+impl Scorer<'_> {
+    #[inline]
+    fn eval(&self, x: isize, y: isize, out: &mut [f32]) {
+        match self {
+            Scorer::Template {
+                img,
+                ii,
+                cells,
+                half,
+            } => {
+                for (o, c) in out.iter_mut().zip(cells.iter()) {
+                    *o = ncc_affinity(c.ncc(img, ii, x - half, y - half));
+                }
+            }
+            Scorer::Histogram {
+                img,
+                cells,
+                half,
+                size,
+            } => {
+                let h = Histogram::of_window(img, x as usize - half, y as usize - half, *size);
+                for (o, c) in out.iter_mut().zip(cells.iter()) {
+                    *o = c.hellinger_affinity(&h);
+                }
+            }
+            Scorer::Contour { g, cells, radius } => {
+                let a = ContourVector::at(g, x as f32, y as f32, *radius);
+                for (o, c) in out.iter_mut().zip(cells.iter()) {
+                    *o = c.affinity(&a);
+                }
+            }
+        }
+    }
+}
+
+/// The integer centres at which a feature's window (template, histogram) or circle centre
+/// (contour) may be placed in a `w x h` frame.
+fn valid_centres(
+    config: &TrackerConfig,
+    w: usize,
+    h: usize,
+) -> Option<(isize, isize, isize, isize)> {
+    match config.representation {
+        Representation::Contour => {
+            (w > 0 && h > 0).then_some((0, 0, w as isize - 1, h as isize - 1))
+        }
+        _ => {
+            let half = (config.size / 2) as isize;
+            (w >= config.size && h >= config.size).then_some((
+                half,
+                half,
+                (w - config.size) as isize + half,
+                (h - config.size) as isize + half,
+            ))
+        }
+    }
+}
+
+impl BCell {
+    fn new(frame: &GreyImage, u: f32, v: f32, config: &TrackerConfig, index: usize) -> Self {
+        let n = config.cells;
+        let mut aligner = None;
+        let cells = match config.representation {
+            Representation::Template => {
+                let patch = sample_patch(frame, u, v, config.size);
+                if config.drift_correction {
+                    aligner = Aligner::new(&patch, config.size);
+                }
+                let t = NccTemplate::new(&patch, config.size);
+                Cells::Template {
+                    raw: vec![patch; n],
+                    prepared: vec![t; n],
+                }
+            }
+            Representation::Histogram => {
+                let half = config.size / 2;
+                let h = Histogram::of_window(
+                    frame,
+                    u.round() as usize - half,
+                    v.round() as usize - half,
+                    config.size,
+                );
+                Cells::Histogram(vec![h; n])
+            }
+            Representation::Contour => {
+                let g = contour_gradients(
+                    frame,
+                    u.round() as isize,
+                    v.round() as isize,
+                    0,
+                    config.contour_radius,
+                );
+                Cells::Contour(vec![ContourVector::at(&g, u, v, config.contour_radius); n])
+            }
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        rng.set_stream(index as u64);
+        BCell {
+            cells,
+            weights: vec![1.0 / n as f32; n],
+            pos: (u, v),
+            prev: (u, v),
+            state: FeatureState {
+                u,
+                v,
+                score: 1.0,
+                lost: false,
+            },
+            rng,
+            aligner,
+            theta: 0.0,
+        }
+    }
+
+    fn step(
+        &mut self,
+        frame: &GreyImage,
+        hint: Option<(f32, f32)>,
+        config: &TrackerConfig,
+    ) -> FeatureState {
+        let n = config.cells;
+        let lost = self.state.lost;
+        let s_hat = hint.unwrap_or(if lost {
+            self.pos
+        } else {
+            (
+                2.0 * self.pos.0 - self.prev.0,
+                2.0 * self.pos.1 - self.prev.1,
+            )
+        });
+        let radius = if lost {
+            2 * config.search_radius
+        } else {
+            config.search_radius
+        } as isize;
+        // Hill-climbing may go this far beyond the ROI.
+        const CLIMB: isize = 4;
+        let (vx0, vy0, vx1, vy1) =
+            valid_centres(config, frame.width(), frame.height()).expect("checked in Tracker::new");
+        let cx = (s_hat.0.round() as isize).clamp(vx0, vx1);
+        let cy = (s_hat.1.round() as isize).clamp(vy0, vy1);
+        let bx0 = (cx - radius - CLIMB).max(vx0);
+        let by0 = (cy - radius - CLIMB).max(vy0);
+        let bx1 = (cx + radius + CLIMB).min(vx1);
+        let by1 = (cy + radius + CLIMB).min(vy1);
+        let half = (config.size / 2) as isize;
+        let scorer = match &self.cells {
+            Cells::Template { prepared, .. } => Scorer::Template {
+                img: frame,
+                ii: Integral::over_region(
+                    frame,
+                    bx0 - half,
+                    by0 - half,
+                    (bx1 - bx0) as usize + config.size,
+                    (by1 - by0) as usize + config.size,
+                ),
+                cells: prepared,
+                half,
+            },
+            Cells::Histogram(cells) => Scorer::Histogram {
+                img: frame,
+                cells,
+                half: half as usize,
+                size: config.size,
+            },
+            Cells::Contour(cells) => Scorer::Contour {
+                g: contour_gradients(frame, cx, cy, radius + CLIMB, config.contour_radius),
+                cells,
+                radius: config.contour_radius,
+            },
+        };
+        let dyn_factor = |x: isize, y: isize| match config.dynamics {
+            Some(scale) => (-((x as f32 - s_hat.0).hypot(y as f32 - s_hat.1)) / scale).exp(),
+            None => 1.0,
+        };
+        let weights = &self.weights;
+        let total = |f: &[f32]| -> f32 { f.iter().zip(weights).map(|(f, w)| f * w).sum() };
+
+        // Clones [3.22] and the counts of [3.29].
+        let mut f = vec![0.0f32; n];
+        let mut counts = vec![0u32; n];
+        // the best clones, best first; refinement climbs from each of them
+        const STARTS: usize = 3;
+        let mut top: Vec<(isize, isize, f32)> = Vec::with_capacity(STARTS + 1);
+        let r32 = radius as i32;
+        for _ in 0..config.clones {
+            let x = (cx + self.rng.random_range(-r32..=r32) as isize).clamp(bx0, bx1);
+            let y = (cy + self.rng.random_range(-r32..=r32) as isize).clamp(by0, by1);
+            scorer.eval(x, y, &mut f);
+            let d = dyn_factor(x, y);
+            for (c, &fi) in counts.iter_mut().zip(&f) {
+                if fi * d > config.weight_threshold {
+                    *c += 1;
+                }
+            }
+            let a = total(&f) * d;
+            if top.len() < STARTS || a > top[top.len() - 1].2 {
+                if top.iter().any(|&(tx, ty, _)| (tx, ty) == (x, y)) {
+                    continue;
+                }
+                let at = top.iter().position(|t| a > t.2).unwrap_or(top.len());
+                top.insert(at, (x, y, a));
+                top.truncate(STARTS);
+            }
+        }
+        let mut best = top[0];
+        let affinity_at = |x: isize, y: isize, f: &mut [f32]| -> f32 {
+            if x < bx0 || x > bx1 || y < by0 || y > by1 {
+                return f32::NEG_INFINITY;
+            }
+            scorer.eval(x, y, f);
+            total(f) * dyn_factor(x, y)
+        };
+        let (mut bu, mut bv) = (best.0 as f32, best.1 as f32);
+        if config.refine {
+            // Random clones rarely land on a sharp peak, so a clone on a broad false match can
+            // beat every clone near the true one. Climbing from the few best clones and from
+            // the prediction itself, then comparing the peaks, avoids that.
+            let mut starts = top.clone();
+            starts.push((cx, cy, affinity_at(cx, cy, &mut f)));
+            best = (cx, cy, f32::NEG_INFINITY);
+            for &(sx, sy, sa) in &starts {
+                let (mut x, mut y, mut a) = (sx, sy, sa);
+                for _ in 0..8 {
+                    let mut next = (x, y, a);
+                    for (dx, dy) in [
+                        (-1, -1),
+                        (0, -1),
+                        (1, -1),
+                        (-1, 0),
+                        (1, 0),
+                        (-1, 1),
+                        (0, 1),
+                        (1, 1),
+                    ] {
+                        let an = affinity_at(x + dx, y + dy, &mut f);
+                        if an > next.2 {
+                            next = (x + dx, y + dy, an);
+                        }
+                    }
+                    if (next.0, next.1) == (x, y) {
+                        break;
+                    }
+                    (x, y, a) = next;
+                }
+                if a > best.2 {
+                    best = (x, y, a);
+                }
+            }
+            let (x, y, a) = best;
+            let parabola = |am: f32, a0: f32, ap: f32| -> f32 {
+                let den = am - 2.0 * a0 + ap;
+                if am.is_finite() && ap.is_finite() && den < 0.0 {
+                    (0.5 * (am - ap) / den).clamp(-0.5, 0.5)
+                } else {
+                    0.0
+                }
+            };
+            let du = parabola(
+                affinity_at(x - 1, y, &mut f),
+                a,
+                affinity_at(x + 1, y, &mut f),
+            );
+            let dv = parabola(
+                affinity_at(x, y - 1, &mut f),
+                a,
+                affinity_at(x, y + 1, &mut f),
+            );
+            bu = x as f32 + du;
+            bv = y as f32 + dv;
+        }
+        if let Some(al) = &self.aligner {
+            // align from the AIS result and from the prediction; keep the better fit if good
+            let fit = [(bu, bv), s_hat]
+                .iter()
+                .filter_map(|&(u, v)| al.align(frame, u, v, self.theta, 8))
+                .max_by(|a, b| a.ncc.total_cmp(&b.ncc));
+            if let Some(r) = fit {
+                if r.ncc >= 0.85 && (r.u - s_hat.0).hypot(r.v - s_hat.1) <= radius as f32 {
+                    (bu, bv, self.theta) = (r.u, r.v, r.theta);
+                }
+            }
+        }
+        scorer.eval(best.0, best.1, &mut f);
+        let score = total(&f).clamp(0.0, 1.0);
+        drop(scorer);
+        let is_lost = score < config.lost_threshold;
+        if !is_lost {
+            self.mutate(frame, (bu, bv), (best.0, best.1), config);
+            let sum: u32 = counts.iter().sum();
+            if sum > 0 {
+                for (w, &c) in self.weights.iter_mut().zip(&counts) {
+                    *w = c as f32 / sum as f32;
+                }
+            }
+            self.prev = self.pos;
+            self.pos = (bu, bv);
+        } else {
+            // Freeze: stay at the last confident position, no velocity.
+            self.prev = self.pos;
+        }
+        self.state = FeatureState {
+            u: bu,
+            v: bv,
+            score,
+            lost: is_lost,
+        };
+        self.state
+    }
+
+    /// Somatic mutation [3.28] of every cell but cell 1 towards the winning antigen.
+    fn mutate(
+        &mut self,
+        frame: &GreyImage,
+        sub: (f32, f32),
+        int: (isize, isize),
+        config: &TrackerConfig,
+    ) {
+        let n = config.cells;
+        if n < 2 {
+            return;
+        }
+        let rates: Vec<f32> = (1..n)
+            .map(|_| match config.mutation {
+                Mutation::Fixed(a) => a,
+                Mutation::Random { max } => self.rng.random_range(0.0..=max),
+            })
+            .collect();
+        match &mut self.cells {
+            Cells::Template { raw, prepared } => {
+                let y = sample_patch(frame, sub.0, sub.1, config.size);
+                for (i, &a) in (1..n).zip(&rates) {
+                    for (x, &yb) in raw[i].iter_mut().zip(&y) {
+                        *x = a * *x + (1.0 - a) * yb;
+                    }
+                    prepared[i] = NccTemplate::new(&raw[i], config.size);
+                }
+            }
+            Cells::Histogram(cells) => {
+                let half = (config.size / 2) as isize;
+                let y = Histogram::of_window(
+                    frame,
+                    (int.0 - half) as usize,
+                    (int.1 - half) as usize,
+                    config.size,
+                );
+                for (i, &a) in (1..n).zip(&rates) {
+                    cells[i] = cells[i].blend(&y, a);
+                }
+            }
+            Cells::Contour(cells) => {
+                let g = contour_gradients(frame, int.0, int.1, 1, config.contour_radius);
+                let y = ContourVector::at(&g, sub.0, sub.1, config.contour_radius);
+                for (i, &a) in (1..n).zip(&rates) {
+                    cells[i] = cells[i].blend(&y, a);
+                }
+            }
+        }
+    }
+}
+
+/// The `size x size` patch centred on real (u, v), bilinearly sampled.
+fn sample_patch(frame: &GreyImage, u: f32, v: f32, size: usize) -> Vec<f32> {
+    let half = (size / 2) as f32;
+    let mut p = Vec::with_capacity(size * size);
+    for r in 0..size {
+        for c in 0..size {
+            p.push(frame.sample(u - half + c as f32, v - half + r as f32));
+        }
+    }
+    p
+}
+
+/// Gradients covering every contour whose centre is within `reach` of (cx, cy).
+fn contour_gradients(
+    frame: &GreyImage,
+    cx: isize,
+    cy: isize,
+    reach: isize,
+    radius: f32,
+) -> Gradients {
+    let m = reach + radius.ceil() as isize + 2;
+    Gradients::over_region(
+        frame,
+        cx - m,
+        cy - m,
+        (2 * m + 1) as usize,
+        (2 * m + 1) as usize,
+    )
+}
+
+/// Tracks several features through a sequence of equally sized frames.
+#[derive(Debug, Clone)]
+pub struct Tracker {
+    config: TrackerConfig,
+    features: Vec<BCell>,
+    width: usize,
+    height: usize,
+}
+
+impl Tracker {
+    /// Starts tracking the features centred at `seeds` (u, v) in `frame`. Fails, naming the
+    /// feature, if a window does not fit in the frame, or if the configuration is unusable.
+    pub fn new(
+        frame: &GreyImage,
+        seeds: &[(f32, f32)],
+        config: TrackerConfig,
+    ) -> Result<Self, VisionError> {
+        config.validate()?;
+        let (w, h) = (frame.width(), frame.height());
+        let valid = valid_centres(&config, w, h);
+        let mut features = Vec::with_capacity(seeds.len());
+        for (index, &(u, v)) in seeds.iter().enumerate() {
+            let inside = u.is_finite()
+                && v.is_finite()
+                && valid.is_some_and(|(x0, y0, x1, y1)| {
+                    let (x, y) = (u.round() as isize, v.round() as isize);
+                    // the bilinear template sample of a sub-pixel seed needs one more pixel
+                    let m = isize::from(
+                        config.representation == Representation::Template
+                            && (u.fract() != 0.0 || v.fract() != 0.0),
+                    );
+                    x - m >= x0 && x + m <= x1 && y - m >= y0 && y + m <= y1
+                });
+            if !inside {
+                return Err(VisionError::WindowOutside {
+                    index,
+                    u,
+                    v,
+                    size: match config.representation {
+                        Representation::Contour => 1,
+                        _ => config.size,
+                    },
+                    width: w,
+                    height: h,
+                });
+            }
+            features.push(BCell::new(frame, u, v, &config, index));
+        }
+        Ok(Self {
+            config,
+            features,
+            width: w,
+            height: h,
+        })
+    }
+
+    /// Tracks every feature into `frame` with constant-velocity prediction.
+    pub fn update(&mut self, frame: &GreyImage) -> Result<Vec<FeatureState>, VisionError> {
+        self.update_with_hints(frame, &[])
+    }
+
+    /// Like [`Tracker::update`], but `hints[i]`, when given, replaces feature i's predicted
+    /// search centre (e.g. the controller's prediction from the commanded camera motion).
+    /// `hints` may be shorter than the feature list; missing entries mean "no hint".
+    pub fn update_with_hints(
+        &mut self,
+        frame: &GreyImage,
+        hints: &[Option<(f32, f32)>],
+    ) -> Result<Vec<FeatureState>, VisionError> {
+        if frame.width() != self.width || frame.height() != self.height {
+            return Err(VisionError::FrameSize {
+                got_w: frame.width(),
+                got_h: frame.height(),
+                want_w: self.width,
+                want_h: self.height,
+            });
+        }
+        let config = &self.config;
+        let hint = |i: usize| {
+            hints
+                .get(i)
+                .copied()
+                .flatten()
+                .filter(|(u, v)| u.is_finite() && v.is_finite())
+        };
+        if self.features.len() == 1 {
+            return Ok(vec![self.features[0].step(frame, hint(0), config)]);
+        }
+        Ok(self
+            .features
+            .par_iter_mut()
+            .enumerate()
+            .map(|(i, f)| f.step(frame, hint(i), config))
+            .collect())
+    }
+
+    /// The latest state of every feature (the seeds before the first update).
+    pub fn states(&self) -> Vec<FeatureState> {
+        self.features.iter().map(|f| f.state).collect()
+    }
+
+    /// Current weights of feature `index`'s memory cells.
+    pub fn weights(&self, index: usize) -> Option<&[f32]> {
+        self.features.get(index).map(|f| f.weights.as_slice())
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &TrackerConfig {
+        &self.config
+    }
+
+    /// Number of features.
+    pub fn len(&self) -> usize {
+        self.features.len()
+    }
+
+    /// Whether no feature is tracked.
+    pub fn is_empty(&self) -> bool {
+        self.features.is_empty()
+    }
+}

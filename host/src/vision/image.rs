@@ -1,0 +1,229 @@
+//! The grey image every vision routine works on, and its file input/output.
+//!
+//! Pixels are `f32` grey levels in [0, 255], row-major, (u, v) = (column, row) with the origin
+//! at the centre of the top-left pixel: pixel (u, v) covers [u - 0.5, u + 0.5]. `f32` rather
+//! than `u8` because the tracker's memory cells are blends of patches ([3.28]) and the synthetic
+//! renderer produces sub-grey-level values; PNG/PGM decoding and encoding go through the `image`
+//! crate.
+
+use std::path::Path;
+
+use super::VisionError;
+
+/// A grey image: `width * height` grey levels in [0, 255], row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GreyImage {
+    width: usize,
+    height: usize,
+    data: Vec<f32>,
+}
+
+impl GreyImage {
+    /// A `width x height` image filled with `value`.
+    pub fn new(width: usize, height: usize, value: f32) -> Self {
+        Self {
+            width,
+            height,
+            data: vec![value; width * height],
+        }
+    }
+
+    /// Wraps row-major data; `None` if its length is not `width * height`.
+    pub fn from_vec(width: usize, height: usize, data: Vec<f32>) -> Option<Self> {
+        (data.len() == width * height).then_some(Self {
+            width,
+            height,
+            data,
+        })
+    }
+
+    /// An image whose pixel (u, v) is `f(u, v)`.
+    pub fn from_fn(width: usize, height: usize, mut f: impl FnMut(usize, usize) -> f32) -> Self {
+        let mut data = Vec::with_capacity(width * height);
+        for v in 0..height {
+            for u in 0..width {
+                data.push(f(u, v));
+            }
+        }
+        Self {
+            width,
+            height,
+            data,
+        }
+    }
+
+    /// Converts from the `image` crate's 8-bit grey image.
+    pub fn from_gray(img: &image::GrayImage) -> Self {
+        Self {
+            width: img.width() as usize,
+            height: img.height() as usize,
+            data: img.as_raw().iter().map(|&p| f32::from(p)).collect(),
+        }
+    }
+
+    /// Converts to an 8-bit grey image (rounded, clamped to [0, 255]).
+    pub fn to_gray(&self) -> image::GrayImage {
+        let raw = self
+            .data
+            .iter()
+            .map(|&p| p.round().clamp(0.0, 255.0) as u8)
+            .collect();
+        image::GrayImage::from_raw(self.width as u32, self.height as u32, raw)
+            .expect("buffer length is width * height by construction")
+    }
+
+    /// Reads a PNG or PGM (any colour type is converted to grey). The error names the file.
+    pub fn load(path: &Path) -> Result<Self, VisionError> {
+        let reader = image::ImageReader::open(path)
+            .map_err(|e| VisionError::Image {
+                path: path.to_path_buf(),
+                reason: e.to_string(),
+            })?
+            .with_guessed_format()
+            .map_err(|e| VisionError::Image {
+                path: path.to_path_buf(),
+                reason: e.to_string(),
+            })?;
+        let img = reader.decode().map_err(|e| VisionError::Image {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+        Ok(Self::from_gray(&img.to_luma8()))
+    }
+
+    /// Writes the image as 8-bit grey; the format follows the extension (`.png`, `.pgm`).
+    pub fn save(&self, path: &Path) -> Result<(), VisionError> {
+        self.to_gray().save(path).map_err(|e| VisionError::Image {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        })
+    }
+
+    /// Width in pixels.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Height in pixels.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    /// Row-major pixels.
+    pub fn data(&self) -> &[f32] {
+        &self.data
+    }
+
+    /// Mutable row-major pixels.
+    pub fn data_mut(&mut self) -> &mut [f32] {
+        &mut self.data
+    }
+
+    /// Pixel (u, v). Panics outside the image (callers check windows first).
+    #[inline]
+    pub fn get(&self, u: usize, v: usize) -> f32 {
+        self.data[v * self.width + u]
+    }
+
+    /// Sets pixel (u, v).
+    #[inline]
+    pub fn set(&mut self, u: usize, v: usize, value: f32) {
+        self.data[v * self.width + u] = value;
+    }
+
+    /// Row `v`.
+    #[inline]
+    pub fn row(&self, v: usize) -> &[f32] {
+        &self.data[v * self.width..(v + 1) * self.width]
+    }
+
+    /// Pixel with coordinates clamped to the image (replicated border).
+    #[inline]
+    pub fn get_clamped(&self, u: isize, v: isize) -> f32 {
+        let u = u.clamp(0, self.width as isize - 1) as usize;
+        let v = v.clamp(0, self.height as isize - 1) as usize;
+        self.get(u, v)
+    }
+
+    /// Bilinear interpolation at real (u, v), replicating the border outside the image.
+    #[inline]
+    pub fn sample(&self, u: f32, v: f32) -> f32 {
+        let u0 = u.floor();
+        let v0 = v.floor();
+        let fu = u - u0;
+        let fv = v - v0;
+        let (iu, iv) = (u0 as isize, v0 as isize);
+        let p00 = self.get_clamped(iu, iv);
+        let p10 = self.get_clamped(iu + 1, iv);
+        let p01 = self.get_clamped(iu, iv + 1);
+        let p11 = self.get_clamped(iu + 1, iv + 1);
+        let top = p00 + fu * (p10 - p00);
+        let bottom = p01 + fu * (p11 - p01);
+        top + fv * (bottom - top)
+    }
+
+    /// Whether the `size x size` window centred on integer pixel (u, v) lies in the image.
+    pub fn contains_window(&self, u: isize, v: isize, size: usize) -> bool {
+        let h = (size / 2) as isize;
+        u - h >= 0
+            && v - h >= 0
+            && u - h + size as isize <= self.width as isize
+            && v - h + size as isize <= self.height as isize
+    }
+
+    /// Copies the `w x h` block with top-left (u0, v0) (replicated border outside the image).
+    pub fn crop(&self, u0: isize, v0: isize, w: usize, h: usize) -> GreyImage {
+        GreyImage::from_fn(w, h, |u, v| {
+            self.get_clamped(u0 + u as isize, v0 + v as isize)
+        })
+    }
+
+    /// Mean grey level.
+    pub fn mean(&self) -> f32 {
+        if self.data.is_empty() {
+            return 0.0;
+        }
+        (self.data.iter().map(|&p| f64::from(p)).sum::<f64>() / self.data.len() as f64) as f32
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bilinear_sampling_interpolates_and_hits_pixel_centres() {
+        let img = GreyImage::from_fn(4, 3, |u, v| (10 * u + 100 * v) as f32);
+        assert_eq!(img.sample(2.0, 1.0), 120.0);
+        assert!((img.sample(1.5, 0.5) - 65.0).abs() < 1e-4);
+        assert!((img.sample(0.25, 0.0) - 2.5).abs() < 1e-4);
+        // Outside the image the border is replicated.
+        assert_eq!(img.sample(-3.0, 0.0), 0.0);
+        assert_eq!(img.sample(10.0, 10.0), 230.0);
+    }
+
+    #[test]
+    fn window_containment() {
+        let img = GreyImage::new(30, 30, 0.0);
+        assert!(img.contains_window(12, 12, 25));
+        assert!(img.contains_window(17, 17, 25));
+        assert!(!img.contains_window(11, 12, 25));
+        assert!(!img.contains_window(18, 12, 25));
+    }
+
+    #[test]
+    fn png_round_trip_and_corrupt_file_error_names_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.png");
+        let img = GreyImage::from_fn(7, 5, |u, v| (u * 30 + v) as f32);
+        img.save(&path).unwrap();
+        assert_eq!(GreyImage::load(&path).unwrap(), img);
+        let bad = dir.path().join("corrupt.png");
+        std::fs::write(&bad, b"\x89PNG\r\n\x1a\nthis is not a png").unwrap();
+        let err = GreyImage::load(&bad).unwrap_err().to_string();
+        assert!(err.contains("corrupt.png"), "{err}");
+        let missing = dir.path().join("missing.pgm");
+        let err = GreyImage::load(&missing).unwrap_err().to_string();
+        assert!(err.contains("missing.pgm"), "{err}");
+    }
+}

@@ -1,0 +1,378 @@
+//! Similarity measures between a feature's memory cells and image windows (thesis-facts §4):
+//! zero-mean normalised cross-correlation [3.16], SSD [3.14], and 15-bin grey histograms with the
+//! Bhattacharyya [3.12] and Hellinger [3.13] measures.
+//!
+//! Zero-mean NCC is computed as `<t_hat, I_w> / ||I_w - mean(I_w)||`, where `t_hat` is the
+//! template minus its mean, scaled to unit norm. Because `t_hat` sums to zero, the window mean
+//! need not be subtracted inside the dot product, and the window's norm comes from the integral
+//! images in O(1). What remains per position is one dot product, done by [`dot_padded`] on
+//! rows padded to a multiple of 8 so that the compiler emits full-width SIMD (AVX2 + FMA when
+//! the CPU has it, chosen at run time).
+
+use super::image::GreyImage;
+use super::integral::Integral;
+
+/// A square template prepared for zero-mean NCC: mean removed, unit norm, rows padded with
+/// zeros to `stride` (a multiple of 8).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NccTemplate {
+    size: usize,
+    stride: usize,
+    data: Vec<f32>,
+    /// False when the template is flat (no texture): its NCC with anything is 0.
+    textured: bool,
+}
+
+impl NccTemplate {
+    /// Prepares a `size x size` row-major patch.
+    pub fn new(patch: &[f32], size: usize) -> Self {
+        assert_eq!(patch.len(), size * size, "patch must be size x size");
+        let stride = size.div_ceil(8) * 8;
+        let n = (size * size) as f64;
+        let mean = patch.iter().map(|&p| f64::from(p)).sum::<f64>() / n;
+        let norm = patch
+            .iter()
+            .map(|&p| (f64::from(p) - mean).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let textured = norm > 1e-3 * n.sqrt();
+        let scale = if textured { 1.0 / norm } else { 0.0 };
+        let mut data = vec![0.0f32; stride * size];
+        for r in 0..size {
+            for c in 0..size {
+                data[r * stride + c] = ((f64::from(patch[r * size + c]) - mean) * scale) as f32;
+            }
+        }
+        Self {
+            size,
+            stride,
+            data,
+            textured,
+        }
+    }
+
+    /// Side length in pixels.
+    pub fn size(&self) -> usize {
+        self.size
+    }
+
+    /// Zero-mean NCC in [-1, 1] with the window whose top-left is (u, v); `ii` must cover it.
+    /// A flat window or template scores 0 (no evidence either way).
+    #[inline]
+    pub fn ncc(&self, img: &GreyImage, ii: &Integral, u: isize, v: isize) -> f32 {
+        let n = self.size * self.size;
+        let (s, q) = ii.sums(u, v, self.size, self.size);
+        let var_n = q - s * s / n as f64;
+        if !self.textured || var_n <= 1e-6 * n as f64 {
+            return 0.0;
+        }
+        let num = dot_window(
+            &self.data,
+            self.stride,
+            self.size,
+            img,
+            u as usize,
+            v as usize,
+        );
+        ((f64::from(num) / var_n.sqrt()) as f32).clamp(-1.0, 1.0)
+    }
+}
+
+/// The dot product of a padded template with the image window whose top-left is (u, v).
+/// Reads `stride` pixels per row; near the image's end, where that would run past the buffer,
+/// it falls back to an exact-width loop.
+#[inline]
+pub fn dot_window(
+    t: &[f32],
+    stride: usize,
+    size: usize,
+    img: &GreyImage,
+    u: usize,
+    v: usize,
+) -> f32 {
+    let w = img.width();
+    let start = v * w + u;
+    let data = img.data();
+    if start + (size - 1) * w + stride <= data.len() {
+        dot_padded(t, stride, size, &data[start..], w)
+    } else {
+        let mut acc = 0.0f32;
+        for r in 0..size {
+            let row = &data[start + r * w..start + r * w + size];
+            for (c, &p) in row.iter().enumerate() {
+                acc += t[r * stride + c] * p;
+            }
+        }
+        acc
+    }
+}
+
+/// Sum over `rows` rows of `t[r*stride..][..stride] . img[r*img_stride..][..stride]`;
+/// `stride` must be a multiple of 8. Dispatches to an AVX2+FMA build when available.
+#[inline]
+pub fn dot_padded(t: &[f32], stride: usize, rows: usize, img: &[f32], img_stride: usize) -> f32 {
+    debug_assert!(stride.is_multiple_of(8));
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports the features this function is compiled for.
+            return unsafe { dot_padded_avx2(t, stride, rows, img, img_stride) };
+        }
+    }
+    dot_padded_generic::<false>(t, stride, rows, img, img_stride)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dot_padded_avx2(
+    t: &[f32],
+    stride: usize,
+    rows: usize,
+    img: &[f32],
+    img_stride: usize,
+) -> f32 {
+    dot_padded_generic::<true>(t, stride, rows, img, img_stride)
+}
+
+/// Four independent 8-lane accumulators so that consecutive multiply-adds do not wait on
+/// each other. `FMA` selects `mul_add`, which is only fast where the CPU has FMA.
+#[inline(always)]
+fn dot_padded_generic<const FMA: bool>(
+    t: &[f32],
+    stride: usize,
+    rows: usize,
+    img: &[f32],
+    img_stride: usize,
+) -> f32 {
+    let mut acc = [[0.0f32; 8]; 4];
+    for r in 0..rows {
+        let tr = &t[r * stride..(r + 1) * stride];
+        let ir = &img[r * img_stride..r * img_stride + stride];
+        for (j, (tc, ic)) in tr.chunks_exact(8).zip(ir.chunks_exact(8)).enumerate() {
+            let a = &mut acc[j & 3];
+            for k in 0..8 {
+                a[k] = if FMA {
+                    tc[k].mul_add(ic[k], a[k])
+                } else {
+                    a[k] + tc[k] * ic[k]
+                };
+            }
+        }
+    }
+    let mut lanes = [0.0f32; 8];
+    for a in &acc {
+        for k in 0..8 {
+            lanes[k] += a[k];
+        }
+    }
+    lanes.iter().sum()
+}
+
+/// Zero-mean NCC [3.16] of two equally sized patches, directly (no integral images).
+pub fn ncc(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    let n = a.len() as f64;
+    let ma = a.iter().map(|&x| f64::from(x)).sum::<f64>() / n;
+    let mb = b.iter().map(|&x| f64::from(x)).sum::<f64>() / n;
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (&x, &y) in a.iter().zip(b) {
+        let (x, y) = (f64::from(x) - ma, f64::from(y) - mb);
+        sab += x * y;
+        saa += x * x;
+        sbb += y * y;
+    }
+    if saa <= 1e-12 || sbb <= 1e-12 {
+        return 0.0;
+    }
+    (sab / (saa * sbb).sqrt()) as f32
+}
+
+/// Maps NCC in [-1, 1] to an affinity in [0, 1], as [3.22] requires f in [0, 1].
+#[inline]
+pub fn ncc_affinity(ncc: f32) -> f32 {
+    0.5 * (1.0 + ncc)
+}
+
+/// Sum of squared differences [3.14].
+pub fn ssd(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(&x, &y)| (x - y) * (x - y)).sum()
+}
+
+/// SSD as an affinity in [0, 1]: `exp(-ssd / (n sigma^2))`, `sigma` the grey-level noise
+/// scale at which a window still counts as a match.
+pub fn ssd_affinity(a: &[f32], b: &[f32], sigma: f32) -> f32 {
+    (-ssd(a, b) / (a.len() as f32 * sigma * sigma)).exp()
+}
+
+/// Number of histogram bins (thesis-facts §4: bin = pixel / 17.05, so 255 falls in bin 14).
+pub const HIST_BINS: usize = 15;
+
+/// A normalised 15-bin grey histogram.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Histogram(pub [f32; HIST_BINS]);
+
+impl Histogram {
+    /// Bin of a grey level: `pixel / 17.05`, clamped to the 15 bins.
+    #[inline]
+    pub fn bin(p: f32) -> usize {
+        ((p / 17.05) as usize).min(HIST_BINS - 1)
+    }
+
+    /// Histogram of the `size x size` window with top-left (u, v) (must be inside the image).
+    pub fn of_window(img: &GreyImage, u: usize, v: usize, size: usize) -> Self {
+        let mut counts = [0u32; HIST_BINS];
+        for r in 0..size {
+            for &p in &img.row(v + r)[u..u + size] {
+                counts[Self::bin(p)] += 1;
+            }
+        }
+        let n = (size * size) as f32;
+        Histogram(counts.map(|c| c as f32 / n))
+    }
+
+    /// Histogram of a list of grey levels.
+    pub fn of_values(values: &[f32]) -> Self {
+        let mut h = [0.0f32; HIST_BINS];
+        for &p in values {
+            h[Self::bin(p)] += 1.0;
+        }
+        let n = values.len().max(1) as f32;
+        Histogram(h.map(|c| c / n))
+    }
+
+    /// Bhattacharyya coefficient `sum sqrt(p q)` in [0, 1] [3.12]; 1 for equal histograms.
+    pub fn bhattacharyya(&self, other: &Histogram) -> f32 {
+        self.0
+            .iter()
+            .zip(&other.0)
+            .map(|(&p, &q)| (p * q).sqrt())
+            .sum::<f32>()
+            .min(1.0)
+    }
+
+    /// Hellinger distance `sqrt(1 - BC)` in [0, 1] [3.13]; 0 for equal histograms.
+    pub fn hellinger_distance(&self, other: &Histogram) -> f32 {
+        (1.0 - self.bhattacharyya(other)).max(0.0).sqrt()
+    }
+
+    /// Hellinger affinity `1 - H` in [0, 1], the tracker's f for histograms.
+    pub fn hellinger_affinity(&self, other: &Histogram) -> f32 {
+        1.0 - self.hellinger_distance(other)
+    }
+
+    /// Blend for somatic mutation [3.28]: `a self + (1 - a) other` (stays normalised).
+    pub fn blend(&self, other: &Histogram, a: f32) -> Histogram {
+        let mut h = self.0;
+        for (x, &y) in h.iter_mut().zip(&other.0) {
+            *x = a * *x + (1.0 - a) * y;
+        }
+        Histogram(h)
+    }
+}
+
+/// Result of an exhaustive template search.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Match {
+    /// Centre of the best window (integer pixels).
+    pub u: usize,
+    /// Centre row of the best window.
+    pub v: usize,
+    /// Its zero-mean NCC in [-1, 1].
+    pub ncc: f32,
+}
+
+/// Exhaustive zero-mean NCC of `template` at every placement inside the `roi x roi` region
+/// with top-left (u0, v0) (the comparison for `cv::matchTemplate(TM_CCOEFF_NORMED)`). The
+/// region is clipped to the image; `None` if the template does not fit.
+pub fn ncc_search(
+    img: &GreyImage,
+    template: &NccTemplate,
+    u0: usize,
+    v0: usize,
+    roi: usize,
+) -> Option<Match> {
+    let s = template.size();
+    let ii = Integral::over_region(img, u0 as isize, v0 as isize, roi, roi);
+    let u1 = (u0 + roi).min(img.width());
+    let v1 = (v0 + roi).min(img.height());
+    if u1 < u0 + s || v1 < v0 + s {
+        return None;
+    }
+    let mut best: Option<Match> = None;
+    for v in v0..=v1 - s {
+        for u in u0..=u1 - s {
+            let c = template.ncc(img, &ii, u as isize, v as isize);
+            if best.is_none_or(|b| c > b.ncc) {
+                best = Some(Match {
+                    u: u + s / 2,
+                    v: v + s / 2,
+                    ncc: c,
+                });
+            }
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn texture(w: usize, h: usize) -> GreyImage {
+        GreyImage::from_fn(w, h, |u, v| {
+            let (x, y) = (u as f32, v as f32);
+            128.0 + 60.0 * (0.31 * x).sin() * (0.17 * y).cos() + 40.0 * (0.05 * x * y).sin()
+        })
+    }
+
+    #[test]
+    fn integral_ncc_equals_direct_ncc_and_is_invariant_to_gain_and_offset() {
+        let img = texture(60, 50);
+        let patch = img.crop(10, 12, 25, 25);
+        let t = NccTemplate::new(patch.data(), 25);
+        let ii = Integral::new(&img);
+        assert!((t.ncc(&img, &ii, 10, 12) - 1.0).abs() < 1e-4);
+        let other = img.crop(20, 15, 25, 25);
+        let direct = ncc(patch.data(), other.data());
+        assert!((t.ncc(&img, &ii, 20, 15) - direct).abs() < 1e-4);
+        // gain and offset do not change zero-mean NCC
+        let bright: Vec<f32> = other.data().iter().map(|&p| 0.5 * p + 40.0).collect();
+        assert!((ncc(patch.data(), &bright) - direct).abs() < 1e-5);
+        // near the bottom-right corner the unpadded fallback is used and agrees
+        let corner = img.crop(35, 25, 25, 25);
+        let direct = ncc(patch.data(), corner.data());
+        assert!((t.ncc(&img, &ii, 35, 25) - direct).abs() < 1e-4);
+    }
+
+    #[test]
+    fn exhaustive_search_finds_the_template() {
+        let img = texture(120, 100);
+        let t = NccTemplate::new(img.crop(47, 33, 25, 25).data(), 25);
+        let m = ncc_search(&img, &t, 30, 20, 80).unwrap();
+        assert_eq!((m.u, m.v), (47 + 12, 33 + 12));
+        assert!(m.ncc > 0.999);
+    }
+
+    #[test]
+    fn ssd_and_histogram_measures() {
+        let a = [1.0, 2.0, 3.0];
+        assert_eq!(ssd(&a, &[1.0, 2.0, 5.0]), 4.0);
+        assert_eq!(ssd_affinity(&a, &a, 10.0), 1.0);
+        assert_eq!(Histogram::bin(0.0), 0);
+        assert_eq!(Histogram::bin(17.0), 0);
+        assert_eq!(Histogram::bin(17.1), 1);
+        assert_eq!(Histogram::bin(255.0), 14);
+        let h1 = Histogram::of_values(&[0.0, 0.0, 100.0, 255.0]);
+        assert!((h1.0.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        assert!((h1.bhattacharyya(&h1) - 1.0).abs() < 1e-6);
+        assert!(h1.hellinger_distance(&h1) < 1e-3);
+        let h2 = Histogram::of_values(&[50.0; 4]);
+        assert_eq!(h1.bhattacharyya(&h2), 0.0);
+        assert_eq!(h1.hellinger_affinity(&h2), 0.0);
+        let half = Histogram::of_values(&[0.0, 50.0]);
+        let zero = Histogram::of_values(&[0.0]);
+        assert!((half.bhattacharyya(&zero) - 0.5f32.sqrt()).abs() < 1e-6);
+    }
+}
