@@ -1,0 +1,529 @@
+//! The board: a v2 multi-drop slave (or a legacy PIC board) around one joint.
+//!
+//! Three entry points, all taking the time in microseconds since reset:
+//! - [`Board::on_rx_byte`] for every byte heard on the bus (the UART receive interrupt),
+//! - [`Board::tick`], the control tick (≥ 1 kHz, [`TICK_HZ`]): samples the encoder, estimates
+//!   velocity, runs the watchdog and the limits and writes the H-bridge,
+//! - [`Board::poll_tx`], which hands out the next reply byte only when the board may speak
+//!   (addressed, or its sync slot has come; see [`crate::tx`]).
+//!
+//! Behaviour follows `protocol/PROTOCOL.md` "Board behaviour".
+
+use protocol::legacy::{BoardEvent, BoardParser};
+use protocol::v2::{
+    encode_frame, Address, Config, Decoder, ErrorCounters, Faults, Frame, Identity, NackReason,
+    Request, ResetCause, Response, State, SyncState, PROTOCOL_VERSION,
+};
+
+use crate::extend::Extender;
+use crate::hw::JointHardware;
+use crate::settings::{Mode, Settings};
+use crate::tx::{Release, TxQueue};
+use crate::velocity::VelocityEstimator;
+
+/// Control-tick rate the binaries run [`Board::tick`] at.
+pub const TICK_HZ: u32 = 1_000;
+
+/// Firmware version reported by `Identify` (this crate's version).
+pub const FIRMWARE_VERSION: [u8; 3] = [
+    parse_u8(env!("CARGO_PKG_VERSION_MAJOR")),
+    parse_u8(env!("CARGO_PKG_VERSION_MINOR")),
+    parse_u8(env!("CARGO_PKG_VERSION_PATCH")),
+];
+
+const fn parse_u8(s: &str) -> u8 {
+    let b = s.as_bytes();
+    let mut i = 0;
+    let mut v: u32 = 0;
+    while i < b.len() {
+        v = v * 10 + (b[i] - b'0') as u32;
+        i += 1;
+    }
+    if v > 255 {
+        255
+    } else {
+        v as u8
+    }
+}
+
+/// Bytes of the longest sync reply (`Response::Sync` with a 5-byte position varint, framed).
+pub const SYNC_REPLY_MAX_BYTES: u32 = 12;
+
+/// Extra time per slot on top of the reply's wire time (PROTOCOL.md: + 20 µs), for the
+/// turn-around of the line drivers.
+pub const SLOT_GUARD_US: u64 = 20;
+
+/// Legacy PWM magnitude that is 100 % duty: the PIC's 10-bit CCP1 duty against
+/// PR2 = 0xC7 (4 × 200 = 800 counts per period, thesis-facts §2). Commands up to the host's
+/// clamp of 900 saturate at full duty, as they did on the PIC.
+pub const LEGACY_PWM_FULL: i32 = 800;
+
+/// Inter-byte gap (µs) after which a legacy board abandons a half-received transaction
+/// ([`BoardParser::resync`]): 2 ms is over 20 byte times at 115200 baud, far longer than any
+/// host leaves between the bytes of one command, and far shorter than its 500 ms timeout.
+pub const LEGACY_RESYNC_GAP_US: u64 = 2_000;
+
+/// Identity facts known at start-up (from the MCU).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BoardInfo {
+    /// Unique id (e.g. a hash of the STM32's 96-bit UID).
+    pub board_id: u32,
+    /// Why the MCU last reset.
+    pub reset_cause: ResetCause,
+}
+
+enum Protocol {
+    V2(Decoder),
+    Legacy {
+        parser: BoardParser,
+        /// The 16 bits latched by op 0 for op 1 (the two halves never tear).
+        latch: u16,
+        shared_pair: bool,
+        last_rx_us: u64,
+    },
+}
+
+/// One joint board. `J` is its hardware ([`crate::hw::Parts`] on the MCU,
+/// [`crate::sim::SimJoint`] under QEMU and on the host's mock bus).
+pub struct Board<J: JointHardware> {
+    hw: J,
+    settings: Settings,
+    info: BoardInfo,
+    cfg: Config,
+    proto: Protocol,
+    tx: TxQueue,
+    ext: Extender,
+    /// position = offset + sign × extended count (sign = −1 with `invert`).
+    offset: i32,
+    position: i32,
+    velocity: VelocityEstimator,
+    commanded: i16,
+    applied: i16,
+    adc: u16,
+    faults: Faults,
+    errors: ErrorCounters,
+    /// Time of the last valid request addressed to this board; `None` until the first one
+    /// (the watchdog is armed by the first command after reset or `ClearFaults`).
+    last_feed_us: Option<u64>,
+}
+
+impl<J: JointHardware> Board<J> {
+    /// A board with default [`Config`], duty 0, no faults. In legacy mode the position starts
+    /// at [`protocol::legacy::ENCODER_RESET`] (0x8000), like a PIC board after reset.
+    pub fn new(mut hw: J, settings: Settings, info: BoardInfo, now_us: u64) -> Self {
+        hw.advance_to(now_us);
+        hw.set_duty(0);
+        let raw = hw.count();
+        let (proto, position) = match settings.mode {
+            Mode::V2 => (Protocol::V2(Decoder::new()), 0),
+            Mode::Legacy { shared_pair } => {
+                let p = BoardParser::new(settings.address);
+                (
+                    Protocol::Legacy {
+                        parser: if shared_pair { p.hearing_replies() } else { p },
+                        latch: 0,
+                        shared_pair,
+                        last_rx_us: now_us,
+                    },
+                    protocol::legacy::ENCODER_RESET as i32,
+                )
+            }
+        };
+        Board {
+            hw,
+            settings,
+            info,
+            cfg: Config::default(),
+            proto,
+            tx: TxQueue::new(),
+            ext: Extender::new(raw),
+            offset: position,
+            position,
+            velocity: VelocityEstimator::new(),
+            commanded: 0,
+            applied: 0,
+            adc: 0,
+            faults: Faults::NONE,
+            errors: ErrorCounters::default(),
+            last_feed_us: None,
+        }
+    }
+
+    // ----- accessors -------------------------------------------------------------------
+
+    /// The hardware (e.g. to read the simulated rotor).
+    pub fn hardware(&self) -> &J {
+        &self.hw
+    }
+    /// The hardware, mutably (e.g. to load the simulated joint).
+    pub fn hardware_mut(&mut self) -> &mut J {
+        &mut self.hw
+    }
+    /// Address, mode, baud rate.
+    pub fn settings(&self) -> &Settings {
+        &self.settings
+    }
+    /// The bus configuration in force.
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+    /// Position at the last sample, counts (32-bit).
+    pub fn position(&self) -> i32 {
+        self.position
+    }
+    /// Velocity estimate, counts/s.
+    pub fn velocity(&self) -> i32 {
+        self.velocity.velocity()
+    }
+    /// Duty applied now (after limits and faults, before inversion).
+    pub fn applied_duty(&self) -> i16 {
+        self.applied
+    }
+    /// Fault and status bits.
+    pub fn faults(&self) -> Faults {
+        self.faults
+    }
+    /// Dropped frames and watchdog trips.
+    pub fn errors(&self) -> &ErrorCounters {
+        &self.errors
+    }
+
+    /// Length of one sync reply slot (µs): `sync_slot_us`, or with 0 the wire time of a
+    /// 12-byte reply at the board's baud rate plus 20 µs (PROTOCOL.md "Sync slots").
+    pub fn slot_us(&self) -> u64 {
+        if self.cfg.sync_slot_us != 0 {
+            self.cfg.sync_slot_us as u64
+        } else {
+            let ns = protocol::v2::byte_time_ns(self.settings.baud) * SYNC_REPLY_MAX_BYTES as u64;
+            ns.div_ceil(1000) + SLOT_GUARD_US
+        }
+    }
+
+    // ----- transmit side ---------------------------------------------------------------
+
+    /// The next byte to transmit, or `None` if the board must stay silent at `now_us`.
+    /// Call whenever the UART can take a byte; a board with a reply waiting for its slot
+    /// returns `None` until the slot comes.
+    pub fn poll_tx(&mut self, now_us: u64) -> Option<u8> {
+        let b = self.tx.poll(now_us)?;
+        if let Protocol::Legacy {
+            parser,
+            shared_pair: true,
+            ..
+        } = &mut self.proto
+        {
+            // On a shared pair every board skips every reply byte; the receiver is off while
+            // this board drives the line, so it accounts for its own reply here.
+            parser.feed(b);
+        }
+        Some(b)
+    }
+
+    /// Earliest time [`Board::poll_tx`] may return a byte (`None`: nothing to send). For event
+    /// loops (the mock bus) and for arming a timer on the MCU.
+    pub fn tx_ready_at(&self) -> Option<u64> {
+        self.tx.ready_at()
+    }
+
+    /// Whether a reply is being transmitted: the RS-485 driver-enable pin must be high while
+    /// this is true and until the UART's last stop bit has left (transmission complete).
+    pub fn driver_enable(&self) -> bool {
+        self.tx.sending()
+    }
+
+    /// When the queued reply may start (for tests and diagnostics).
+    pub fn tx_release(&self) -> Release {
+        self.tx.release()
+    }
+
+    // ----- receive side ----------------------------------------------------------------
+
+    /// One byte heard on the bus at `now_us` (from the host or another board).
+    pub fn on_rx_byte(&mut self, byte: u8, now_us: u64) {
+        match &mut self.proto {
+            Protocol::V2(decoder) => match decoder.feed(byte) {
+                None => {}
+                Some(Err(e)) => self.errors.record(&e),
+                Some(Ok(frame)) => self.on_frame(frame, now_us),
+            },
+            Protocol::Legacy {
+                parser, last_rx_us, ..
+            } => {
+                if !parser.at_command() && now_us.saturating_sub(*last_rx_us) > LEGACY_RESYNC_GAP_US
+                {
+                    parser.resync();
+                }
+                *last_rx_us = now_us;
+                if let Some(ev) = parser.feed(byte) {
+                    self.on_legacy(ev, now_us);
+                }
+            }
+        }
+    }
+
+    fn on_frame(&mut self, frame: Frame, now_us: u64) {
+        let own = self.settings.address;
+        match frame {
+            Frame::Response { from, .. } => self.tx.heard_reply_from(from, now_us),
+            Frame::Request { to, msg } => {
+                // Any new request means the host has moved on: a reply not yet started is
+                // stale (it will not be asked for again, and must not collide with the next).
+                self.tx.cancel_pending();
+                if !to.includes(own) {
+                    return;
+                }
+                if let Request::Sync(sync) = &msg {
+                    let slot = own as usize - 1;
+                    let Some(&duty) = sync.duties.get(slot) else {
+                        return; // not named: not fed, no reply
+                    };
+                    self.feed(now_us);
+                    if !self.faults.latched() {
+                        self.commanded = duty;
+                    }
+                    self.sample(now_us);
+                    self.update_output();
+                    let reply = Response::Sync(SyncState {
+                        position: self.position,
+                        faults: self.faults,
+                    });
+                    let release = if slot == 0 {
+                        Release::At(now_us)
+                    } else {
+                        Release::AfterBoard {
+                            prev: own - 1,
+                            deadline_us: now_us + slot as u64 * self.slot_us(),
+                        }
+                    };
+                    self.queue_reply(&reply, release);
+                    return;
+                }
+                self.feed(now_us);
+                let reply = self.execute(msg, now_us);
+                if to == Address::Board(own) {
+                    self.queue_reply(&reply, Release::At(now_us));
+                }
+            }
+        }
+    }
+
+    /// Carries out a request addressed to this board (or broadcast) and returns the reply.
+    fn execute(&mut self, msg: Request, now_us: u64) -> Response {
+        let ack = |s: &Self| Response::Ack { faults: s.faults };
+        match msg {
+            Request::Identify => Response::Identity(Identity {
+                firmware: FIRMWARE_VERSION,
+                protocol: PROTOCOL_VERSION,
+                board_id: self.info.board_id,
+                address: self.settings.address,
+                uptime_ms: (now_us / 1000) as u32,
+                reset_cause: self.info.reset_cause,
+            }),
+            Request::GetState => {
+                self.sample(now_us);
+                Response::State(State {
+                    position: self.position,
+                    velocity: self.velocity.velocity(),
+                    duty: self.applied,
+                    adc: self.adc,
+                    faults: self.faults,
+                    errors: self.errors,
+                })
+            }
+            Request::SetDuty { duty } => {
+                if self.faults.latched() {
+                    return Response::Nack {
+                        reason: NackReason::FaultLatched,
+                        faults: self.faults,
+                    };
+                }
+                self.commanded = duty;
+                self.sample(now_us);
+                self.update_output();
+                ack(self)
+            }
+            Request::SetPosition { counts } => {
+                self.sample(now_us);
+                self.offset = counts.wrapping_sub(self.sign().wrapping_mul(self.ext.count()));
+                self.position = counts;
+                self.velocity.reset();
+                self.update_output();
+                ack(self)
+            }
+            Request::Configure(c) => {
+                if c.validate().is_err() {
+                    return Response::Nack {
+                        reason: NackReason::InvalidConfig,
+                        faults: self.faults,
+                    };
+                }
+                self.sample(now_us);
+                self.cfg = c;
+                // Keep the position continuous when the direction is inverted.
+                self.offset = self
+                    .position
+                    .wrapping_sub(self.sign().wrapping_mul(self.ext.count()));
+                self.update_output();
+                ack(self)
+            }
+            Request::GetConfig => Response::Config(self.cfg),
+            Request::ClearFaults => {
+                self.faults.remove(Faults::LATCHED);
+                // A stale command must not resume by itself after a stop.
+                self.commanded = 0;
+                self.update_output();
+                ack(self)
+            }
+            Request::EmergencyStop => {
+                self.latch(Faults::ESTOP);
+                ack(self)
+            }
+            // Handled in `on_frame`; unreachable here but answered sensibly.
+            Request::Sync(_) => ack(self),
+        }
+    }
+
+    fn queue_reply(&mut self, msg: &Response, release: Release) {
+        let frame = Frame::Response {
+            from: self.settings.address,
+            msg: msg.clone(),
+        };
+        // Cannot fail: the address was checked at start-up and every response fits.
+        if let Ok(wire) = encode_frame(&frame) {
+            self.tx.queue(&wire, release);
+        }
+    }
+
+    fn on_legacy(&mut self, ev: BoardEvent, now_us: u64) {
+        self.feed(now_us);
+        match ev {
+            BoardEvent::ReadEncoderHigh => {
+                self.sample(now_us);
+                let v = self.position as u16;
+                if let Protocol::Legacy { latch, .. } = &mut self.proto {
+                    *latch = v;
+                }
+                self.tx.queue(&[(v >> 8) as u8], Release::At(now_us));
+            }
+            BoardEvent::ReadEncoderLow => {
+                let v = match &self.proto {
+                    Protocol::Legacy { latch, .. } => *latch,
+                    Protocol::V2(_) => 0,
+                };
+                self.tx.queue(&[v as u8], Release::At(now_us));
+            }
+            BoardEvent::ReadAdc => {
+                self.sample(now_us);
+                // ADRESH of the PIC's left-justified 10-bit result: the top 8 of our 12 bits.
+                self.tx.queue(&[(self.adc >> 4) as u8], Release::At(now_us));
+            }
+            BoardEvent::SetPwm(v) => {
+                self.commanded = legacy_pwm_to_duty(v);
+                self.sample(now_us);
+                self.update_output();
+            }
+            BoardEvent::PresetEncoder(v) => {
+                self.sample(now_us);
+                self.offset = (v as i32).wrapping_sub(self.sign().wrapping_mul(self.ext.count()));
+                self.position = v as i32;
+                self.velocity.reset();
+            }
+        }
+    }
+
+    // ----- control tick ----------------------------------------------------------------
+
+    /// The control tick: call at [`TICK_HZ`] (or faster). Samples the encoder and the ADC,
+    /// updates the velocity estimate, trips the watchdog (so a joint stops within the
+    /// watchdog period plus one tick), latches over-current and driver faults, and writes
+    /// the duty after limits.
+    pub fn tick(&mut self, now_us: u64) {
+        self.sample(now_us);
+        self.velocity.update(now_us, self.position);
+        if self.cfg.adc_trip != 0 && self.adc >= self.cfg.adc_trip {
+            self.latch(Faults::OVERCURRENT);
+        }
+        if self.hw.driver_fault() {
+            self.latch(Faults::DRIVER);
+        }
+        if let Some(fed) = self.last_feed_us {
+            let period = self.cfg.watchdog_ms as u64 * 1000;
+            if now_us.saturating_sub(fed) >= period {
+                self.errors.watchdog_trips = self.errors.watchdog_trips.saturating_add(1);
+                self.last_feed_us = None; // re-armed by the next command
+                match self.settings.mode {
+                    Mode::V2 => self.latch(Faults::WATCHDOG),
+                    // The PIC protocol cannot clear faults: stop, and let the next PWM command
+                    // drive again (the bit shows in the counters only).
+                    Mode::Legacy { .. } => self.commanded = 0,
+                }
+            }
+        }
+        self.update_output();
+    }
+
+    fn feed(&mut self, now_us: u64) {
+        self.last_feed_us = Some(now_us);
+    }
+
+    fn latch(&mut self, f: Faults) {
+        self.faults.insert(f);
+        self.commanded = 0;
+        self.update_output();
+    }
+
+    fn sign(&self) -> i32 {
+        if self.cfg.invert {
+            -1
+        } else {
+            1
+        }
+    }
+
+    /// Reads encoder and ADC at `now_us`.
+    fn sample(&mut self, now_us: u64) {
+        self.hw.advance_to(now_us);
+        let ext = self.ext.update(self.hw.count());
+        self.position = self.offset.wrapping_add(self.sign().wrapping_mul(ext));
+        self.adc = self.hw.read();
+    }
+
+    /// Applies faults, the duty limit and the soft limits to the commanded duty and writes
+    /// the bridge.
+    fn update_output(&mut self) {
+        self.faults
+            .remove(Faults::AT_MIN_LIMIT | Faults::AT_MAX_LIMIT | Faults::DUTY_CLAMPED);
+        let mut d = if self.faults.latched() {
+            0
+        } else {
+            self.commanded
+        };
+        let limit = self.cfg.duty_limit;
+        if d > limit || d < -limit {
+            d = if d > 0 { limit } else { -limit };
+            self.faults.insert(Faults::DUTY_CLAMPED);
+        }
+        if self.cfg.limits_enabled {
+            if self.position <= self.cfg.position_min {
+                self.faults.insert(Faults::AT_MIN_LIMIT);
+                d = d.max(0);
+            }
+            if self.position >= self.cfg.position_max {
+                self.faults.insert(Faults::AT_MAX_LIMIT);
+                d = d.min(0);
+            }
+        }
+        self.applied = d;
+        self.hw.set_duty(if self.cfg.invert {
+            d.saturating_neg()
+        } else {
+            d
+        });
+    }
+}
+
+/// The duty (‰) of a legacy PWM value: magnitude over [`LEGACY_PWM_FULL`], saturating.
+pub fn legacy_pwm_to_duty(v: i16) -> i16 {
+    let d = (v as i32 * 1000 / LEGACY_PWM_FULL).clamp(-1000, 1000);
+    d as i16
+}
