@@ -1,0 +1,219 @@
+//! Zhang's planar calibration (Zhang 2000): a homography per view of a plane, the closed-form
+//! intrinsics from the image of the absolute conic, per-view extrinsics, and a joint
+//! Levenberg-Marquardt refinement of all reprojection errors. Needs >= 3 views in general
+//! position (the reference calibrated from a checkerboard of 49 corners).
+
+use nalgebra::{DMatrix, DVector, Matrix3, Vector2, Vector3};
+
+use super::dlt::smallest_right_singular_vector;
+use super::{
+    intrinsics, lm, nearest_rotation, normalise_2d, rotation_from_vector, rotation_to_vector,
+    Camera,
+};
+use crate::vision::VisionError;
+
+/// One view of the plane: plane points (X, Y) (Z = 0) and their pixels.
+#[derive(Debug, Clone)]
+pub struct View {
+    /// Points on the plane, world units.
+    pub plane: Vec<Vector2<f64>>,
+    /// Their detected pixels.
+    pub image: Vec<Vector2<f64>>,
+}
+
+/// Result of a planar calibration.
+#[derive(Debug, Clone)]
+pub struct PlanarCalibration {
+    /// Intrinsics and the pose of the first view.
+    pub cameras: Vec<Camera>,
+    /// RMS reprojection error over all views, pixels.
+    pub rms: f64,
+}
+
+/// Homography `image ~ H (X, Y, 1)` from >= 4 correspondences (normalised DLT).
+pub fn homography(
+    plane: &[Vector2<f64>],
+    image: &[Vector2<f64>],
+) -> Result<Matrix3<f64>, VisionError> {
+    let n = plane.len();
+    if n < 4 || image.len() != n {
+        return Err(VisionError::Calibration(format!(
+            "a homography needs >= 4 point pairs, got {n}"
+        )));
+    }
+    let ta = normalise_2d(plane);
+    let tb = normalise_2d(image);
+    let mut a = DMatrix::zeros(2 * n, 9);
+    for (i, (p, m)) in plane.iter().zip(image).enumerate() {
+        let x = ta * p.push(1.0);
+        let y = tb * m.push(1.0);
+        let (x, y_, u, v) = (x.x, x.y, y.x, y.y);
+        let r0 = [x, y_, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y_, -u];
+        let r1 = [0.0, 0.0, 0.0, x, y_, 1.0, -v * x, -v * y_, -v];
+        for c in 0..9 {
+            a[(2 * i, c)] = r0[c];
+            a[(2 * i + 1, c)] = r1[c];
+        }
+    }
+    let h = smallest_right_singular_vector(&a);
+    let hn = Matrix3::from_row_slice(h.as_slice());
+    let h = tb.try_inverse().expect("invertible") * hn * ta;
+    Ok(h / h[(2, 2)])
+}
+
+fn v_ij(h: &Matrix3<f64>, i: usize, j: usize) -> [f64; 6] {
+    let (hi, hj) = (h.column(i), h.column(j));
+    [
+        hi[0] * hj[0],
+        hi[0] * hj[1] + hi[1] * hj[0],
+        hi[1] * hj[1],
+        hi[2] * hj[0] + hi[0] * hj[2],
+        hi[2] * hj[1] + hi[1] * hj[2],
+        hi[2] * hj[2],
+    ]
+}
+
+/// Closed-form intrinsics from >= 3 homographies.
+pub fn intrinsics_from_homographies(hs: &[Matrix3<f64>]) -> Result<Matrix3<f64>, VisionError> {
+    if hs.len() < 3 {
+        return Err(VisionError::Calibration(format!(
+            "Zhang's method needs at least 3 views, got {}",
+            hs.len()
+        )));
+    }
+    let mut v = DMatrix::zeros(2 * hs.len(), 6);
+    for (k, h) in hs.iter().enumerate() {
+        // scale each homography to unit norm so views weigh alike
+        let h = h / h.norm();
+        let v12 = v_ij(&h, 0, 1);
+        let v11 = v_ij(&h, 0, 0);
+        let v22 = v_ij(&h, 1, 1);
+        for c in 0..6 {
+            v[(2 * k, c)] = v12[c];
+            v[(2 * k + 1, c)] = v11[c] - v22[c];
+        }
+    }
+    let b = smallest_right_singular_vector(&v);
+    let b = if b[0] < 0.0 { -b } else { b };
+    let (b11, b12, b22, b13, b23, b33) = (b[0], b[1], b[2], b[3], b[4], b[5]);
+    let den = b11 * b22 - b12 * b12;
+    let degenerate = || {
+        VisionError::Calibration("the views are degenerate (too similar or fronto-parallel); tilt the board differently between images".into())
+    };
+    if den.abs() < 1e-300 || b11.abs() < 1e-300 {
+        return Err(degenerate());
+    }
+    let v0 = (b12 * b13 - b11 * b23) / den;
+    let lambda = b33 - (b13 * b13 + v0 * (b12 * b13 - b11 * b23)) / b11;
+    if lambda / b11 <= 0.0 || lambda * b11 / den <= 0.0 {
+        return Err(degenerate());
+    }
+    let alpha = (lambda / b11).sqrt();
+    let beta = (lambda * b11 / den).sqrt();
+    let gamma = -b12 * alpha * alpha * beta / lambda;
+    let u0 = gamma * v0 / beta - b13 * alpha * alpha / lambda;
+    Ok(intrinsics(alpha, beta, gamma, u0, v0))
+}
+
+/// Pose of a view from its homography and K.
+pub fn extrinsics(k: &Matrix3<f64>, h: &Matrix3<f64>) -> (Matrix3<f64>, Vector3<f64>) {
+    let ki = k.try_inverse().expect("K is invertible");
+    let (h1, h2, h3) = (ki * h.column(0), ki * h.column(1), ki * h.column(2));
+    let mut s = 1.0 / h1.norm();
+    // the plane must be in front of the camera
+    if (s * h3).z < 0.0 {
+        s = -s;
+    }
+    let r1 = s * h1;
+    let r2 = s * h2;
+    let r = nearest_rotation(&Matrix3::from_columns(&[r1, r2, r1.cross(&r2)]));
+    (r, s * h3)
+}
+
+/// Calibrates from >= 3 views: closed form, then joint refinement of the 5 intrinsics and
+/// 6 pose parameters per view.
+pub fn calibrate(views: &[View]) -> Result<PlanarCalibration, VisionError> {
+    let hs = views
+        .iter()
+        .map(|v| homography(&v.plane, &v.image))
+        .collect::<Result<Vec<_>, _>>()?;
+    let k0 = intrinsics_from_homographies(&hs)?;
+    let mut p = vec![k0[(0, 0)], k0[(1, 1)], k0[(0, 1)], k0[(0, 2)], k0[(1, 2)]];
+    for h in &hs {
+        let (r, t) = extrinsics(&k0, h);
+        let w = rotation_to_vector(&r);
+        p.extend_from_slice(&[w.x, w.y, w.z, t.x, t.y, t.z]);
+    }
+    let total: usize = views.iter().map(|v| v.plane.len()).sum();
+    let unpack = |p: &DVector<f64>| -> Vec<Camera> {
+        let k = intrinsics(p[0], p[1], p[2], p[3], p[4]);
+        (0..views.len())
+            .map(|i| {
+                let o = 5 + 6 * i;
+                Camera {
+                    k,
+                    r: rotation_from_vector(&Vector3::new(p[o], p[o + 1], p[o + 2])),
+                    t: Vector3::new(p[o + 3], p[o + 4], p[o + 5]),
+                }
+            })
+            .collect()
+    };
+    let res = |p: &DVector<f64>| {
+        let cams = unpack(p);
+        let mut r = DVector::zeros(2 * total);
+        let mut i = 0;
+        for (cam, view) in cams.iter().zip(views) {
+            for (q, m) in view.plane.iter().zip(&view.image) {
+                let pr = cam
+                    .project(&Vector3::new(q.x, q.y, 0.0))
+                    .unwrap_or(Vector2::new(1e6, 1e6));
+                r[i] = pr.x - m.x;
+                r[i + 1] = pr.y - m.y;
+                i += 2;
+            }
+        }
+        r
+    };
+    let (p, cost) = lm::minimise(DVector::from_vec(p), res, 200);
+    Ok(PlanarCalibration {
+        cameras: unpack(&p),
+        rms: (cost / total as f64).sqrt(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exact_views_give_the_exact_intrinsics() {
+        let k = intrinsics(820.0, 800.0, 0.0, 315.0, 245.0);
+        let grid: Vec<_> = (0..42)
+            .map(|i| Vector2::new((i % 7) as f64 * 2.75, (i / 7) as f64 * 2.75))
+            .collect();
+        let views: Vec<View> = [
+            (0.2, -0.3, 0.1),
+            (-0.35, 0.1, -0.2),
+            (0.1, 0.4, 0.3),
+            (-0.2, -0.2, 0.0),
+        ]
+        .iter()
+        .map(|&(a, b, c)| {
+            let r = rotation_from_vector(&Vector3::new(a, b, c));
+            let t = Vector3::new(-8.0, -7.0, 60.0);
+            let image = grid
+                .iter()
+                .map(|q| super::super::project(&k, &r, &t, &Vector3::new(q.x, q.y, 0.0)).unwrap())
+                .collect();
+            View {
+                plane: grid.clone(),
+                image,
+            }
+        })
+        .collect();
+        let cal = calibrate(&views).unwrap();
+        assert!((cal.cameras[0].k - k).norm() < 1e-4, "{}", cal.cameras[0].k);
+        assert!(cal.rms < 1e-6);
+        assert!(calibrate(&views[..2]).is_err());
+    }
+}
