@@ -4,32 +4,19 @@
 //! mean position errors: template 2.5 +- 1.1 px, histogram 6.6 +- 1.7 px. Ours must be at most
 //! 1.0 px (template) and 3 px (histogram).
 
-use vservo::vision::synth::{render_target, table31_path, value_noise};
+use vservo::vision::synth::Table31;
 use vservo::vision::{Representation, Tracker, TrackerConfig};
 
 /// Mean and max position error of one run over the whole path, and the lost-frame count.
 fn run(repr: Representation, seed: u64) -> (f32, f32, usize) {
-    let background = value_noise(640, 480, 1000 + seed);
-    let target = value_noise(161, 161, seed);
-    let path = table31_path(3.0, 550.0);
-    let frame = |i: usize| {
-        let p = path[i];
-        render_target(
-            &background,
-            &target,
-            p.u,
-            p.v,
-            p.angle,
-            2.0,
-            seed * 10_000 + i as u64,
-        )
-    };
+    let seq = Table31::new(seed, 3.0, 2.0);
+    let path = &seq.path;
     let mut config = TrackerConfig::new(repr);
     config.seed = seed;
-    let mut tracker = Tracker::new(&frame(0), &[(path[0].u, path[0].v)], config).unwrap();
+    let mut tracker = Tracker::new(&seq.frame(0), &[(path[0].u, path[0].v)], config).unwrap();
     let (mut sum, mut max, mut lost) = (0.0f32, 0.0f32, 0);
     for (i, p) in path.iter().enumerate().skip(1) {
-        let s = tracker.update(&frame(i)).unwrap()[0];
+        let s = tracker.update(&seq.frame(i)).unwrap()[0];
         let e = (s.u - p.u).hypot(s.v - p.v);
         sum += e;
         max = max.max(e);

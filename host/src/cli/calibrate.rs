@@ -1,10 +1,306 @@
-//! `vservo calibrate`: camera calibration (DLT from correspondences, or checkerboard).
+//! `vservo calibrate`: camera calibration (thesis-facts §3), either DLT + Levenberg-Marquardt
+//! from 3D-2D correspondences or Zhang's method from checkerboard images.
+//!
+//! ```text
+//! vservo calibrate --correspondences points.csv [--json]        # columns X,Y,Z,u,v
+//! vservo calibrate --checkerboard 'shots/*.png' --squares 7x7 --square-size 2.75cm [--json]
+//! ```
+//! `--squares CxR` counts the board's *inner corners* (the reference's 7x7 = 49 corners).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, bail, Context};
+use nalgebra::{Vector2, Vector3};
+
+use crate::vision::calib::{checkerboard, dlt, reprojection_rms, zhang, Camera};
+use crate::vision::frames::list_frames;
+use crate::vision::GreyImage;
 
 /// Arguments of `vservo calibrate`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// CSV of 3D-2D correspondences, columns X,Y,Z,u,v (a header line is allowed).
+    #[arg(
+        long,
+        conflicts_with = "checkerboard",
+        required_unless_present = "checkerboard"
+    )]
+    pub correspondences: Option<PathBuf>,
+    /// Checkerboard images: a directory or a glob (at least 3 views).
+    #[arg(long)]
+    pub checkerboard: Option<String>,
+    /// Inner corners of the board, CxR (the reference: 7x7 = 49 corners).
+    #[arg(long, default_value = "7x7", value_parser = parse_grid)]
+    pub squares: (usize, usize),
+    /// Side of a square with its unit (m, cm or mm); t is printed in metres.
+    #[arg(long, default_value = "2.75cm", value_parser = parse_length)]
+    pub square_size: f64,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn parse_grid(s: &str) -> Result<(usize, usize), String> {
+    let (c, r) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("expected CxR such as 7x7, got '{s}'"))?;
+    let c: usize = c
+        .trim()
+        .parse()
+        .map_err(|_| format!("bad column count in '{s}'"))?;
+    let r: usize = r
+        .trim()
+        .parse()
+        .map_err(|_| format!("bad row count in '{s}'"))?;
+    if c < 2 || r < 2 {
+        return Err(format!("need at least 2x2 inner corners, got '{s}'"));
+    }
+    Ok((c, r))
+}
+
+/// A length in metres from "2.75cm", "27.5mm", "0.0275m" or a bare number (metres).
+fn parse_length(s: &str) -> Result<f64, String> {
+    let s = s.trim();
+    let (num, scale) = if let Some(n) = s.strip_suffix("mm") {
+        (n, 1e-3)
+    } else if let Some(n) = s.strip_suffix("cm") {
+        (n, 1e-2)
+    } else if let Some(n) = s.strip_suffix('m') {
+        (n, 1.0)
+    } else {
+        (s, 1.0)
+    };
+    let v: f64 = num
+        .trim()
+        .parse()
+        .map_err(|_| format!("bad length '{s}' (use e.g. 2.75cm)"))?;
+    if !(v > 0.0 && v.is_finite()) {
+        return Err(format!("length must be positive, got '{s}'"));
+    }
+    Ok(v * scale)
+}
+
+/// Calibration result as printed.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Report {
+    /// Method used.
+    pub method: &'static str,
+    /// Focal length along u, pixels.
+    pub fx: f64,
+    /// Focal length along v, pixels.
+    pub fy: f64,
+    /// Principal point u0.
+    pub u0: f64,
+    /// Principal point v0.
+    pub v0: f64,
+    /// Skew kxy.
+    pub skew: f64,
+    /// Rotation world -> camera (first view for a checkerboard), row-major.
+    pub r: [[f64; 3]; 3],
+    /// Translation (world units for correspondences, metres for a checkerboard).
+    pub t: [f64; 3],
+    /// RMS reprojection error, pixels.
+    pub rms: f64,
+    /// Number of points used.
+    pub points: usize,
+    /// Per-view poses (checkerboard): file, R, t.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub views: Vec<ViewPose>,
+}
+
+/// Pose of one checkerboard view.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ViewPose {
+    /// Image file.
+    pub file: String,
+    /// Rotation, row-major.
+    pub r: [[f64; 3]; 3],
+    /// Translation, metres.
+    pub t: [f64; 3],
+}
+
+fn rows(m: &nalgebra::Matrix3<f64>) -> [[f64; 3]; 3] {
+    std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]))
+}
+
+fn report(
+    method: &'static str,
+    c: &Camera,
+    rms: f64,
+    points: usize,
+    views: Vec<ViewPose>,
+) -> Report {
+    Report {
+        method,
+        fx: c.fx(),
+        fy: c.fy(),
+        u0: c.u0(),
+        v0: c.v0(),
+        skew: c.skew(),
+        r: rows(&c.r),
+        t: [c.t.x, c.t.y, c.t.z],
+        rms,
+        points,
+        views,
+    }
+}
+
+/// Reads X,Y,Z,u,v rows; errors name the file and line.
+pub fn read_correspondences(path: &Path) -> anyhow::Result<(Vec<Vector3<f64>>, Vec<Vector2<f64>>)> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let (mut world, mut image) = (Vec::new(), Vec::new());
+    for (n, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let f: Vec<&str> = line.split(',').map(str::trim).collect();
+        let nums: Result<Vec<f64>, _> = f.iter().map(|x| x.parse::<f64>()).collect();
+        match nums {
+            Ok(v) if v.len() == 5 && v.iter().all(|x| x.is_finite()) => {
+                world.push(Vector3::new(v[0], v[1], v[2]));
+                image.push(Vector2::new(v[3], v[4]));
+            }
+            _ if n == 0 => {} // header
+            _ => bail!(
+                "{}: line {}: expected 5 numbers X,Y,Z,u,v, got '{line}'",
+                path.display(),
+                n + 1
+            ),
+        }
+    }
+    Ok((world, image))
+}
+
+/// Calibrates as `args` asks and returns the report (no printing).
+pub fn calibrate(args: &Args) -> anyhow::Result<Report> {
+    if let Some(path) = &args.correspondences {
+        let (world, image) = read_correspondences(path)?;
+        let cam = dlt::calibrate(&world, &image)
+            .with_context(|| format!("calibrating from {}", path.display()))?;
+        let rms = reprojection_rms(&cam, &world, &image);
+        return Ok(report("dlt", &cam, rms, world.len(), Vec::new()));
+    }
+    let spec = args
+        .checkerboard
+        .as_deref()
+        .ok_or_else(|| anyhow!("give --correspondences <CSV> or --checkerboard <IMAGES>"))?;
+    let files = list_frames(spec)?;
+    let (cols, rows_) = args.squares;
+    let s = args.square_size;
+    let mut views = Vec::new();
+    for f in &files {
+        let img = GreyImage::load(f)?;
+        let corners =
+            checkerboard::detect(&img, cols, rows_).with_context(|| format!("{}", f.display()))?;
+        let plane = (0..cols * rows_)
+            .map(|j| Vector2::new((j % cols) as f64 * s, (j / cols) as f64 * s))
+            .collect();
+        views.push(zhang::View {
+            plane,
+            image: corners,
+        });
+    }
+    let cal = zhang::calibrate(&views)
+        .with_context(|| format!("calibrating from {} checkerboard images", files.len()))?;
+    let poses = cal
+        .cameras
+        .iter()
+        .zip(&files)
+        .map(|(c, f)| ViewPose {
+            file: f.display().to_string(),
+            r: rows(&c.r),
+            t: [c.t.x, c.t.y, c.t.z],
+        })
+        .collect();
+    Ok(report(
+        "zhang",
+        &cal.cameras[0],
+        cal.rms,
+        cols * rows_ * files.len(),
+        poses,
+    ))
+}
 
 /// Runs `vservo calibrate`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    Err(super::not_yet("calibrate", 6))
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let r = calibrate(&args)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(());
+    }
+    println!("method {} ({} points)", r.method, r.points);
+    println!(
+        "fx {:.3}\nfy {:.3}\nu0 {:.3}\nv0 {:.3}\nskew {:.4}",
+        r.fx, r.fy, r.u0, r.v0, r.skew
+    );
+    println!(
+        "R{}",
+        if r.views.is_empty() {
+            ""
+        } else {
+            " (first view)"
+        }
+    );
+    for row in &r.r {
+        println!("  {:9.6} {:9.6} {:9.6}", row[0], row[1], row[2]);
+    }
+    println!("t {:.6} {:.6} {:.6}", r.t[0], r.t[1], r.t[2]);
+    println!("reprojection RMS {:.4} px", r.rms);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vision::calib::{intrinsics, rotation_from_vector};
+
+    #[test]
+    fn units_and_grids_parse() {
+        assert_eq!(parse_grid("7x7"), Ok((7, 7)));
+        assert_eq!(parse_grid("9X6"), Ok((9, 6)));
+        assert!(parse_grid("7").is_err() && parse_grid("1x5").is_err());
+        assert!((parse_length("2.75cm").unwrap() - 0.0275).abs() < 1e-12);
+        assert!((parse_length("27.5mm").unwrap() - 0.0275).abs() < 1e-12);
+        assert!((parse_length("0.0275m").unwrap() - 0.0275).abs() < 1e-12);
+        assert!(parse_length("-1cm").is_err() && parse_length("abc").is_err());
+    }
+
+    #[test]
+    fn correspondences_file_round_trip_and_errors() {
+        let cam = Camera {
+            k: intrinsics(800.0, 810.0, 0.0, 320.0, 240.0),
+            r: rotation_from_vector(&Vector3::new(0.1, 0.2, 0.0)),
+            t: Vector3::new(0.0, 0.0, 1.0),
+        };
+        let mut csv = String::from("X,Y,Z,u,v\n");
+        for i in 0..20 {
+            let p = Vector3::new(
+                (i % 4) as f64 * 0.1,
+                ((i / 4) % 3) as f64 * 0.1,
+                (i % 5) as f64 * 0.07,
+            );
+            let m = cam.project(&p).unwrap();
+            csv.push_str(&format!("{},{},{},{},{}\n", p.x, p.y, p.z, m.x, m.y));
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("points.csv");
+        std::fs::write(&f, &csv).unwrap();
+        let args = Args {
+            correspondences: Some(f.clone()),
+            checkerboard: None,
+            squares: (7, 7),
+            square_size: 0.0275,
+            json: true,
+        };
+        let r = calibrate(&args).unwrap();
+        assert!((r.fx - 800.0).abs() < 1e-3 && (r.fy - 810.0).abs() < 1e-3 && r.rms < 1e-6);
+        std::fs::write(&f, format!("{csv}1,2,3,oops,5\n")).unwrap();
+        let err = format!("{:#}", calibrate(&args).unwrap_err());
+        assert!(
+            err.contains("points.csv") && err.contains("line 22"),
+            "{err}"
+        );
+    }
 }

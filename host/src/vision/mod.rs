@@ -2,6 +2,7 @@
 //! camera calibration (§3). Issue #6.
 //!
 //! - [`image`]: the grey image type, PNG/PGM input and output, bilinear sampling;
+//!   [`frames`]: which files make up a frame sequence;
 //! - [`integral`]: summed-area tables for O(1) window statistics;
 //! - [`similarity`]: zero-mean NCC, SSD, 15-bin histograms (Bhattacharyya, Hellinger);
 //! - [`features`]: Gaussian smoothing, Sobel gradients, Harris corners, sub-pixel refinement;
@@ -19,6 +20,7 @@ pub mod align;
 pub mod calib;
 pub mod contour;
 pub mod features;
+pub mod frames;
 pub mod image;
 pub mod integral;
 pub mod similarity;

@@ -132,6 +132,56 @@ pub fn table31_path(du: f32, u_end: f32) -> Vec<PathPose> {
     poses
 }
 
+/// The Table 3.1 experiment as a frame sequence: a 161x161 value-noise target on a 640x480
+/// value-noise background, moving along [`table31_path`] with `du` px of u per frame (u from 90
+/// to 550), Gaussian noise of `noise_sigma` grey levels; everything seeded by `seed`.
+#[derive(Debug, Clone)]
+pub struct Table31 {
+    background: GreyImage,
+    target: GreyImage,
+    /// The target centre and rotation per frame (ground truth).
+    pub path: Vec<PathPose>,
+    noise_sigma: f32,
+    seed: u64,
+}
+
+impl Table31 {
+    /// The sequence for one run.
+    pub fn new(seed: u64, du: f32, noise_sigma: f32) -> Self {
+        Self {
+            background: value_noise(640, 480, 1000 + seed),
+            target: value_noise(161, 161, seed),
+            path: table31_path(du, 550.0),
+            noise_sigma,
+            seed,
+        }
+    }
+
+    /// Number of frames.
+    pub fn len(&self) -> usize {
+        self.path.len()
+    }
+
+    /// Whether there are no frames.
+    pub fn is_empty(&self) -> bool {
+        self.path.is_empty()
+    }
+
+    /// Frame `i` (rendered on demand: a whole sequence would take ~190 MB).
+    pub fn frame(&self, i: usize) -> GreyImage {
+        let p = self.path[i];
+        render_target(
+            &self.background,
+            &self.target,
+            p.u,
+            p.v,
+            p.angle,
+            self.noise_sigma,
+            self.seed * 10_000 + i as u64,
+        )
+    }
+}
+
 /// Renders a checkerboard with `cols x rows` inner corners and squares of `square` (world
 /// units), lying in the world plane Z = 0 with inner corner (i, j) at (i square, j square, 0),
 /// seen by a camera with intrinsics `k` and pose (r, t) (camera point = r X + t). The board
