@@ -1,0 +1,215 @@
+//! Joint board firmware for the STM32F405RG.
+//!
+//! The board core (`joint_fw::Board`) does everything protocol- and control-related; this
+//! binary wires it to the hardware:
+//! - USART1 receive interrupt → `Board::on_rx_byte`; transmit interrupt ← `Board::poll_tx`,
+//!   with the RS-485 driver enabled only while a reply is on the wire ([`bus`]);
+//! - SysTick at 1 kHz → `Board::tick` ([`time`]);
+//! - the main loop sleeps (WFI) and wakes to start a reply whose sync slot has come, spinning
+//!   only when a slot deadline is less than one tick away.
+//!
+//! Real build: TIM1/TIM3/ADC1 drivers ([`drivers`]), defmt over RTT, panic-probe.
+//! `--features qemu`: no clock set-up (QEMU's RCC is a stub; the chip runs on its reset
+//! clock), the simulated joint `joint_fw::sim::SimJoint`, defmt over semihosting, and a
+//! panic exits QEMU with a failure code.
+#![no_std]
+#![no_main]
+
+mod bus;
+#[cfg(not(feature = "qemu"))]
+mod drivers;
+mod gpio;
+mod identity;
+mod time;
+
+use core::cell::RefCell;
+
+use cortex_m_rt::{entry, exception};
+use critical_section::Mutex;
+use joint_fw::{Board, BoardInfo, Mode};
+use stm32f4::stm32f405 as pac;
+use stm32f4::stm32f405::interrupt;
+
+#[cfg(feature = "qemu")]
+use defmt_semihosting as _;
+#[cfg(not(feature = "qemu"))]
+use {defmt_rtt as _, panic_probe as _};
+
+#[cfg(feature = "qemu")]
+type Hardware = joint_fw::SimJoint;
+#[cfg(not(feature = "qemu"))]
+type Hardware = joint_fw::Parts<drivers::Tim1Bridge, drivers::Tim3Encoder, drivers::AdcCurrent>;
+
+/// The board, shared by the USART and SysTick handlers and the main loop.
+static BOARD: Mutex<RefCell<Option<Board<Hardware>>>> = Mutex::new(RefCell::new(None));
+
+#[cfg(feature = "qemu")]
+fn hardware(_dp: &pac::Peripherals, address: u8) -> (Hardware, u32) {
+    // Each board's counter starts somewhere else, like real hardware after power-up.
+    let origin = 65_536u32.wrapping_sub(1_000 * address as u32) as u16;
+    (
+        joint_fw::SimJoint::new(joint_fw::MotorParams::default(), origin),
+        16_000_000, // HSI; QEMU ignores the baud-rate divider anyway
+    )
+}
+
+#[cfg(not(feature = "qemu"))]
+fn hardware(dp: &pac::Peripherals, _address: u8) -> (Hardware, u32) {
+    let pclk2 = drivers::init_clocks(dp);
+    drivers::enable_peripherals(dp);
+    (
+        joint_fw::Parts {
+            bridge: drivers::Tim1Bridge::new(),
+            encoder: drivers::Tim3Encoder::new(),
+            current: drivers::AdcCurrent::new(),
+        },
+        pclk2,
+    )
+}
+
+#[entry]
+fn main() -> ! {
+    let cp = cortex_m::Peripherals::take().unwrap_or_else(|| unreachable_peripherals());
+    let dp = pac::Peripherals::take().unwrap_or_else(|| unreachable_peripherals());
+    let reset_cause = identity::reset_cause(&dp.RCC);
+    let word = identity::config_word();
+    let settings = match identity::settings(word) {
+        Ok(s) => s,
+        Err(e) => bad_config(word, e),
+    };
+    let (hw, pclk2) = hardware(&dp, settings.address);
+    // GPIO clocks for the bus pins (the real build enabled them with the drivers already).
+    dp.RCC
+        .ahb1enr()
+        .modify(|r, w| unsafe { w.bits(r.bits() | 0b11) });
+    let info = BoardInfo {
+        board_id: identity::board_id(word),
+        reset_cause,
+    };
+    let board = Board::new(hw, settings, info, 0);
+    critical_section::with(|cs| BOARD.borrow(cs).replace(Some(board)));
+    match settings.mode {
+        Mode::V2 => defmt::info!(
+            "joint-fw: v2 board at address {=u8}, {=u32} baud, config word {=u32:#010x}",
+            settings.address,
+            settings.baud,
+            word
+        ),
+        Mode::Legacy { shared_pair } => defmt::info!(
+            "joint-fw: legacy board at link {=u8} (shared pair: {=bool}), config word {=u32:#010x}",
+            settings.address,
+            shared_pair,
+            word
+        ),
+    }
+    time::start(cp.SYST);
+    bus::init(&dp, settings.baud, pclk2);
+
+    loop {
+        // Start a reply whose time has come; sleep unless a slot deadline is within one tick
+        // (interrupts wake the core for everything else).
+        let wait = critical_section::with(|cs| {
+            let mut b = BOARD.borrow(cs).borrow_mut();
+            let b = b.as_mut()?;
+            let at = b.tx_ready_at()?;
+            if bus::transmitting() {
+                return None;
+            }
+            let now = time::now_us();
+            if at <= now {
+                bus::start_tx();
+                None
+            } else {
+                Some(at - now)
+            }
+        });
+        match wait {
+            Some(d) if d < 1_000_000 / joint_fw::TICK_HZ as u64 => {}
+            _ => cortex_m::asm::wfi(),
+        }
+    }
+}
+
+#[interrupt]
+fn USART1() {
+    critical_section::with(|cs| {
+        let mut b = BOARD.borrow(cs).borrow_mut();
+        let Some(b) = b.as_mut() else { return };
+        loop {
+            match bus::poll() {
+                bus::Event::Rx(byte) => {
+                    let now = time::now_us();
+                    b.on_rx_byte(byte, now);
+                    if !bus::transmitting() && b.tx_ready_at().is_some_and(|t| t <= now) {
+                        bus::start_tx();
+                    }
+                }
+                bus::Event::TxEmpty => match b.poll_tx(time::now_us()) {
+                    Some(x) => bus::write(x),
+                    None => bus::finish_tx(),
+                },
+                bus::Event::TxComplete => {
+                    bus::release_line();
+                    // Back-to-back frames are impossible (one reply per request), but a reply
+                    // queued meanwhile starts now rather than at the next wake-up.
+                    if b.tx_ready_at().is_some_and(|t| t <= time::now_us()) {
+                        bus::start_tx();
+                    }
+                }
+                bus::Event::None => break,
+            }
+        }
+    });
+}
+
+#[exception]
+fn SysTick() {
+    time::on_systick();
+    critical_section::with(|cs| {
+        if let Some(b) = BOARD.borrow(cs).borrow_mut().as_mut() {
+            let now = time::now_us();
+            b.tick(now);
+            if !bus::transmitting() && b.tx_ready_at().is_some_and(|t| t <= now) {
+                bus::start_tx();
+            }
+        }
+    });
+}
+
+fn unreachable_peripherals() -> ! {
+    defmt::panic!("peripherals taken twice")
+}
+
+/// A board whose configuration word is invalid must not join the bus at a guessed address:
+/// it reports the word and why, and (real board) stays silent with the bridge off, or
+/// (QEMU) exits with a failure code so the test harness names the board.
+fn bad_config(word: u32, e: joint_fw::SettingsError) -> ! {
+    let why: &str = match e {
+        joint_fw::SettingsError::Erased => "erased",
+        joint_fw::SettingsError::Magic(_) => "no 0x4A57 magic",
+        joint_fw::SettingsError::Address(_) => "address outside 1..=15",
+        joint_fw::SettingsError::Mode(_) => "unknown mode code",
+        joint_fw::SettingsError::BaudCode(_) | joint_fw::SettingsError::Baud(_) => {
+            "unknown baud code"
+        }
+    };
+    defmt::error!(
+        "joint-fw: bad configuration word {=u32:#010x} at 0x080E0000: {=str}; not joining the bus",
+        word,
+        why
+    );
+    #[cfg(feature = "qemu")]
+    cortex_m_semihosting::debug::exit(cortex_m_semihosting::debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+#[cfg(feature = "qemu")]
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo) -> ! {
+    defmt::error!("panic: {}", defmt::Display2Format(info));
+    cortex_m_semihosting::debug::exit(cortex_m_semihosting::debug::EXIT_FAILURE);
+    // Only reached without a semihosting host.
+    cortex_m::asm::udf()
+}
