@@ -72,8 +72,17 @@ pub struct BoardInfo {
     pub reset_cause: ResetCause,
 }
 
+/// Silence (µs) after which a v2 board drops a partly received frame and counts it as a
+/// length error, so a truncated frame costs only itself: the next frame is decoded on its own
+/// even without a leading 0x00. 5 ms is far longer than any pause inside a frame a host
+/// sends in one write (USB-serial adapters add about 1 ms), and far shorter than a cycle.
+pub const RX_RESYNC_GAP_US: u64 = 5_000;
+
 enum Protocol {
-    V2(Decoder),
+    V2 {
+        decoder: Decoder,
+        last_rx_us: u64,
+    },
     Legacy {
         parser: BoardParser,
         /// The 16 bits latched by op 0 for op 1 (the two halves never tear).
@@ -115,7 +124,13 @@ impl<J: JointHardware> Board<J> {
         hw.set_duty(0);
         let raw = hw.count();
         let (proto, position) = match settings.mode {
-            Mode::V2 => (Protocol::V2(Decoder::new()), 0),
+            Mode::V2 => (
+                Protocol::V2 {
+                    decoder: Decoder::new(),
+                    last_rx_us: now_us,
+                },
+                0,
+            ),
             Mode::Legacy { shared_pair } => {
                 let p = BoardParser::new(settings.address);
                 (
@@ -241,11 +256,21 @@ impl<J: JointHardware> Board<J> {
     /// One byte heard on the bus at `now_us` (from the host or another board).
     pub fn on_rx_byte(&mut self, byte: u8, now_us: u64) {
         match &mut self.proto {
-            Protocol::V2(decoder) => match decoder.feed(byte) {
-                None => {}
-                Some(Err(e)) => self.errors.record(&e),
-                Some(Ok(frame)) => self.on_frame(frame, now_us),
-            },
+            Protocol::V2 {
+                decoder,
+                last_rx_us,
+            } => {
+                if !decoder.is_idle() && now_us.saturating_sub(*last_rx_us) > RX_RESYNC_GAP_US {
+                    decoder.reset();
+                    self.errors.record(&protocol::v2::FrameError::TooShort);
+                }
+                *last_rx_us = now_us;
+                match decoder.feed(byte) {
+                    None => {}
+                    Some(Err(e)) => self.errors.record(&e),
+                    Some(Ok(frame)) => self.on_frame(frame, now_us),
+                }
+            }
             Protocol::Legacy {
                 parser, last_rx_us, ..
             } => {
@@ -408,7 +433,7 @@ impl<J: JointHardware> Board<J> {
             BoardEvent::ReadEncoderLow => {
                 let v = match &self.proto {
                     Protocol::Legacy { latch, .. } => *latch,
-                    Protocol::V2(_) => 0,
+                    Protocol::V2 { .. } => 0,
                 };
                 self.tx.queue(&[v as u8], Release::At(now_us));
             }

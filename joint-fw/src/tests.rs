@@ -679,3 +679,22 @@ fn legacy_resyncs_after_a_gap_mid_transaction() {
     send(&mut b, &[legacy::encode_read_adc(1)], 5_000);
     assert_eq!(drain(&mut b, 5_000).len(), 1);
 }
+
+#[test]
+fn a_truncated_frame_is_dropped_after_a_pause_and_the_next_frame_answered() {
+    let mut b = board(2);
+    let good = wire(Address::Board(2), Request::Identify);
+    send(&mut b, &good[..good.len() - 3], 0); // cut short, no end marker
+    assert!(drain(&mut b, 1_000).is_empty());
+    // 10 ms later a whole frame arrives without a leading 0x00 and is answered.
+    send(&mut b, &good, 10_000);
+    let bytes = drain(&mut b, 10_000);
+    assert!(matches!(
+        decode_frame(&bytes),
+        Ok(Frame::Response {
+            from: 2,
+            msg: Response::Identity(_)
+        })
+    ));
+    assert_eq!(b.errors().length, 1);
+}
