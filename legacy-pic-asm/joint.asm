@@ -34,10 +34,13 @@
 ;     A lost or corrupted byte then costs one transaction instead of leaving
 ;     the board out of step with the bus for ever. A PC that sends each
 ;     3-byte transaction in one write never leaves such a gap.
+;   * TX idles high from the first instruction: no stray byte at power-up.
 ;   * Receive overrun (OERR) is cleared, so one missed deadline cannot stop
 ;     the receiver for good; framing errors (FERR) drop the byte.
 ;   * The ADC converts continuously in the background; op 4 answers at once
 ;     with the latest conversion instead of waiting for one.
+;   * ADCON2 = 0x0A (hardware acquisition time 2 Tad) instead of the listing's
+;     0x02; see the ADC set-up below for why.
 ;
 ; Pins (PIC18F1220, 18-pin):
 ;   RA0/AN0   analog input (motor current / potentiometer), read by op 4
@@ -99,8 +102,8 @@ DIR_PIN         equ     2               ; RB2 = H-bridge direction (LATB bit)
 ENC_B_PIN       equ     3               ; RA3 = encoder channel B (PORTA bit)
 
 ; Main-loop passes between the end of one ADC conversion and the start of
-; the next: gives the hold capacitor its acquisition time (ADCON2 ACQT = 0,
-; so acquisition is timed in software; each pass takes >= 1.5 us).
+; the next (the datasheet asks for 2 Tad = 8 us after a conversion before the
+; next acquisition; each pass takes at least 1.5 us).
 ADC_REST_PASSES equ     8
 
 ;------------------------------------------------------------------------------
@@ -212,12 +215,8 @@ isr_rx_done:
         bsf     RCSTA, CREN
 
 isr_adc:
-        btfss   PIR1, ADIF
-        bra     isr_low_exit
-        bcf     PIR1, ADIF
-        movff   ADRESH, adc_value       ; left-justified: the top 8 of 10 bits
-        movlw   ADC_REST_PASSES
-        movwf   adc_rest                ; main loop restarts after the rest
+        btfsc   PIR1, ADIF
+        rcall   adc_done
 
 isr_low_exit:
         movff   isr_bsr, BSR
@@ -234,7 +233,11 @@ start:
 
         ; --- ports ---
         clrf    LATA
-        clrf    LATB                    ; PWM pin and direction low
+        movlw   0x02                    ; PWM pin and direction low; RB1 (TX)
+        movwf   LATB                    ; high = line idle, so TRISB below does
+                                        ; not pull TX low before the EUSART owns
+                                        ; it (a low there is a start bit: every
+                                        ; board would send a stray 0xFE at reset)
         movlw   0xC9                    ; RA0 analog in, RA3 encoder B in,
         movwf   TRISA                   ; RA6/RA7 in, the rest outputs
         movlw   0x11                    ; RB0 (INT0, encoder A) and RB4 (RX) in;
@@ -243,7 +246,13 @@ start:
         ; --- ADC: AN0 only analog, left-justified, Fosc/32 ---
         movlw   0xFE                    ; AN0 analog; AN4..AN6 (RB0, RB1, RB4)
         movwf   ADCON1                  ; digital, or INT0/TX/RX would not work
-        movlw   0x02                    ; ADFM = 0 (left), ACQT = 0, ADCS = Fosc/32
+        ; ADCON2: ADFM = 0 (left-justified), ADCS = Fosc/32 (Tad = 4 us), as in
+        ; the reference (0x02), but with ACQT = 2 Tad (0x0A) instead of 0: the
+        ; hold capacitor gets an 8 us acquisition timed by the hardware before
+        ; every conversion. With ACQT = 0 gpsim 0.31's ADC never finishes a
+        ; conversion (GO stays set), and the real chip then relies on software
+        ; delays alone; 2 Tad is correct on both. Same result bits.
+        movlw   0x0A
         movwf   ADCON2
         movlw   0x01                    ; channel AN0, ADC on
         movwf   ADCON0
@@ -307,7 +316,12 @@ start:
 ; main - drain the receive buffer through the parser; keep the ADC busy.
 ;------------------------------------------------------------------------------
 main:
-        ; ADC: after a conversion, rest a few passes, then start the next one.
+        ; ADC: take a finished conversion here as well as in the ISR: gpsim 0.31
+        ; does not raise the ADIF interrupt on the p18f1220 (observed), and
+        ; taking it twice is harmless.
+        btfsc   PIR1, ADIF
+        rcall   adc_done
+        ; After a conversion, rest a few passes, then start the next one.
         movf    adc_rest, F
         bz      main_rx
         decfsz  adc_rest, F
@@ -449,6 +463,17 @@ op_write_enc:
         movff   rx_byte, enc_l
         bsf     INTCON, GIEH
         bra     main
+
+;------------------------------------------------------------------------------
+; adc_done - a conversion finished: keep its top 8 bits, schedule the next.
+; Called from the low ISR and from the main loop (uses WREG only).
+;------------------------------------------------------------------------------
+adc_done:
+        bcf     PIR1, ADIF
+        movff   ADRESH, adc_value       ; left-justified: the top 8 of 10 bits
+        movlw   ADC_REST_PASSES
+        movwf   adc_rest                ; main loop restarts after the rest
+        return
 
 ;------------------------------------------------------------------------------
 ; send_byte - transmit WREG. The PC waits for each reply before its next

@@ -22,6 +22,13 @@
 //                      bytes at the nominal 17 cycles of SPBRG = 0x10; 16
 //                      cycles, i.e. 125000 baud, is within the 2-3 % any real
 //                      UART tolerates and is read correctly)
+//   BRIDGE_TX_STOP     stop bits towards the PIC (default 2). At 16 cycles per
+//                      bit a back-to-back 8N1 frame (160 cycles) is shorter than
+//                      the PIC's own frame (170): its receiver would sample the
+//                      stop bit in the next start bit. Two stop bits (176 cycles,
+//                      88 us per byte) keep the byte rate within 1.5 % of a PC
+//                      at 115200 baud (86.8 us), whose bits (17.4 cycles) are
+//                      slower than the PIC's anyway.
 //   BRIDGE_RX_CYCLES   cycles per bit from the PIC (default 17: 117647 baud)
 //   BRIDGE_SPEED       1 = pace the simulation to real time (default),
 //                      0 = free-running (about 30x real time on a 2 GHz core)
@@ -33,6 +40,7 @@
 // The UART port carries raw bytes both ways. The control port takes one
 // command per line and answers one line, "ok ..." or "err ...":
 //   ping                  -> ok <cycle count>
+//   clock                 -> ok <instruction cycles per second>
 //   reg <hex address>     -> ok <hex value>   (e.g. reg fbe = CCPR1L)
 //   edges <n> <b>         -> ok <n>  after n falling edges of A with B = b
 //                            (0 or 1) have been delivered, so the reply
@@ -164,10 +172,15 @@ private:
 };
 
 // The module's input pin on the PIC's TX line: reports every level change.
-class RxPin : public IO_bi_directional {
+// It has a pull-up, as a line receiver idles at mark: while the PIC's TX pin is
+// still a floating input after reset, the line must read high, not as a start
+// bit (which would become a stray byte to the host).
+class RxPin : public IO_bi_directional_pu {
 public:
-  RxPin(Bridge *b, const char *n) : IO_bi_directional(n), bridge(b) {
+  RxPin(Bridge *b, const char *n) : IO_bi_directional_pu(n), bridge(b) {
     bDrivenState = true;  // the line idles high
+    bPullUp = true;
+    Zpullup = 10e3;
     update_direction(0, true);
   }
   void setDrivenState(bool s) override;
@@ -195,11 +208,12 @@ class Bridge : public Module {
 public:
   explicit Bridge(const char *name) : Module(name, "UART/encoder/AN0 bridge to TCP") {
     tx_cycles = env_long("BRIDGE_TX_CYCLES", 16);
+    tx_stop_bits = env_long("BRIDGE_TX_STOP", 2);
     rx_cycles = env_long("BRIDGE_RX_CYCLES", 17);
     speed = env_long("BRIDGE_SPEED", 1);
     poll_cycles = env_long("BRIDGE_POLL_CYCLES", 100);
     edge_cycles = env_long("BRIDGE_EDGE_CYCLES", 40);
-    if (tx_cycles < 4 || rx_cycles < 4 || poll_cycles < 1 || edge_cycles < 1) {
+    if (tx_cycles < 4 || tx_stop_bits < 1 || rx_cycles < 4 || poll_cycles < 1 || edge_cycles < 1) {
       fprintf(stderr, "gpsim-bridge: cycle settings too small\n");
       exit(2);
     }
@@ -209,7 +223,7 @@ public:
     rx = new RxPin(this, "rx");
     enc_a = new OutPin("enc_a", true);
     enc_b = new OutPin("enc_b", false);
-    an0 = new OutPin("an0", false);
+    an0 = new OutPin("an0", true);  // a source at 0 V until told otherwise
     IOPIN *pins[] = {tx, rx, enc_a, enc_b, an0};
     for (unsigned i = 0; i < 5; i++) {
       addSymbol(pins[i]);
@@ -276,8 +290,8 @@ public:
       tx->drive((tx_byte >> (tx_bit - 1)) & 1);
       tx_timer.at_delta((guint64)tx_cycles);
     } else if (tx_bit == 9) {
-      tx->drive(true);  // stop bit
-      tx_timer.at_delta((guint64)tx_cycles);
+      tx->drive(true);  // stop bit(s)
+      tx_timer.at_delta((guint64)(tx_cycles * tx_stop_bits));
     } else {
       tx_busy = false;
       tx_start_next();  // back to back, as a PC UART sends a buffer
@@ -307,6 +321,7 @@ public:
     std::string in;
     uart.read_into(in);
     for (char c : in) uart_in.push_back(c);
+    if (!in.empty() || !uart_out.empty()) mark_active(!in.empty());
     tx_start_next();
     if (!uart_out.empty()) {
       uart.write_all(std::string(uart_out.begin(), uart_out.end()));
@@ -366,6 +381,10 @@ public:
       char buf[32];
       snprintf(buf, sizeof buf, "ok %.4f", v);
       ctrl_reply(buf);
+    } else if (cmd == "clock") {
+      char buf[48];
+      snprintf(buf, sizeof buf, "ok %.0f", get_cycles().instruction_cps());
+      ctrl_reply(buf);
     } else if (cmd == "stats") {
       ctrl_reply("ok framing_errors=" + std::to_string(framing_errors));
     } else if (cmd == "quit") {
@@ -378,7 +397,22 @@ public:
 
   void ctrl_reply(const std::string &s) { ctrl.write_all(s + "\n"); }
 
-  // Keeps simulated time from running ahead of wall-clock time (speed 1).
+  // Traffic: pace tightly for the next few milliseconds. Host bytes re-anchor
+  // simulated time to now, so what they start runs in step with the wall clock
+  // from its first bit: a simulation that lagged (a sleep overshot, the CPU
+  // was busy) does not then answer in a catch-up burst, faster than the wire.
+  void mark_active(bool host_byte) {
+    guint64 cyc = get_cycles().get();
+    if (host_byte && paced_once) {
+      t0 = std::chrono::steady_clock::now();
+      c0 = cyc;
+    }
+    active_until = cyc + (guint64)(get_cycles().instruction_cps() * 5e-3);
+  }
+
+  // Keeps simulated time from running ahead of wall-clock time (speed 1): at
+  // most 20 us ahead while there is traffic (so a measured round trip is never
+  // shorter than the wire's), up to 500 us when idle (fewer, longer sleeps).
   void pace() {
     auto now = std::chrono::steady_clock::now();
     guint64 cyc = get_cycles().get();
@@ -398,7 +432,8 @@ public:
     double sim_s = (double)(cyc - c0) / get_cycles().instruction_cps();
     double wall_s = std::chrono::duration<double>(now - t0).count();
     double ahead = sim_s - wall_s;
-    if (ahead > 200e-6) {
+    double slack = cyc < active_until ? 20e-6 : 500e-6;
+    if (ahead > slack) {
       std::this_thread::sleep_for(std::chrono::duration<double>(ahead));
     } else if (ahead < -0.05) {
       // Starved of CPU for a while: do not race to catch up, start afresh.
@@ -408,7 +443,7 @@ public:
   }
 
 private:
-  long tx_cycles, rx_cycles, speed, poll_cycles, edge_cycles;
+  long tx_cycles, tx_stop_bits, rx_cycles, speed, poll_cycles, edge_cycles;
   OutPin *tx, *enc_a, *enc_b, *an0;
   RxPin *rx;
   TcpPort uart, ctrl;
@@ -432,6 +467,7 @@ private:
   bool paced_once = false;
   std::chrono::steady_clock::time_point t0;
   guint64 c0 = 0;
+  guint64 active_until = 0;
   unsigned polls_since_parent_check = 0;
 };
 
