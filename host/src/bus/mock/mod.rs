@@ -1,0 +1,146 @@
+//! The mock bus: simulated boards on one simulated multi-drop wire, in virtual time.
+//!
+//! [`MockBus`] is a cheap, cloneable handle: the client talks to it through a [`MockPort`]
+//! (a [`crate::bus::Transport`]), while a test or the closed-loop simulator reaches into the
+//! same bus to inject faults or couple each [`JointHandle`] to its own dynamics. v2 boards run
+//! the firmware's board core (`joint_fw`); legacy boards are a model of the PIC board.
+
+mod board;
+mod faults;
+mod joint;
+mod pic;
+mod serve;
+mod wire;
+
+pub use board::{JointHandle, JointState, SimBoard};
+pub use faults::{BoardFaults, LineFaults, WireCounters};
+pub use joint::SimJoint;
+pub use pic::{PicBoard, PIC_FULL_DUTY};
+pub use serve::{serve_stream, ServeStats};
+pub use wire::{RxByte, Wire};
+
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+
+use crate::bus::transport::MockPort;
+
+/// Which protocol the simulated boards speak.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum MockProtocol {
+    /// Bus protocol v2 (the new boards).
+    V2,
+    /// The PIC byte protocol.
+    Legacy,
+}
+
+/// A handle on one simulated bus.
+#[derive(Clone)]
+pub struct MockBus {
+    wire: Arc<Mutex<Wire>>,
+    baud: u32,
+    protocol: MockProtocol,
+    addresses: Arc<Vec<u8>>,
+}
+
+impl MockBus {
+    /// A bus at `baud` carrying `boards`; `seed` drives the line faults.
+    pub fn new(
+        protocol: MockProtocol,
+        baud: u32,
+        boards: Vec<Box<dyn SimBoard>>,
+        seed: u64,
+    ) -> Self {
+        let addresses = boards.iter().map(|b| b.address()).collect();
+        MockBus {
+            wire: Arc::new(Mutex::new(Wire::new(baud, boards, seed))),
+            baud,
+            protocol,
+            addresses: Arc::new(addresses),
+        }
+    }
+
+    /// `n` legacy PIC boards at links 1..=n, each with a default [`SimJoint`].
+    pub fn legacy(n: u8, baud: u32) -> Self {
+        let boards = (1..=n)
+            .map(|l| Box::new(PicBoard::new(l, JointHandle::new(SimJoint::default()))) as _)
+            .collect();
+        MockBus::new(MockProtocol::Legacy, baud, boards, 1)
+    }
+
+    /// A client-side port in virtual time (tests, simulator, benchmarks).
+    pub fn port(&self) -> MockPort {
+        MockPort::new(self.clone(), false)
+    }
+
+    /// A port paced to wall-clock time (interactive use of `--port mock`).
+    pub fn paced_port(&self) -> MockPort {
+        MockPort::new(self.clone(), true)
+    }
+
+    /// Baud rate of the wire.
+    pub fn baud(&self) -> u32 {
+        self.baud
+    }
+    /// Protocol of the boards.
+    pub fn protocol(&self) -> MockProtocol {
+        self.protocol
+    }
+    /// Address of each board, in the order given.
+    pub fn addresses(&self) -> &[u8] {
+        &self.addresses
+    }
+
+    /// Locks the wire (to run it, or to read its counters).
+    pub fn lock(&self) -> MutexGuard<'_, Wire> {
+        self.wire.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Virtual time now.
+    pub fn now(&self) -> Duration {
+        Duration::from_nanos(self.lock().now())
+    }
+
+    /// Runs the bus (boards, motors, watchdogs) until `t` of virtual time.
+    pub fn advance_to(&self, t: Duration) {
+        self.lock().advance_to(t.as_nanos() as u64);
+    }
+
+    fn index(&self, address: u8) -> Option<usize> {
+        self.addresses.iter().position(|&a| a == address)
+    }
+
+    /// The joint of the (first) board at `address`.
+    pub fn joint(&self, address: u8) -> Option<JointHandle> {
+        let i = self.index(address)?;
+        Some(self.lock().boards()[i].joint().clone())
+    }
+
+    /// Line faults (bit errors, lost bytes) from now on.
+    pub fn set_line_faults(&self, f: LineFaults) {
+        self.lock().set_line_faults(f);
+    }
+
+    /// Makes every board at `address` silent (or talkative again).
+    pub fn set_silent(&self, address: u8, silent: bool) {
+        self.with_faults(address, |f| f.silent = silent);
+    }
+
+    /// Delays every reply of the boards at `address` by `delay`.
+    pub fn set_reply_delay(&self, address: u8, delay: Duration) {
+        self.with_faults(address, |f| f.reply_delay = delay);
+    }
+
+    fn with_faults(&self, address: u8, f: impl Fn(&mut BoardFaults)) {
+        let mut w = self.lock();
+        for (i, &a) in self.addresses.iter().enumerate() {
+            if a == address {
+                f(w.board_faults_mut(i));
+            }
+        }
+    }
+
+    /// Ground truth of what happened on the wire.
+    pub fn counters(&self) -> WireCounters {
+        self.lock().counters()
+    }
+}

@@ -1,0 +1,38 @@
+//! Opening a `--port` argument: a serial device, `tcp://HOST:PORT`, or `mock`.
+
+use super::mock::{MockBus, MockProtocol};
+use super::transport::{check_baud, PortSpec, SerialTransport, TcpTransport, Transport};
+use super::BusResult;
+
+/// How to open a port.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct OpenOptions {
+    /// Baud rate.
+    pub baud: u32,
+    /// Protocol of the boards (what `mock` simulates).
+    pub protocol: MockProtocol,
+    /// Boards on a `mock` bus (addresses / links 1..=n).
+    pub mock_boards: u8,
+}
+
+/// Opens `port`. A `mock` port is an in-process mock bus paced to the wall clock.
+pub fn open_port(port: &str, opts: &OpenOptions) -> BusResult<Box<dyn Transport>> {
+    check_baud(port, opts.baud)?;
+    Ok(match PortSpec::parse(port)? {
+        PortSpec::Serial(path) => Box::new(SerialTransport::open(&path, opts.baud)?),
+        PortSpec::Tcp(addr) => Box::new(TcpTransport::connect(&addr, opts.baud)?),
+        PortSpec::Mock => {
+            let bus = match opts.protocol {
+                MockProtocol::Legacy => MockBus::legacy(opts.mock_boards, opts.baud),
+                MockProtocol::V2 => {
+                    return Err(super::BusError::Open {
+                        port: port.into(),
+                        reason: "v2 mock boards need the joint-fw board core (not integrated yet)"
+                            .into(),
+                    })
+                }
+            };
+            Box::new(bus.paced_port())
+        }
+    })
+}

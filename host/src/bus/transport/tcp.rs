@@ -1,0 +1,129 @@
+//! A TCP byte stream standing in for the wire: QEMU's `-serial tcp:...` and
+//! `vservo mock-bus --listen`. Baud rate is nominal (QEMU ignores it); timeouts still use it.
+
+use std::io::{ErrorKind, Read, Write};
+use std::net::{TcpStream, ToSocketAddrs};
+use std::time::{Duration, Instant};
+
+use super::{check_baud, Transport};
+use crate::bus::{BusError, BusResult};
+
+/// A connected TCP stream, no Nagle delay.
+pub struct TcpTransport {
+    stream: TcpStream,
+    name: String,
+    baud: u32,
+    epoch: Instant,
+    latency: Duration,
+}
+
+impl TcpTransport {
+    /// Default latency allowance: loopback plus a busy emulator's scheduling.
+    pub const DEFAULT_LATENCY: Duration = Duration::from_millis(20);
+
+    /// Connects to `addr` (`HOST:PORT`) within 2 s.
+    pub fn connect(addr: &str, baud: u32) -> BusResult<Self> {
+        let name = format!("tcp://{addr}");
+        check_baud(&name, baud)?;
+        let open_err = |reason: String| BusError::Open {
+            port: name.clone(),
+            reason,
+        };
+        let sa = addr
+            .to_socket_addrs()
+            .map_err(|e| open_err(e.to_string()))?
+            .next()
+            .ok_or_else(|| open_err("address did not resolve".into()))?;
+        let stream = TcpStream::connect_timeout(&sa, Duration::from_secs(2))
+            .map_err(|e| open_err(e.to_string()))?;
+        stream.set_nodelay(true).map_err(|e| open_err(e.to_string()))?;
+        Ok(TcpTransport {
+            stream,
+            name,
+            baud,
+            epoch: Instant::now(),
+            latency: Self::DEFAULT_LATENCY,
+        })
+    }
+
+    /// Changes the latency allowance.
+    pub fn with_latency(mut self, latency: Duration) -> Self {
+        self.latency = latency;
+        self
+    }
+
+    fn io(&self, source: std::io::Error) -> BusError {
+        BusError::Io {
+            port: self.name.clone(),
+            source,
+        }
+    }
+}
+
+impl Transport for TcpTransport {
+    fn port(&self) -> &str {
+        &self.name
+    }
+    fn baud(&self) -> u32 {
+        self.baud
+    }
+    fn latency(&self) -> Duration {
+        self.latency
+    }
+    fn now(&self) -> Duration {
+        self.epoch.elapsed()
+    }
+    fn send(&mut self, bytes: &[u8]) -> BusResult<()> {
+        self.stream.write_all(bytes).map_err(|e| self.io(e))
+    }
+    fn recv(&mut self, buf: &mut [u8], deadline: Duration) -> BusResult<usize> {
+        loop {
+            let now = self.now();
+            if now >= deadline {
+                return Ok(0);
+            }
+            let wait = (deadline - now).max(Duration::from_micros(100));
+            self.stream
+                .set_read_timeout(Some(wait))
+                .map_err(|e| self.io(e))?;
+            match self.stream.read(buf) {
+                Ok(0) => {
+                    return Err(self.io(std::io::Error::new(
+                        ErrorKind::UnexpectedEof,
+                        "the other end closed the connection",
+                    )))
+                }
+                Ok(n) => return Ok(n),
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
+                    ) =>
+                {
+                    continue
+                }
+                Err(e) => return Err(self.io(e)),
+            }
+        }
+    }
+    fn wait_until(&mut self, t: Duration) {
+        let now = self.now();
+        if t > now {
+            std::thread::sleep(t - now);
+        }
+    }
+    fn discard_input(&mut self) -> BusResult<()> {
+        self.stream.set_nonblocking(true).map_err(|e| self.io(e))?;
+        let mut buf = [0u8; 256];
+        let result = loop {
+            match self.stream.read(&mut buf) {
+                Ok(0) => break Ok(()),
+                Ok(_) => continue,
+                Err(e) if e.kind() == ErrorKind::WouldBlock => break Ok(()),
+                Err(e) => break Err(self.io(e)),
+            }
+        };
+        self.stream.set_nonblocking(false).map_err(|e| self.io(e))?;
+        result
+    }
+}
