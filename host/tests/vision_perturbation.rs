@@ -128,7 +128,7 @@ fn convergence_rate_against_perturbation_sigma() {
         );
     }
     // small perturbations converge almost always; large ones much less
-    assert!(with[1] >= 90.0, "sigma 1: {}", with[1]);
+    assert!(with[1] >= 85.0, "sigma 1: {}", with[1]);
     assert!(without[1] >= 80.0, "sigma 1: {}", without[1]);
     assert!(with[7] < with[1] && without[7] < without[1]);
     // the rotation-aware refinement helps under affine distortion

@@ -41,7 +41,7 @@ use super::contour::ContourVector;
 use super::features::Gradients;
 use super::image::GreyImage;
 use super::integral::Integral;
-use super::similarity::{ncc_affinity, Histogram, NccTemplate};
+use super::similarity::{ncc_affinity, window_inv_norm, Histogram, NccTemplate};
 use super::VisionError;
 
 /// What a memory cell holds and how it is compared with an antigen.
@@ -210,6 +210,7 @@ enum Scorer<'a> {
         ii: Integral,
         cells: &'a [NccTemplate],
         half: isize,
+        size: usize,
     },
     Histogram {
         img: &'a GreyImage,
@@ -233,9 +234,12 @@ impl Scorer<'_> {
                 ii,
                 cells,
                 half,
+                size,
             } => {
+                let (u, v) = (x - half, y - half);
+                let inv = window_inv_norm(ii, u, v, *size);
                 for (o, c) in out.iter_mut().zip(cells.iter()) {
-                    *o = ncc_affinity(c.ncc(img, ii, x - half, y - half));
+                    *o = ncc_affinity(c.ncc_with_inv_norm(img, u, v, inv));
                 }
             }
             Scorer::Histogram {
@@ -382,6 +386,7 @@ impl BCell {
                 ),
                 cells: prepared,
                 half,
+                size: config.size,
             },
             Cells::Histogram(cells) => Scorer::Histogram {
                 img: frame,
@@ -430,12 +435,19 @@ impl BCell {
             }
         }
         let mut best = top[0];
-        let affinity_at = |x: isize, y: isize, f: &mut [f32]| -> f32 {
+        // total affinity at any position of the box, each computed once (the climbs overlap)
+        let bw = (bx1 - bx0 + 1) as usize;
+        let mut cache = vec![f32::NAN; bw * (by1 - by0 + 1) as usize];
+        let mut affinity_at = |x: isize, y: isize, f: &mut [f32]| -> f32 {
             if x < bx0 || x > bx1 || y < by0 || y > by1 {
                 return f32::NEG_INFINITY;
             }
-            scorer.eval(x, y, f);
-            total(f) * dyn_factor(x, y)
+            let slot = &mut cache[(y - by0) as usize * bw + (x - bx0) as usize];
+            if slot.is_nan() {
+                scorer.eval(x, y, f);
+                *slot = total(f) * dyn_factor(x, y);
+            }
+            *slot
         };
         let (mut bu, mut bv) = (best.0 as f32, best.1 as f32);
         if config.refine {
@@ -496,15 +508,19 @@ impl BCell {
             bv = y as f32 + dv;
         }
         if let Some(al) = &self.aligner {
-            // align from the AIS result and from the prediction; keep the better fit if good
-            let fit = [(bu, bv), s_hat]
-                .iter()
-                .filter_map(|&(u, v)| al.align(frame, u, v, self.theta, 8))
-                .max_by(|a, b| a.ncc.total_cmp(&b.ncc));
+            // align from the AIS result, or if that fit is poor from the prediction
+            let good = |r: &super::align::Alignment| {
+                r.ncc >= 0.85 && (r.u - s_hat.0).hypot(r.v - s_hat.1) <= radius as f32
+            };
+            let fit = al
+                .align(frame, bu, bv, self.theta, 8)
+                .filter(good)
+                .or_else(|| {
+                    al.align(frame, s_hat.0, s_hat.1, self.theta, 8)
+                        .filter(good)
+                });
             if let Some(r) = fit {
-                if r.ncc >= 0.85 && (r.u - s_hat.0).hypot(r.v - s_hat.1) <= radius as f32 {
-                    (bu, bv, self.theta) = (r.u, r.v, r.theta);
-                }
+                (bu, bv, self.theta) = (r.u, r.v, r.theta);
             }
         }
         scorer.eval(best.0, best.1, &mut f);

@@ -162,6 +162,22 @@ impl GreyImage {
         top + fv * (bottom - top)
     }
 
+    /// Bilinear interpolation where (u, v) and (u + 1, v + 1) are known to be inside the image
+    /// (no border handling: the caller checked the whole patch once). Panics outside.
+    #[inline]
+    pub fn sample_inside(&self, u: f32, v: f32) -> f32 {
+        debug_assert!(
+            u >= 0.0 && v >= 0.0 && u < (self.width - 1) as f32 && v < (self.height - 1) as f32
+        );
+        let (u0, v0) = (u as usize, v as usize);
+        let (fu, fv) = (u - u0 as f32, v - v0 as f32);
+        let i = v0 * self.width + u0;
+        let d = &self.data[i..i + self.width + 2];
+        let top = d[0] + fu * (d[1] - d[0]);
+        let bottom = d[self.width] + fu * (d[self.width + 1] - d[self.width]);
+        top + fv * (bottom - top)
+    }
+
     /// Whether the `size x size` window centred on integer pixel (u, v) lies in the image.
     pub fn contains_window(&self, u: isize, v: isize, size: usize) -> bool {
         let h = (size / 2) as isize;

@@ -51,6 +51,24 @@ impl NccTemplate {
         }
     }
 
+    /// Zero-mean NCC given `1 / ||I_w - mean||` of the window (from [`window_inv_norm`]), so
+    /// that several templates scored at one position share the window statistics.
+    #[inline]
+    pub fn ncc_with_inv_norm(&self, img: &GreyImage, u: isize, v: isize, inv_norm: f32) -> f32 {
+        if !self.textured || inv_norm == 0.0 {
+            return 0.0;
+        }
+        let num = dot_window(
+            &self.data,
+            self.stride,
+            self.size,
+            img,
+            u as usize,
+            v as usize,
+        );
+        (num * inv_norm).clamp(-1.0, 1.0)
+    }
+
     /// Side length in pixels.
     pub fn size(&self) -> usize {
         self.size
@@ -75,6 +93,20 @@ impl NccTemplate {
             v as usize,
         );
         ((f64::from(num) / var_n.sqrt()) as f32).clamp(-1.0, 1.0)
+    }
+}
+
+/// `1 / ||I_w - mean(I_w)||` of the `size x size` window with top-left (u, v), O(1) from the
+/// integral images; 0 for a flat window.
+#[inline]
+pub fn window_inv_norm(ii: &Integral, u: isize, v: isize, size: usize) -> f32 {
+    let n = (size * size) as f64;
+    let (s, q) = ii.sums(u, v, size, size);
+    let var_n = q - s * s / n;
+    if var_n <= 1e-6 * n {
+        0.0
+    } else {
+        (1.0 / var_n.sqrt()) as f32
     }
 }
 
@@ -135,8 +167,9 @@ unsafe fn dot_padded_avx2(
     dot_padded_generic::<true>(t, stride, rows, img, img_stride)
 }
 
-/// Four independent 8-lane accumulators so that consecutive multiply-adds do not wait on
-/// each other. `FMA` selects `mul_add`, which is only fast where the CPU has FMA.
+/// Four independent 8-lane accumulators (fixed, not indexed, so they stay in registers) so
+/// that consecutive multiply-adds do not wait on each other. `FMA` selects `mul_add`, which is
+/// only fast where the CPU has FMA.
 #[inline(always)]
 fn dot_padded_generic<const FMA: bool>(
     t: &[f32],
@@ -145,28 +178,45 @@ fn dot_padded_generic<const FMA: bool>(
     img: &[f32],
     img_stride: usize,
 ) -> f32 {
-    let mut acc = [[0.0f32; 8]; 4];
+    let (mut a0, mut a1, mut a2, mut a3) = ([0.0f32; 8], [0.0f32; 8], [0.0f32; 8], [0.0f32; 8]);
     for r in 0..rows {
         let tr = &t[r * stride..(r + 1) * stride];
         let ir = &img[r * img_stride..r * img_stride + stride];
-        for (j, (tc, ic)) in tr.chunks_exact(8).zip(ir.chunks_exact(8)).enumerate() {
-            let a = &mut acc[j & 3];
-            for k in 0..8 {
-                a[k] = if FMA {
-                    tc[k].mul_add(ic[k], a[k])
-                } else {
-                    a[k] + tc[k] * ic[k]
-                };
-            }
+        let mut t32 = tr.chunks_exact(32);
+        let mut i32_ = ir.chunks_exact(32);
+        for (tc, ic) in (&mut t32).zip(&mut i32_) {
+            fma8::<FMA>(&mut a0, &tc[0..8], &ic[0..8]);
+            fma8::<FMA>(&mut a1, &tc[8..16], &ic[8..16]);
+            fma8::<FMA>(&mut a2, &tc[16..24], &ic[16..24]);
+            fma8::<FMA>(&mut a3, &tc[24..32], &ic[24..32]);
+        }
+        let mut rest = [&mut a1, &mut a2, &mut a3].into_iter();
+        for (tc, ic) in t32
+            .remainder()
+            .chunks_exact(8)
+            .zip(i32_.remainder().chunks_exact(8))
+        {
+            fma8::<FMA>(rest.next().unwrap_or(&mut a0), tc, ic);
         }
     }
     let mut lanes = [0.0f32; 8];
-    for a in &acc {
-        for k in 0..8 {
-            lanes[k] += a[k];
-        }
+    for k in 0..8 {
+        lanes[k] = (a0[k] + a1[k]) + (a2[k] + a3[k]);
     }
     lanes.iter().sum()
+}
+
+#[inline(always)]
+fn fma8<const FMA: bool>(a: &mut [f32; 8], t: &[f32], i: &[f32]) {
+    let t: &[f32; 8] = t.try_into().expect("chunk of 8");
+    let i: &[f32; 8] = i.try_into().expect("chunk of 8");
+    for k in 0..8 {
+        a[k] = if FMA {
+            t[k].mul_add(i[k], a[k])
+        } else {
+            a[k] + t[k] * i[k]
+        };
+    }
 }
 
 /// Zero-mean NCC [3.16] of two equally sized patches, directly (no integral images).
@@ -344,6 +394,26 @@ mod tests {
         let corner = img.crop(35, 25, 25, 25);
         let direct = ncc(patch.data(), corner.data());
         assert!((t.ncc(&img, &ii, 35, 25) - direct).abs() < 1e-4);
+    }
+
+    #[test]
+    fn padded_dot_product_matches_a_plain_loop_for_every_padding() {
+        let img = texture(90, 40);
+        for size in [3usize, 8, 13, 25, 33] {
+            let patch = img.crop(2, 1, size, size);
+            let t = NccTemplate::new(patch.data(), size);
+            let got = dot_window(&t.data, t.stride, size, &img, 5, 3);
+            let mut want = 0.0f32;
+            for r in 0..size {
+                for c in 0..size {
+                    want += t.data[r * t.stride + c] * img.get(5 + c, 3 + r);
+                }
+            }
+            assert!(
+                (got - want).abs() < 1e-3 * want.abs().max(1.0),
+                "size {size}: {got} vs {want}"
+            );
+        }
     }
 
     #[test]
