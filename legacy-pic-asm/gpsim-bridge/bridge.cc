@@ -32,7 +32,9 @@
 //   BRIDGE_RX_CYCLES   cycles per bit from the PIC (default 17: 117647 baud)
 //   BRIDGE_SPEED       1 = pace the simulation to real time (default),
 //                      0 = free-running (about 30x real time on a 2 GHz core)
-//   BRIDGE_POLL_CYCLES how often sockets are polled (default 100 = 50 us)
+//   BRIDGE_POLL_CYCLES how often sockets are polled while there is traffic
+//                      (default 100 = 50 us; 10x that when idle, where the
+//                      pacing sleep wakes on socket input anyway)
 //   BRIDGE_EDGE_CYCLES half period of injected encoder pulses (default 40)
 //
 // At start-up the module listens on two ephemeral TCP ports on 127.0.0.1 and
@@ -57,6 +59,7 @@
 #include <fcntl.h>
 #include <netinet/in.h>
 #include <netinet/tcp.h>
+#include <poll.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -67,7 +70,6 @@
 #include <cstring>
 #include <deque>
 #include <string>
-#include <thread>
 
 #include <gpsim/gpsim_time.h>
 #include <gpsim/modules.h>
@@ -314,7 +316,17 @@ public:
   }
 
   // --- sockets, control, pacing -------------------------------------------
+  // The periodic poll: socket I/O, then pacing. The pacing sleep wakes early
+  // when a socket becomes readable, and the I/O is then done at once, so an
+  // idle bridge can poll rarely (10x less often) without adding latency.
   void poll() {
+    io();
+    if (pace()) io();
+    bool active = get_cycles().get() < active_until;
+    poll_timer.at_delta((guint64)(active ? poll_cycles : 10 * poll_cycles));
+  }
+
+  void io() {
     uart.accept_client();
     ctrl.accept_client();
 
@@ -336,9 +348,20 @@ public:
       if (!line.empty() && line.back() == '\r') line.pop_back();
       control(line);
     }
+  }
 
-    pace();
-    poll_timer.at_delta((guint64)poll_cycles);
+  // Sleeps for `seconds` or until one of the sockets is readable (ppoll has
+  // nanosecond resolution; socket timeouts would round to a scheduler tick).
+  bool sleep_or_readable(double seconds) {
+    pollfd fds[4];
+    int n = 0;
+    for (int fd : {uart.listen_fd, uart.client_fd, ctrl.listen_fd, ctrl.client_fd}) {
+      if (fd >= 0) fds[n++] = pollfd{fd, POLLIN, 0};
+    }
+    timespec ts;
+    ts.tv_sec = (time_t)seconds;
+    ts.tv_nsec = (long)((seconds - (double)ts.tv_sec) * 1e9);
+    return ppoll(fds, (nfds_t)n, &ts, nullptr) > 0;
   }
 
   void control(const std::string &line) {
@@ -413,7 +436,8 @@ public:
   // Keeps simulated time from running ahead of wall-clock time (speed 1): at
   // most 20 us ahead while there is traffic (so a measured round trip is never
   // shorter than the wire's), up to 500 us when idle (fewer, longer sleeps).
-  void pace() {
+  // Returns true if it woke early because a socket became readable.
+  bool pace() {
     auto now = std::chrono::steady_clock::now();
     guint64 cyc = get_cycles().get();
     if (!paced_once) {
@@ -428,18 +452,18 @@ public:
         exit(0);
       }
     }
-    if (speed == 0) return;
+    if (speed == 0) return false;
     double sim_s = (double)(cyc - c0) / get_cycles().instruction_cps();
     double wall_s = std::chrono::duration<double>(now - t0).count();
     double ahead = sim_s - wall_s;
     double slack = cyc < active_until ? 20e-6 : 500e-6;
-    if (ahead > slack) {
-      std::this_thread::sleep_for(std::chrono::duration<double>(ahead));
-    } else if (ahead < -0.05) {
+    if (ahead > slack) return sleep_or_readable(ahead);
+    if (ahead < -0.05) {
       // Starved of CPU for a while: do not race to catch up, start afresh.
       t0 = now;
       c0 = cyc;
     }
+    return false;
   }
 
 private:
