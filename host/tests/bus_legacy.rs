@@ -5,6 +5,12 @@ use std::time::Duration;
 use vservo::bus::mock::MockBus;
 use vservo::bus::{BusError, LegacyClient, Transport};
 
+/// Lets `ms` of virtual time pass without traffic.
+fn settle<T: Transport>(c: &mut LegacyClient<T>, ms: u64) {
+    let t = c.transport().now() + Duration::from_millis(ms);
+    c.transport_mut().wait_until(t);
+}
+
 #[test]
 fn reads_unwrap_and_pwm_moves_the_joint_in_the_commanded_direction() {
     let bus = MockBus::legacy(6, 115_200);
@@ -14,13 +20,13 @@ fn reads_unwrap_and_pwm_moves_the_joint_in_the_commanded_direction() {
     assert_eq!(r0.position, 0);
     c.write_pwm(3, -500).unwrap();
     c.write_pwm(5, 400).unwrap();
-    let t = c.transport().now() + Duration::from_millis(200);
-    c.transport_mut().wait_until(t);
+    // Less than the board core's 100 ms watchdog (it stops a joint nobody talks to).
+    settle(&mut c, 60);
     let r3 = c.read_encoder(3).unwrap();
     let r5 = c.read_encoder(5).unwrap();
     assert!(r3.position < -100, "{r3:?}");
     assert!(r5.position > 100, "{r5:?}");
-    assert_eq!(bus.joint(3).unwrap().lock().joint.duty(), -625); // 500/800
+    assert_eq!(bus.joint(3).unwrap().duty(), -625); // 500 of 800 counts
     assert_eq!(c.stats().timeouts, 0);
 }
 
@@ -44,17 +50,19 @@ fn position_stays_continuous_across_16_bit_wraps() {
         last_raw = r.raw;
         last = r.position;
     }
-    let truth = bus.joint(1).unwrap().lock().joint.position().floor() as i64;
+    let truth = bus.joint(1).unwrap().counts();
     assert!(wraps >= 2, "only {wraps} wraps in {last} counts");
     assert!((last - truth).abs() <= 2000, "{last} vs {truth}");
+    assert!(last > 0x10000);
 }
 
-#[test]
-fn a_silent_board_times_out_within_one_timeout_and_the_others_keep_running() {
-    let bus = MockBus::legacy(6, 115_200);
-    bus.set_silent(4, true);
+fn silent_board_is_reported_within_one_timeout_and_stopped(bus: MockBus) {
     let mut c = LegacyClient::new(bus.port());
-    let links: Vec<(u8, i32)> = (1..=6).map(|l| (l, 100)).collect();
+    let links: Vec<(u8, i32)> = (1..=6).map(|l| (l, 300)).collect();
+    let healthy = c.cycle(&links).unwrap();
+    assert!(healthy.readings.iter().all(|(_, r)| r.is_ok()));
+    assert_eq!(bus.joint(4).unwrap().duty(), 375);
+    bus.set_silent(4, true);
     let cycle = c.cycle(&links).unwrap();
     for (link, r) in &cycle.readings {
         match (link, r) {
@@ -63,13 +71,76 @@ fn a_silent_board_times_out_within_one_timeout_and_the_others_keep_running() {
             (_, r) => assert!(r.is_ok(), "link {link}: {r:?}"),
         }
     }
-    // Recovery set link 4's PWM to 0.
-    assert_eq!(bus.joint(4).unwrap().lock().applied, vec![0]);
-    // One timeout (plus the recovery's quiet time) over a healthy cycle, not more.
-    let healthy = {
-        bus.set_silent(4, false);
-        c.cycle(&links).unwrap().duration
-    };
-    assert!(cycle.duration < healthy + 3 * c.read_timeout(), "{:?} vs {healthy:?}", cycle.duration);
+    // Recovery stopped the silent board (it still hears the host); the others drive on.
+    assert_eq!(bus.joint(4).unwrap().duty(), 0);
+    assert_eq!(bus.joint(5).unwrap().duty(), 375);
+    // One timeout plus the recovery's quiet time over a healthy cycle, no more.
+    let budget = healthy.duration + 3 * c.read_timeout();
+    assert!(
+        cycle.duration < budget,
+        "{:?} vs {budget:?}",
+        cycle.duration
+    );
     assert_eq!(c.stats().resyncs, 1);
+    assert_eq!(c.stats().timeouts, 1);
+    // The board answers again once it talks again.
+    bus.set_silent(4, false);
+    let again = c.cycle(&links).unwrap();
+    assert!(again.readings.iter().all(|(_, r)| r.is_ok()));
+}
+
+#[test]
+fn a_silent_board_core_in_legacy_mode_is_reported_and_stopped() {
+    silent_board_is_reported_within_one_timeout_and_stopped(MockBus::legacy(6, 115_200));
+}
+
+#[test]
+fn a_silent_original_pic_board_is_reported_and_stopped() {
+    silent_board_is_reported_within_one_timeout_and_stopped(MockBus::pic(6, 115_200));
+}
+
+/// A PIC that lost a byte takes the next command for data: the host sees a timeout, stops
+/// it and brings its parser back, and the next cycle reads it again.
+#[test]
+fn a_desynchronised_pic_is_recovered() {
+    let bus = MockBus::pic(6, 115_200);
+    let mut c = LegacyClient::new(bus.port());
+    let links: Vec<(u8, i32)> = (1..=6).map(|l| (l, -200)).collect();
+    c.cycle(&links).unwrap();
+    // Half a PWM command for link 2 (as if its second data byte had been lost): every
+    // parser now waits for one more data byte.
+    c.transport_mut().send(&[0x22, 0x10]).unwrap();
+    let cycle = c.cycle(&links).unwrap();
+    assert!(cycle.readings[0].1.is_err(), "{:?}", cycle.readings[0]);
+    assert!(
+        cycle.readings[1..].iter().all(|(_, r)| r.is_ok()),
+        "{:?}",
+        cycle.readings
+    );
+    assert_eq!(c.stats().resyncs, 1);
+    let next = c.cycle(&links).unwrap();
+    assert!(
+        next.readings.iter().all(|(_, r)| r.is_ok()),
+        "{:?}",
+        next.readings
+    );
+    assert_eq!(bus.joint(1).unwrap().duty(), -250);
+}
+
+#[test]
+fn golden_bytes_reach_the_boards_and_adc_answers() {
+    let bus = MockBus::pic(6, 115_200);
+    let mut c = LegacyClient::new(bus.port());
+    c.write_pwm(3, -500).unwrap();
+    c.write_pwm(1, 1000).unwrap(); // clamped to 900: full duty
+    settle(&mut c, 1);
+    assert_eq!(bus.joint(3).unwrap().duty(), -625);
+    assert_eq!(bus.joint(1).unwrap().duty(), 1000);
+    c.preset_encoder(2, 0x1234).unwrap();
+    assert_eq!(c.read_raw(2).unwrap(), 0x1234);
+    c.zero(2).unwrap();
+    assert_eq!(c.read_encoder(2).unwrap().position, 0);
+    settle(&mut c, 5);
+    assert!(c.read_adc(1).unwrap() > 0, "a driven motor draws current");
+    assert!(c.read_adc(6).unwrap() < 2, "an idle one does not");
 }

@@ -24,13 +24,7 @@ pub fn open_port(port: &str, opts: &OpenOptions) -> BusResult<Box<dyn Transport>
         PortSpec::Mock => {
             let bus = match opts.protocol {
                 MockProtocol::Legacy => MockBus::legacy(opts.mock_boards, opts.baud),
-                MockProtocol::V2 => {
-                    return Err(super::BusError::Open {
-                        port: port.into(),
-                        reason: "v2 mock boards need the joint-fw board core (not integrated yet)"
-                            .into(),
-                    })
-                }
+                MockProtocol::V2 => MockBus::v2(opts.mock_boards, opts.baud),
             };
             Box::new(bus.paced_port())
         }

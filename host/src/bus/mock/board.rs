@@ -1,8 +1,6 @@
 //! What the simulated wire needs from a simulated board.
 
-use std::sync::{Arc, Mutex, MutexGuard};
-
-use super::joint::SimJoint;
+use super::joint::JointHandle;
 
 /// A simulated board on the mock wire. Times are nanoseconds of virtual time.
 ///
@@ -12,6 +10,11 @@ use super::joint::SimJoint;
 pub trait SimBoard: Send {
     /// Bus address (v2) or link (legacy).
     fn address(&self) -> u8;
+    /// Whether the board hears the other boards' bytes (v2 boards must, to follow the sync
+    /// slots; legacy boards on the reference wiring hear only the host).
+    fn hears_other_boards(&self) -> bool {
+        true
+    }
     /// A byte heard on the wire, complete at `t_ns`; `framing_error` is the UART's flag.
     fn on_byte(&mut self, t_ns: u64, byte: u8, framing_error: bool);
     /// When the board next needs to run (a pending reply, a slot deadline, its tick).
@@ -20,42 +23,4 @@ pub trait SimBoard: Send {
     fn run_until(&mut self, t_ns: u64, tx: &mut Vec<u8>);
     /// The joint it drives.
     fn joint(&self) -> &JointHandle;
-}
-
-/// A simulated joint shared between its board and whoever couples it to a larger model
-/// (the closed-loop simulator). Also keeps the history of duties the board applied, so a
-/// test can check that no duty the host never sent was ever applied.
-#[derive(Debug, Clone, Default)]
-pub struct JointHandle(Arc<Mutex<JointState>>);
-
-/// The shared state behind a [`JointHandle`].
-#[derive(Debug, Default)]
-pub struct JointState {
-    /// Motor, encoder and current sense.
-    pub joint: SimJoint,
-    /// Every distinct duty the board applied, in order (native units of its protocol:
-    /// ±1000 for v2, ±900 PWM values for legacy boards).
-    pub applied: Vec<i32>,
-}
-
-impl JointHandle {
-    /// A handle on `joint`.
-    pub fn new(joint: SimJoint) -> Self {
-        JointHandle(Arc::new(Mutex::new(JointState {
-            joint,
-            applied: Vec::new(),
-        })))
-    }
-    /// Locks the joint (never poisoned in practice: nothing panics while holding it).
-    pub fn lock(&self) -> MutexGuard<'_, JointState> {
-        self.0.lock().unwrap_or_else(|e| e.into_inner())
-    }
-    /// Records a duty the board applies (native units) and sets the motor's (±1000).
-    pub fn apply(&self, native: i32, duty: i16) {
-        let mut s = self.lock();
-        if s.applied.last() != Some(&native) {
-            s.applied.push(native);
-        }
-        s.joint.set_duty(duty);
-    }
 }

@@ -1,112 +1,125 @@
-//! A simulated joint: DC motor, 16-bit encoder counter and current sense.
+//! A simulated joint shared between its board and the outside world.
 //!
-//! First-order motor: the rotor speed approaches `duty/1000 × max_speed` with time constant
-//! `tau` (armature inductance neglected, viscous load), encoder counts are the integer part of
-//! the rotor angle, current sense is proportional to |duty − speed/max_speed| (applied voltage
-//! minus back-EMF). External mode hands the joint to another model (the arm dynamics of the
-//! closed-loop simulator): the motor stops integrating and the angle is set from outside.
+//! The motor, bridge, encoder and current sense are the firmware's own model
+//! ([`joint_fw::SimJoint`]), so the mock bus and the `qemu` build move joints the same way.
+//! [`JointHandle`] shares it between the board (through [`SimHardware`], the board's
+//! [`joint_fw::JointHardware`]) and whoever couples it to a larger model: the closed-loop
+//! simulator reads the duty each board applies ([`JointHandle::duty`]) and, in external mode,
+//! sets the encoder from its arm dynamics ([`JointHandle::set_external_counts`]) instead of
+//! the built-in motor. It also keeps the history of applied duties, so a test can check that
+//! no duty the host never sent was ever applied.
 
-/// One joint's motor, encoder and current sense.
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use joint_fw::{CurrentSense, Encoder, HBridge, JointHardware, MotorParams, SimJoint};
+
+/// The shared state behind a [`JointHandle`].
+#[derive(Debug)]
+pub struct JointState {
+    /// The built-in motor model.
+    pub motor: SimJoint,
+    /// The 16-bit counter's reading at count 0.
+    pub counter_origin: u16,
+    /// `Some(counts)`: the joint is driven from outside and the encoder reads these counts.
+    pub external: Option<i64>,
+    /// Duty (±1000) the bridge was last given.
+    pub duty: i16,
+    /// Every distinct duty the bridge was given, in order.
+    pub applied: Vec<i16>,
+}
+
+/// A cheap, cloneable handle on one simulated joint.
 #[derive(Debug, Clone)]
-pub struct SimJoint {
-    t_us: u64,
-    /// Rotor angle, encoder counts (continuous).
-    position: f64,
-    /// Rotor speed, counts/s.
-    velocity: f64,
-    /// Duty applied by the board, ±1000.
-    duty: i16,
-    /// Speed at full duty, counts/s.
-    pub max_speed: f64,
-    /// Mechanical time constant, s.
-    pub tau: f64,
-    external: bool,
-    counter_offset: i64,
-}
+pub struct JointHandle(Arc<Mutex<JointState>>);
 
-impl Default for SimJoint {
+impl Default for JointHandle {
     fn default() -> Self {
-        SimJoint::new(20_000.0, 0.02)
+        JointHandle::new(MotorParams::default(), 0)
     }
 }
 
-impl SimJoint {
-    /// A joint at rest, at count 0, with the given motor.
-    pub fn new(max_speed: f64, tau: f64) -> Self {
-        SimJoint {
-            t_us: 0,
-            position: 0.0,
-            velocity: 0.0,
+impl JointHandle {
+    /// A joint at rest with motor `params`, whose 16-bit counter reads `counter_origin`.
+    pub fn new(params: MotorParams, counter_origin: u16) -> Self {
+        JointHandle(Arc::new(Mutex::new(JointState {
+            motor: SimJoint::new(params, counter_origin),
+            counter_origin,
+            external: None,
             duty: 0,
-            max_speed,
-            tau,
-            external: false,
-            counter_offset: 0,
-        }
+            applied: Vec::new(),
+        })))
     }
 
-    /// Integrates the motor up to `now_us` (exact solution of the first-order lag over the
-    /// step, so large steps are as accurate as small ones).
-    pub fn advance_to(&mut self, now_us: u64) {
-        if now_us <= self.t_us {
-            return;
-        }
-        let dt = (now_us - self.t_us) as f64 * 1e-6;
-        self.t_us = now_us;
-        if self.external {
-            self.position += self.velocity * dt;
-            return;
-        }
-        let target = self.duty as f64 / 1000.0 * self.max_speed;
-        let a = (-dt / self.tau).exp();
-        let v0 = self.velocity;
-        // ∫ v dt with v = target + (v0 - target) e^{-t/tau}
-        self.position += target * dt + (v0 - target) * self.tau * (1.0 - a);
-        self.velocity = target + (v0 - target) * a;
+    /// Locks the joint (a poisoned lock is taken over: the state is plain data).
+    pub fn lock(&self) -> MutexGuard<'_, JointState> {
+        self.0.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// Sets the applied duty (±1000).
-    pub fn set_duty(&mut self, duty: i16) {
-        self.duty = duty.clamp(-1000, 1000);
-    }
-    /// The duty the board applies now, ±1000.
+    /// Duty (±1000) the board applies now.
     pub fn duty(&self) -> i16 {
-        self.duty
+        self.lock().duty
     }
-    /// The 16-bit hardware counter.
-    pub fn count(&self) -> u16 {
-        (self.position.floor() as i64 + self.counter_offset) as u16
+
+    /// Encoder counts turned since start (external counts in external mode).
+    pub fn counts(&self) -> i64 {
+        let s = self.lock();
+        s.external.unwrap_or(s.motor.counts())
     }
-    /// Presets the 16-bit counter (the PIC's software counter can be written).
-    pub fn preset_count(&mut self, value: u16) {
-        self.counter_offset = value as i64 - self.position.floor() as i64;
+
+    /// Drives the encoder from outside: from now on it reads `counts` (call as often as the
+    /// outside model steps); the built-in motor stops integrating.
+    pub fn set_external_counts(&self, counts: i64) {
+        self.lock().external = Some(counts);
     }
-    /// Raw 12-bit current sense.
-    pub fn current(&self) -> u16 {
-        let i = (self.duty as f64 / 1000.0 - self.velocity / self.max_speed).abs();
-        (i * 4095.0).round().clamp(0.0, 4095.0) as u16
+
+    /// Hands the joint back to the built-in motor.
+    pub fn clear_external(&self) {
+        self.lock().external = None;
     }
-    /// Rotor angle, counts.
-    pub fn position(&self) -> f64 {
-        self.position
+
+    /// The board's view of the joint, for [`joint_fw::Board`].
+    pub fn hardware(&self) -> SimHardware {
+        SimHardware(self.clone())
     }
-    /// Rotor speed, counts/s.
-    pub fn velocity(&self) -> f64 {
-        self.velocity
+}
+
+/// The hardware a simulated board drives: a [`JointHandle`] behind the firmware's traits.
+#[derive(Debug, Clone)]
+pub struct SimHardware(JointHandle);
+
+impl HBridge for SimHardware {
+    fn set_duty(&mut self, duty: i16) {
+        let mut s = self.0.lock();
+        s.duty = duty;
+        if s.applied.last() != Some(&duty) {
+            s.applied.push(duty);
+        }
+        s.motor.set_duty(duty);
     }
-    /// Whether the angle is driven from outside.
-    pub fn is_external(&self) -> bool {
-        self.external
+}
+
+impl Encoder for SimHardware {
+    fn count(&mut self) -> u16 {
+        let mut s = self.0.lock();
+        match s.external {
+            Some(c) => s.counter_origin.wrapping_add(c as u16),
+            None => s.motor.count(),
+        }
     }
-    /// Hands the joint to an outside model (`true`) or back to the built-in motor.
-    pub fn set_external(&mut self, external: bool) {
-        self.external = external;
+}
+
+impl CurrentSense for SimHardware {
+    fn read(&mut self) -> u16 {
+        self.0.lock().motor.read()
     }
-    /// Sets angle (counts) and speed (counts/s) from outside; between calls the angle moves
-    /// on at that speed so the encoder changes smoothly.
-    pub fn set_motion(&mut self, position: f64, velocity: f64) {
-        self.position = position;
-        self.velocity = velocity;
+}
+
+impl JointHardware for SimHardware {
+    fn advance_to(&mut self, now_us: u64) {
+        let mut s = self.0.lock();
+        if s.external.is_none() {
+            s.motor.advance_to(now_us);
+        }
     }
 }
 
@@ -115,29 +128,16 @@ mod tests {
     use super::*;
 
     #[test]
-    fn full_duty_reaches_max_speed_and_integrates_position() {
-        let mut j = SimJoint::new(10_000.0, 0.01);
-        j.set_duty(1000);
-        j.advance_to(200_000); // 20 tau
-        assert!((j.velocity() - 10_000.0).abs() < 1.0);
-        // position = v t - v tau (1 - e^-20)
-        assert!((j.position() - (2000.0 - 100.0)).abs() < 1.0, "{}", j.position());
-        // Same result in many small steps.
-        let mut k = SimJoint::new(10_000.0, 0.01);
-        k.set_duty(1000);
-        for t in (0..=200_000).step_by(37) {
-            k.advance_to(t);
-        }
-        k.advance_to(200_000);
-        assert!((k.position() - j.position()).abs() < 1e-6);
-    }
-
-    #[test]
-    fn counter_wraps_and_presets() {
-        let mut j = SimJoint::default();
-        j.preset_count(0x8000);
-        assert_eq!(j.count(), 0x8000);
-        j.set_motion(-0x8001 as f64, 0.0);
-        assert_eq!(j.count(), 0xFFFF);
+    fn duty_moves_the_motor_and_external_mode_overrides_the_encoder() {
+        let j = JointHandle::new(MotorParams::default(), 0x8000);
+        let mut hw = j.hardware();
+        hw.set_duty(500);
+        hw.advance_to(200_000);
+        assert!(j.counts() > 100, "{}", j.counts());
+        assert_eq!(j.duty(), 500);
+        j.set_external_counts(-3);
+        assert_eq!(hw.count(), 0x7FFD);
+        hw.set_duty(-200);
+        assert_eq!(j.lock().applied, vec![500, -200]);
     }
 }

@@ -7,15 +7,17 @@
 
 mod board;
 mod faults;
+mod fw;
 mod joint;
 mod pic;
 mod serve;
 mod wire;
 
-pub use board::{JointHandle, JointState, SimBoard};
+pub use board::SimBoard;
 pub use faults::{BoardFaults, LineFaults, WireCounters};
-pub use joint::SimJoint;
-pub use pic::{PicBoard, PIC_FULL_DUTY};
+pub use fw::FwBoard;
+pub use joint::{JointHandle, JointState, SimHardware};
+pub use pic::PicBoard;
 pub use serve::{serve_stream, ServeStats};
 pub use wire::{RxByte, Wire};
 
@@ -59,12 +61,57 @@ impl MockBus {
         }
     }
 
-    /// `n` legacy PIC boards at links 1..=n, each with a default [`SimJoint`].
+    /// `n` v2 boards (the firmware's board core) at addresses 1..=n, default motors.
+    pub fn v2(n: u8, baud: u32) -> Self {
+        let boards = (1..=n)
+            .map(|a| {
+                let settings = joint_fw::Settings {
+                    baud,
+                    ..joint_fw::Settings::v2(a)
+                };
+                Box::new(FwBoard::new(settings, Self::joint_for(a), 0)) as _
+            })
+            .collect();
+        MockBus::new(MockProtocol::V2, baud, boards, 1)
+    }
+
+    /// `n` legacy boards at links 1..=n: the firmware's board core in legacy mode on the
+    /// reference wiring (boards hear only the host), default motors.
     pub fn legacy(n: u8, baud: u32) -> Self {
         let boards = (1..=n)
-            .map(|l| Box::new(PicBoard::new(l, JointHandle::new(SimJoint::default()))) as _)
+            .map(|l| {
+                let settings = joint_fw::Settings {
+                    baud,
+                    ..joint_fw::Settings::legacy(l, false)
+                };
+                Box::new(FwBoard::new(settings, Self::joint_for(l), 0)) as _
+            })
             .collect();
         MockBus::new(MockProtocol::Legacy, baud, boards, 1)
+    }
+
+    /// `n` models of the original PIC board at links 1..=n (no watchdog, no resync on a
+    /// gap: a lost byte leaves a board out of step until the host recovers it).
+    pub fn pic(n: u8, baud: u32) -> Self {
+        let boards = (1..=n)
+            .map(|l| Box::new(PicBoard::new(l, Self::joint_for(l))) as _)
+            .collect();
+        MockBus::new(MockProtocol::Legacy, baud, boards, 1)
+    }
+
+    /// A default joint whose counter starts at a different value per address (a real
+    /// counter starts anywhere; the board core extends it from there).
+    fn joint_for(address: u8) -> JointHandle {
+        JointHandle::new(
+            joint_fw::MotorParams::default(),
+            (address as u16).wrapping_mul(0x2F1B),
+        )
+    }
+
+    /// Replaces the seed of the line faults (each seed replays exactly).
+    pub fn with_seed(self, seed: u64) -> Self {
+        self.lock().reseed(seed);
+        self
     }
 
     /// A client-side port in virtual time (tests, simulator, benchmarks).

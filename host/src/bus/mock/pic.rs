@@ -7,20 +7,27 @@
 //! software counter (INT0 on encoder A), reset to 0x8000 and presettable. ADRESH is the top
 //! byte of the left-justified 10-bit conversion of AN0 (current sense).
 //!
+//! The board core's own legacy mode ([`super::fw::FwBoard`]) is what a new board does in
+//! place of a PIC; this model is the original, without the new board's improvements (gap
+//! resynchronisation, watchdog), for testing the host against the worst case.
+//!
 //! Like the real board it has no watchdog and no timeout: a lost byte leaves its parser out
 //! of step until the host resynchronises it (see the legacy client).
 
+use joint_fw::board::legacy_pwm_to_duty;
+use joint_fw::{CurrentSense, Encoder, HBridge, JointHardware};
 use protocol::legacy::{BoardEvent, BoardParser, ENCODER_RESET};
 
-use super::board::{JointHandle, SimBoard};
-
-/// PWM magnitude of 100 % duty: (PR2 + 1) × 4 with PR2 = 0xC7.
-pub const PIC_FULL_DUTY: i32 = 800;
+use super::board::SimBoard;
+use super::joint::{JointHandle, SimHardware};
 
 /// One simulated PIC board.
 pub struct PicBoard {
     parser: BoardParser,
     joint: JointHandle,
+    hw: SimHardware,
+    /// Software counter = hardware count + offset (presettable, reset to 0x8000).
+    offset: u16,
     latch: u16,
     pending: Option<(u64, u8)>,
     turnaround_ns: u64,
@@ -34,20 +41,22 @@ impl PicBoard {
 
     /// A board at `link` driving `joint`, encoder reset to 0x8000.
     pub fn new(link: u8, joint: JointHandle) -> Self {
-        joint.lock().joint.preset_count(ENCODER_RESET);
+        let mut hw = joint.hardware();
+        let offset = ENCODER_RESET.wrapping_sub(hw.count());
+        hw.set_duty(0);
         PicBoard {
             parser: BoardParser::new(link),
             joint,
+            hw,
+            offset,
             latch: 0,
             pending: None,
             turnaround_ns: Self::TURNAROUND_NS,
         }
     }
 
-    /// Duty (±1000) of a signed 10-bit PWM value.
-    pub fn duty_of_pwm(pwm: i16) -> i16 {
-        let mag = (pwm.unsigned_abs() as i32).min(PIC_FULL_DUTY);
-        (mag * 1000 / PIC_FULL_DUTY * pwm.signum() as i32) as i16
+    fn count(&mut self) -> u16 {
+        self.hw.count().wrapping_add(self.offset)
     }
 }
 
@@ -56,26 +65,29 @@ impl SimBoard for PicBoard {
         self.parser.link()
     }
 
+    fn hears_other_boards(&self) -> bool {
+        false
+    }
+
     fn on_byte(&mut self, t_ns: u64, byte: u8, _framing_error: bool) {
         // The reference firmware reads RCREG without looking at FERR: a garbled byte is
         // taken as it is.
-        let mut s = self.joint.lock();
-        s.joint.advance_to(t_ns / 1000);
+        self.hw.advance_to(t_ns / 1000);
         let reply = match self.parser.feed(byte) {
             None => None,
             Some(BoardEvent::ReadEncoderHigh) => {
-                self.latch = s.joint.count();
+                self.latch = self.count();
                 Some((self.latch >> 8) as u8)
             }
             Some(BoardEvent::ReadEncoderLow) => Some((self.latch & 0xFF) as u8),
-            Some(BoardEvent::ReadAdc) => Some((s.joint.current() >> 4) as u8),
+            // 12-bit current sense to ADRESH (top 8 of 10 bits, left-justified).
+            Some(BoardEvent::ReadAdc) => Some((self.hw.read() >> 4) as u8),
             Some(BoardEvent::SetPwm(v)) => {
-                drop(s);
-                self.joint.apply(v as i32, Self::duty_of_pwm(v));
+                self.hw.set_duty(legacy_pwm_to_duty(v));
                 None
             }
             Some(BoardEvent::PresetEncoder(v)) => {
-                s.joint.preset_count(v);
+                self.offset = v.wrapping_sub(self.hw.count());
                 None
             }
         };
@@ -89,7 +101,7 @@ impl SimBoard for PicBoard {
     }
 
     fn run_until(&mut self, t_ns: u64, tx: &mut Vec<u8>) {
-        self.joint.lock().joint.advance_to(t_ns / 1000);
+        self.hw.advance_to(t_ns / 1000);
         if let Some((t, b)) = self.pending {
             if t <= t_ns {
                 tx.push(b);
@@ -100,18 +112,5 @@ impl SimBoard for PicBoard {
 
     fn joint(&self) -> &JointHandle {
         &self.joint
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn pwm_saturates_at_800_counts() {
-        assert_eq!(PicBoard::duty_of_pwm(400), 500);
-        assert_eq!(PicBoard::duty_of_pwm(-800), -1000);
-        assert_eq!(PicBoard::duty_of_pwm(900), 1000);
-        assert_eq!(PicBoard::duty_of_pwm(0), 0);
     }
 }

@@ -53,6 +53,8 @@ pub struct Wire {
     board_free: Vec<u64>,
     boards: Vec<Box<dyn SimBoard>>,
     board_faults: Vec<BoardFaults>,
+    /// When each board last ran (to skip a wake it already handled at this instant).
+    ran_at: Vec<u64>,
     line: LineFaults,
     rng: ChaCha8Rng,
     host_rx: VecDeque<RxByte>,
@@ -72,6 +74,7 @@ impl Wire {
             board_free: vec![0; n],
             boards,
             board_faults: vec![BoardFaults::default(); n],
+            ran_at: vec![u64::MAX; n],
             line: LineFaults::default(),
             rng: ChaCha8Rng::seed_from_u64(seed),
             host_rx: VecDeque::new(),
@@ -91,6 +94,10 @@ impl Wire {
     /// The boards, in the order given.
     pub fn boards(&self) -> &[Box<dyn SimBoard>] {
         &self.boards
+    }
+    /// Restarts the fault generator from `seed`.
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
     }
     /// Line faults from now on.
     pub fn set_line_faults(&mut self, f: LineFaults) {
@@ -181,6 +188,7 @@ impl Wire {
     fn run_board(&mut self, i: usize) {
         let mut tx = std::mem::take(&mut self.scratch);
         tx.clear();
+        self.ran_at[i] = self.now;
         self.boards[i].run_until(self.now, &mut tx);
         if !tx.is_empty() {
             let f = self.board_faults[i];
@@ -207,7 +215,17 @@ impl Wire {
             .boards
             .iter()
             .enumerate()
-            .filter_map(|(i, b)| b.next_wake().map(|w| (i, w.max(self.now))))
+            .filter_map(|(i, b)| {
+                let w = b.next_wake()?.max(self.now);
+                // Already run at this instant and still due: nothing new can happen before
+                // the next byte or microsecond.
+                let w = if w == self.now && self.ran_at[i] == self.now {
+                    self.now + 1000
+                } else {
+                    w
+                };
+                Some((i, w))
+            })
             .min_by_key(|&(_, w)| w);
         match (next_tx, next_wake) {
             (Some((i, end)), w) if end <= limit && w.is_none_or(|(_, w)| end <= w) => {
@@ -218,11 +236,6 @@ impl Wire {
             (_, Some((b, w))) if w <= limit => {
                 self.now = w;
                 self.run_board(b);
-                // A board asking to run again at the same instant would stall time.
-                if self.boards[b].next_wake().is_some_and(|n| n <= self.now) {
-                    let mut tx = Vec::new();
-                    self.boards[b].run_until(self.now + 1, &mut tx);
-                }
                 true
             }
             _ => false,
@@ -281,7 +294,11 @@ impl Wire {
             });
         }
         for j in 0..self.boards.len() {
-            if tx.from != Talker::Board(j) {
+            let hears = match tx.from {
+                Talker::Host => true,
+                Talker::Board(k) => k != j && self.boards[j].hears_other_boards(),
+            };
+            if hears {
                 self.boards[j].on_byte(t_ns, byte, framing_error);
                 self.run_board(j);
             }

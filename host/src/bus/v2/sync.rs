@@ -25,6 +25,8 @@ pub struct SyncReport {
     pub duration: Duration,
     /// Bytes on the wire this cycle (request and the replies received).
     pub bytes: usize,
+    /// Bytes of the request frame.
+    pub request_bytes: usize,
 }
 
 impl SyncReport {
@@ -48,19 +50,16 @@ impl<T: Transport> V2Client<T> {
     /// cycle is the retry); an error only for a transport failure or a bad argument.
     pub fn sync(&mut self, duties: &[i16]) -> BusResult<SyncReport> {
         let n = duties.len();
-        let duties_vec =
-            heapless::Vec::from_slice(duties).map_err(|_| BusError::BadArgument {
-                port: self.port(),
-                link: 0,
-                reason: format!("a sync carries at most {MAX_BOARDS} duties, got {n}"),
-            })?;
+        let duties_vec = heapless::Vec::from_slice(duties).map_err(|_| BusError::BadArgument {
+            port: self.port(),
+            link: 0,
+            reason: format!("a sync carries at most {MAX_BOARDS} duties, got {n}"),
+        })?;
         let before = self.stats.clone();
         let t0 = self.t.now();
         let out = self.send(
             Address::Broadcast,
-            Request::Sync(Sync {
-                duties: duties_vec,
-            }),
+            Request::Sync(Sync { duties: duties_vec }),
         )?;
         // Worst case: every slot runs to its deadline, the last board answers in full.
         let extra = self.slot * n.saturating_sub(1) as u32;
@@ -90,6 +89,11 @@ impl<T: Transport> V2Client<T> {
                         .map(|w| w.len())
                         .unwrap_or(0);
                         self.stats.replies += 1;
+                        // Slots go in address order: after the last board's reply nothing
+                        // more is coming, whoever is missing.
+                        if from as usize == n {
+                            break;
+                        }
                     }
                 }
                 Rx::Frame(_) => self.stats.unexpected += 1,
@@ -98,14 +102,16 @@ impl<T: Transport> V2Client<T> {
         self.stats.timeouts += (n - got) as u64;
         let duration = self.t.now() - t0;
         self.stats.cycle(duration);
-        let dropped = (self.stats.crc_errors + self.stats.framing_errors + self.stats.message_errors)
-            - (before.crc_errors + before.framing_errors + before.message_errors);
+        let dropped =
+            (self.stats.crc_errors + self.stats.framing_errors + self.stats.message_errors)
+                - (before.crc_errors + before.framing_errors + before.message_errors);
         Ok(SyncReport {
             replies,
             dropped: dropped as u32,
             collisions: (self.stats.collisions - before.collisions) as u32,
             duration,
             bytes,
+            request_bytes: out,
         })
     }
 }

@@ -1,0 +1,84 @@
+//! A board running the firmware's board core ([`joint_fw::Board`]) on the mock wire, in v2
+//! or legacy mode, with its control tick at [`joint_fw::TICK_HZ`].
+
+use joint_fw::{Board, BoardInfo, Settings};
+use protocol::v2::ResetCause;
+
+use super::board::SimBoard;
+use super::joint::{JointHandle, SimHardware};
+
+const TICK_US: u64 = 1_000_000 / joint_fw::TICK_HZ as u64;
+
+/// One firmware board.
+pub struct FwBoard {
+    board: Board<SimHardware>,
+    joint: JointHandle,
+    next_tick_us: u64,
+}
+
+impl FwBoard {
+    /// A board with `settings` (address, mode, baud) driving `joint`, reset at `now_ns`.
+    pub fn new(settings: Settings, joint: JointHandle, now_ns: u64) -> Self {
+        let now_us = now_ns / 1000;
+        let info = BoardInfo {
+            board_id: 0x5EED_0000 | settings.address as u32,
+            reset_cause: ResetCause::PowerOn,
+        };
+        FwBoard {
+            board: Board::new(joint.hardware(), settings, info, now_us),
+            joint,
+            next_tick_us: now_us + TICK_US,
+        }
+    }
+
+    /// The board core (its configuration, faults, counters).
+    pub fn board(&self) -> &Board<SimHardware> {
+        &self.board
+    }
+}
+
+impl SimBoard for FwBoard {
+    fn address(&self) -> u8 {
+        self.board.settings().address
+    }
+
+    fn hears_other_boards(&self) -> bool {
+        match self.board.settings().mode {
+            joint_fw::Mode::V2 => true,
+            joint_fw::Mode::Legacy { shared_pair } => shared_pair,
+        }
+    }
+
+    fn on_byte(&mut self, t_ns: u64, byte: u8, _framing_error: bool) {
+        // The firmware's receive path takes every byte; a garbled one fails the frame's CRC.
+        self.board.on_rx_byte(byte, t_ns / 1000);
+    }
+
+    fn next_wake(&self) -> Option<u64> {
+        let tick = self.next_tick_us;
+        let us = match self.board.tx_ready_at() {
+            Some(t) => t.min(tick),
+            None => tick,
+        };
+        Some(us * 1000)
+    }
+
+    fn run_until(&mut self, t_ns: u64, tx: &mut Vec<u8>) {
+        let now_us = t_ns / 1000;
+        while self.next_tick_us <= now_us {
+            self.board.tick(self.next_tick_us);
+            self.next_tick_us += TICK_US;
+        }
+        // The UART takes bytes back to back once a reply has started.
+        while let Some(b) = self.board.poll_tx(now_us) {
+            tx.push(b);
+            if tx.len() > protocol::v2::MAX_FRAME_LEN {
+                break;
+            }
+        }
+    }
+
+    fn joint(&self) -> &JointHandle {
+        &self.joint
+    }
+}

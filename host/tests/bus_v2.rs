@@ -1,0 +1,257 @@
+//! The v2 client against the firmware's board core on the mock bus.
+
+use std::collections::HashSet;
+use std::time::Duration;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use vservo::bus::mock::{FwBoard, JointHandle, LineFaults, MockBus, MockProtocol, SimBoard};
+use vservo::bus::{BusError, Transport, V2Client};
+
+fn settle<T: Transport>(c: &mut V2Client<T>, ms: u64) {
+    let t = c.transport().now() + Duration::from_millis(ms);
+    c.transport_mut().wait_until(t);
+}
+
+#[test]
+fn scan_identifies_every_board_and_sync_moves_each_joint_its_way() {
+    let bus = MockBus::v2(6, 1_000_000);
+    let mut c = V2Client::new(bus.port());
+    let ids = c.scan(15).unwrap();
+    assert_eq!(
+        ids.iter().map(|i| i.address).collect::<Vec<_>>(),
+        vec![1, 2, 3, 4, 5, 6]
+    );
+    assert!(ids.iter().all(|i| i.protocol == 2));
+    // Nine empty addresses, each asked three times (two retries).
+    assert_eq!(c.stats().timeouts, 27);
+    let duties = [400, -400, 300, -300, 1000, 0];
+    let mut last = None;
+    for _ in 0..200 {
+        let r = c.sync(&duties).unwrap();
+        assert!(r.complete(), "{r:?}");
+        last = Some(r);
+        settle(&mut c, 1);
+    }
+    let last = last.unwrap();
+    for (i, &d) in duties.iter().enumerate() {
+        let p = last.replies[i].unwrap().position;
+        match d.signum() {
+            1 => assert!(p > 50, "joint {}: {p}", i + 1),
+            -1 => assert!(p < -50, "joint {}: {p}", i + 1),
+            _ => assert!(p.abs() < 5, "joint {}: {p}", i + 1),
+        }
+        assert_eq!(bus.joint(i as u8 + 1).unwrap().duty(), d);
+    }
+    let s = c.state(5).unwrap();
+    assert_eq!(s.duty, 1000);
+    assert!(s.velocity > 0);
+    assert_eq!(c.stats().timeouts, 27);
+    assert_eq!(c.stats().collisions, 0);
+}
+
+/// At a bit-error rate of 1e-3 (about 1 % of bytes hit), the CRC keeps every corrupted
+/// command from being executed: every duty a board ever applied is one the host sent it.
+/// A cycle moves about 70 bytes, so about half the cycles lose a frame (0.99^70); each
+/// board still gets about 80 % of its commands through and the loop never stops.
+#[test]
+fn bit_errors_never_execute_a_corrupted_command_and_the_loop_goes_on() {
+    let bus = MockBus::v2(6, 1_000_000).with_seed(7);
+    let mut c = V2Client::new(bus.port());
+    bus.set_line_faults(LineFaults {
+        bit_error_rate: 1e-3,
+        drop_rate: 0.0,
+    });
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut sent: Vec<HashSet<i16>> = vec![HashSet::from([0]); 6];
+    let cycles = 3000;
+    let mut complete = 0;
+    for _ in 0..cycles {
+        let duties: Vec<i16> = (0..6).map(|_| rng.random_range(-1000..=1000)).collect();
+        for (s, &d) in sent.iter_mut().zip(&duties) {
+            s.insert(d);
+        }
+        let r = c.sync(&duties).unwrap();
+        complete += r.complete() as u32;
+    }
+    let counters = bus.counters();
+    assert!(counters.corrupted > 100, "{counters:?}");
+    for a in 1..=6u8 {
+        let applied = bus.joint(a).unwrap().lock().applied.clone();
+        assert!(
+            applied.len() > cycles * 6 / 10,
+            "board {a} applied {}",
+            applied.len()
+        );
+        for d in applied {
+            assert!(
+                sent[a as usize - 1].contains(&d),
+                "board {a} applied {d}, never sent"
+            );
+        }
+    }
+    let s = c.stats();
+    assert_eq!(s.cycles, cycles as u64);
+    assert!(
+        complete > cycles as u32 * 4 / 10,
+        "{complete} complete cycles"
+    );
+    assert!(complete < cycles as u32, "the errors must show");
+    assert!(s.crc_errors + s.framing_errors + s.timeouts > 50, "{s}");
+    // The boards counted what they dropped too.
+    let st = c.state(1);
+    if let Ok(st) = st {
+        assert!(st.errors.dropped() > 0, "{:?}", st.errors);
+    }
+}
+
+#[test]
+fn a_silent_board_costs_one_slot_and_is_reported_in_that_cycle() {
+    let bus = MockBus::v2(6, 1_000_000);
+    let mut c = V2Client::new(bus.port());
+    let duties = [100; 6];
+    let healthy = c.sync(&duties).unwrap();
+    assert!(healthy.complete());
+    bus.set_silent(3, true);
+    let r = c.sync(&duties).unwrap();
+    assert_eq!(r.missing(), vec![3]);
+    assert!(r.replies[3..].iter().all(Option::is_some));
+    let slot = c.timing().sync_slot();
+    // Board 4 answers at its slot deadline (3 slots after the request) instead of right
+    // after board 3: the cycle is never longer than one with every slot full.
+    let request = vservo::bus::timing::wire_time(healthy.request_bytes, 1_000_000);
+    let full = request + slot * 6;
+    assert!(r.duration > healthy.duration);
+    assert!(r.duration <= full, "{:?} vs {full:?}", r.duration);
+    assert_eq!(c.stats().timeouts, 1);
+    // Its own requests time out with an error naming port and board.
+    let e = c.state(3).unwrap_err();
+    assert!(matches!(e, BusError::Timeout { link: 3, .. }), "{e}");
+    assert!(e.to_string().contains("port mock: link 3"), "{e}");
+}
+
+#[test]
+fn a_late_board_talking_over_the_next_slot_is_a_collision() {
+    let bus = MockBus::v2(6, 1_000_000);
+    let mut c = V2Client::new(bus.port());
+    bus.set_reply_delay(2, Duration::from_micros(150));
+    let mut collisions = 0;
+    for _ in 0..20 {
+        collisions += c.sync(&[0; 6]).unwrap().collisions;
+    }
+    assert!(bus.counters().collisions > 0);
+    assert!(collisions > 0, "{}", c.stats());
+}
+
+#[test]
+fn two_boards_on_one_address_collide_and_the_error_names_the_address() {
+    let boards: Vec<Box<dyn SimBoard>> = [1u8, 2, 2]
+        .iter()
+        .map(|&a| {
+            let s = joint_fw::Settings {
+                baud: 1_000_000,
+                ..joint_fw::Settings::v2(a)
+            };
+            Box::new(FwBoard::new(s, JointHandle::default(), 0)) as _
+        })
+        .collect();
+    let bus = MockBus::new(MockProtocol::V2, 1_000_000, boards, 1);
+    let mut c = V2Client::new(bus.port());
+    assert!(c.identify(1).is_ok());
+    let e = c.identify(2).unwrap_err();
+    assert!(matches!(e, BusError::Garbled { link: 2, .. }), "{e}");
+    assert!(e.to_string().contains("link 2"), "{e}");
+    assert!(c.stats().collisions > 0, "{}", c.stats());
+    let r = c.sync(&[0, 0]).unwrap();
+    assert!(r.collisions > 0 || r.replies[1].is_none(), "{r:?}");
+}
+
+/// If the host stops talking (crash, Ctrl-C, cable), the board's watchdog stops the joint
+/// within its period plus one tick and latches the fault until it is cleared.
+#[test]
+fn watchdog_stops_the_joints_when_the_host_goes_silent() {
+    let bus = MockBus::v2(2, 1_000_000);
+    let mut c = V2Client::new(bus.port());
+    c.arm_watchdog(1, 20).unwrap();
+    c.arm_watchdog(2, 20).unwrap();
+    c.sync(&[800, -800]).unwrap();
+    settle(&mut c, 10);
+    assert_eq!(bus.joint(1).unwrap().duty(), 800);
+    settle(&mut c, 12);
+    assert_eq!(bus.joint(1).unwrap().duty(), 0);
+    assert_eq!(bus.joint(2).unwrap().duty(), 0);
+    let r = c.sync(&[800, -800]).unwrap();
+    assert!(r.replies[0]
+        .unwrap()
+        .faults
+        .contains(protocol::v2::Faults::WATCHDOG));
+    assert_eq!(bus.joint(1).unwrap().duty(), 0, "latched until cleared");
+    c.clear_faults(1).unwrap();
+    c.sync(&[800, -800]).unwrap();
+    settle(&mut c, 1);
+    assert_eq!(bus.joint(1).unwrap().duty(), 800);
+}
+
+#[test]
+fn emergency_stop_stops_every_joint() {
+    let bus = MockBus::v2(6, 1_000_000);
+    let mut c = V2Client::new(bus.port());
+    c.sync(&[500; 6]).unwrap();
+    c.estop().unwrap();
+    settle(&mut c, 1);
+    for a in 1..=6 {
+        assert_eq!(bus.joint(a).unwrap().duty(), 0);
+        assert!(c
+            .state(a)
+            .unwrap()
+            .faults
+            .contains(protocol::v2::Faults::ESTOP));
+    }
+    assert!(c.set_duty(1, 100).is_err(), "refused while latched");
+}
+
+/// A board that answers every frame it hears with bytes that are not a frame.
+struct Babbler(JointHandle, Option<u64>);
+impl SimBoard for Babbler {
+    fn address(&self) -> u8 {
+        1
+    }
+    fn on_byte(&mut self, t: u64, b: u8, _fe: bool) {
+        if b == 0 {
+            self.1 = Some(t + 10_000);
+        }
+    }
+    fn next_wake(&self) -> Option<u64> {
+        self.1
+    }
+    fn run_until(&mut self, t: u64, tx: &mut Vec<u8>) {
+        if self.1.is_some_and(|w| w <= t) {
+            self.1 = None;
+            tx.extend_from_slice(&[0x55, 0xAA, 0x13, 0x77, 0x00]);
+        }
+    }
+    fn joint(&self) -> &JointHandle {
+        &self.0
+    }
+}
+
+#[test]
+fn a_board_answering_garbage_is_a_clear_error_naming_port_and_link() {
+    let bus = MockBus::new(
+        MockProtocol::V2,
+        115_200,
+        vec![Box::new(Babbler(JointHandle::default(), None))],
+        1,
+    );
+    let mut c = V2Client::new(bus.port());
+    let e = c.identify(1).unwrap_err();
+    assert!(matches!(e, BusError::Garbled { link: 1, .. }), "{e}");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("port mock: link 1: garbled reply to Identify"),
+        "{msg}"
+    );
+    assert_eq!(c.stats().retries, 2, "bounded retries of a read");
+    // Scanning stops at the garbage instead of reporting an empty bus.
+    assert!(c.scan(3).is_err());
+}
