@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use protocol::legacy;
 use system_tests::gpsim::LegacyBus;
 use vservo::bus::transport::TcpTransport;
-use vservo::bus::{BusError, LegacyClient};
+use vservo::bus::{BusError, LegacyClient, Transport};
 
 const ALL: [u8; 6] = [1, 2, 3, 4, 5, 6];
 
@@ -125,6 +125,16 @@ fn adc_at_known_voltages() {
     }
 }
 
+/// Nothing arrives on the wire for 30 ms (a board answering a data byte would reply within
+/// half a millisecond).
+fn assert_silent(c: &mut LegacyClient<TcpTransport>, after: &str) {
+    let t = c.transport_mut();
+    let deadline = t.now() + Duration::from_millis(30);
+    let mut buf = [0u8; 16];
+    let n = t.recv(&mut buf, deadline).unwrap();
+    assert_eq!(n, 0, "after {after}: stray reply {:02x?}", &buf[..n]);
+}
+
 #[test]
 fn no_cross_talk_from_data_bytes_that_look_like_commands() {
     let mut bus = LegacyBus::start(&ALL).unwrap();
@@ -133,13 +143,13 @@ fn no_cross_talk_from_data_bytes_that_look_like_commands() {
     // "link 4, op 0"; a preset of 0x5051 has data bytes reading as link 5 ops 0 and 1.
     for v in [400, 401, 402, 403, -256, 64 * 4] {
         c.write_pwm(1, v).unwrap();
-        // Board 6 (or 4) answering the data byte would put a stray byte before this reply:
-        // the client reports that as garbage.
+        assert_silent(&mut c, &format!("PWM {v} to link 1"));
         for link in [6, 4, 1] {
             c.read_encoder(link).unwrap();
         }
     }
     c.preset_encoder(2, 0x5051).unwrap();
+    assert_silent(&mut c, "preset 0x5051 to link 2");
     for link in [5, 2] {
         let r = c.read_encoder(link).unwrap();
         let expect = if link == 2 { 0x5051 } else { 0x8000 };
