@@ -1,0 +1,212 @@
+//! The legacy client's bytes through a real pseudo-terminal: the golden vectors of
+//! thesis-facts §2 / PROTOCOL.md, and both CLIs talking to each other over a pty and TCP.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use protocol::legacy::{BoardEvent, BoardParser};
+use serialport::SerialPort;
+use vservo::bus::transport::SerialTransport;
+use vservo::bus::{LegacyClient, V2Client};
+
+/// Plays six PIC boards on the master side of a pty: records every byte and answers encoder
+/// reads with 0x12 then 0x34 and ADC reads with 0x56.
+fn fake_boards(mut master: serialport::TTYPort, done: mpsc::Receiver<()>) -> Vec<u8> {
+    let mut parsers: Vec<BoardParser> = (1..=6).map(BoardParser::new).collect();
+    let mut seen = Vec::new();
+    let mut buf = [0u8; 64];
+    master.set_timeout(Duration::from_millis(5)).unwrap();
+    while done.try_recv().is_err() {
+        let n = match master.read(&mut buf) {
+            Ok(n) => n,
+            Err(_) => continue,
+        };
+        for &b in &buf[..n] {
+            seen.push(b);
+            for p in parsers.iter_mut() {
+                let reply = match p.feed(b) {
+                    Some(BoardEvent::ReadEncoderHigh) => Some(0x12),
+                    Some(BoardEvent::ReadEncoderLow) => Some(0x34),
+                    Some(BoardEvent::ReadAdc) => Some(0x56),
+                    _ => None,
+                };
+                if let Some(r) = reply {
+                    master.write_all(&[r]).unwrap();
+                }
+            }
+        }
+    }
+    seen
+}
+
+#[test]
+fn legacy_client_sends_the_golden_bytes_through_a_pty() {
+    let (master, slave) = serialport::TTYPort::pair().expect("openpty");
+    let path = slave.name().unwrap();
+    let (tx, rx) = mpsc::channel();
+    let boards = std::thread::spawn(move || fake_boards(master, rx));
+    let port = SerialTransport::open(&path, 115_200)
+        .unwrap()
+        .with_latency(Duration::from_millis(50));
+    let mut c = LegacyClient::new(port);
+    c.write_pwm(3, -500).unwrap();
+    c.write_pwm(3, 500).unwrap();
+    c.write_pwm(1, 1000).unwrap();
+    let r = c.read_encoder(5).unwrap();
+    c.preset_encoder(2, 0x8000).unwrap();
+    let adc = c.read_adc(6).unwrap();
+    std::thread::sleep(Duration::from_millis(50));
+    tx.send(()).unwrap();
+    let seen = boards.join().unwrap();
+    drop(slave);
+    assert_eq!(
+        seen,
+        vec![
+            0x32, 0x7D, 0x00, // PWM link 3, -500
+            0x32, 0x7D, 0x04, // PWM link 3, +500
+            0x12, 0xE1, 0x04, // PWM link 1, 1000 clamped to 900
+            0x50, 0x51, // read encoder link 5: high, then low
+            0x23, 0x80, 0x00, // preset link 2 to 0x8000
+            0x64, // read ADC link 6
+        ]
+    );
+    assert_eq!(r.raw, 0x1234);
+    assert_eq!(adc, 0x56);
+}
+
+#[test]
+fn a_missing_serial_device_is_an_error_naming_it() {
+    let e = SerialTransport::open("/dev/ttyDOES_NOT_EXIST", 115_200)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("/dev/ttyDOES_NOT_EXIST"), "{e}");
+    let e = SerialTransport::open("/dev/null", 0)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("bad baud rate 0"), "{e}");
+}
+
+/// Kills the child on drop so a failing test leaves no server behind.
+struct Server(Child);
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn spawn_mock_bus(args: &[&str]) -> (Server, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .arg("mock-bus")
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    (Server(child), line.trim().to_string())
+}
+
+fn vservo_bus(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .arg("bus")
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn cli_reads_legacy_boards_served_on_a_pty() {
+    let (_server, path) = spawn_mock_bus(&["--boards", "6", "--protocol", "legacy", "--pty"]);
+    assert!(path.starts_with("/dev/"), "{path}");
+    let out = vservo_bus(&[
+        "--port",
+        &path,
+        "--protocol",
+        "legacy",
+        "read",
+        "--links",
+        "1,2,6",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let links: Vec<_> = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["link"].as_u64().unwrap())
+        .collect();
+    assert_eq!(links, vec![1, 2, 6]);
+    for r in v.as_array().unwrap() {
+        assert_eq!(r["raw"], 0x8000);
+        assert_eq!(r["position"], 0);
+    }
+    // A link with no board: a clear error naming the port and the link, not a hang.
+    let t0 = Instant::now();
+    let out = vservo_bus(&[
+        "--port",
+        &path,
+        "--protocol",
+        "legacy",
+        "read",
+        "--links",
+        "9",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&format!("port {path}: link 9")), "{err}");
+    assert!(t0.elapsed() < Duration::from_secs(5));
+}
+
+#[test]
+fn v2_client_scans_and_drives_boards_served_over_tcp() {
+    let (_server, url) = spawn_mock_bus(&[
+        "--boards",
+        "3",
+        "--protocol",
+        "v2",
+        "--baud",
+        "1000000",
+        "--listen",
+        "tcp://127.0.0.1:0",
+    ]);
+    let addr = url.strip_prefix("tcp://").unwrap();
+    let t = vservo::bus::transport::TcpTransport::connect(addr, 1_000_000).unwrap();
+    let mut c = V2Client::new(t);
+    let ids = c.scan(4).unwrap();
+    assert_eq!(ids.len(), 3);
+    // Asking the empty address 4 three times over TCP may outlast the 100 ms watchdog.
+    for a in 1..=3 {
+        c.clear_faults(a).unwrap();
+    }
+    c.sync(&[500, -500, 0]).unwrap();
+    std::thread::sleep(Duration::from_millis(30));
+    let r = c.sync(&[500, -500, 0]).unwrap();
+    assert!(r.complete(), "{r:?}");
+    let p: Vec<i32> = r.replies.iter().map(|s| s.unwrap().position).collect();
+    assert!(p[0] > 0 && p[1] < 0, "{p:?}");
+    drop(c);
+    // The CLI against the same server (the server takes the next client).
+    let out = vservo_bus(&[
+        "--port", &url, "--baud", "1000000", "scan", "--json", "--max", "4",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v.as_array().unwrap().len(), 3);
+}
