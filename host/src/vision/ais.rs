@@ -21,9 +21,12 @@
 //!    `g(f) = 1 if f > e else 0` (kept unchanged when no clone passes for any cell).
 //!
 //! The reported score is the appearance affinity `sum_i w_i f_i` of the result (no dynamics
-//! factor). Below `lost_threshold` the feature is flagged lost (occluded or gone): its cells
+//! factor), or, for a template whose drift correction succeeded, the larger of that and the
+//! mapped NCC of the fit to cell 1. Below `lost_threshold` the feature is flagged lost (occluded or gone): its cells
 //! and weights are frozen so they do not learn the occluder, its search centre stays at its
-//! last confident position with zero velocity, and the ROI doubles until it is found again.
+//! last confident position with zero velocity, and the ROI doubles until it is found again;
+//! it is re-acquired only on strong evidence (a fit to cell 1, or a score halfway between the
+//! threshold and 1).
 //! The reference had no occlusion handling.
 //!
 //! Representations: 25x25 template with zero-mean NCC [3.16] (via integral images, see
@@ -106,8 +109,8 @@ impl TrackerConfig {
     /// ROI and thresholds suited to each representation's affinity scale.
     pub fn new(representation: Representation) -> Self {
         let (weight_threshold, lost_threshold) = match representation {
-            // NCC 0.6 / NCC 0.3
-            Representation::Template => (0.8, 0.65),
+            // NCC 0.6 / NCC 0.7
+            Representation::Template => (0.8, 0.85),
             Representation::Histogram => (0.7, 0.45),
             Representation::Contour => (0.6, 0.3),
         };
@@ -171,7 +174,8 @@ pub struct FeatureState {
     pub u: f32,
     /// Row, pixels.
     pub v: f32,
-    /// Confidence: appearance affinity `sum_i w_i f_i` in [0, 1].
+    /// Confidence in [0, 1]: appearance affinity `sum_i w_i f_i`, or the mapped NCC with cell 1
+    /// when the template's drift correction succeeded and that is higher.
     pub score: f32,
     /// True when the score fell below the lost threshold (occluded or out of view); `u, v` are
     /// then the best candidate seen, not a confident position.
@@ -507,6 +511,7 @@ impl BCell {
             bu = x as f32 + du;
             bv = y as f32 + dv;
         }
+        let mut anchored = None;
         if let Some(al) = &self.aligner {
             // align from the AIS result, or if that fit is poor from the prediction
             let good = |r: &super::align::Alignment| {
@@ -521,12 +526,29 @@ impl BCell {
                 });
             if let Some(r) = fit {
                 (bu, bv, self.theta) = (r.u, r.v, r.theta);
+                anchored = Some(ncc_affinity(r.ncc));
             }
         }
         scorer.eval(best.0, best.1, &mut f);
-        let score = total(&f).clamp(0.0, 1.0);
+        let mut score = total(&f).clamp(0.0, 1.0);
         drop(scorer);
-        let is_lost = score < config.lost_threshold;
+        // a good fit to the unchanging cell 1 is proof of the feature by itself
+        if let Some(a) = anchored {
+            score = score.max(a);
+        }
+        // Hysteresis: a lost feature is re-acquired only on strong evidence (a good fit to
+        // cell 1 where there is one, else a score well above the threshold), so that a chance
+        // resemblance met while the search region is widened is not taken for it.
+        let is_lost = if lost {
+            let reacquire = 0.5 * (1.0 + config.lost_threshold);
+            match &self.aligner {
+                // NCC >= 0.92 with cell 1 (a chance fit of a textured background reaches ~0.85)
+                Some(_) => anchored.is_none_or(|a| a < 0.96),
+                None => score < reacquire,
+            }
+        } else {
+            score < config.lost_threshold
+        };
         if !is_lost {
             self.mutate(frame, (bu, bv), (best.0, best.1), config);
             let sum: u32 = counts.iter().sum();

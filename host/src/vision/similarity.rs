@@ -152,9 +152,22 @@ pub fn dot_padded(t: &[f32], stride: usize, rows: usize, img: &[f32], img_stride
             return unsafe { dot_padded_avx2(t, stride, rows, img, img_stride) };
         }
     }
-    dot_padded_generic::<false>(t, stride, rows, img, img_stride)
+    dot_padded_generic(t, stride, rows, img, img_stride)
 }
 
+/// [`dot_padded`] without the AVX2 path (for testing the portable kernel).
+pub fn dot_padded_portable(
+    t: &[f32],
+    stride: usize,
+    rows: usize,
+    img: &[f32],
+    img_stride: usize,
+) -> f32 {
+    dot_padded_generic(t, stride, rows, img, img_stride)
+}
+
+/// AVX2 + FMA kernel: four independent 8-lane accumulators kept in registers (each row's
+/// 32-float chunk feeds all four), so consecutive fused multiply-adds do not wait on each other.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn dot_padded_avx2(
@@ -164,14 +177,70 @@ unsafe fn dot_padded_avx2(
     img: &[f32],
     img_stride: usize,
 ) -> f32 {
-    dot_padded_generic::<true>(t, stride, rows, img, img_stride)
+    use std::arch::x86_64::*;
+    if rows == 0 {
+        return 0.0;
+    }
+    // every load below stays inside these bounds
+    assert!(t.len() >= rows * stride && img.len() >= (rows - 1) * img_stride + stride);
+    let chunks = stride / 8;
+    let (tp, ip) = (t.as_ptr(), img.as_ptr());
+    let (mut a0, mut a1, mut a2, mut a3) = (
+        _mm256_setzero_ps(),
+        _mm256_setzero_ps(),
+        _mm256_setzero_ps(),
+        _mm256_setzero_ps(),
+    );
+    for r in 0..rows {
+        // SAFETY: r * stride + 8 * chunks <= t.len() and
+        // r * img_stride + 8 * chunks <= img.len() by the assertion.
+        unsafe {
+            let tr = tp.add(r * stride);
+            let ir = ip.add(r * img_stride);
+            let mut j = 0;
+            while j + 4 <= chunks {
+                a0 = _mm256_fmadd_ps(
+                    _mm256_loadu_ps(tr.add(8 * j)),
+                    _mm256_loadu_ps(ir.add(8 * j)),
+                    a0,
+                );
+                a1 = _mm256_fmadd_ps(
+                    _mm256_loadu_ps(tr.add(8 * j + 8)),
+                    _mm256_loadu_ps(ir.add(8 * j + 8)),
+                    a1,
+                );
+                a2 = _mm256_fmadd_ps(
+                    _mm256_loadu_ps(tr.add(8 * j + 16)),
+                    _mm256_loadu_ps(ir.add(8 * j + 16)),
+                    a2,
+                );
+                a3 = _mm256_fmadd_ps(
+                    _mm256_loadu_ps(tr.add(8 * j + 24)),
+                    _mm256_loadu_ps(ir.add(8 * j + 24)),
+                    a3,
+                );
+                j += 4;
+            }
+            while j < chunks {
+                a0 = _mm256_fmadd_ps(
+                    _mm256_loadu_ps(tr.add(8 * j)),
+                    _mm256_loadu_ps(ir.add(8 * j)),
+                    a0,
+                );
+                j += 1;
+            }
+        }
+    }
+    let s = _mm256_add_ps(_mm256_add_ps(a0, a1), _mm256_add_ps(a2, a3));
+    let mut lanes = [0.0f32; 8];
+    // SAFETY: lanes holds 8 floats.
+    unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), s) };
+    lanes.iter().sum()
 }
 
-/// Four independent 8-lane accumulators (fixed, not indexed, so they stay in registers) so
-/// that consecutive multiply-adds do not wait on each other. `FMA` selects `mul_add`, which is
-/// only fast where the CPU has FMA.
+/// Portable kernel: four 8-lane accumulators the compiler can vectorise with any SIMD width.
 #[inline(always)]
-fn dot_padded_generic<const FMA: bool>(
+fn dot_padded_generic(
     t: &[f32],
     stride: usize,
     rows: usize,
@@ -185,10 +254,10 @@ fn dot_padded_generic<const FMA: bool>(
         let mut t32 = tr.chunks_exact(32);
         let mut i32_ = ir.chunks_exact(32);
         for (tc, ic) in (&mut t32).zip(&mut i32_) {
-            fma8::<FMA>(&mut a0, &tc[0..8], &ic[0..8]);
-            fma8::<FMA>(&mut a1, &tc[8..16], &ic[8..16]);
-            fma8::<FMA>(&mut a2, &tc[16..24], &ic[16..24]);
-            fma8::<FMA>(&mut a3, &tc[24..32], &ic[24..32]);
+            fma8(&mut a0, &tc[0..8], &ic[0..8]);
+            fma8(&mut a1, &tc[8..16], &ic[8..16]);
+            fma8(&mut a2, &tc[16..24], &ic[16..24]);
+            fma8(&mut a3, &tc[24..32], &ic[24..32]);
         }
         let mut rest = [&mut a1, &mut a2, &mut a3].into_iter();
         for (tc, ic) in t32
@@ -196,7 +265,7 @@ fn dot_padded_generic<const FMA: bool>(
             .chunks_exact(8)
             .zip(i32_.remainder().chunks_exact(8))
         {
-            fma8::<FMA>(rest.next().unwrap_or(&mut a0), tc, ic);
+            fma8(rest.next().unwrap_or(&mut a0), tc, ic);
         }
     }
     let mut lanes = [0.0f32; 8];
@@ -207,15 +276,11 @@ fn dot_padded_generic<const FMA: bool>(
 }
 
 #[inline(always)]
-fn fma8<const FMA: bool>(a: &mut [f32; 8], t: &[f32], i: &[f32]) {
+fn fma8(a: &mut [f32; 8], t: &[f32], i: &[f32]) {
     let t: &[f32; 8] = t.try_into().expect("chunk of 8");
     let i: &[f32; 8] = i.try_into().expect("chunk of 8");
     for k in 0..8 {
-        a[k] = if FMA {
-            t[k].mul_add(i[k], a[k])
-        } else {
-            a[k] + t[k] * i[k]
-        };
+        a[k] += t[k] * i[k];
     }
 }
 

@@ -77,17 +77,24 @@ pub fn render_target(
     let tcu = (target.width() as f32 - 1.0) / 2.0;
     let tcv = (target.height() as f32 - 1.0) / 2.0;
     let (tw, th) = (target.width() as f32, target.height() as f32);
-    let mut img = GreyImage::from_fn(background.width(), background.height(), |x, y| {
-        let (dx, dy) = (x as f32 - u, y as f32 - v);
-        // inverse rotation into target coordinates
-        let tx = c * dx + s * dy + tcu;
-        let ty = -s * dx + c * dy + tcv;
-        if tx >= -0.5 && ty >= -0.5 && tx <= tw - 0.5 && ty <= th - 0.5 {
-            target.sample(tx, ty)
-        } else {
-            background.get(x, y)
+    // only the target's bounding box needs resampling; the rest is the background
+    let reach = tcu.hypot(tcv) + 2.0;
+    let mut img = background.clone();
+    let x0 = (u - reach).floor().max(0.0) as usize;
+    let y0 = (v - reach).floor().max(0.0) as usize;
+    let x1 = ((u + reach).ceil().max(0.0) as usize).min(background.width());
+    let y1 = ((v + reach).ceil().max(0.0) as usize).min(background.height());
+    for y in y0..y1 {
+        for x in x0..x1 {
+            let (dx, dy) = (x as f32 - u, y as f32 - v);
+            // inverse rotation into target coordinates
+            let tx = c * dx + s * dy + tcu;
+            let ty = -s * dx + c * dy + tcv;
+            if tx >= -0.5 && ty >= -0.5 && tx <= tw - 0.5 && ty <= th - 0.5 {
+                img.set(x, y, target.sample(tx, ty));
+            }
         }
-    });
+    }
     add_noise(&mut img, noise_sigma, seed);
     img
 }
