@@ -158,7 +158,7 @@ fn regressor_times_theta_equals_newton_euler_terms() {
             let expect = inertia(&robot, &q) * qddr
                 + coriolis(&robot, &q, &qd) * qdr
                 + gravload(&robot, &q)
-                + friction(&robot, &qd);
+                + friction(&robot, &qdr);
             close!(y * theta, expect, 1e-9);
             // With qd_r = qd it is plain inverse dynamics.
             let y2 = regressor(&robot, &q, &qd, &qd, &qddr);

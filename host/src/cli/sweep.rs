@@ -1,10 +1,387 @@
-//! `vservo sweep`: the reference's parameter sweeps as tables and plots.
+//! `vservo sweep`: the reference's parameter sweeps (thesis-facts §7) over the controllers, as a
+//! table, JSON and an SVG plot, with a progress bar. Also the SVG plots of one run for
+//! `vservo sim --plot`.
+
+use crate::control::Kind;
+use crate::sim::scenario::{
+    initial_depth, initial_rotation, jacobian_depth, target_position, Scenario,
+};
+use crate::sim::{RunOptions, SimResult, Summary};
+use anyhow::Context;
+use plotters::prelude::*;
+use rayon::prelude::*;
+
+/// Which sweep.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Sweep {
+    /// Depth used in J, 50..150 cm (true 100 cm); the reference tried 80..120.
+    JacobianDepth,
+    /// Initial depth error 7.5..52.5 cm in 7.5 cm steps.
+    InitialDepth,
+    /// Initial rotation about the vertical 7.5..67.5 deg in 7.5 deg steps (Z = 85 cm).
+    InitialRotation,
+    /// The six target positions of Table 5.3.
+    TargetPosition,
+}
+
+/// Which controllers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Controllers {
+    /// All three.
+    All,
+    /// Robust adaptive only.
+    Robust,
+    /// Proportional only.
+    Proportional,
+    /// Quasi-Newton only.
+    QuasiNewton,
+}
 
 /// Arguments of `vservo sweep`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// The sweep.
+    #[arg(value_enum)]
+    pub sweep: Sweep,
+    /// Controllers to run.
+    #[arg(long, value_enum, default_value_t = Controllers::All)]
+    pub controllers: Controllers,
+    /// Print the results as JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Write the JSON results here too.
+    #[arg(long)]
+    pub out: Option<std::path::PathBuf>,
+    /// Write the plot (SVG) here.
+    #[arg(long, default_value = "sweep.svg")]
+    pub plot: std::path::PathBuf,
+    /// Simulated seconds per run (default: each scenario's duration).
+    #[arg(long)]
+    pub duration: Option<f64>,
+}
+
+/// One point of a sweep.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Point {
+    /// Swept value (cm, deg or position number).
+    pub value: f64,
+    /// Run summary.
+    pub summary: Summary,
+}
+
+/// The scenarios of a sweep with their swept values.
+pub fn scenarios(sweep: Sweep) -> Vec<(f64, Scenario)> {
+    match sweep {
+        Sweep::JacobianDepth => (0..=10)
+            .map(|k| 50.0 + 10.0 * k as f64)
+            .map(|z| (z, jacobian_depth(z)))
+            .collect(),
+        Sweep::InitialDepth => (1..=7)
+            .map(|k| 7.5 * k as f64)
+            .map(|d| (d, initial_depth(d)))
+            .collect(),
+        Sweep::InitialRotation => (1..=9)
+            .map(|k| 7.5 * k as f64)
+            .map(|d| (d, initial_rotation(d)))
+            .collect(),
+        Sweep::TargetPosition => (1..=6).map(|k| (k as f64, target_position(k))).collect(),
+    }
+}
+
+/// Runs a sweep (in parallel), calling `tick` after each run.
+pub fn run_sweep(
+    sweep: Sweep,
+    kinds: &[Kind],
+    opts: &RunOptions,
+    tick: &(dyn Fn() + Sync),
+) -> anyhow::Result<Vec<Point>> {
+    let jobs: Vec<(f64, Scenario, Kind)> = scenarios(sweep)
+        .into_iter()
+        .flat_map(|(v, s)| kinds.iter().map(move |k| (v, s.clone(), *k)))
+        .collect();
+    jobs.into_par_iter()
+        .map(|(value, s, k)| {
+            let r = crate::sim::run(&s, k, opts).with_context(|| format!("sweep point {value}"));
+            tick();
+            r.map(|r| Point {
+                value,
+                summary: r.summary,
+            })
+        })
+        .collect()
+}
 
 /// Runs `vservo sweep`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    Err(super::not_yet("sweep", 7))
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let kinds: Vec<Kind> = match args.controllers {
+        Controllers::All => Kind::ALL.to_vec(),
+        Controllers::Robust => vec![Kind::Robust],
+        Controllers::Proportional => vec![Kind::Proportional],
+        Controllers::QuasiNewton => vec![Kind::QuasiNewton],
+    };
+    let n = scenarios(args.sweep).len() * kinds.len();
+    let bar = indicatif::ProgressBar::new(n as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} runs  {elapsed} elapsed, eta {eta}",
+        )
+        .expect("valid template"),
+    );
+    let opts = RunOptions {
+        duration_s: args.duration,
+        trace_every_frames: 0,
+        ..Default::default()
+    };
+    let points = run_sweep(args.sweep, &kinds, &opts, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    let json = serde_json::to_string_pretty(
+        &serde_json::json!({ "sweep": args.sweep, "points": points }),
+    )?;
+    if let Some(p) = &args.out {
+        std::fs::write(p, &json).with_context(|| format!("cannot write {}", p.display()))?;
+    }
+    if args.json {
+        println!("{json}");
+    } else {
+        print_table(&points, &kinds);
+    }
+    plot_sweep(args.sweep, &points, &kinds, &args.plot)?;
+    if !args.json {
+        println!("plot: {}", args.plot.display());
+    }
+    Ok(())
+}
+
+fn print_table(points: &[Point], kinds: &[Kind]) {
+    print!("{:>8}", "value");
+    for k in kinds {
+        print!(" | {:^30}", k.name());
+    }
+    println!();
+    let mut values: Vec<f64> = points.iter().map(|p| p.value).collect();
+    values.dedup();
+    for v in values {
+        print!("{v:>8.1}");
+        for k in kinds {
+            let p = points
+                .iter()
+                .find(|p| p.value == v && p.summary.controller == k.name())
+                .expect("every point ran");
+            let m = &p.summary;
+            let cell = if m.converged {
+                format!(
+                    "ok {:>6.2} s {:>6.1} px",
+                    m.settling_time_s.unwrap_or(f64::NAN),
+                    m.mean_feature_error_px
+                )
+            } else if m.features_lost {
+                format!("FAIL lost at {:.1} s", m.lost_at_s.unwrap_or(0.0))
+            } else {
+                format!("FAIL final {:.1} px", m.final_feature_error_px)
+            };
+            print!(" | {cell:^30}");
+        }
+        println!();
+    }
+}
+
+const COLOURS: [RGBColor; 3] = [
+    RGBColor(200, 60, 40),
+    RGBColor(40, 110, 200),
+    RGBColor(30, 150, 60),
+];
+
+fn plot_err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+    anyhow::anyhow!("plotting failed: {e:?}")
+}
+
+/// Plot of a sweep: settling time per value and controller; failures drawn on the axis as crosses.
+pub fn plot_sweep(
+    sweep: Sweep,
+    points: &[Point],
+    kinds: &[Kind],
+    path: &std::path::Path,
+) -> anyhow::Result<()> {
+    let root = SVGBackend::new(path, (800, 500)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_err)?;
+    let xmax = points.iter().map(|p| p.value).fold(0.0, f64::max) * 1.05 + 1.0;
+    let ymax = points
+        .iter()
+        .filter_map(|p| p.summary.settling_time_s)
+        .fold(1.0, f64::max)
+        * 1.1;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!("{sweep:?}: settling time (x on the axis: failed)"),
+            ("sans-serif", 20),
+        )
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..xmax, 0.0..ymax)
+        .map_err(plot_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("swept value")
+        .y_desc("settling time (s)")
+        .draw()
+        .map_err(plot_err)?;
+    for (i, k) in kinds.iter().enumerate() {
+        let c = COLOURS[i % 3];
+        let ok: Vec<(f64, f64)> = points
+            .iter()
+            .filter(|p| p.summary.controller == k.name() && p.summary.converged)
+            .filter_map(|p| p.summary.settling_time_s.map(|t| (p.value, t)))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(ok.clone(), c.stroke_width(2)))
+            .map_err(plot_err)?
+            .label(k.name())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
+        chart
+            .draw_series(ok.iter().map(|&(x, y)| Circle::new((x, y), 4, c.filled())))
+            .map_err(plot_err)?;
+        let failed = points
+            .iter()
+            .filter(|p| p.summary.controller == k.name() && !p.summary.converged);
+        chart
+            .draw_series(failed.map(|p| {
+                Cross::new(
+                    (p.value, ymax * 0.02 * (i + 1) as f64),
+                    6,
+                    c.stroke_width(2),
+                )
+            }))
+            .map_err(plot_err)?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(plot_err)?;
+    root.present().map_err(plot_err)?;
+    Ok(())
+}
+
+/// Plots of one run into `dir`: feature error over time, feature paths in the image, joints.
+pub fn plot_run(r: &SimResult, dir: &std::path::Path) -> anyhow::Result<()> {
+    let m = &r.summary;
+    let tmax = r.trace.last().map_or(1.0, |s| s.t).max(1e-3);
+    // Feature error.
+    {
+        let path = dir.join("feature_error.svg");
+        let root = SVGBackend::new(&path, (800, 450)).into_drawing_area();
+        root.fill(&WHITE).map_err(plot_err)?;
+        let ymax = r.trace.iter().map(|s| s.error_px).fold(1.0, f64::max) * 1.05;
+        let mut c = ChartBuilder::on(&root)
+            .caption(
+                format!("{} / {}: mean feature error", m.scenario, m.controller),
+                ("sans-serif", 20),
+            )
+            .margin(15)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0.0..tmax, 0.0..ymax)
+            .map_err(plot_err)?;
+        c.configure_mesh()
+            .x_desc("time (s)")
+            .y_desc("error (px)")
+            .draw()
+            .map_err(plot_err)?;
+        c.draw_series(LineSeries::new(
+            r.trace.iter().map(|s| (s.t, s.error_px)),
+            COLOURS[1].stroke_width(2),
+        ))
+        .map_err(plot_err)?;
+        root.present().map_err(plot_err)?;
+    }
+    // Image trajectories.
+    {
+        let path = dir.join("image_paths.svg");
+        let root = SVGBackend::new(&path, (700, 560)).into_drawing_area();
+        root.fill(&WHITE).map_err(plot_err)?;
+        let mut c = ChartBuilder::on(&root)
+            .caption(
+                format!(
+                    "{} / {}: feature paths (o desired)",
+                    m.scenario, m.controller
+                ),
+                ("sans-serif", 20),
+            )
+            .margin(15)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0.0..640.0, 480.0..0.0)
+            .map_err(plot_err)?;
+        c.configure_mesh()
+            .x_desc("u (px)")
+            .y_desc("v (px)")
+            .draw()
+            .map_err(plot_err)?;
+        let nf = r.desired_px.len();
+        for k in 0..nf {
+            let col = Palette99::pick(k).to_rgba();
+            c.draw_series(LineSeries::new(
+                r.trace
+                    .iter()
+                    .map(|s| (s.features[k][0], s.features[k][1]))
+                    .filter(|p| p.0.is_finite()),
+                col.stroke_width(2),
+            ))
+            .map_err(plot_err)?;
+            let d = r.desired_px[k];
+            c.draw_series(std::iter::once(Circle::new(
+                (d.x, d.y),
+                6,
+                col.stroke_width(2),
+            )))
+            .map_err(plot_err)?;
+        }
+        root.present().map_err(plot_err)?;
+    }
+    // Joints.
+    {
+        let path = dir.join("joints.svg");
+        let root = SVGBackend::new(&path, (800, 450)).into_drawing_area();
+        root.fill(&WHITE).map_err(plot_err)?;
+        let (lo, hi) = r
+            .trace
+            .iter()
+            .flat_map(|s| s.q)
+            .fold((f64::MAX, f64::MIN), |(a, b), x| (a.min(x), b.max(x)));
+        let mut c = ChartBuilder::on(&root)
+            .caption(
+                format!("{} / {}: joint angles", m.scenario, m.controller),
+                ("sans-serif", 20),
+            )
+            .margin(15)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0.0..tmax, (lo - 0.1)..(hi + 0.1))
+            .map_err(plot_err)?;
+        c.configure_mesh()
+            .x_desc("time (s)")
+            .y_desc("q (rad)")
+            .draw()
+            .map_err(plot_err)?;
+        for j in 0..6 {
+            let col = Palette99::pick(j).to_rgba();
+            c.draw_series(LineSeries::new(
+                r.trace.iter().map(|s| (s.t, s.q[j])),
+                col.stroke_width(2),
+            ))
+            .map_err(plot_err)?
+            .label(format!("q{}", j + 1))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col));
+        }
+        c.configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(plot_err)?;
+        root.present().map_err(plot_err)?;
+    }
+    Ok(())
 }

@@ -1,2 +1,133 @@
-//! Visual-servo controllers behind one trait (thesis-facts §6): proportional IBVS, quasi-Newton,
-//! robust adaptive. Issue #7.
+//! Visual-servo controllers behind one trait (thesis-facts §6): proportional IBVS with a joint
+//! PID [5.1-5.3], quasi-Newton with a Broyden-updated Jacobian [5.4], and the robust adaptive
+//! controller [4.23, 4.30-4.32].
+//!
+//! Every controller takes measured features (pixels, with a lost flag each), the desired
+//! features, the measured joint state and the time step, and returns joint torques; the drives'
+//! [5.3] turns them into volts ([`crate::robot::Drives::torque_to_volts`]). The same code runs in
+//! the simulator and on the arm. When a feature is lost or leaves the view, every controller
+//! makes a controlled stop ([`hold`]): it holds the joints where they are, with bounded torque,
+//! until it is reset.
+
+pub mod depth;
+pub mod gain;
+pub mod hold;
+pub mod model;
+pub mod pid;
+pub mod proportional;
+pub mod quasi_newton;
+pub mod reference;
+pub mod robust;
+
+use nalgebra::{Vector2, Vector6};
+
+pub use model::{JacobianAt, VisualModel};
+
+/// One measured image feature.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Feature {
+    /// Pixel position (u, v), image coordinates (not centred).
+    pub px: Vector2<f64>,
+    /// The tracker lost it, or it is outside the view: its position means nothing.
+    pub lost: bool,
+}
+
+/// What a controller sees at one control step.
+#[derive(Debug, Clone, Copy)]
+pub struct ControlInput<'a> {
+    /// The latest camera measurement (held between frames).
+    pub features: &'a [Feature],
+    /// True when `features` is a new camera frame since the previous step.
+    pub new_frame: bool,
+    /// Desired feature pixels, same order as `features`.
+    pub desired: &'a [Vector2<f64>],
+    /// Measured joint angles (rad).
+    pub q: Vector6<f64>,
+    /// Measured joint velocities (rad/s).
+    pub qd: Vector6<f64>,
+    /// Time since the previous step (s).
+    pub dt: f64,
+}
+
+/// What a controller asks for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlOutput {
+    /// Joint torques (N m).
+    pub tau: Vector6<f64>,
+    /// True while the controller is in its controlled stop.
+    pub stopped: bool,
+}
+
+/// A visual-servo control law.
+pub trait Controller: Send {
+    /// Short name (`robust`, `proportional`, `quasi-newton`).
+    fn name(&self) -> &'static str;
+    /// Starts over at joint angles q (reference trajectory, integrators, estimates).
+    fn reset(&mut self, q: &Vector6<f64>);
+    /// One control step.
+    fn step(&mut self, input: &ControlInput) -> ControlOutput;
+}
+
+/// The three controllers by name.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum Kind {
+    /// Robust adaptive [4.23, 4.30-4.32].
+    Robust,
+    /// Proportional IBVS with joint PID [5.1-5.3].
+    Proportional,
+    /// Quasi-Newton (Broyden) [5.4] with the P control.
+    QuasiNewton,
+}
+
+impl Kind {
+    /// All three, in the order tables list them.
+    pub const ALL: [Kind; 3] = [Kind::Proportional, Kind::QuasiNewton, Kind::Robust];
+
+    /// The CLI name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::Robust => "robust",
+            Kind::Proportional => "proportional",
+            Kind::QuasiNewton => "quasi-newton",
+        }
+    }
+
+    /// A controller of this kind with its default (reference) gains on `model`.
+    pub fn build(self, model: VisualModel) -> Box<dyn Controller> {
+        match self {
+            Kind::Robust => Box::new(robust::Robust::new(model, robust::Gains::default())),
+            Kind::Proportional => Box::new(proportional::Proportional::new(
+                model,
+                proportional::Gains::default(),
+            )),
+            Kind::QuasiNewton => Box::new(quasi_newton::QuasiNewton::new(
+                model,
+                quasi_newton::Gains::default(),
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for Kind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// True when any feature is lost (the trigger of the controlled stop).
+pub fn any_lost(features: &[Feature]) -> bool {
+    features.iter().any(|f| f.lost)
+}
+
+/// Feature error s~ = s - s_d [4.21], stacked (u1, v1, u2, v2, ...) in pixels.
+pub fn feature_error(features: &[Feature], desired: &[Vector2<f64>]) -> nalgebra::DVector<f64> {
+    let mut e = nalgebra::DVector::zeros(2 * features.len());
+    for (k, (f, d)) in features.iter().zip(desired).enumerate() {
+        e[2 * k] = f.px.x - d.x;
+        e[2 * k + 1] = f.px.y - d.y;
+    }
+    e
+}

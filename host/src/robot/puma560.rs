@@ -65,6 +65,7 @@ pub const QN: [f64; 6] = [
     0.0,
 ];
 
+#[allow(clippy::too_many_arguments)] // one row of puma560.md's table
 fn link(
     a: f64,
     d: f64,
@@ -97,7 +98,7 @@ impl Robot {
     /// The PUMA 560 of puma560.md with motor inertia and friction switched on (the toolbox's
     /// default, and what the simulation uses).
     pub fn puma560() -> Robot {
-        use std::f64::consts::FRAC_PI_2 as H;
+        use std::f64::consts::{FRAC_PI_2 as H, FRAC_PI_4};
         let links = [
             link(
                 0.0,
@@ -116,7 +117,7 @@ impl Robot {
                 0.4318,
                 0.0,
                 0.0,
-                (-0.785398, 3.926991),
+                (-FRAC_PI_4, 5.0 * FRAC_PI_4),
                 17.4,
                 [-0.3638, 0.006, 0.2275],
                 [0.13, 0.524, 0.539],
@@ -129,7 +130,7 @@ impl Robot {
                 0.0203,
                 0.15005,
                 -H,
-                (-3.926991, 0.785398),
+                (-5.0 * FRAC_PI_4, FRAC_PI_4),
                 4.8,
                 [-0.0203, -0.0141, 0.070],
                 [0.066, 0.086, 0.0125],

@@ -8,7 +8,11 @@
 //! - `60 + j`: joint-side armature inertia Jm G^2 of joint j;
 //! - `66 + j`: joint-side viscous friction B G^2;
 //! - `72 + j`, `78 + j`: joint-side Coulomb friction |G| Tc+ and |G| |Tc-|, multiplied by the positive
-//!   and negative parts of the smooth sign of qd (so asymmetric friction is exact).
+//!   and negative parts of the smooth sign (so asymmetric friction is exact).
+//!
+//! Friction columns use the reference velocity qd_r, not qd: a controller then feeds friction
+//! forward along the motion it wants (a reference at rest asks for none), and with qd_r = qd the
+//! regressor is exactly the simulated arm's inverse dynamics.
 //!
 //! Y is built numerically from Newton-Euler with one unit parameter at a time (per link, because
 //! a link's wrench depends only on its own parameters); C(q, qd) qd_r uses the polarisation
@@ -122,9 +126,9 @@ pub fn regressor(
         }
     }
     for j in 0..6 {
-        let s = smooth_sign(qd[j]);
+        let s = smooth_sign(qdr[j]);
         y[(j, 60 + j)] = qddr[j];
-        y[(j, 66 + j)] = qd[j];
+        y[(j, 66 + j)] = qdr[j];
         y[(j, 72 + j)] = s.max(0.0);
         y[(j, 78 + j)] = s.min(0.0);
     }

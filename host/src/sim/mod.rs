@@ -1,1 +1,17 @@
-//! Closed-loop simulation: composes robot, control, vision and bus. Issues #7 and #8.
+//! Closed-loop simulation (issue #7; #8 swaps in a rendered camera, the tracker and the bus).
+//!
+//! The loop ([`runner`]) steps the arm's dynamics at 1 kHz (RK4), runs the controller at the
+//! control rate, and samples the camera at its frame rate. Two seams make the later chain a
+//! drop-in: a [`feature_source::FeatureSource`] gives the features (exact projection with
+//! optional pixel noise and latency now; rendered frames and the AIS tracker later), and an
+//! [`actuation::Actuation`] carries torques to the arm and joint readings back (the drives and
+//! encoders directly now; the joint boards over a bus later).
+
+pub mod actuation;
+pub mod feature_source;
+pub mod runner;
+pub mod scenario;
+pub mod world;
+
+pub use runner::{run, RunOptions, SimResult, Summary};
+pub use scenario::Scenario;

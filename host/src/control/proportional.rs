@@ -1,0 +1,116 @@
+//! Proportional IBVS [5.1, 5.2]: the camera twist r_dot = -J_img^+ kp s~ (kp = 3.0, "the highest
+//! without overshoot"), turned into joint velocities through the arm's Jacobian, integrated into
+//! a joint reference and tracked by the joint PID; [5.3] gives volts.
+//!
+//! *Reading*: the reference computes J_img once, at the taught (desired) features and depth;
+//! that is the default here ([`JacobianAt::Desired`]). It is also why this law loses features on
+//! large rotations: a constant L_s* makes the features leave the straight image paths that the
+//! current-Jacobian laws keep.
+
+use super::gain::AdaptiveGain;
+use super::hold::Hold;
+use super::model::{pinv_solve, to_v6, JacobianAt, VisualModel};
+use super::pid::{JointPid, PidGains};
+use super::reference::JointReference;
+use super::{any_lost, feature_error, ControlInput, ControlOutput, Controller};
+use nalgebra::{DVector, Vector6};
+
+/// Gains of the P control.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Gains {
+    /// Visual gain kp (per second), possibly scheduled by ||s~|| in pixels.
+    pub kp: AdaptiveGain,
+    /// Joint PID.
+    pub pid: PidGains,
+    /// Where J_img is evaluated.
+    pub jacobian_at: JacobianAt,
+    /// Joint speed cap (rad/s).
+    pub max_joint_speed: f64,
+}
+
+impl Default for Gains {
+    fn default() -> Self {
+        Gains {
+            kp: AdaptiveGain::constant(3.0),
+            pid: PidGains::default(),
+            jacobian_at: JacobianAt::Desired,
+            max_joint_speed: 1.0,
+        }
+    }
+}
+
+/// The P controller.
+pub struct Proportional {
+    model: VisualModel,
+    gains: Gains,
+    pid: JointPid,
+    reference: JointReference,
+    hold: Hold,
+}
+
+impl Proportional {
+    /// A P controller on `model`.
+    pub fn new(model: VisualModel, gains: Gains) -> Proportional {
+        let pid = JointPid::new(gains.pid, model.drives.gear, model.drives.stall_torque());
+        Proportional {
+            model,
+            gains,
+            pid,
+            reference: JointReference::new(Vector6::zeros(), gains.max_joint_speed),
+            hold: Hold::new(),
+        }
+    }
+}
+
+/// [5.1] and the arm's inverse Jacobian: the joint velocity for camera twist -L^+ k s~.
+pub(crate) fn joint_velocity_from_twist(
+    model: &VisualModel,
+    l: &nalgebra::DMatrix<f64>,
+    k: f64,
+    e: &DVector<f64>,
+    q: &Vector6<f64>,
+) -> Vector6<f64> {
+    let twist = pinv_solve(l, &(e * -k));
+    let tw = model.twist_jacobian(q);
+    let a = nalgebra::DMatrix::from_iterator(6, 6, tw.iter().copied());
+    to_v6(&pinv_solve(&a, &twist))
+}
+
+impl Controller for Proportional {
+    fn name(&self) -> &'static str {
+        "proportional"
+    }
+
+    fn reset(&mut self, q: &Vector6<f64>) {
+        self.reference = JointReference::new(*q, self.gains.max_joint_speed);
+        self.pid.reset();
+        self.hold.release();
+        self.model.depth.reset();
+    }
+
+    fn step(&mut self, inp: &ControlInput) -> ControlOutput {
+        if self.hold.active() || any_lost(inp.features) {
+            let tau = self
+                .hold
+                .torque(&self.model.robot, &self.model.drives, &inp.q, &inp.qd);
+            return ControlOutput { tau, stopped: true };
+        }
+        if inp.new_frame {
+            let e = feature_error(inp.features, inp.desired);
+            let px: Vec<_> = inp.features.iter().map(|f| f.px).collect();
+            let l = self
+                .model
+                .image_jacobian_at(self.gains.jacobian_at, &px, inp.desired);
+            let k = self.gains.kp.value(e.norm());
+            let v = joint_velocity_from_twist(&self.model, &l, k, &e, &inp.q);
+            self.reference.set_velocity(&v);
+        }
+        self.reference.advance(inp.dt);
+        let e = self.reference.q - inp.q;
+        let ed = self.reference.qd - inp.qd;
+        ControlOutput {
+            tau: self.pid.torque(&e, &ed, inp.dt),
+            stopped: false,
+        }
+    }
+}

@@ -1,0 +1,204 @@
+//! The robust adaptive IBVS controller (the reference's proposal) [4.23, 4.30-4.32]:
+//!
+//! q_d_dot = -J_hat^+ K s~                                              [4.23]
+//! tau = Y_d theta_hat - Kp q~ - Kd q~_dot - J_hat^T s~ - rho ||s~|| q_u    [4.31]
+//! q_u = q~_dot / ||q~_dot||,  theta_hat_dot = -Lambda^-1 (Y_d^T q~_dot + sigma (theta_hat - theta_0))  [4.32, 4.30]
+//!
+//! with Y_d = Y(q, q_dot, q_d_dot, q_d_ddot) the regressor of [`crate::robot::regressor`], J_hat the
+//! system Jacobian [4.20] from the model (current features, estimated depths, injected error).
+//! sigma = 0 is the reference's law; sigma > 0 is the sigma-modification it names as future work
+//! (theta_hat cannot drift under disturbances). K can be scheduled by ViSP's adaptive gain.
+//!
+//! *Readings*: the feature terms J_hat^T s~ and rho ||s~|| q_u use normalised image coordinates
+//! (pixels / f), the units in which the reference's rho and gains are of the size of the other
+//! torque terms (in pixels they would be 10^6 times larger). Kp and Kd default to the reference's
+//! on-robot gains (those of the P control, acting through |G| like its PID) and rho to its
+//! on-robot 0.25, because the simulated arm has the real arm's motor inertia and friction;
+//! [`Gains::simulation`] gives the reference's simulation gains [4.49] for a rigid-body arm.
+//! The reference does not give K; 1.0 /s is used. theta_hat starts at the nominal model.
+
+use super::gain::AdaptiveGain;
+use super::hold::Hold;
+use super::model::{pinv_solve, to_v6, JacobianAt, VisualModel};
+use super::reference::{FrameMotion, JointReference};
+use super::{any_lost, feature_error, ControlInput, ControlOutput, Controller};
+use crate::robot::{regressor, theta_nominal, Theta};
+use nalgebra::{DMatrix, DVector, Vector6};
+
+/// Gains of the robust adaptive controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Gains {
+    /// K of [4.23] (per second), possibly scheduled by ||s~|| in pixels.
+    pub k: AdaptiveGain,
+    /// Kp (joint side N m/rad, per unit |G| when `geared`).
+    pub kp: Vector6<f64>,
+    /// Kd (joint side N m s/rad, per unit |G| when `geared`).
+    pub kd: Vector6<f64>,
+    /// Multiply Kp and Kd by the gear ratio |G| (the on-robot reading of the reference's gains).
+    pub geared: bool,
+    /// Lambda^-1 of the adaptive law [4.32].
+    pub lambda_inv: f64,
+    /// Robust gain rho [4.31] (Assumption 2: ||J - J_hat|| <= rho).
+    pub rho: f64,
+    /// Sigma-modification of the adaptive law (0: the reference's law).
+    pub sigma: f64,
+    /// Where the image Jacobian is evaluated.
+    pub jacobian_at: JacobianAt,
+    /// Joint speed cap of the reference (rad/s).
+    pub max_joint_speed: f64,
+}
+
+impl Default for Gains {
+    /// The reference's on-robot gains.
+    fn default() -> Self {
+        Gains {
+            k: AdaptiveGain::constant(1.0),
+            kp: Vector6::new(10.0, 10.0, 10.0, 15.0, 15.0, 15.0),
+            kd: Vector6::new(3.0, 3.0, 3.0, 2.0, 2.0, 2.0),
+            geared: true,
+            lambda_inv: 0.13,
+            rho: 0.25,
+            sigma: 0.0,
+            jacobian_at: JacobianAt::Current,
+            max_joint_speed: 1.0,
+        }
+    }
+}
+
+impl Gains {
+    /// The reference's simulation gains [4.49]: Kp = 7 I, Kd = 3 I, Lambda^-1 = 0.13 I, rho = 0.125,
+    /// joint side (for an arm without motor friction).
+    pub fn simulation() -> Gains {
+        Gains {
+            kp: Vector6::repeat(7.0),
+            kd: Vector6::repeat(3.0),
+            geared: false,
+            rho: 0.125,
+            ..Gains::default()
+        }
+    }
+}
+
+/// The robust adaptive controller.
+pub struct Robust {
+    model: VisualModel,
+    gains: Gains,
+    reference: JointReference,
+    hold: Hold,
+    theta0: Theta,
+    theta: Theta,
+    motion: FrameMotion,
+    /// System Jacobian and feature error of the latest frame (normalised units).
+    last: Option<(DMatrix<f64>, DVector<f64>)>,
+}
+
+impl Robust {
+    /// A robust adaptive controller on `model`; theta_hat starts at the model's parameters.
+    pub fn new(model: VisualModel, gains: Gains) -> Robust {
+        let theta0 = theta_nominal(&model.robot);
+        Robust {
+            model,
+            gains,
+            reference: JointReference::new(Vector6::zeros(), gains.max_joint_speed),
+            hold: Hold::new(),
+            theta0,
+            theta: theta0,
+            motion: FrameMotion::default(),
+            last: None,
+        }
+    }
+
+    /// Starts the parameter estimate elsewhere (e.g. a deliberately wrong model).
+    pub fn with_initial_theta(mut self, theta: Theta) -> Robust {
+        self.theta0 = theta;
+        self.theta = theta;
+        self
+    }
+
+    /// The current parameter estimate theta_hat.
+    pub fn theta(&self) -> &Theta {
+        &self.theta
+    }
+
+    fn scaled(&self, v: &Vector6<f64>) -> Vector6<f64> {
+        if self.gains.geared {
+            v.component_mul(&self.model.drives.gear.abs())
+        } else {
+            *v
+        }
+    }
+}
+
+impl Controller for Robust {
+    fn name(&self) -> &'static str {
+        "robust"
+    }
+
+    fn reset(&mut self, q: &Vector6<f64>) {
+        self.reference = JointReference::new(*q, self.gains.max_joint_speed);
+        self.hold.release();
+        self.theta = self.theta0;
+        self.motion.reset();
+        self.last = None;
+        self.model.depth.reset();
+    }
+
+    fn step(&mut self, inp: &ControlInput) -> ControlOutput {
+        if self.hold.active() || any_lost(inp.features) {
+            let tau = self
+                .hold
+                .torque(&self.model.robot, &self.model.drives, &inp.q, &inp.qd);
+            return ControlOutput { tau, stopped: true };
+        }
+        if inp.new_frame {
+            let px: Vec<_> = inp.features.iter().map(|f| f.px).collect();
+            let s = self.model.centred(&px);
+            if let Some((s0, dr)) = self.motion.observe(&s, &self.model.camera_pose(&inp.q)) {
+                let k = &self.model.camera.intrinsics;
+                self.model.depth.update(&s0, &s, &dr, k.fx, k.fy);
+            }
+            let e = feature_error(inp.features, inp.desired);
+            let l = self
+                .model
+                .image_jacobian_at(self.gains.jacobian_at, &px, inp.desired);
+            let j = self.model.system_jacobian(&l, &inp.q);
+            let k = self.gains.k.value(e.norm());
+            // [4.23]
+            let v = to_v6(&pinv_solve(&j, &(&e * -k)));
+            self.reference.set_velocity(&v);
+            let f = self.model.focal();
+            self.last = Some((j / f, e / f));
+        }
+        self.reference.advance(inp.dt);
+        let qt = inp.q - self.reference.q;
+        let qtd = inp.qd - self.reference.qd;
+        let yd = regressor(
+            &self.model.robot,
+            &inp.q,
+            &inp.qd,
+            &self.reference.qd,
+            &self.reference.qdd,
+        );
+        let (jts, es) = match &self.last {
+            Some((j, e)) => (to_v6(&(j.transpose() * e)), e.norm()),
+            None => (Vector6::zeros(), 0.0),
+        };
+        let n = qtd.norm();
+        let qu = if n > 1e-9 { qtd / n } else { Vector6::zeros() };
+        // [4.31]
+        let tau = yd * self.theta
+            - self.scaled(&self.gains.kp).component_mul(&qt)
+            - self.scaled(&self.gains.kd).component_mul(&qtd)
+            - jts
+            - qu * (self.gains.rho * es);
+        // [4.32] with the optional sigma-modification.
+        let dtheta = -(yd.transpose() * qtd + (self.theta - self.theta0) * self.gains.sigma)
+            * self.gains.lambda_inv;
+        self.theta += dtheta * inp.dt;
+        let lim = self.model.drives.stall_torque();
+        ControlOutput {
+            tau: Vector6::from_fn(|i, _| tau[i].clamp(-lim[i], lim[i])),
+            stopped: false,
+        }
+    }
+}

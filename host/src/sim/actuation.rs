@@ -1,0 +1,82 @@
+//! From controller torques to the arm, and from the arm to measured joint states.
+
+use crate::robot::{Arm, Drive, JointState};
+use nalgebra::Vector6;
+
+/// The path between controller and arm. Implementations decide how torques become drive
+/// commands (volts by [5.3], duties, bus frames) and how joint states are measured.
+pub trait Actuation {
+    /// Sets the torques the controller asked for; they act until the next call.
+    fn command(&mut self, arm: &Arm, tau: &Vector6<f64>, measured: &JointState);
+    /// Advances the arm by one plant step of dt.
+    fn step(&mut self, arm: &mut Arm, dt: f64);
+    /// The joint state as the controller sees it.
+    fn measure(&mut self, arm: &Arm, dt: f64) -> JointState;
+}
+
+/// Torques to volts by [5.3] (with the measured velocity), volts to quantised H-bridge duties,
+/// and back through back-EMF and the current limit; joint angles from quantised encoders and
+/// velocities as a filtered difference of them (what a joint board reports).
+#[derive(Debug, Clone)]
+pub struct DirectDrives {
+    duty: Vector6<f64>,
+    last_q: Option<Vector6<f64>>,
+    vel: Vector6<f64>,
+    /// Time constant of the velocity filter (s).
+    pub velocity_filter_s: f64,
+}
+
+impl Default for DirectDrives {
+    fn default() -> Self {
+        DirectDrives {
+            duty: Vector6::zeros(),
+            last_q: None,
+            vel: Vector6::zeros(),
+            velocity_filter_s: 0.002,
+        }
+    }
+}
+
+impl Actuation for DirectDrives {
+    fn command(&mut self, arm: &Arm, tau: &Vector6<f64>, measured: &JointState) {
+        self.duty = arm
+            .drives
+            .duty(&arm.drives.torque_to_volts(&measured.qd, tau));
+    }
+
+    fn step(&mut self, arm: &mut Arm, dt: f64) {
+        arm.step(dt, &Drive::Duty(self.duty));
+    }
+
+    fn measure(&mut self, arm: &Arm, dt: f64) -> JointState {
+        let q = arm.drives.quantise(&arm.state.q);
+        if let Some(prev) = self.last_q {
+            let raw = (q - prev) / dt;
+            let a = dt / (self.velocity_filter_s + dt);
+            self.vel += (raw - self.vel) * a;
+        }
+        self.last_q = Some(q);
+        JointState { q, qd: self.vel }
+    }
+}
+
+/// Torques straight into the arm and exact joint states (for checking a controller without the
+/// drives in the way).
+#[derive(Debug, Clone, Default)]
+pub struct IdealTorque {
+    tau: Vector6<f64>,
+}
+
+impl Actuation for IdealTorque {
+    fn command(&mut self, _arm: &Arm, tau: &Vector6<f64>, _measured: &JointState) {
+        self.tau = *tau;
+    }
+
+    fn step(&mut self, arm: &mut Arm, dt: f64) {
+        arm.step(dt, &Drive::Torque(self.tau));
+    }
+
+    fn measure(&mut self, arm: &Arm, _dt: f64) -> JointState {
+        arm.state
+    }
+}

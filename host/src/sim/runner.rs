@@ -1,0 +1,366 @@
+//! The simulation loop and its summary.
+//!
+//! Rates: the arm at `plant_dt` (1 kHz, RK4), the controller every `control_every` plant steps
+//! (1 kHz by default; the loop accepts anything down to 200 Hz), the camera at the scenario's
+//! frame rate with one frame of latency. The error that counts is the true one: the mean pixel
+//! distance of the (noise-free) projected features from the desired ones.
+
+use super::actuation::{Actuation, DirectDrives};
+use super::feature_source::{ExactProjection, FeatureSource, SceneView};
+use super::scenario::{DepthChoice, MotionKind, Scenario};
+use super::world::World;
+use crate::control::depth::DepthSource;
+use crate::control::{robust, ControlInput, Controller, Feature, Kind, VisualModel};
+use crate::robot::camera::Camera;
+use crate::robot::{fkine, Arm, Robot};
+use nalgebra::Vector2;
+use serde::Serialize;
+
+/// Loop settings.
+#[derive(Debug, Clone, Copy)]
+pub struct RunOptions {
+    /// Arm integration step (s).
+    pub plant_dt: f64,
+    /// Controller period in plant steps.
+    pub control_every: usize,
+    /// Overrides the scenario's duration (s).
+    pub duration_s: Option<f64>,
+    /// End a static-target run once the error has stayed under the settling band this long (s).
+    pub stop_when_settled_s: Option<f64>,
+    /// Record a trace sample every this many camera frames (0: no trace).
+    pub trace_every_frames: usize,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        RunOptions {
+            plant_dt: 1e-3,
+            control_every: 1,
+            duration_s: None,
+            stop_when_settled_s: Some(3.0),
+            trace_every_frames: 1,
+        }
+    }
+}
+
+/// Features closer than this to the desired ones (mean, px) count as converged.
+pub const CONVERGED_PX: f64 = 2.0;
+/// Settling band: within max(CONVERGED_PX, this fraction of the initial error).
+pub const SETTLING_FRACTION: f64 = 0.02;
+/// A camera further than this from the desired pose at "convergence" settled at a wrong pose.
+pub const WRONG_POSE_CM: f64 = 1.0;
+
+/// The JSON summary of a run.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// Controller name.
+    pub controller: String,
+    /// Features reached the desired ones (static target) or followed it (moving target) without
+    /// any being lost.
+    pub converged: bool,
+    /// Time after which the error stayed in the settling band (None if it never did).
+    pub settling_time_s: Option<f64>,
+    /// Mean feature error at the end (px).
+    pub final_feature_error_px: f64,
+    /// Time-averaged mean feature error over the scenario's duration (px); a run that settled
+    /// and stopped early counts its final error for the remaining time.
+    pub mean_feature_error_px: f64,
+    /// Root of the time-averaged mean square feature error (px).
+    pub rms_feature_error_px: f64,
+    /// Initial mean feature error (px).
+    pub initial_feature_error_px: f64,
+    /// A feature was lost (left the view): the controller made its controlled stop.
+    pub features_lost: bool,
+    /// When the first feature was lost (s).
+    pub lost_at_s: Option<f64>,
+    /// Camera position error from the desired pose at the end (cm).
+    pub final_pose_error_cm: f64,
+    /// Camera orientation error at the end (deg).
+    pub final_rotation_error_deg: f64,
+    /// The image converged but the camera is elsewhere (an image-matching wrong pose).
+    pub wrong_pose: bool,
+    /// Largest joint torque commanded (N m), for the "no runaway torque" check.
+    pub max_torque_nm: f64,
+    /// Simulated time (s).
+    pub sim_time_s: f64,
+    /// Wall-clock time (s).
+    pub wall_time_s: f64,
+}
+
+/// One trace sample (per recorded camera frame).
+#[derive(Debug, Clone, Serialize)]
+pub struct TraceSample {
+    /// Time (s).
+    pub t: f64,
+    /// Mean feature error (px).
+    pub error_px: f64,
+    /// True feature pixels.
+    pub features: Vec<[f64; 2]>,
+    /// Joint angles.
+    pub q: [f64; 6],
+    /// Controller in its controlled stop.
+    pub stopped: bool,
+}
+
+/// A finished run.
+#[derive(Debug, Clone)]
+pub struct SimResult {
+    /// Summary.
+    pub summary: Summary,
+    /// Trace.
+    pub trace: Vec<TraceSample>,
+    /// Desired pixels.
+    pub desired_px: Vec<Vector2<f64>>,
+}
+
+/// Why a run could not start.
+pub type RunError = super::world::WorldError;
+
+/// The controller's model for a scenario: nominal robot, estimated camera (with the scenario's
+/// intrinsic error), depth source and Jacobian error.
+pub fn controller_model(s: &Scenario, world: &World, robot: &Robot) -> VisualModel {
+    let mut k = world.camera.intrinsics;
+    let e = s.intrinsics_error;
+    k.fx *= 1.0 + e;
+    k.fy *= 1.0 + e;
+    k.u0 += e * 0.1 * k.width as f64;
+    k.v0 += e * 0.1 * k.height as f64;
+    let camera = Camera {
+        intrinsics: k,
+        ..world.camera
+    };
+    let depth = match (s.jacobian_depth_cm, s.depth_source) {
+        (Some(z), _) => DepthSource::Fixed(z / 100.0),
+        (None, DepthChoice::Desired) => DepthSource::Desired,
+        (None, DepthChoice::Average) => DepthSource::Average,
+        (None, DepthChoice::Online) => DepthSource::Online,
+    };
+    VisualModel::new(robot.clone(), camera, world.desired_depths.clone(), depth)
+        .with_jacobian_error(s.jacobian_error, s.seed)
+}
+
+/// The plant for a scenario (rigid-body arm if the scenario asks for the reference's model).
+pub fn plant_robot(s: &Scenario) -> Robot {
+    let r = Robot::puma560();
+    if s.rigid_body_arm {
+        r.rigid_body()
+    } else {
+        r
+    }
+}
+
+/// Builds the default controller of `kind` for scenario `s` (the robust controller gets the
+/// reference's simulation gains on the rigid-body arm).
+pub fn build_controller(kind: Kind, s: &Scenario, world: &World) -> Box<dyn Controller> {
+    let robot = plant_robot(s);
+    let model = controller_model(s, world, &robot);
+    match kind {
+        Kind::Robust if s.rigid_body_arm => {
+            Box::new(robust::Robust::new(model, robust::Gains::simulation()))
+        }
+        _ => kind.build(model),
+    }
+}
+
+/// Runs scenario `s` with controller `kind`.
+pub fn run(s: &Scenario, kind: Kind, opts: &RunOptions) -> Result<SimResult, RunError> {
+    let robot = plant_robot(s);
+    let world = World::new(s, &robot)?;
+    let mut ctrl = build_controller(kind, s, &world);
+    let mut source = ExactProjection::new(
+        world.camera,
+        s.camera_fps,
+        1.0 / s.camera_fps,
+        s.pixel_noise_px,
+        s.seed.wrapping_add(7),
+    );
+    if !s.view_limits {
+        source.margin_px = -1e9;
+    }
+    Ok(run_with(
+        s,
+        &world,
+        robot,
+        ctrl.as_mut(),
+        &mut source,
+        &mut DirectDrives::default(),
+        opts,
+    ))
+}
+
+fn mean_error(px: &[Option<Vector2<f64>>], desired: &[Vector2<f64>]) -> f64 {
+    let n = desired.len().max(1) as f64;
+    px.iter()
+        .zip(desired)
+        .map(|(p, d)| p.map_or(1e4, |p| (p - d).norm()))
+        .sum::<f64>()
+        / n
+}
+
+/// The loop, with any controller, feature source and actuation.
+pub fn run_with(
+    s: &Scenario,
+    world: &World,
+    robot: Robot,
+    ctrl: &mut dyn Controller,
+    source: &mut dyn FeatureSource,
+    act: &mut dyn Actuation,
+    opts: &RunOptions,
+) -> SimResult {
+    let wall = std::time::Instant::now();
+    let duration = opts.duration_s.unwrap_or(s.duration_s);
+    let mut arm = Arm::new(robot, world.q_start);
+    let dt = opts.plant_dt;
+    let ctrl_dt = dt * opts.control_every as f64;
+    let moving = s.target_motion.kind != MotionKind::None;
+    let mut measured = act.measure(&arm, dt);
+    ctrl.reset(&measured.q);
+    let mut features: Vec<Feature> = vec![];
+    let mut new_frame = false;
+    let mut trace = vec![];
+    let (mut err_sum, mut err2_sum, mut frames) = (0.0, 0.0, 0usize);
+    let mut initial = None;
+    let mut last_err = 0.0;
+    let mut last_out_of_band = 0.0;
+    let mut lost_at = None;
+    let mut max_tau: f64 = 0.0;
+    let mut stopped = false;
+    let mut frame_index = 0usize;
+    let steps = (duration / dt).round() as usize;
+    let mut t = 0.0;
+    for step in 0..steps {
+        t = step as f64 * dt;
+        let cam = world.camera.pose(&fkine(&arm.robot, &arm.state.q));
+        let pts = world.points_at(t);
+        if let Some(f) = source.poll(&SceneView {
+            t,
+            camera_pose: &cam,
+            points: &pts,
+        }) {
+            features = f;
+            new_frame = true;
+        }
+        if step % opts.control_every == 0 && !features.is_empty() {
+            let desired = &world.desired_px;
+            let out = ctrl.step(&ControlInput {
+                features: &features,
+                new_frame,
+                desired,
+                q: measured.q,
+                qd: measured.qd,
+                dt: ctrl_dt,
+            });
+            new_frame = false;
+            max_tau = max_tau.max(out.tau.amax());
+            if out.stopped && lost_at.is_none() {
+                lost_at = Some(t);
+            }
+            stopped = out.stopped;
+            act.command(&arm, &out.tau, &measured);
+        } else if features.is_empty() {
+            // Before the first frame arrives the arm holds still under gravity compensation.
+            let g = crate::robot::gravload(&arm.robot, &measured.q);
+            act.command(&arm, &g, &measured);
+        }
+        // Evaluation at the camera rate, on the true (noise-free) projection.
+        let frame_now = (t * s.camera_fps).floor() as usize;
+        if frame_now >= frame_index {
+            frame_index = frame_now + 1;
+            let e = mean_error(&world.camera.project_world(&cam, &pts), &world.desired_px);
+            let e0 = *initial.get_or_insert(e);
+            err_sum += e;
+            err2_sum += e * e;
+            frames += 1;
+            last_err = e;
+            let band = CONVERGED_PX.max(SETTLING_FRACTION * e0);
+            if e > band {
+                last_out_of_band = t;
+            }
+            if opts.trace_every_frames > 0
+                && frames % opts.trace_every_frames == 1 % opts.trace_every_frames.max(1)
+            {
+                let f = world
+                    .camera
+                    .project_world(&cam, &pts)
+                    .iter()
+                    .map(|p| p.map_or([f64::NAN; 2], |p| [p.x, p.y]))
+                    .collect();
+                trace.push(TraceSample {
+                    t,
+                    error_px: e,
+                    features: f,
+                    q: arm.state.q.into(),
+                    stopped,
+                });
+            }
+            let settled_long = opts
+                .stop_when_settled_s
+                .is_some_and(|w| !moving && t - last_out_of_band > w && e < band);
+            let hold_done = lost_at.is_some_and(|tl| t - tl > 1.0);
+            if settled_long || hold_done || !arm.state.q.iter().all(|x| x.is_finite()) {
+                break;
+            }
+        }
+        act.step(&mut arm, dt);
+        measured = act.measure(&arm, dt);
+    }
+    let sim_time = t;
+    let e0 = initial.unwrap_or(0.0);
+    let band = CONVERGED_PX.max(SETTLING_FRACTION * e0);
+    let lost = lost_at.is_some();
+    let cam = world.camera.pose(&fkine(&arm.robot, &arm.state.q));
+    let want = world.desired_camera_at(t);
+    let pose_cm = (cam.translation.vector - want.translation.vector).norm() * 100.0;
+    let rot_deg = (cam.rotation.inverse() * want.rotation)
+        .angle()
+        .to_degrees();
+    // A settled static-target run stops early; the rest of its duration counts at the final
+    // error, so that means compare runs over the same horizon.
+    let settled_early = !lost && !moving && last_err < band;
+    let rest = if settled_early {
+        ((duration - sim_time) * s.camera_fps).max(0.0)
+    } else {
+        0.0
+    };
+    let (err_sum, err2_sum, frames) = (
+        err_sum + rest * last_err,
+        err2_sum + rest * last_err * last_err,
+        frames as f64 + rest,
+    );
+    let mean = if frames > 0.0 { err_sum / frames } else { 0.0 };
+    let converged = !lost
+        && if moving {
+            mean < 100.0
+        } else {
+            last_err < band
+        };
+    let summary = Summary {
+        scenario: s.name.clone(),
+        controller: ctrl.name().to_string(),
+        converged,
+        settling_time_s: (!lost && last_err < band && !moving).then_some(last_out_of_band),
+        final_feature_error_px: last_err,
+        mean_feature_error_px: mean,
+        rms_feature_error_px: if frames > 0.0 {
+            (err2_sum / frames).sqrt()
+        } else {
+            0.0
+        },
+        initial_feature_error_px: e0,
+        features_lost: lost,
+        lost_at_s: lost_at,
+        final_pose_error_cm: pose_cm,
+        final_rotation_error_deg: rot_deg,
+        wrong_pose: converged && !moving && pose_cm > WRONG_POSE_CM,
+        max_torque_nm: max_tau,
+        sim_time_s: sim_time,
+        wall_time_s: wall.elapsed().as_secs_f64(),
+    };
+    SimResult {
+        summary,
+        trace,
+        desired_px: world.desired_px.clone(),
+    }
+}

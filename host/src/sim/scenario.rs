@@ -1,0 +1,594 @@
+//! Scenarios: what the simulated experiment is (target, poses, errors injected, duration).
+//! They are TOML files (documented in `host/scenarios/example.toml`) or built-ins named after
+//! the rows of thesis-facts §7. Unknown keys and bad values are errors that name the key.
+
+use serde::{Deserialize, Serialize};
+
+/// The target in front of the camera.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TargetKind {
+    /// Four coplanar points on a square (the reference's planar target and Table 4.1).
+    PlanarSquare,
+    /// Eight features spread over a textured plane.
+    PlanarTexture,
+    /// Five features at different heights (box, ball, mask).
+    Scene3d,
+}
+
+/// The camera the scenario simulates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CameraKind {
+    /// The reference's calibrated camera (§1).
+    Reference,
+    /// The camera of the reference's simulation (Table 4.1).
+    Table41,
+}
+
+/// How the target moves in its plane.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MotionKind {
+    /// At rest.
+    None,
+    /// Around a rectangle at constant speed, starting at a corner.
+    Rectangle,
+    /// Around an ellipse at constant angular rate, starting on it.
+    Ellipse,
+}
+
+/// Target motion.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetMotion {
+    /// Path shape.
+    pub kind: MotionKind,
+    /// Width and height of the path (cm), along the camera's x and y at the taught pose.
+    #[serde(default = "default_motion_size")]
+    pub size_cm: [f64; 2],
+    /// Time for one lap (s).
+    #[serde(default = "default_motion_period")]
+    pub period_s: f64,
+}
+
+fn default_motion_size() -> [f64; 2] {
+    [30.0, 20.0]
+}
+fn default_motion_period() -> f64 {
+    45.0
+}
+
+impl Default for TargetMotion {
+    fn default() -> Self {
+        TargetMotion {
+            kind: MotionKind::None,
+            size_cm: default_motion_size(),
+            period_s: default_motion_period(),
+        }
+    }
+}
+
+/// Displacement of the starting camera from the taught (desired) pose.
+///
+/// *Reading* of §7's dP: the reference does not say which way its z points; the built-ins take
+/// the sign that starts the camera farther from the target (negative z here), because starting
+/// closer would put the +-125 px target partly outside the 640x480 view.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraOffset {
+    /// Translation in the desired camera frame (cm): x right, y down the image, z along the view.
+    #[serde(default)]
+    pub translation_cm: [f64; 3],
+    /// Rotation about the desired camera's x, y, z axes (deg), applied about the target centre
+    /// (the point on the desired optical axis at the desired depth), so the target stays in view
+    /// as it did when the reference's operator displaced the arm.
+    #[serde(default)]
+    pub rotation_deg: [f64; 3],
+}
+
+/// Where the depths of the image Jacobian come from, when `jacobian_depth_cm` is not given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DepthChoice {
+    /// Each point's depth at the desired pose.
+    Desired,
+    /// Their average.
+    Average,
+    /// Estimated online from the camera motion.
+    Online,
+}
+
+/// One simulated experiment. See `host/scenarios/example.toml` for the documented format.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Name (defaults to the file stem).
+    #[serde(default)]
+    pub name: String,
+    /// One line saying what the scenario reproduces.
+    #[serde(default)]
+    pub description: String,
+    /// The target.
+    pub target: TargetKind,
+    /// Depth of the target centre at the desired pose (cm).
+    pub desired_depth_cm: f64,
+    /// Start pose relative to the desired one.
+    #[serde(default)]
+    pub camera_offset: CameraOffset,
+    /// Fixed depth used in the Jacobian (cm); unset: `depth_source`.
+    #[serde(default)]
+    pub jacobian_depth_cm: Option<f64>,
+    /// Depth source when `jacobian_depth_cm` is unset.
+    #[serde(default = "default_depth_source")]
+    pub depth_source: DepthChoice,
+    /// Largest relative error injected into each image-Jacobian entry (0.25 = 25 %).
+    #[serde(default)]
+    pub jacobian_error: f64,
+    /// Relative error of the controller's focal lengths (its principal point is off by the same
+    /// fraction of a tenth of the image size).
+    #[serde(default)]
+    pub intrinsics_error: f64,
+    /// Gaussian pixel noise (px, standard deviation).
+    #[serde(default)]
+    pub pixel_noise_px: f64,
+    /// Simulated time (s).
+    #[serde(default = "default_duration")]
+    pub duration_s: f64,
+    /// Camera intrinsics.
+    #[serde(default = "default_camera")]
+    pub camera: CameraKind,
+    /// Camera frame rate (frames/s): the reference grabbed 30 of its camera's 60.
+    #[serde(default = "default_fps")]
+    pub camera_fps: f64,
+    /// False: an unbounded image plane, as in the reference's simulation (features never leave).
+    #[serde(default = "default_true")]
+    pub view_limits: bool,
+    /// Target position on the table relative to the default place (cm, along the desired
+    /// camera's x and y) and its yaw (deg): the six target positions of Table 5.3.
+    #[serde(default)]
+    pub target_place_cm: [f64; 2],
+    /// Yaw of the target (and the taught pose) about the vertical (deg).
+    #[serde(default)]
+    pub target_yaw_deg: f64,
+    /// Target motion.
+    #[serde(default)]
+    pub target_motion: TargetMotion,
+    /// Simulate the rigid-body arm without motor friction (the reference's simulation model).
+    #[serde(default)]
+    pub rigid_body_arm: bool,
+    /// Seed of the injected errors and noise.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+}
+
+fn default_depth_source() -> DepthChoice {
+    DepthChoice::Desired
+}
+fn default_duration() -> f64 {
+    30.0
+}
+fn default_camera() -> CameraKind {
+    CameraKind::Reference
+}
+fn default_fps() -> f64 {
+    30.0
+}
+fn default_true() -> bool {
+    true
+}
+fn default_seed() -> u64 {
+    1
+}
+
+/// A scenario that cannot be used, naming the key at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// Not readable.
+    #[error("cannot read scenario file {path}: {source}")]
+    Io {
+        /// File.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// Not valid TOML or not a scenario (unknown key, wrong type).
+    #[error("scenario file {path}: {message}")]
+    Parse {
+        /// File.
+        path: String,
+        /// The parser's message (names the key and line).
+        message: String,
+    },
+    /// A value out of range.
+    #[error("scenario {name}: `{key}` {problem}")]
+    Value {
+        /// Scenario.
+        name: String,
+        /// Key.
+        key: &'static str,
+        /// What is wrong.
+        problem: String,
+    },
+    /// No built-in of that name.
+    #[error("no built-in scenario named `{0}` (see `vservo sim --list`), and no such file")]
+    Unknown(String),
+}
+
+impl Scenario {
+    /// A scenario with defaults for everything but target and depth.
+    pub fn new(name: &str, target: TargetKind, desired_depth_cm: f64) -> Scenario {
+        Scenario {
+            name: name.to_string(),
+            description: String::new(),
+            target,
+            desired_depth_cm,
+            camera_offset: CameraOffset::default(),
+            jacobian_depth_cm: None,
+            depth_source: default_depth_source(),
+            jacobian_error: 0.0,
+            intrinsics_error: 0.0,
+            pixel_noise_px: 0.0,
+            duration_s: default_duration(),
+            camera: default_camera(),
+            camera_fps: default_fps(),
+            view_limits: true,
+            target_place_cm: [0.0; 2],
+            target_yaw_deg: 0.0,
+            target_motion: TargetMotion::default(),
+            rigid_body_arm: false,
+            seed: default_seed(),
+        }
+    }
+
+    /// Parses TOML text; `path` names the source in errors.
+    pub fn from_toml(text: &str, path: &str) -> Result<Scenario, ScenarioError> {
+        let mut s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
+            path: path.to_string(),
+            message: e.to_string(),
+        })?;
+        if s.name.is_empty() {
+            s.name = std::path::Path::new(path)
+                .file_stem()
+                .map(|x| x.to_string_lossy().into_owned())
+                .unwrap_or_default();
+        }
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Reads a scenario file.
+    pub fn from_file(path: &std::path::Path) -> Result<Scenario, ScenarioError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+            path: p.clone(),
+            source,
+        })?;
+        Scenario::from_toml(&text, &p)
+    }
+
+    /// A built-in by name, or a file path.
+    pub fn load(name_or_path: &str) -> Result<Scenario, ScenarioError> {
+        if let Some(s) = builtin(name_or_path) {
+            return Ok(s);
+        }
+        let p = std::path::Path::new(name_or_path);
+        if p.exists() {
+            return Scenario::from_file(p);
+        }
+        Err(ScenarioError::Unknown(name_or_path.to_string()))
+    }
+
+    /// Checks every value's range.
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        let bad = |key: &'static str, problem: String| {
+            Err(ScenarioError::Value {
+                name: self.name.clone(),
+                key,
+                problem,
+            })
+        };
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        if !(self.desired_depth_cm.is_finite()
+            && self.desired_depth_cm >= 20.0
+            && self.desired_depth_cm <= 300.0)
+        {
+            return bad(
+                "desired_depth_cm",
+                format!("must be in 20..300 cm, got {}", self.desired_depth_cm),
+            );
+        }
+        if !finite(&self.camera_offset.translation_cm)
+            || self
+                .camera_offset
+                .translation_cm
+                .iter()
+                .any(|x| x.abs() > 100.0)
+        {
+            return bad(
+                "camera_offset.translation_cm",
+                "must be finite and within +-100 cm".into(),
+            );
+        }
+        if !finite(&self.camera_offset.rotation_deg)
+            || self
+                .camera_offset
+                .rotation_deg
+                .iter()
+                .any(|x| x.abs() > 180.0)
+        {
+            return bad(
+                "camera_offset.rotation_deg",
+                "must be finite and within +-180 deg".into(),
+            );
+        }
+        if let Some(z) = self.jacobian_depth_cm {
+            if !(z.is_finite() && z > 5.0 && z < 1000.0) {
+                return bad(
+                    "jacobian_depth_cm",
+                    format!("must be in 5..1000 cm, got {z}"),
+                );
+            }
+        }
+        if !(self.jacobian_error.is_finite() && (0.0..1.0).contains(&self.jacobian_error)) {
+            return bad(
+                "jacobian_error",
+                format!("must be a fraction in [0, 1), got {}", self.jacobian_error),
+            );
+        }
+        if !(self.intrinsics_error.is_finite() && self.intrinsics_error.abs() < 0.5) {
+            return bad(
+                "intrinsics_error",
+                format!(
+                    "must be a fraction within +-0.5, got {}",
+                    self.intrinsics_error
+                ),
+            );
+        }
+        if !(self.pixel_noise_px.is_finite() && (0.0..=20.0).contains(&self.pixel_noise_px)) {
+            return bad(
+                "pixel_noise_px",
+                format!("must be in 0..20 px, got {}", self.pixel_noise_px),
+            );
+        }
+        if !(self.duration_s.is_finite() && self.duration_s > 0.0 && self.duration_s <= 600.0) {
+            return bad(
+                "duration_s",
+                format!("must be in (0, 600] s, got {}", self.duration_s),
+            );
+        }
+        if !(self.camera_fps.is_finite() && (1.0..=1000.0).contains(&self.camera_fps)) {
+            return bad(
+                "camera_fps",
+                format!("must be in 1..1000, got {}", self.camera_fps),
+            );
+        }
+        if !finite(&self.target_place_cm) || self.target_place_cm.iter().any(|x| x.abs() > 40.0) {
+            return bad(
+                "target_place_cm",
+                "must be finite and within +-40 cm".into(),
+            );
+        }
+        if !(self.target_yaw_deg.is_finite() && self.target_yaw_deg.abs() <= 180.0) {
+            return bad("target_yaw_deg", "must be within +-180 deg".into());
+        }
+        let m = &self.target_motion;
+        if m.kind != MotionKind::None {
+            if !finite(&m.size_cm) || m.size_cm.iter().any(|x| *x <= 0.0 || *x > 100.0) {
+                return bad(
+                    "target_motion.size_cm",
+                    "must be two sizes in (0, 100] cm".into(),
+                );
+            }
+            if !(m.period_s.is_finite() && m.period_s >= 1.0) {
+                return bad(
+                    "target_motion.period_s",
+                    format!("must be at least 1 s, got {}", m.period_s),
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+fn sc(
+    name: &str,
+    description: &str,
+    target: TargetKind,
+    depth: f64,
+    dp: [f64; 3],
+    dphi: [f64; 3],
+) -> Scenario {
+    let mut s = Scenario::new(name, target, depth);
+    s.description = description.to_string();
+    s.camera_offset = CameraOffset {
+        translation_cm: dp,
+        rotation_deg: dphi,
+    };
+    s
+}
+
+/// The six target positions of Table 5.3 (cm on the table, yaw deg): *reading*, the reference
+/// does not print them; these spread the target over the arm's workspace.
+pub const TARGET_POSITIONS: [([f64; 2], f64); 6] = [
+    ([0.0, 0.0], 0.0),
+    ([12.0, 0.0], 10.0),
+    ([-12.0, 5.0], -10.0),
+    ([0.0, 12.0], 20.0),
+    ([8.0, -10.0], -20.0),
+    ([-10.0, -8.0], 30.0),
+];
+
+/// Names of the built-in scenarios, in the order of thesis-facts §7.
+pub fn builtin_names() -> Vec<String> {
+    let mut v: Vec<String> = [
+        "table-4-1",
+        "planar-translation",
+        "planar-rotation",
+        "scene-3d",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    for z in [80, 120, 50, 150] {
+        v.push(format!("jacobian-depth-{z}"));
+    }
+    for k in 1..=7 {
+        v.push(format!("initial-depth-{}", fmt_step(7.5 * k as f64)));
+    }
+    for k in 1..=7 {
+        v.push(format!("initial-rotation-{}", fmt_step(7.5 * k as f64)));
+    }
+    v.push("initial-rotation-65".into());
+    for k in 1..=6 {
+        v.push(format!("target-position-{k}"));
+    }
+    v.push("moving-rectangle".into());
+    v.push("moving-ellipse".into());
+    v
+}
+
+fn fmt_step(x: f64) -> String {
+    if x.fract() == 0.0 {
+        format!("{}", x as i64)
+    } else {
+        format!("{x}")
+    }
+}
+
+/// Initial-depth scenario: the camera starts `dz_cm` farther from the target than taught.
+pub fn initial_depth(dz_cm: f64) -> Scenario {
+    sc(
+        &format!("initial-depth-{}", fmt_step(dz_cm)),
+        "§7 initial depth error: the camera starts farther along its optical axis (Z = 100 cm)",
+        TargetKind::PlanarSquare,
+        100.0,
+        [0.0, 0.0, -dz_cm],
+        [0.0; 3],
+    )
+}
+
+/// Initial-rotation scenario: the camera starts turned `deg` about the vertical (its optical
+/// axis), Z = 85 cm.
+pub fn initial_rotation(deg: f64) -> Scenario {
+    sc(
+        &format!("initial-rotation-{}", fmt_step(deg)),
+        "§7 initial rotation about the vertical (the optical axis), Z = 85 cm",
+        TargetKind::PlanarSquare,
+        85.0,
+        [0.0; 3],
+        [0.0, 0.0, deg],
+    )
+}
+
+/// Depth-in-J scenario: J uses `z_cm` while the target is at 100 cm; start as planar-translation.
+pub fn jacobian_depth(z_cm: f64) -> Scenario {
+    let mut s = sc(
+        &format!("jacobian-depth-{}", fmt_step(z_cm)),
+        "§7 depth used in J differs from the true 100 cm",
+        TargetKind::PlanarSquare,
+        100.0,
+        [10.0, 5.0, -18.0],
+        [0.0; 3],
+    );
+    s.jacobian_depth_cm = Some(z_cm);
+    s
+}
+
+/// Table 5.3 target position k (1..=6): camera displaced by (-5, 10, 35) cm.
+pub fn target_position(k: usize) -> Scenario {
+    let (place, yaw) = TARGET_POSITIONS[(k - 1).min(5)];
+    let mut s = sc(
+        &format!("target-position-{k}"),
+        "§7 Table 5.3: one of six target positions, camera displaced by (-5, 10, 35) cm",
+        TargetKind::PlanarSquare,
+        100.0,
+        [-5.0, 10.0, -35.0],
+        [0.0; 3],
+    );
+    s.target_place_cm = place;
+    s.target_yaw_deg = yaw;
+    s
+}
+
+/// A built-in scenario by name.
+pub fn builtin(name: &str) -> Option<Scenario> {
+    let s = match name {
+        "table-4-1" => {
+            let mut s = sc(name, "§7 Table 4.1: the reference's simulation, 25 % error in every entry of J, unbounded image", TargetKind::PlanarSquare, 100.0, [6.0, -41.0, -9.0], [0.0; 3]);
+            s.camera = CameraKind::Table41;
+            s.jacobian_error = 0.25;
+            s.view_limits = false;
+            s.duration_s = 40.0;
+            s
+        }
+        "planar-translation" => sc(
+            name,
+            "§7 planar target, translation dP = (10, 5, 18) cm (camera starts farther)",
+            TargetKind::PlanarSquare,
+            100.0,
+            [10.0, 5.0, -18.0],
+            [0.0; 3],
+        ),
+        "planar-rotation" => sc(
+            name,
+            "§7 planar target, dP = (-7, 7, -25) cm and dphi = (-10, -5, -10) deg",
+            TargetKind::PlanarTexture,
+            100.0,
+            [-7.0, 7.0, -25.0],
+            [-10.0, -5.0, -10.0],
+        ),
+        "scene-3d" => {
+            let mut s = sc(
+                name,
+                "§7 3D scene, five features, dP = (10, -5, -20) cm, dphi = (-10, 0, -5) deg",
+                TargetKind::Scene3d,
+                100.0,
+                [10.0, -5.0, -20.0],
+                [-10.0, 0.0, -5.0],
+            );
+            s.depth_source = DepthChoice::Average;
+            s
+        }
+        "moving-rectangle" | "moving-ellipse" => {
+            let rect = name == "moving-rectangle";
+            let mut s = sc(
+                name,
+                "§7 moving target, 30 x 20 cm path, Z = 80 cm",
+                TargetKind::PlanarSquare,
+                80.0,
+                [0.0; 3],
+                [0.0; 3],
+            );
+            s.target_motion = TargetMotion {
+                kind: if rect {
+                    MotionKind::Rectangle
+                } else {
+                    MotionKind::Ellipse
+                },
+                size_cm: [30.0, 20.0],
+                period_s: if rect { 45.0 } else { 23.0 },
+            };
+            s.duration_s = if rect { 45.0 } else { 23.0 };
+            s
+        }
+        _ => {
+            let num = |p: &str| name.strip_prefix(p).and_then(|x| x.parse::<f64>().ok());
+            if let Some(z) = num("jacobian-depth-") {
+                jacobian_depth(z)
+            } else if let Some(d) = num("initial-depth-") {
+                initial_depth(d)
+            } else if let Some(d) = num("initial-rotation-") {
+                initial_rotation(d)
+            } else if let Some(k) =
+                num("target-position-").filter(|k| (1.0..=6.0).contains(k) && k.fract() == 0.0)
+            {
+                target_position(k as usize)
+            } else {
+                return None;
+            }
+        }
+    };
+    s.validate().ok()?;
+    Some(s)
+}

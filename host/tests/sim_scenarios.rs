@@ -1,0 +1,52 @@
+//! Scenario files: the documented example parses, every built-in sets up, and bad input is an
+//! error that names the key.
+
+use vservo::sim::scenario::{builtin, builtin_names, Scenario, ScenarioError};
+use vservo::sim::world::World;
+
+#[test]
+fn the_documented_example_parses() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/example.toml");
+    let s = Scenario::from_file(std::path::Path::new(path)).unwrap();
+    assert_eq!(s.name, "example-planar-rotation");
+    assert_eq!(s.camera_offset.rotation_deg, [-10.0, -5.0, -10.0]);
+}
+
+#[test]
+fn every_builtin_scenario_sets_up_in_the_workspace_and_in_view() {
+    let robot = vservo::robot::Robot::puma560();
+    let names = builtin_names();
+    assert!(names.len() >= 20);
+    for n in names {
+        let s = builtin(&n).unwrap_or_else(|| panic!("{n} does not resolve"));
+        World::new(&s, &robot).unwrap_or_else(|e| panic!("{n}: {e}"));
+    }
+}
+
+fn err(text: &str) -> String {
+    Scenario::from_toml(text, "bad.toml")
+        .unwrap_err()
+        .to_string()
+}
+
+#[test]
+fn unknown_keys_and_bad_values_name_the_key() {
+    let base = "target = \"planar-square\"\ndesired_depth_cm = 100\n";
+    assert!(err(&format!("{base}jacobian_eror = 0.2\n")).contains("jacobian_eror"));
+    assert!(
+        err(&format!("{base}[camera_offset]\ntranslation = [1, 2, 3]\n")).contains("translation")
+    );
+    assert!(err("target = \"cube\"\ndesired_depth_cm = 100\n").contains("cube"));
+    let e = err(&format!("{base}jacobian_error = 1.5\n"));
+    assert!(e.contains("jacobian_error") && e.contains("bad"), "{e}");
+    assert!(err("target = \"planar-square\"\ndesired_depth_cm = -4\n").contains("desired_depth_cm"));
+    assert!(err(&format!(
+        "{base}[target_motion]\nkind = \"ellipse\"\nperiod_s = 0\n"
+    ))
+    .contains("target_motion.period_s"));
+    assert!(err("desired_depth_cm = 100\n").contains("target"));
+    assert!(matches!(
+        Scenario::load("no-such-scenario"),
+        Err(ScenarioError::Unknown(_))
+    ));
+}

@@ -1,0 +1,115 @@
+//! thesis-facts §7 in simulation: the rows whose qualitative outcome the simulation reproduces,
+//! asserted; the README's table lists every row with the numbers beside the reference's.
+//! Each run simulates at most the scenario's duration at 1 kHz and stops 3 s after settling.
+
+use vservo::control::Kind;
+use vservo::sim::scenario::{initial_rotation, jacobian_depth, target_position};
+use vservo::sim::{run, RunOptions, Scenario, Summary};
+
+fn go(s: &Scenario, k: Kind) -> Summary {
+    let opts = RunOptions {
+        trace_every_frames: 0,
+        ..Default::default()
+    };
+    run(s, k, &opts)
+        .unwrap_or_else(|e| panic!("{}: {e}", s.name))
+        .summary
+}
+
+fn named(n: &str) -> Scenario {
+    Scenario::load(n).unwrap()
+}
+
+#[test]
+fn planar_translation_all_converge_and_robust_settles_first() {
+    let s = named("planar-translation");
+    let [p, q, r] = Kind::ALL.map(|k| go(&s, k));
+    for m in [&p, &q, &r] {
+        assert!(m.converged && !m.features_lost, "{}: {m:?}", m.controller);
+        assert!(
+            m.final_pose_error_cm < 1.0,
+            "{}: pose {}",
+            m.controller,
+            m.final_pose_error_cm
+        );
+    }
+    let (tp, tq, tr) = (
+        p.settling_time_s.unwrap(),
+        q.settling_time_s.unwrap(),
+        r.settling_time_s.unwrap(),
+    );
+    // Reference: robust 10 % shorter than P and 16 % shorter than quasi-Newton.
+    assert!(
+        tr < 0.9 * tp && tr < 0.84 * tq,
+        "settling P {tp}, QN {tq}, robust {tr}"
+    );
+}
+
+#[test]
+fn planar_translation_and_rotation_quasi_newton_and_robust_converge() {
+    let s = named("planar-rotation");
+    let q = go(&s, Kind::QuasiNewton);
+    let r = go(&s, Kind::Robust);
+    assert!(q.converged && r.converged, "{q:?}\n{r:?}");
+    assert!(r.final_feature_error_px < q.final_feature_error_px);
+    assert!(
+        r.mean_feature_error_px <= q.mean_feature_error_px + 0.5,
+        "robust mean {} vs QN {}",
+        r.mean_feature_error_px,
+        q.mean_feature_error_px
+    );
+}
+
+#[test]
+fn scene_3d_proportional_loses_the_features_and_stops() {
+    let s = named("scene-3d");
+    let p = go(&s, Kind::Proportional);
+    assert!(!p.converged && p.features_lost, "{p:?}");
+    // The controlled stop: bounded torque (the drives' stall torque is at most 224 N m).
+    assert!(p.max_torque_nm <= 225.0);
+}
+
+#[test]
+fn depth_in_the_jacobian_off_by_fifty_percent_robust_still_converges() {
+    // Reference: robust to 80..120 cm against a true 100 cm; beyond it: 50 and 150.
+    for z in [50.0, 80.0, 120.0, 150.0] {
+        let r = go(&jacobian_depth(z), Kind::Robust);
+        assert!(r.converged, "depth {z}: {r:?}");
+    }
+}
+
+#[test]
+fn initial_rotation_robust_converges_from_65_degrees_where_the_others_lose_the_view() {
+    let s = initial_rotation(65.0);
+    let r = go(&s, Kind::Robust);
+    assert!(r.converged && r.final_rotation_error_deg < 1.0, "{r:?}");
+    for k in [Kind::Proportional, Kind::QuasiNewton] {
+        let m = go(&s, k);
+        assert!(!m.converged && m.features_lost, "{k}: {m:?}");
+    }
+}
+
+#[test]
+fn target_positions_robust_settles_before_quasi_newton_everywhere() {
+    for k in 1..=6 {
+        let s = target_position(k);
+        let q = go(&s, Kind::QuasiNewton);
+        let r = go(&s, Kind::Robust);
+        assert!(r.converged, "position {k}: {r:?}");
+        if q.converged {
+            assert!(
+                r.settling_time_s.unwrap() < q.settling_time_s.unwrap(),
+                "position {k}"
+            );
+        }
+    }
+}
+
+#[test]
+fn moving_ellipse_is_followed_without_losing_features() {
+    let r = go(&named("moving-ellipse"), Kind::Robust);
+    assert!(r.converged && !r.features_lost, "{r:?}");
+    // 30 x 20 cm at 80 cm is about +-240 x 160 px of target motion; following keeps the error
+    // well below it.
+    assert!(r.mean_feature_error_px < 80.0, "{r:?}");
+}
