@@ -76,6 +76,8 @@ pub struct BoardInfo {
 /// length error, so a truncated frame costs only itself: the next frame is decoded on its own
 /// even without a leading 0x00. 5 ms is far longer than any pause inside a frame a host
 /// sends in one write (USB-serial adapters add about 1 ms), and far shorter than a cycle.
+/// [`Board::set_rx_resync_gap_us`] changes it (the QEMU build uses a longer one: an emulator
+/// sharing a loaded host can stall between two bytes of one frame).
 pub const RX_RESYNC_GAP_US: u64 = 5_000;
 
 enum Protocol {
@@ -114,6 +116,7 @@ pub struct Board<J: JointHardware> {
     /// Time of the last valid request addressed to this board; `None` until the first one
     /// (the watchdog is armed by the first command after reset or `ClearFaults`).
     last_feed_us: Option<u64>,
+    rx_gap_us: u64,
 }
 
 impl<J: JointHardware> Board<J> {
@@ -161,7 +164,18 @@ impl<J: JointHardware> Board<J> {
             faults: Faults::NONE,
             errors: ErrorCounters::default(),
             last_feed_us: None,
+            rx_gap_us: match settings.mode {
+                Mode::V2 => RX_RESYNC_GAP_US,
+                Mode::Legacy { .. } => LEGACY_RESYNC_GAP_US,
+            },
         }
+    }
+
+    /// Sets the silence after which a partly received v2 frame is dropped, or a legacy board
+    /// stops waiting for the rest of a transaction (defaults [`RX_RESYNC_GAP_US`] and
+    /// [`LEGACY_RESYNC_GAP_US`]).
+    pub fn set_rx_resync_gap_us(&mut self, gap_us: u64) {
+        self.rx_gap_us = gap_us;
     }
 
     // ----- accessors -------------------------------------------------------------------
@@ -260,7 +274,7 @@ impl<J: JointHardware> Board<J> {
                 decoder,
                 last_rx_us,
             } => {
-                if !decoder.is_idle() && now_us.saturating_sub(*last_rx_us) > RX_RESYNC_GAP_US {
+                if !decoder.is_idle() && now_us.saturating_sub(*last_rx_us) > self.rx_gap_us {
                     decoder.reset();
                     self.errors.record(&protocol::v2::FrameError::TooShort);
                 }

@@ -90,11 +90,15 @@ pub fn transmitting() -> bool {
 }
 
 /// Enables the driver and the transmit interrupt; the handler then pulls bytes.
+/// The interrupt is also pended by hand: QEMU's USART model raises its interrupt only for
+/// received bytes, never for TXE, and on the real chip an extra pass of the handler finds
+/// TXE set and does the same work.
 pub fn start_tx() {
     gpio::write(gpio::GPIOB, DE_PIN, true);
     usart()
         .cr1()
         .modify(|r, w| unsafe { w.bits((r.bits() & !CR1_TCIE) | CR1_TXEIE) });
+    cortex_m::peripheral::NVIC::pend(pac::Interrupt::USART1);
 }
 
 /// Writes one byte (TXE was set).

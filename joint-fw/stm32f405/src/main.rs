@@ -4,7 +4,8 @@
 //! binary wires it to the hardware:
 //! - USART1 receive interrupt → `Board::on_rx_byte`; transmit interrupt ← `Board::poll_tx`,
 //!   with the RS-485 driver enabled only while a reply is on the wire ([`bus`]);
-//! - SysTick at 1 kHz → `Board::tick` ([`time`]);
+//! - SysTick at 1 kHz → `Board::tick`, with the time from TIM2's microsecond counter
+//!   ([`time`]);
 //! - the main loop sleeps (WFI) and wakes to start a reply whose sync slot has come, spinning
 //!   only when a slot deadline is less than one tick away.
 //!
@@ -39,6 +40,11 @@ use {defmt_rtt as _, panic_probe as _};
 type Hardware = joint_fw::SimJoint;
 #[cfg(not(feature = "qemu"))]
 type Hardware = joint_fw::Parts<drivers::Tim1Bridge, drivers::Tim3Encoder, drivers::AdcCurrent>;
+
+/// Silence that ends a partly received frame or transaction under QEMU (5 ms for v2 and 2 ms
+/// for legacy on a real board, where replies follow commands within a byte time).
+#[cfg(feature = "qemu")]
+const QEMU_RX_RESYNC_GAP_US: u64 = 200_000;
 
 /// The board, shared by the USART and SysTick handlers and the main loop.
 static BOARD: Mutex<RefCell<Option<Board<Hardware>>>> = Mutex::new(RefCell::new(None));
@@ -86,7 +92,12 @@ fn main() -> ! {
         board_id: identity::board_id(word),
         reset_cause,
     };
-    let board = Board::new(hw, settings, info, 0);
+    #[allow(unused_mut)]
+    let mut board = Board::new(hw, settings, info, 0);
+    // Six emulators on a loaded host can stall for milliseconds between two bytes of one
+    // frame; under QEMU only a much longer silence ends a truncated frame.
+    #[cfg(feature = "qemu")]
+    board.set_rx_resync_gap_us(QEMU_RX_RESYNC_GAP_US);
     critical_section::with(|cs| BOARD.borrow(cs).replace(Some(board)));
     match settings.mode {
         Mode::V2 => defmt::info!(
@@ -102,7 +113,7 @@ fn main() -> ! {
             word
         ),
     }
-    time::start(cp.SYST);
+    time::start(cp.SYST, &dp);
     bus::init(&dp, settings.baud, pclk2);
 
     loop {
@@ -164,7 +175,6 @@ fn USART1() {
 
 #[exception]
 fn SysTick() {
-    time::on_systick();
     critical_section::with(|cs| {
         if let Some(b) = BOARD.borrow(cs).borrow_mut().as_mut() {
             let now = time::now_us();

@@ -1,26 +1,45 @@
-//! The time base: SysTick at 1 kHz from the 168 MHz core clock, extended to a 64-bit
-//! microsecond clock by reading the down-counter between interrupts.
+//! The time base: a 64-bit microsecond clock from TIM2 (32-bit, 1 MHz) and the 1 kHz control
+//! tick from SysTick.
 //!
-//! Under QEMU the SysTick runs from the machine's fixed 168 MHz system clock (QEMU's RCC is a
-//! stub, but netduinoplus2 clocks SysTick at SYSCLK = 168 MHz in wall-clock time; measured: 5 × 168 M
-//! cycles took 4.98 s), so the same reload gives 1 kHz in both builds.
+//! The clock is read from a free-running hardware counter rather than counted in the tick
+//! interrupt, so it stays right when ticks are late or merged (a busy interrupt on the real
+//! chip; a descheduled emulator under QEMU, which delivers one SysTick for several periods).
+//! TIM2's input clock is 84 MHz on the real board (APB1 × 2) and 1 GHz in QEMU's timer model
+//! (measured: 5.95 M counts/s at prescaler 167), hence the two prescalers. SysTick runs from
+//! the 168 MHz core clock in both (QEMU clocks netduinoplus2's SysTick at 168 MHz regardless
+//! of its stub RCC; measured: 5 × 168 M cycles in 4.98 s).
 
 use core::cell::Cell;
 
-use cortex_m::peripheral::{syst::SystClkSource, SCB, SYST};
+use cortex_m::peripheral::{syst::SystClkSource, SYST};
 use critical_section::Mutex;
+use stm32f4::stm32f405 as pac;
 
 /// Core clock, Hz (PLL on the real board; QEMU's fixed SYSCLK).
 pub const CORE_HZ: u32 = 168_000_000;
 /// Core cycles per control tick.
 const RELOAD: u32 = CORE_HZ / joint_fw::TICK_HZ - 1;
-const CYCLES_PER_US: u32 = CORE_HZ / 1_000_000;
 
-static MILLIS: Mutex<Cell<u64>> = Mutex::new(Cell::new(0));
+/// TIM2 prescaler for 1 µs counts.
+#[cfg(feature = "qemu")]
+const TIM2_PSC: u32 = 1_000 - 1;
+#[cfg(not(feature = "qemu"))]
+const TIM2_PSC: u32 = 84 - 1;
 
-/// Starts SysTick at [`joint_fw::TICK_HZ`] with its interrupt enabled.
-/// SysTick keeps running after the handle goes; time is read via `SYST::get_current`.
-pub fn start(mut syst: SYST) {
+/// (last 32-bit reading, wraps so far).
+static CLOCK: Mutex<Cell<(u32, u32)>> = Mutex::new(Cell::new((0, 0)));
+
+/// Starts the microsecond clock (TIM2) and SysTick at [`joint_fw::TICK_HZ`] with its
+/// interrupt enabled. SysTick keeps running after the handle goes.
+pub fn start(mut syst: SYST, dp: &pac::Peripherals) {
+    dp.RCC
+        .apb1enr()
+        .modify(|r, w| unsafe { w.bits(r.bits() | 1) }); // TIM2EN
+    let t = &dp.TIM2;
+    t.psc().write(|w| unsafe { w.bits(TIM2_PSC) });
+    t.arr().write(|w| unsafe { w.bits(u32::MAX) });
+    t.egr().write(|w| unsafe { w.bits(1) }); // UG: load the prescaler, count from 0
+    t.cr1().write(|w| unsafe { w.bits(1) }); // CEN
     syst.set_clock_source(SystClkSource::Core);
     syst.set_reload(RELOAD);
     syst.clear_current();
@@ -28,24 +47,18 @@ pub fn start(mut syst: SYST) {
     syst.enable_counter();
 }
 
-/// Called first in the SysTick handler.
-pub fn on_systick() {
-    critical_section::with(|cs| {
-        let m = MILLIS.borrow(cs);
-        m.set(m.get() + 1);
-    });
-}
-
-/// Microseconds since start. Safe against a SysTick wrap between the two reads: if the
-/// interrupt is pending, the wrap has happened and the counter is read again.
+/// Microseconds since start. The 32-bit counter wraps every 71 minutes; reading it at least
+/// once per wrap (every tick does) extends it to 64 bits.
 pub fn now_us() -> u64 {
     critical_section::with(|cs| {
-        let mut ms = MILLIS.borrow(cs).get();
-        let mut val = SYST::get_current();
-        if SCB::is_pendst_pending() {
-            ms += 1;
-            val = SYST::get_current();
+        // SAFETY: reading TIM2's counter has no side effects.
+        let c = unsafe { (*pac::TIM2::ptr()).cnt().read().bits() };
+        let cell = CLOCK.borrow(cs);
+        let (last, mut wraps) = cell.get();
+        if c < last {
+            wraps += 1;
         }
-        ms * 1000 + ((RELOAD - val.min(RELOAD)) / CYCLES_PER_US) as u64
+        cell.set((c, wraps));
+        ((wraps as u64) << 32) | c as u64
     })
 }
