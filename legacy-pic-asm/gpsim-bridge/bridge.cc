@@ -14,6 +14,7 @@
 //   enc_a  -> PIC RB0/INT0 (encoder channel A, idles high)
 //   enc_b  -> PIC RA3      (encoder channel B: the direction)
 //   an0    -> PIC RA0/AN0  (a voltage source, 0..5 V)
+//   pwm    <- PIC RB3/CCP1 (the PWM output, timed from its edges)
 //
 // Configuration comes from the environment (one gpsim process per board, so
 // the launcher sets these per process):
@@ -48,6 +49,10 @@
 //                            (0 or 1) have been delivered, so the reply
 //                            means "counted"
 //   an0 <volts>           -> ok <volts>
+//   pwm                   -> ok <period> <high>  (cycles, from the last edges of
+//                            the PWM pin) or ok level <0|1> when it is steady
+//   stats                 -> ok framing_errors=<n> to_pic=<n> from_pic=<n>
+//                            (bytes put on / decoded from the PIC's UART pins)
 //   quit                  -> ok, then gpsim exits
 //
 // The module exits gpsim when its parent process goes away, so a test run
@@ -191,6 +196,30 @@ private:
   Bridge *bridge;
 };
 
+// An input pin that times the PIC's PWM output: period and high time in
+// cycles, from its edges.
+class PwmPin : public IO_bi_directional {
+public:
+  explicit PwmPin(const char *n) : IO_bi_directional(n) {
+    bDrivenState = false;
+    update_direction(0, true);
+  }
+  void setDrivenState(bool s) override {
+    bool changed = s != bDrivenState;
+    IOPIN::setDrivenState(s);
+    if (!changed) return;
+    guint64 t = get_cycles().get();
+    if (s) {
+      if (rise) period = t - rise;
+      rise = t;
+    } else if (rise) {
+      high = t - rise;
+    }
+    last_edge = t;
+  }
+  guint64 rise = 0, period = 0, high = 0, last_edge = 0;
+};
+
 // A pin the module drives (UART tx, encoder A/B, AN0).
 class OutPin : public IO_bi_directional {
 public:
@@ -220,14 +249,15 @@ public:
       exit(2);
     }
 
-    create_pkg(5);
+    create_pkg(6);
     tx = new OutPin("tx", true);
     rx = new RxPin(this, "rx");
     enc_a = new OutPin("enc_a", true);
     enc_b = new OutPin("enc_b", false);
     an0 = new OutPin("an0", true);  // a source at 0 V until told otherwise
-    IOPIN *pins[] = {tx, rx, enc_a, enc_b, an0};
-    for (unsigned i = 0; i < 5; i++) {
+    pwm = new PwmPin("pwm");
+    IOPIN *pins[] = {tx, rx, enc_a, enc_b, an0, pwm};
+    for (unsigned i = 0; i < 6; i++) {
       addSymbol(pins[i]);
       assign_pin(i + 1, pins[i]);
     }
@@ -267,8 +297,12 @@ public:
       rx_shift |= (level ? 1u : 0u) << (rx_bit - 1);
     } else {
       rx_busy = false;
-      if (level) uart_out.push_back((char)rx_shift);  // good stop bit
-      else framing_errors++;
+      if (level) {  // good stop bit
+        uart_out.push_back((char)rx_shift);
+        bytes_from_pic++;
+      } else {
+        framing_errors++;
+      }
       return;
     }
     rx_bit++;
@@ -296,6 +330,7 @@ public:
       tx_timer.at_delta((guint64)(tx_cycles * tx_stop_bits));
     } else {
       tx_busy = false;
+      bytes_to_pic++;
       tx_start_next();  // back to back, as a PC UART sends a buffer
     }
   }
@@ -333,8 +368,12 @@ public:
     std::string in;
     uart.read_into(in);
     for (char c : in) uart_in.push_back(c);
-    if (!in.empty() || !uart_out.empty()) mark_active(!in.empty());
-    tx_start_next();
+    if (!in.empty()) host_bytes_arrived();
+    if (!in.empty() || !uart_out.empty() || !uart_in.empty()) mark_active();
+    if (!tx_busy && !uart_in.empty() && caught_up()) {
+      reanchor();  // caught up, perhaps a poll period past: start exactly in step
+      tx_start_next();
+    }
     if (!uart_out.empty()) {
       uart.write_all(std::string(uart_out.begin(), uart_out.end()));
       uart_out.clear();
@@ -404,12 +443,28 @@ public:
       char buf[32];
       snprintf(buf, sizeof buf, "ok %.4f", v);
       ctrl_reply(buf);
+    } else if (cmd == "pwm") {
+      // "ok <period> <high>" in cycles while the output toggles; "ok level <0|1>"
+      // when it has not completed a period in the last 1000 cycles (0 % or
+      // 100 % duty; a 10 kHz PWM has a period of 200 cycles).
+      const guint64 window = 1000;
+      guint64 now = get_cycles().get();
+      char buf[64];
+      if (!pwm->last_edge || now - pwm->last_edge > window || !pwm->period ||
+          pwm->period > window)
+        snprintf(buf, sizeof buf, "ok level %d", pwm->getDrivenState() ? 1 : 0);
+      else
+        snprintf(buf, sizeof buf, "ok %llu %llu", (unsigned long long)pwm->period,
+                 (unsigned long long)pwm->high);
+      ctrl_reply(buf);
     } else if (cmd == "clock") {
       char buf[48];
       snprintf(buf, sizeof buf, "ok %.0f", get_cycles().instruction_cps());
       ctrl_reply(buf);
     } else if (cmd == "stats") {
-      ctrl_reply("ok framing_errors=" + std::to_string(framing_errors));
+      ctrl_reply("ok framing_errors=" + std::to_string(framing_errors) +
+                 " to_pic=" + std::to_string(bytes_to_pic) +
+                 " from_pic=" + std::to_string(bytes_from_pic));
     } else if (cmd == "quit") {
       ctrl_reply("ok");
       exit(0);
@@ -420,18 +475,39 @@ public:
 
   void ctrl_reply(const std::string &s) { ctrl.write_all(s + "\n"); }
 
-  // Traffic: pace tightly for the next few milliseconds. Host bytes re-anchor
-  // simulated time to now, so what they start runs in step with the wall clock
-  // from its first bit: a simulation that lagged (a sleep overshot, the CPU
-  // was busy) does not then answer in a catch-up burst, faster than the wire.
-  void mark_active(bool host_byte) {
-    guint64 cyc = get_cycles().get();
-    if (host_byte && paced_once) {
-      t0 = std::chrono::steady_clock::now();
-      c0 = cyc;
-    }
-    active_until = cyc + (guint64)(get_cycles().instruction_cps() * 5e-3);
+  // Traffic: pace tightly for the next few milliseconds.
+  void mark_active() {
+    active_until = get_cycles().get() + (guint64)(get_cycles().instruction_cps() * 5e-3);
   }
+
+  // Simulated minus wall-clock time since the pacing anchor, in seconds.
+  double ahead_s() {
+    double sim_s = (double)(get_cycles().get() - c0) / get_cycles().instruction_cps();
+    return sim_s - std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  }
+
+  // Host bytes go on the simulated line at the simulated time they arrived on
+  // the wall clock, so that gaps between them are the same in both and a
+  // transaction starts in step with the wall clock (a round trip is then never
+  // shorter than the wire allows):
+  //  - simulation ahead (it runs up to 500 us ahead while idle): re-anchor,
+  //    simulated "now" becomes the wall clock's now;
+  //  - behind by less than 2 ms (a sleep overshot): hold the bytes while the
+  //    simulation runs at full speed to the moment they arrived;
+  //  - behind by more (the CPU is so busy that real time cannot be kept):
+  //    re-anchor rather than hold the bytes back.
+  void host_bytes_arrived() {
+    if (speed == 0 || !paced_once) return;
+    double a = ahead_s();
+    if (a > 0 || a < -2e-3) reanchor();
+  }
+  void reanchor() {
+    if (speed == 0) return;
+    paced_once = true;
+    t0 = std::chrono::steady_clock::now();
+    c0 = get_cycles().get();
+  }
+  bool caught_up() { return speed == 0 || !paced_once || ahead_s() >= 0; }
 
   // Keeps simulated time from running ahead of wall-clock time (speed 1): at
   // most 20 us ahead while there is traffic (so a measured round trip is never
@@ -458,8 +534,8 @@ public:
     double ahead = sim_s - wall_s;
     double slack = cyc < active_until ? 20e-6 : 500e-6;
     if (ahead > slack) return sleep_or_readable(ahead);
-    if (ahead < -0.05) {
-      // Starved of CPU for a while: do not race to catch up, start afresh.
+    if (ahead < -0.5) {
+      // Starved of CPU for long: do not race to catch up, start afresh.
       t0 = now;
       c0 = cyc;
     }
@@ -470,6 +546,7 @@ private:
   long tx_cycles, tx_stop_bits, rx_cycles, speed, poll_cycles, edge_cycles;
   OutPin *tx, *enc_a, *enc_b, *an0;
   RxPin *rx;
+  PwmPin *pwm;
   TcpPort uart, ctrl;
   std::string ctrl_buf;
   std::deque<char> uart_in, uart_out;
@@ -482,7 +559,7 @@ private:
 
   bool rx_busy = false;
   unsigned rx_bit = 0, rx_shift = 0;
-  unsigned long framing_errors = 0;
+  unsigned long framing_errors = 0, bytes_to_pic = 0, bytes_from_pic = 0;
   bool tx_busy = false;
   unsigned tx_bit = 0;
   unsigned char tx_byte = 0;

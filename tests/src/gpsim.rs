@@ -242,6 +242,7 @@ fn board_script(artifacts: &Artifacts, link: u8) -> String {
          node n_enc_a\nattach n_enc_a br.enc_a portb0\n\
          node n_enc_b\nattach n_enc_b br.enc_b porta3\n\
          node n_an0\nattach n_an0 br.an0 porta0\n\
+         node n_pwm\nattach n_pwm br.pwm portb3\n\
          run\n",
         cod = artifacts.firmware(link).display(),
         so = artifacts.bridge.display(),
@@ -273,6 +274,20 @@ impl PwmReadback {
             -d
         }
     }
+}
+
+/// The PWM output pin (RB3/CCP1) as timed by the bridge from its edges.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PwmOutput {
+    /// Toggling: period and high time in instruction cycles (0.5 us each).
+    Toggling {
+        /// Rising edge to rising edge.
+        period: u64,
+        /// Rising edge to falling edge.
+        high: u64,
+    },
+    /// No complete period in the last 1000 cycles: 0 % (low) or 100 % (high).
+    Steady(bool),
 }
 
 /// One simulated board: a gpsim process with the bridge.
@@ -416,6 +431,22 @@ impl GpsimBoard {
         })
     }
 
+    /// The PWM pin's waveform over its last period. gpsim limitation: after a duty below
+    /// one instruction cycle (|PWM| 1..=3, high for under 0.5 us) gpsim's CCP1 output stays
+    /// high for good, so tests of the pin keep away from those three values.
+    pub fn pwm_output(&mut self) -> Result<PwmOutput> {
+        let v = self.control("pwm")?;
+        let words: Vec<&str> = v.split_whitespace().collect();
+        match words.as_slice() {
+            ["level", l] => Ok(PwmOutput::Steady(*l == "1")),
+            [p, h] => match (p.parse(), h.parse()) {
+                (Ok(period), Ok(high)) => Ok(PwmOutput::Toggling { period, high }),
+                _ => err(self.failure(&format!("pwm: bad reply {v}"))),
+            },
+            _ => err(self.failure(&format!("pwm: bad reply {v}"))),
+        }
+    }
+
     /// Sets the voltage on AN0 (0..=5 V; Vdd = 5 V is the ADC reference).
     pub fn set_an0(&mut self, volts: f64) -> Result<()> {
         self.control(&format!("an0 {volts}"))?;
@@ -429,12 +460,55 @@ impl GpsimBoard {
             .map_err(|_| GpsimError(self.failure(&format!("ping: bad reply {v}"))))
     }
 
+    /// Waits until the board has simulated `n` more instruction cycles (a board that the
+    /// machine's load starves runs behind the wall clock, so waits for simulated effects,
+    /// such as a PWM period or an ADC conversion, are counted in its cycles).
+    pub fn wait_cycles(&mut self, n: u64) -> Result<()> {
+        let target = self.cycles()? + n;
+        let deadline = Instant::now() + CONTROL_TIMEOUT;
+        while self.cycles()? < target {
+            if Instant::now() > deadline {
+                return err(self.failure(&format!(
+                    "simulated fewer than {n} cycles in {CONTROL_TIMEOUT:?}"
+                )));
+            }
+            std::thread::sleep(Duration::from_micros(500));
+        }
+        Ok(())
+    }
+
+    /// The bridge's counters: (framing errors on the PIC's TX line, bytes put on the PIC's
+    /// RX line, bytes decoded from its TX line).
+    pub fn uart_stats(&mut self) -> Result<(u64, u64, u64)> {
+        let v = self.control("stats")?;
+        let field = |name: &str| {
+            v.split_whitespace()
+                .find_map(|w| w.strip_prefix(name)?.strip_prefix('=')?.parse().ok())
+        };
+        match (field("framing_errors"), field("to_pic"), field("from_pic")) {
+            (Some(f), Some(t), Some(r)) => Ok((f, t, r)),
+            _ => err(self.failure(&format!("stats: bad reply {v}"))),
+        }
+    }
+
     /// UART framing errors the bridge saw on the PIC's TX line (two drivers, bad timing).
     pub fn framing_errors(&mut self) -> Result<u64> {
-        let v = self.control("stats")?;
-        v.strip_prefix("framing_errors=")
-            .and_then(|n| n.parse().ok())
-            .ok_or_else(|| GpsimError(self.failure(&format!("stats: bad reply {v}"))))
+        Ok(self.uart_stats()?.0)
+    }
+
+    /// Waits until the bridge has put `n` bytes in all on the PIC's RX line (bytes from the
+    /// host reach each board through the hub with a delay of their own).
+    pub fn wait_bytes_to_pic(&mut self, n: u64) -> Result<()> {
+        let deadline = Instant::now() + CONTROL_TIMEOUT;
+        while self.uart_stats()?.1 < n {
+            if Instant::now() > deadline {
+                return err(self.failure(&format!(
+                    "fewer than {n} bytes reached the PIC in {CONTROL_TIMEOUT:?}"
+                )));
+            }
+            std::thread::sleep(Duration::from_micros(500));
+        }
+        Ok(())
     }
 }
 

@@ -14,7 +14,7 @@ const ALL: [u8; 6] = [1, 2, 3, 4, 5, 6];
 fn client(bus: &LegacyBus) -> LegacyClient<TcpTransport> {
     let t = TcpTransport::connect(&bus.host_addr().to_string(), legacy::BAUD).unwrap();
     // The hub and six paced simulators add scheduling delay on a loaded machine.
-    LegacyClient::new(t).with_read_timeout(Duration::from_millis(300))
+    LegacyClient::new(t).with_read_timeout(Duration::from_millis(1000))
 }
 
 /// A read of the same board after a write proves the write's bytes were handled (each
@@ -113,7 +113,9 @@ fn adc_at_known_voltages() {
     for volts in [0.0, 0.7, 1.65, 2.5, 3.3, 4.2, 5.0] {
         bus.board(3).set_an0(volts).unwrap();
         bus.board(6).set_an0(5.0 - volts).unwrap();
-        std::thread::sleep(Duration::from_millis(5)); // a conversion takes ~50 us
+        // The firmware converts continuously (~60 us per conversion); let one finish.
+        bus.board(3).wait_cycles(1000).unwrap();
+        bus.board(6).wait_cycles(1000).unwrap();
         for (link, v) in [(3u8, volts), (6, 5.0 - volts)] {
             let expect = ((v / 5.0 * 1023.0) as i32) >> 2; // ADRESH, Vref = Vdd = 5 V
             let got = c.read_adc(link).unwrap() as i32;

@@ -6,10 +6,10 @@
 use std::time::Duration;
 
 use protocol::legacy::{self, Op};
-use system_tests::gpsim::{LegacyBus, RawHost};
+use system_tests::gpsim::{LegacyBus, PwmOutput, RawHost};
 
-/// A reply from a board takes about 0.4 ms; this is generous for a loaded machine.
-const REPLY: Duration = Duration::from_millis(300);
+/// A reply from a board takes about 0.4 ms; this allows for a heavily loaded machine.
+const REPLY: Duration = Duration::from_millis(1000);
 /// How long "no reply" is waited for.
 const SILENCE: Duration = Duration::from_millis(60);
 
@@ -132,6 +132,33 @@ fn pwm_across_the_range_with_clamping() {
     }
 }
 
+/// The PWM pin itself: 10 kHz (200 instruction cycles at Fosc/4 = 2 MHz, PR2 = 0xC7), high
+/// for duty/4 cycles (the 10-bit duty counts Fosc periods, 4 per cycle), full on from 800
+/// (4 x (PR2 + 1) = 100 %) up to the clamp of 900.
+#[test]
+fn pwm_pin_runs_at_10_khz_with_the_commanded_duty() {
+    let mut bus = LegacyBus::start(&[5]).unwrap();
+    let mut host = bus.raw_host().unwrap();
+    for v in [
+        0, 4, 8, 200, -400, 599, -600, 796, 799, 800, -900, 1000, 0, 900, 100,
+    ] {
+        write_then_sync(&mut host, 5, &legacy::encode_pwm(5, v));
+        // The new duty takes effect at the next period; let a few periods pass.
+        bus.board(5).wait_cycles(2000).unwrap();
+        let mag = v.clamp(-900, 900).unsigned_abs() as u64;
+        let got = bus.board(5).pwm_output().unwrap();
+        let expect = match mag {
+            0 => PwmOutput::Steady(false),
+            800.. => PwmOutput::Steady(true),
+            m => PwmOutput::Toggling {
+                period: 200,
+                high: m / 4,
+            },
+        };
+        assert_eq!(got, expect, "PWM {v}");
+    }
+}
+
 #[test]
 fn adc_reads_an0_left_justified() {
     let mut bus = LegacyBus::start(&[2, 4]).unwrap();
@@ -139,8 +166,9 @@ fn adc_reads_an0_left_justified() {
     for volts in [0.0, 0.5, 1.25, 2.5, 3.3, 4.0, 5.0] {
         bus.board(2).set_an0(volts).unwrap();
         bus.board(4).set_an0(5.0 - volts).unwrap();
-        // The firmware converts continuously (~50 us per conversion); let one finish.
-        std::thread::sleep(Duration::from_millis(5));
+        // The firmware converts continuously (~60 us per conversion); let one finish.
+        bus.board(2).wait_cycles(1000).unwrap();
+        bus.board(4).wait_cycles(1000).unwrap();
         for (link, v) in [(2u8, volts), (4, 5.0 - volts)] {
             // 10-bit result against Vdd = 5 V, top 8 bits (ADRESH): v / 5 * 1023 >> 2.
             let expect = ((v / 5.0 * 1023.0) as i32) >> 2;
@@ -236,7 +264,10 @@ fn partial_transaction_is_dropped_after_an_idle_gap() {
     let mut host = bus.raw_host().unwrap();
     host.send(&[legacy::command(1, Op::WritePwm), 0x20])
         .unwrap(); // second byte lost
-    std::thread::sleep(Duration::from_millis(10));
+                   // Once both bytes are in, 4 ms of silence in simulated time (the board's clock,
+                   // whatever the machine's load).
+    bus.board(1).wait_bytes_to_pic(2).unwrap();
+    bus.board(1).wait_cycles(8000).unwrap();
     let r = host
         .transact(&[legacy::command(1, Op::ReadEncoderHigh)], 1, REPLY)
         .unwrap();

@@ -9,11 +9,14 @@ use std::time::{Duration, Instant};
 use protocol::legacy;
 use system_tests::gpsim::LegacyBus;
 
-const REPLY: Duration = Duration::from_millis(300);
+const REPLY: Duration = Duration::from_millis(1000);
 
-/// Wire time of one single-byte transaction: 10 bits to the PIC at 125000 baud (the
-/// bridge's rate, see legacy-pic-asm/README.md) plus 10 bits back at 117647 baud.
-const MIN_TRANSACTION: Duration = Duration::from_micros(80 + 85);
+/// The shortest round trip real-time pacing allows: the wire time of a one-byte
+/// transaction, 10 bits to the PIC at 125000 baud (the bridge's rate, see
+/// legacy-pic-asm/README.md) plus 10 bits back at 117647 baud, less how far simulated time
+/// may run ahead of the wall clock: the bridge's 20 us slack plus one 50 us poll period
+/// run at full speed between two checks. (Free-running, the round trip takes ~10 us.)
+const MIN_TRANSACTION: Duration = Duration::from_micros(80 + 85 - 20 - 50);
 
 #[test]
 fn latency_and_six_joint_cycle_rate_at_115200_baud() {
