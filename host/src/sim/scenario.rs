@@ -23,6 +23,7 @@ pub enum CameraKind {
     /// The reference's calibrated camera (§1).
     Reference,
     /// The camera of the reference's simulation (Table 4.1).
+    #[serde(rename = "table-4-1")]
     Table41,
 }
 
