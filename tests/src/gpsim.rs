@@ -99,9 +99,10 @@ pub fn legacy_pic_dir() -> PathBuf {
         .join("legacy-pic-asm")
 }
 
-/// Checks the tools and runs `make hex bridge` in legacy-pic-asm/ (incremental: a no-op
-/// when the six images and the bridge are up to date). Done once per process; every later
-/// call returns the first outcome.
+/// The six images and the bridge: prebuilt in `$LEGACY_PIC_BUILD_DIR` when that is set (as
+/// `eval "$(legacy-pic-asm/build.sh --print-env)"` does), otherwise built here: the tools
+/// are checked and `make hex bridge` runs in legacy-pic-asm/ (incremental: a no-op when up
+/// to date). Done once per process; every later call returns the first outcome.
 pub fn ensure_built() -> Result<Artifacts> {
     static BUILT: OnceLock<std::result::Result<Artifacts, String>> = OnceLock::new();
     BUILT
@@ -111,6 +112,14 @@ pub fn ensure_built() -> Result<Artifacts> {
 }
 
 fn build() -> Result<Artifacts> {
+    if let Some(dir) = std::env::var_os("LEGACY_PIC_BUILD_DIR") {
+        let build_dir = PathBuf::from(dir);
+        let artifacts = Artifacts {
+            bridge: build_dir.join("libgpsim-bridge.so"),
+            build_dir,
+        };
+        return check_artifacts(artifacts, "LEGACY_PIC_BUILD_DIR is set but");
+    }
     for (tool, args, package) in TOOLS {
         match Command::new(tool).args(*args).output() {
             Ok(_) => {}
@@ -148,11 +157,17 @@ fn build() -> Result<Artifacts> {
         bridge: build_dir.join("libgpsim-bridge.so"),
         build_dir,
     };
-    for link in 1..=6 {
-        if !artifacts.firmware(link).exists() {
+    check_artifacts(artifacts, "make succeeded but")
+}
+
+fn check_artifacts(artifacts: Artifacts, context: &str) -> Result<Artifacts> {
+    let mut files: Vec<PathBuf> = (1..=6).map(|l| artifacts.firmware(l)).collect();
+    files.push(artifacts.bridge.clone());
+    for f in files {
+        if !f.exists() {
             return err(format!(
-                "make succeeded but {} is missing",
-                artifacts.firmware(link).display()
+                "{context} {} is missing (legacy-pic-asm/build.sh builds it)",
+                f.display()
             ));
         }
     }
