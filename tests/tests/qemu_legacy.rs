@@ -1,8 +1,7 @@
 //! The firmware's legacy mode under QEMU: new boards configured as PIC boards answer the
-//! legacy byte codec (`protocol::legacy`) on the reference wiring (boards hear the host, the
-//! host hears the boards), so one can replace a PIC board. The shared-pair variant, where
-//! boards skip each other's reply bytes, is timing-sensitive in a way only real wire timing
-//! makes safe, and is covered by the board core's unit tests.
+//! legacy byte codec (`protocol::legacy`), so one can replace a PIC board: on the reference
+//! wiring (boards hear only the host) and on one shared pair (every board hears every reply
+//! and must skip it to stay in step with the bus).
 //!
 //! Links 1, 2 and 6: link 6 is there to prove that a PWM data byte of 0x64 (|value| 400..403,
 //! which looks like "link 6, op 4") is skipped rather than answered.
@@ -58,9 +57,21 @@ fn pwm(hub: &Hub, values: [i32; 3]) {
 }
 
 #[test]
-fn legacy_mode_answers_the_pic_codec() {
+fn legacy_mode_answers_the_pic_codec_on_the_reference_wiring() {
+    legacy_mode_answers_the_pic_codec(false);
+}
+
+#[test]
+fn legacy_mode_answers_the_pic_codec_on_a_shared_pair() {
+    legacy_mode_answers_the_pic_codec(true);
+}
+
+fn legacy_mode_answers_the_pic_codec(shared_pair: bool) {
     let t_start = Instant::now();
-    let settings: Vec<Settings> = LINKS.iter().map(|&l| Settings::legacy(l, false)).collect();
+    let settings: Vec<Settings> = LINKS
+        .iter()
+        .map(|&l| Settings::legacy(l, shared_pair))
+        .collect();
     let mut bus = QemuBus::start(&settings).expect("start three QEMU boards in legacy mode");
     let hub = &bus.hub;
     // The guests need a moment to enable their UART after the hub connects.
@@ -131,5 +142,8 @@ fn legacy_mode_answers_the_pic_codec() {
         "{:?}",
         bus.hub.collisions()
     );
-    eprintln!("qemu legacy test: {:.2} s", t_start.elapsed().as_secs_f64());
+    eprintln!(
+        "qemu legacy test (shared pair: {shared_pair}): {:.2} s",
+        t_start.elapsed().as_secs_f64()
+    );
 }
