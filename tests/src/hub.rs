@@ -311,3 +311,85 @@ fn write_board(mut s: Box<dyn Write + Send>, rx: Receiver<Vec<u8>>) {
         std::thread::sleep(WRITE_SPACING);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::{pipe, PipeReader, PipeWriter};
+
+    /// A fake board: what the hub sends it arrives on `heard`, what it says goes to `say`.
+    struct Fake {
+        heard: PipeReader,
+        say: PipeWriter,
+    }
+
+    fn hub(n: usize, wiring: Wiring) -> (Hub, Vec<Fake>) {
+        let mut ports = Vec::new();
+        let mut fakes = Vec::new();
+        for _ in 0..n {
+            let (to_hub_r, to_hub_w) = pipe().unwrap();
+            let (to_board_r, to_board_w) = pipe().unwrap();
+            ports.push(BoardPort {
+                rx: Box::new(to_hub_r),
+                tx: Box::new(to_board_w),
+            });
+            fakes.push(Fake {
+                heard: to_board_r,
+                say: to_hub_w,
+            });
+        }
+        (Hub::new(ports, Framing::Cobs, wiring).unwrap(), fakes)
+    }
+
+    fn read_n(r: &mut PipeReader, n: usize) -> Vec<u8> {
+        let mut v = vec![0; n];
+        r.read_exact(&mut v).unwrap();
+        v
+    }
+
+    #[test]
+    fn host_reaches_all_and_boards_reach_host_and_each_other() {
+        let (hub, mut f) = hub(3, Wiring::SharedPair);
+        hub.send(&[1, 2, 0]).unwrap();
+        for b in &mut f {
+            assert_eq!(read_n(&mut b.heard, 3), [1, 2, 0]);
+        }
+        f[1].say.write_all(&[7, 7, 0]).unwrap();
+        let r = hub.recv(Duration::from_secs(5)).unwrap();
+        assert_eq!((r.board, r.bytes.as_slice()), (1, &[7u8, 7, 0][..]));
+        assert_eq!(read_n(&mut f[0].heard, 3), [7, 7, 0]);
+        assert_eq!(read_n(&mut f[2].heard, 3), [7, 7, 0]);
+        assert!(hub.collisions().is_empty());
+        let log = hub.log();
+        assert_eq!(log[0].from, Source::Host);
+        assert_eq!(log[1].from, Source::Board(1));
+    }
+
+    #[test]
+    fn a_board_talking_over_an_open_frame_is_a_collision() {
+        let (hub, mut f) = hub(2, Wiring::SharedPair);
+        f[0].say.write_all(&[5, 6]).unwrap(); // no end marker yet
+        hub.recv(Duration::from_secs(5)).unwrap();
+        f[1].say.write_all(&[9, 0]).unwrap();
+        hub.recv(Duration::from_secs(5)).unwrap();
+        let c = hub.collisions();
+        assert_eq!(c.len(), 1);
+        assert_eq!((c[0].open, c[0].intruder), (0, 1));
+        // A board finishing its own frame is not a collision.
+        f[0].say.write_all(&[0]).unwrap();
+        hub.recv(Duration::from_secs(5)).unwrap();
+        f[1].say.write_all(&[3, 0]).unwrap();
+        hub.recv(Duration::from_secs(5)).unwrap();
+        assert_eq!(hub.collisions().len(), 1);
+    }
+
+    #[test]
+    fn reference_wiring_keeps_replies_from_other_boards() {
+        let (hub, mut f) = hub(2, Wiring::HostOnly);
+        f[0].say.write_all(&[4, 0]).unwrap();
+        assert!(hub.recv(Duration::from_secs(5)).is_some());
+        hub.send(&[8, 0]).unwrap();
+        // Board 1 hears the host's bytes and nothing of board 0's reply before them.
+        assert_eq!(read_n(&mut f[1].heard, 2), [8, 0]);
+    }
+}
