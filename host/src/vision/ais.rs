@@ -213,6 +213,9 @@ enum Scorer<'a> {
         img: &'a GreyImage,
         ii: Integral,
         cells: &'a [NccTemplate],
+        /// `same[i]`: cell i equals cell i - 1 (with a fixed mutation rate all adapted cells
+        /// stay identical), so its affinity is copied, not recomputed.
+        same: Vec<bool>,
         half: isize,
         size: usize,
     },
@@ -237,13 +240,18 @@ impl Scorer<'_> {
                 img,
                 ii,
                 cells,
+                same,
                 half,
                 size,
             } => {
                 let (u, v) = (x - half, y - half);
                 let inv = window_inv_norm(ii, u, v, *size);
-                for (o, c) in out.iter_mut().zip(cells.iter()) {
-                    *o = ncc_affinity(c.ncc_with_inv_norm(img, u, v, inv));
+                for i in 0..cells.len().min(out.len()) {
+                    out[i] = if same[i] {
+                        out[i - 1]
+                    } else {
+                        ncc_affinity(cells[i].ncc_with_inv_norm(img, u, v, inv))
+                    };
                 }
             }
             Scorer::Histogram {
@@ -389,6 +397,9 @@ impl BCell {
                     (by1 - by0) as usize + config.size,
                 ),
                 cells: prepared,
+                same: (0..prepared.len())
+                    .map(|i| i > 0 && prepared[i] == prepared[i - 1])
+                    .collect(),
                 half,
                 size: config.size,
             },
@@ -521,7 +532,7 @@ impl BCell {
                 .align(frame, bu, bv, self.theta, 8)
                 .filter(good)
                 .or_else(|| {
-                    al.align(frame, s_hat.0, s_hat.1, self.theta, 8)
+                    al.align(frame, s_hat.0, s_hat.1, self.theta, 5)
                         .filter(good)
                 });
             if let Some(r) = fit {

@@ -136,7 +136,7 @@ impl Aligner {
                 return None;
             }
             // converged: one more pass only to score the final warp
-            converged = dp[1].hypot(dp[2]) < 5e-3 && dp[0].abs() < 5e-4;
+            converged = dp[1].hypot(dp[2]) < 0.01 && dp[0].abs() < 1e-3;
         }
         Some(Alignment {
             u: tu,
