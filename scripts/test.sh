@@ -15,7 +15,7 @@ step() { printf '\n==> %s\n' "$*"; }
 die() { printf 'error: %s\n' "$*" >&2; exit 1; }
 
 # --- tools -------------------------------------------------------------------------------
-APT_PACKAGES=(qemu-system-arm gputils gpsim gpsim-dev g++ pkg-config)
+APT_PACKAGES=(qemu-system-arm gputils gpsim gpsim-dev libglib2.0-dev g++ make pkg-config)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
@@ -28,7 +28,7 @@ if ((${#missing[@]})); then
   DEBIAN_FRONTEND=noninteractive $sudo_ apt-get install -y -qq "${missing[@]}" \
     || die "could not install ${missing[*]} (needed by the QEMU and gpsim system tests)"
 fi
-for t in qemu-system-arm gpasm gpsim g++; do
+for t in qemu-system-arm gpasm gpsim g++ make pkg-config mkfifo; do
   command -v "$t" >/dev/null || die "$t not found after installing packages"
 done
 if ! rustup target list --installed | grep -qx thumbv7em-none-eabihf; then
@@ -45,14 +45,17 @@ cargo build -p protocol --target thumbv7em-none-eabihf
 cargo build -p joint-fw --target thumbv7em-none-eabihf
 
 # --- firmware, built once ----------------------------------------------------------------
-if [ -x joint-fw/build.sh ]; then
-  step "joint firmware (STM32F405: real board and QEMU variants)"
-  eval "$(joint-fw/build.sh --print-env)"
-fi
-if [ -x legacy-pic-asm/build.sh ]; then
-  step "legacy PIC18F1220 firmware (gpasm) and the gpsim bridge"
-  eval "$(legacy-pic-asm/build.sh --print-env)"
-fi
+step "joint firmware (STM32F405): real-board and QEMU builds of one release ELF each"
+(
+  cd joint-fw/stm32f405
+  cargo build --release
+  cargo build --release --features qemu --target-dir target/qemu
+)
+export JOINT_FW_QEMU_ELF="$root/joint-fw/stm32f405/target/qemu/thumbv7em-none-eabihf/release/joint-fw"
+[ -f "$JOINT_FW_QEMU_ELF" ] || die "the QEMU firmware ELF was not built: $JOINT_FW_QEMU_ELF"
+
+step "legacy PIC18F1220 firmware (gpasm, links 1-6) and the gpsim bridge"
+eval "$(legacy-pic-asm/build.sh --print-env)"
 
 # --- the workspace's tests ---------------------------------------------------------------
 step "clippy (benches and tests included)"
