@@ -370,9 +370,19 @@ public:
     for (char c : in) uart_in.push_back(c);
     if (!in.empty()) host_bytes_arrived();
     if (!in.empty() || !uart_out.empty() || !uart_in.empty()) mark_active();
-    if (!tx_busy && !uart_in.empty() && caught_up()) {
-      reanchor();  // caught up, perhaps a poll period past: start exactly in step
-      tx_start_next();
+    if (!tx_busy && !uart_in.empty()) {
+      auto now = std::chrono::steady_clock::now();
+      if (!holding) {
+        holding = true;
+        hold_since = now;
+      }
+      // Caught up (perhaps a poll period past: start exactly in step), or held for
+      // 2 ms by a simulation too starved of CPU to catch up: go.
+      if (caught_up() || now - hold_since > std::chrono::milliseconds(2)) {
+        holding = false;
+        reanchor();
+        tx_start_next();
+      }
     }
     if (!uart_out.empty()) {
       uart.write_all(std::string(uart_out.begin(), uart_out.end()));
@@ -493,7 +503,8 @@ public:
   //  - simulation ahead (it runs up to 500 us ahead while idle): re-anchor,
   //    simulated "now" becomes the wall clock's now;
   //  - behind by less than 2 ms (a sleep overshot): hold the bytes while the
-  //    simulation runs at full speed to the moment they arrived;
+  //    simulation runs at full speed to the moment they arrived (at most 2 ms
+  //    of wall time: a simulation starved of CPU may never catch up);
   //  - behind by more (the CPU is so busy that real time cannot be kept):
   //    re-anchor rather than hold the bytes back.
   void host_bytes_arrived() {
@@ -569,6 +580,8 @@ private:
   std::chrono::steady_clock::time_point t0;
   guint64 c0 = 0;
   guint64 active_until = 0;
+  bool holding = false;
+  std::chrono::steady_clock::time_point hold_since;
   unsigned polls_since_parent_check = 0;
 };
 

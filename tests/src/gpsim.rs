@@ -685,6 +685,20 @@ impl LegacyBus {
         &mut self.boards
     }
 
+    /// One line per board: simulated cycles and UART counters, for failure messages.
+    pub fn diagnostics(&mut self) -> String {
+        let mut out = String::new();
+        for b in &mut self.boards {
+            let cycles = b.cycles().map(|c| c.to_string()).unwrap_or_else(|e| e.0);
+            let stats = b
+                .uart_stats()
+                .map(|(f, t, r)| format!("framing_errors={f} to_pic={t} from_pic={r}"))
+                .unwrap_or_else(|e| e.0);
+            out.push_str(&format!("board {}: cycles={cycles} {stats}\n", b.link));
+        }
+        out
+    }
+
     /// A raw byte connection to the bus as the host sees it.
     pub fn raw_host(&self) -> Result<RawHost> {
         let s = connect(self.hub.addr.port())

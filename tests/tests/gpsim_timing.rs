@@ -37,7 +37,13 @@ fn latency_and_six_joint_cycle_rate_at_115200_baud() {
             )
             .unwrap();
         lat.push(t.elapsed());
-        assert_eq!(r, [0x80], "link {link}");
+        if r != [0x80] {
+            panic!(
+                "transaction {i}, link {link}: got {r:02x?} after {:?}\n{}",
+                t.elapsed(),
+                bus.diagnostics()
+            );
+        }
     }
     lat.sort();
     let pct = |p: usize| lat[(lat.len() - 1) * p / 100];
