@@ -546,6 +546,11 @@ fn connect(port: u16) -> std::io::Result<TcpStream> {
 
 /// The shared wire: the host's bytes reach every board, every board's bytes reach the host.
 /// (On the reference wiring the boards do not hear one another's replies.)
+///
+/// Not [`crate::hub::Hub`]: that one serves in-process hosts and spaces its writes to a board
+/// by a millisecond (for QEMU's serial FIFO), which would swamp the sub-millisecond latencies
+/// measured here; this one is a TCP endpoint for the host's own transports and forwards
+/// every byte at once.
 struct Hub {
     addr: SocketAddr,
     stop: Arc<AtomicBool>,
