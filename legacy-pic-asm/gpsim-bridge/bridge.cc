@@ -377,8 +377,8 @@ public:
         hold_since = now;
       }
       // Caught up (perhaps a poll period past: start exactly in step), or held for
-      // 2 ms by a simulation too starved of CPU to catch up: go.
-      if (caught_up() || now - hold_since > std::chrono::milliseconds(2)) {
+      // 300 us by a simulation too starved of CPU to catch up: go.
+      if (caught_up() || now - hold_since > std::chrono::microseconds(300)) {
         holding = false;
         reanchor();
         tx_start_next();
@@ -503,8 +503,9 @@ public:
   //  - simulation ahead (it runs up to 500 us ahead while idle): re-anchor,
   //    simulated "now" becomes the wall clock's now;
   //  - behind by less than 2 ms (a sleep overshot): hold the bytes while the
-  //    simulation runs at full speed to the moment they arrived (at most 2 ms
-  //    of wall time: a simulation starved of CPU may never catch up);
+  //    simulation runs at full speed to the moment they arrived (for at most
+  //    300 us of wall time: a simulation starved of CPU may never catch up, and
+  //    the hold adds to the latency a test measures);
   //  - behind by more (the CPU is so busy that real time cannot be kept):
   //    re-anchor rather than hold the bytes back.
   void host_bytes_arrived() {
