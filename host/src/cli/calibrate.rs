@@ -145,8 +145,11 @@ fn report(
     }
 }
 
+/// World points and their pixels, in matching order.
+pub type Correspondences = (Vec<Vector3<f64>>, Vec<Vector2<f64>>);
+
 /// Reads X,Y,Z,u,v rows; errors name the file and line.
-pub fn read_correspondences(path: &Path) -> anyhow::Result<(Vec<Vector3<f64>>, Vec<Vector2<f64>>)> {
+pub fn read_correspondences(path: &Path) -> anyhow::Result<Correspondences> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let (mut world, mut image) = (Vec::new(), Vec::new());

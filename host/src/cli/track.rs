@@ -358,7 +358,7 @@ fn read_truth(
 fn render_table31(r: &RenderArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&r.out_dir)
         .with_context(|| format!("cannot create {}", r.out_dir.display()))?;
-    if !(r.step > 0.0) {
+    if r.step.is_nan() || r.step <= 0.0 {
         bail!("--step must be positive");
     }
     let seq = Table31::new(r.seed, r.step, r.noise);

@@ -116,11 +116,10 @@ impl Aligner {
             let gain = self.t_norm / norm;
             let mut b = Vector3::<f32>::zeros();
             let mut dot = 0.0;
-            for i in 0..n {
-                let wi = (warped[i] - mean) * gain;
-                dot += wi * self.t[i];
-                let e = wi - self.t[i];
-                b += Vector3::from(self.sd[i]) * e;
+            for ((&w, &t), sd) in warped.iter().zip(&self.t).zip(&self.sd) {
+                let wi = (w - mean) * gain;
+                dot += wi * t;
+                b += Vector3::from(*sd) * (wi - t);
             }
             ncc = dot / (self.t_norm * self.t_norm);
             if converged || it == iterations {
