@@ -113,9 +113,12 @@ impl<T: Transport> LegacyClient<T> {
         self.t.send(bytes)
     }
 
-    /// Sends one read command and waits for its one-byte reply. A second byte arriving within
-    /// two byte times is garbage (a board answering for another, or a wrong baud rate).
-    fn read_byte(&mut self, link: u8, cmd: u8, what: &'static str) -> BusResult<u8> {
+    /// Sends one read command and waits for its one-byte reply. At the end of a transaction
+    /// (`last`), a further byte arriving back to back (within 1.25 byte times) is garbage: a
+    /// board answering for another, or a wrong baud rate. (After the high byte of a position
+    /// read such a byte would be taken for the low byte, and the real low byte then shows up
+    /// as the extra one.)
+    fn read_byte(&mut self, link: u8, cmd: u8, what: &'static str, last: bool) -> BusResult<u8> {
         if self.rx.pending() > 0 {
             self.stats.unexpected += 1;
         }
@@ -132,10 +135,12 @@ impl<T: Transport> LegacyClient<T> {
             });
         };
         self.stats.bytes_in += 1;
-        let quiet = self.t.now() + wire_time(2, self.timing.baud);
         let mut extra = 0;
-        while self.rx.next(&mut self.t, quiet)?.is_some() {
-            extra += 1;
+        if last {
+            let quiet = self.t.now() + wire_time(5, self.timing.baud) / 4;
+            while self.rx.next(&mut self.t, quiet)?.is_some() {
+                extra += 1;
+            }
         }
         let line_errors = self.t.take_line_errors();
         if extra > 0 || line_errors > 0 {
@@ -164,8 +169,8 @@ impl<T: Transport> LegacyClient<T> {
     pub fn read_raw(&mut self, link: u8) -> BusResult<u16> {
         self.check_link(link)?;
         let [hi_cmd, lo_cmd] = codec::encode_read_encoder(link);
-        let hi = self.read_byte(link, hi_cmd, "read encoder high byte")?;
-        let lo = self.read_byte(link, lo_cmd, "read encoder low byte")?;
+        let hi = self.read_byte(link, hi_cmd, "read encoder high byte", false)?;
+        let lo = self.read_byte(link, lo_cmd, "read encoder low byte", true)?;
         Ok(u16::from_be_bytes([hi, lo]))
     }
 
@@ -202,7 +207,7 @@ impl<T: Transport> LegacyClient<T> {
     /// ADRESH of `link` (current sense, top 8 bits of the 10-bit conversion).
     pub fn read_adc(&mut self, link: u8) -> BusResult<u8> {
         self.check_link(link)?;
-        self.read_byte(link, codec::encode_read_adc(link), "read ADC")
+        self.read_byte(link, codec::encode_read_adc(link), "read ADC", true)
     }
 
     /// Recovers `link` after a timeout or garbage: brings every parser back to "command"
@@ -214,7 +219,8 @@ impl<T: Transport> LegacyClient<T> {
         self.stats.resyncs += 1;
         self.send(&RESYNC)?;
         self.send(&codec::encode_pwm(link, 0))?;
-        let quiet = self.t.now() + wire_time(RESYNC.len() + 3, self.timing.baud) + self.read_timeout;
+        let quiet =
+            self.t.now() + wire_time(RESYNC.len() + 3, self.timing.baud) + self.read_timeout;
         self.t.wait_until(quiet);
         self.rx.clear(&mut self.t)?;
         self.t.take_line_errors();

@@ -14,9 +14,17 @@ pub struct FwBoard {
     board: Board<SimHardware>,
     joint: JointHandle,
     next_tick_us: u64,
+    turnaround_ns: u64,
+    /// A reply is due; its first byte goes out at this time (after the turnaround).
+    start_at: Option<u64>,
 }
 
 impl FwBoard {
+    /// From the moment the board core releases a reply to its first start bit: the receive
+    /// interrupt, decoding the frame, encoding the reply and raising the RS-485 driver
+    /// enable on a 168 MHz Cortex-M4 (a few thousand cycles).
+    pub const TURNAROUND_NS: u64 = 10_000;
+
     /// A board with `settings` (address, mode, baud) driving `joint`, reset at `now_ns`.
     pub fn new(settings: Settings, joint: JointHandle, now_ns: u64) -> Self {
         let now_us = now_ns / 1000;
@@ -28,7 +36,15 @@ impl FwBoard {
             board: Board::new(joint.hardware(), settings, info, now_us),
             joint,
             next_tick_us: now_us + TICK_US,
+            turnaround_ns: Self::TURNAROUND_NS,
+            start_at: None,
         }
+    }
+
+    /// Sets the reply turnaround (0 for an ideal board).
+    pub fn with_turnaround(mut self, t: std::time::Duration) -> Self {
+        self.turnaround_ns = t.as_nanos() as u64;
+        self
     }
 
     /// The board core (its configuration, faults, counters).
@@ -55,12 +71,12 @@ impl SimBoard for FwBoard {
     }
 
     fn next_wake(&self) -> Option<u64> {
-        let tick = self.next_tick_us;
-        let us = match self.board.tx_ready_at() {
-            Some(t) => t.min(tick),
-            None => tick,
+        let tick = self.next_tick_us * 1000;
+        let tx = match self.start_at {
+            Some(t) => Some(t),
+            None => self.board.tx_ready_at().map(|us| us * 1000),
         };
-        Some(us * 1000)
+        Some(tx.map_or(tick, |t| t.min(tick)))
     }
 
     fn run_until(&mut self, t_ns: u64, tx: &mut Vec<u8>) {
@@ -69,11 +85,20 @@ impl SimBoard for FwBoard {
             self.board.tick(self.next_tick_us);
             self.next_tick_us += TICK_US;
         }
-        // The UART takes bytes back to back once a reply has started.
-        while let Some(b) = self.board.poll_tx(now_us) {
-            tx.push(b);
-            if tx.len() > protocol::v2::MAX_FRAME_LEN {
-                break;
+        if self.start_at.is_none()
+            && self.board.tx_ready_at().is_some_and(|r| r <= now_us)
+            && !self.board.driver_enable()
+        {
+            self.start_at = Some(t_ns + self.turnaround_ns);
+        }
+        if self.start_at.is_some_and(|s| s <= t_ns) {
+            self.start_at = None;
+            // The UART takes bytes back to back once a reply has started.
+            while let Some(b) = self.board.poll_tx(now_us) {
+                tx.push(b);
+                if tx.len() > protocol::v2::MAX_FRAME_LEN {
+                    break;
+                }
             }
         }
     }
