@@ -106,10 +106,12 @@ fn target_positions_robust_settles_before_quasi_newton_everywhere() {
 }
 
 #[test]
-fn moving_ellipse_is_followed_without_losing_features() {
-    let r = go(&named("moving-ellipse"), Kind::Robust);
-    assert!(r.converged && !r.features_lost, "{r:?}");
-    // 30 x 20 cm at 80 cm is about +-240 x 160 px of target motion; following keeps the error
-    // well below it.
-    assert!(r.mean_feature_error_px < 80.0, "{r:?}");
+fn moving_rectangle_and_ellipse_are_followed_without_losing_features() {
+    for n in ["moving-rectangle", "moving-ellipse"] {
+        let r = go(&named(n), Kind::Robust);
+        assert!(r.converged && !r.features_lost, "{n}: {r:?}");
+        // 30 x 20 cm at 80 cm is about 490 x 330 px of target motion; with the target-velocity
+        // estimate the robust controller stays within a few tens of pixels.
+        assert!(r.mean_feature_error_px < 25.0, "{n}: {r:?}");
+    }
 }

@@ -46,6 +46,11 @@ pub struct Gains {
     pub jacobian_at: JacobianAt,
     /// Joint speed cap of the reference (rad/s).
     pub max_joint_speed: f64,
+    /// Feed the estimated target motion forward (beyond the reference, which names "no
+    /// target-velocity estimate" as a limitation): [4.23] becomes q_d_dot = -J^+ (K s~ + s_t),
+    /// with s_t the feature velocity the arm's own motion does not explain, (s_k - s_k-1)/T - J q_dot,
+    /// low-pass filtered. Off by default: with a static target it only feeds J's error back.
+    pub target_velocity: bool,
 }
 
 impl Default for Gains {
@@ -61,6 +66,7 @@ impl Default for Gains {
             sigma: 0.0,
             jacobian_at: JacobianAt::Current,
             max_joint_speed: 1.0,
+            target_velocity: false,
         }
     }
 }
@@ -90,7 +96,14 @@ pub struct Robust {
     motion: FrameMotion,
     /// System Jacobian and feature error of the latest frame (normalised units).
     last: Option<(DMatrix<f64>, DVector<f64>)>,
+    /// Previous frame's features (px) and the time since it, for the target-velocity estimate.
+    prev_frame: Option<(DVector<f64>, f64)>,
+    /// Filtered target-induced feature velocity (px/s).
+    target_rate: Option<DVector<f64>>,
 }
+
+/// Filter gain of the target-velocity estimate per frame.
+const TARGET_RATE_GAIN: f64 = 0.3;
 
 impl Robust {
     /// A robust adaptive controller on `model`; theta_hat starts at the model's parameters.
@@ -105,6 +118,8 @@ impl Robust {
             theta: theta0,
             motion: FrameMotion::default(),
             last: None,
+            prev_frame: None,
+            target_rate: None,
         }
     }
 
@@ -140,6 +155,8 @@ impl Controller for Robust {
         self.theta = self.theta0;
         self.motion.reset();
         self.last = None;
+        self.prev_frame = None;
+        self.target_rate = None;
         self.model.depth.reset();
     }
 
@@ -149,6 +166,9 @@ impl Controller for Robust {
                 .hold
                 .torque(&self.model.robot, &self.model.drives, &inp.q, &inp.qd);
             return ControlOutput { tau, stopped: true };
+        }
+        if let Some((_, t)) = &mut self.prev_frame {
+            *t += inp.dt;
         }
         if inp.new_frame {
             let px: Vec<_> = inp.features.iter().map(|f| f.px).collect();
@@ -163,8 +183,26 @@ impl Controller for Robust {
                 .image_jacobian_at(self.gains.jacobian_at, &px, inp.desired);
             let j = self.model.system_jacobian(&l, &inp.q);
             let k = self.gains.k.value(e.norm());
+            let mut rhs = &e * -k;
+            if self.gains.target_velocity {
+                let s_now =
+                    DVector::from_iterator(2 * px.len(), px.iter().flat_map(|p| [p.x, p.y]));
+                if let Some((s_prev, t)) = self.prev_frame.take() {
+                    if t > 0.0 {
+                        let own = &j * DVector::from_column_slice(inp.qd.as_slice());
+                        let meas = (&s_now - s_prev) / t - own;
+                        let est = match self.target_rate.take() {
+                            Some(r) => &r + (meas - &r) * TARGET_RATE_GAIN,
+                            None => meas * TARGET_RATE_GAIN,
+                        };
+                        rhs -= &est;
+                        self.target_rate = Some(est);
+                    }
+                }
+                self.prev_frame = Some((s_now, 0.0));
+            }
             // [4.23]
-            let v = to_v6(&pinv_solve(&j, &(&e * -k)));
+            let v = to_v6(&pinv_solve(&j, &rhs));
             self.reference.set_velocity(&v);
             let f = self.model.focal();
             self.last = Some((j / f, e / f));

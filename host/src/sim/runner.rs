@@ -156,9 +156,21 @@ pub fn plant_robot(s: &Scenario) -> Robot {
 pub fn build_controller(kind: Kind, s: &Scenario, world: &World) -> Box<dyn Controller> {
     let robot = plant_robot(s);
     let model = controller_model(s, world, &robot);
+    let tv = s.target_velocity_estimate;
     match kind {
-        Kind::Robust if s.rigid_body_arm => {
-            Box::new(robust::Robust::new(model, robust::Gains::simulation()))
+        Kind::Robust => {
+            let base = if s.rigid_body_arm {
+                robust::Gains::simulation()
+            } else {
+                robust::Gains::default()
+            };
+            Box::new(robust::Robust::new(
+                model,
+                robust::Gains {
+                    target_velocity: tv,
+                    ..base
+                },
+            ))
         }
         _ => kind.build(model),
     }

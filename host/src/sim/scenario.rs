@@ -161,6 +161,10 @@ pub struct Scenario {
     /// Seed of the injected errors and noise.
     #[serde(default = "default_seed")]
     pub seed: u64,
+    /// Let the robust controller estimate and feed forward the target's motion (beyond the
+    /// reference).
+    #[serde(default)]
+    pub target_velocity_estimate: bool,
 }
 
 fn default_depth_source() -> DepthChoice {
@@ -239,6 +243,7 @@ impl Scenario {
             target_motion: TargetMotion::default(),
             rigid_body_arm: false,
             seed: default_seed(),
+            target_velocity_estimate: false,
         }
     }
 
@@ -571,6 +576,7 @@ pub fn builtin(name: &str) -> Option<Scenario> {
                 period_s: if rect { 45.0 } else { 23.0 },
             };
             s.duration_s = if rect { 45.0 } else { 23.0 };
+            s.target_velocity_estimate = true;
             s
         }
         _ => {

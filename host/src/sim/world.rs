@@ -8,14 +8,14 @@ use crate::robot::{fkine, ikine, Robot};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector2, Vector3, Vector6};
 
 /// The camera mounting on the tool used by every scenario: 6 cm in front of the flange and 3 cm
-/// to the side, tilted -0.3 rad about the tool y axis. With the desired camera below, this rig
-/// leaves every built-in scenario's start and desired poses at least 0.2 rad inside the joint
-/// limits and away from the wrist singularity (found by a search over rigs; the PUMA 560's
+/// to the side, tilted -0.55 rad about the tool y axis. With the desired camera below, this rig
+/// keeps the built-in scenarios' poses inside the joint limits and the moving targets' paths
+/// (both towards +x) away from the wrist singularity (found by a search over rigs; the PUMA 560's
 /// elbow and wrist limits are what bind).
 pub fn default_tool_to_camera() -> Isometry3<f64> {
     Isometry3::from_parts(
         Translation3::new(0.0, 0.03, 0.06),
-        UnitQuaternion::from_euler_angles(0.0, -0.3, 0.0),
+        UnitQuaternion::from_euler_angles(0.0, -0.55, 0.0),
     )
 }
 
@@ -235,7 +235,7 @@ impl World {
             MotionKind::None => Vector2::zeros(),
             MotionKind::Ellipse => {
                 let ph = std::f64::consts::TAU * t / m.period_s;
-                Vector2::new(0.5 * w * (ph.cos() - 1.0), 0.5 * h * ph.sin())
+                Vector2::new(0.5 * w * (1.0 - ph.cos()), 0.5 * h * ph.sin())
             }
             MotionKind::Rectangle => {
                 let per = 2.0 * (w + h);
