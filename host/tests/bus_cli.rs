@@ -210,3 +210,68 @@ fn v2_client_scans_and_drives_boards_served_over_tcp() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v.as_array().unwrap().len(), 3);
 }
+
+/// Reads the state of `addrs` from a fresh client on `addr`.
+fn states(addr: &str, addrs: &[u8]) -> Vec<protocol::v2::State> {
+    let t = vservo::bus::transport::TcpTransport::connect(addr, 1_000_000).unwrap();
+    let mut c = V2Client::new(t);
+    addrs.iter().map(|&a| c.state(a).unwrap()).collect()
+}
+
+fn spawn_duty(url: &str) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .args([
+            "bus", "--port", url, "--baud", "1000000", "duty", "--link", "1",
+        ])
+        .args(["--value", "600", "--hold", "30"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// A host killed while driving a joint: the board's watchdog stops it (and latches the
+/// fault). Ctrl-C instead: the host itself sets the duty to 0 before it exits.
+#[test]
+fn a_killed_or_interrupted_host_never_leaves_a_joint_driven() {
+    let (_server, url) = spawn_mock_bus(&[
+        "--boards",
+        "2",
+        "--protocol",
+        "v2",
+        "--baud",
+        "1000000",
+        "--listen",
+        "tcp://127.0.0.1:0",
+    ]);
+    let addr = url.strip_prefix("tcp://").unwrap().to_string();
+
+    let mut host = spawn_duty(&url);
+    std::thread::sleep(Duration::from_millis(400));
+    host.kill().unwrap(); // SIGKILL: no chance to clean up
+    host.wait().unwrap();
+    // The watchdog (100 ms by default, armed by `duty`) stops the joint.
+    std::thread::sleep(Duration::from_millis(200));
+    let s = &states(&addr, &[1])[0];
+    assert_eq!(s.duty, 0, "{s:?}");
+    assert!(s.faults.contains(protocol::v2::Faults::WATCHDOG), "{s:?}");
+    assert!(s.position > 1000, "the joint was driven: {s:?}");
+
+    let host = spawn_duty(&url);
+    std::thread::sleep(Duration::from_millis(400));
+    let pid = host.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-INT", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let out = host.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("duty now 0"));
+    let s = &states(&addr, &[1])[0];
+    assert_eq!(s.duty, 0, "{s:?}");
+}

@@ -46,7 +46,9 @@ pub struct Args {
     /// Protocol of the boards.
     #[arg(long, value_enum, default_value = "v2")]
     pub protocol: ProtocolArg,
-    /// Timeout of one reply, ms (default: derived from the baud rate and the port's latency).
+    /// Reply timeout allowance, ms. Legacy: the timeout of each one-byte read. v2: added to
+    /// each frame's wire time at --baud. Default: derived from the baud rate and the port
+    /// (20 ms of USB/TCP latency on serial and TCP ports, none on `mock`).
     #[arg(long)]
     pub timeout_ms: Option<f64>,
     /// What to do.
@@ -244,7 +246,8 @@ fn v2<T: Transport>(c: &mut V2Client<T>, cmd: Command) -> anyhow::Result<()> {
             }
             let stop = ctrl_c_flag()?;
             prepare_v2(c, link)?;
-            let end = c.transport().now() + Duration::from_secs_f64(hold.max(0.0));
+            let start = c.transport().now();
+            let end = start + Duration::from_secs_f64(hold.max(0.0));
             let period = Duration::from_millis(DEFAULT_WATCHDOG_MS as u64 / 5);
             let mut result = Ok(());
             while c.transport().now() < end && !stop.load(Ordering::SeqCst) {
@@ -258,7 +261,8 @@ fn v2<T: Transport>(c: &mut V2Client<T>, cmd: Command) -> anyhow::Result<()> {
             let stopped = c.set_duty(link, 0);
             result?;
             stopped?;
-            println!("link {link}: drove at {value} for {hold} s, duty now 0");
+            let held = (c.transport().now() - start).as_secs_f64();
+            println!("link {link}: drove at {value} for {held:.2} s, duty now 0");
         }
         Command::Zero { link } => {
             c.set_position(link, 0)?;
@@ -365,7 +369,8 @@ fn legacy<T: Transport>(c: &mut LegacyClient<T>, cmd: Command) -> anyhow::Result
                 bail!("--value {value}: legacy PWM values are -{limit}..={limit}");
             }
             let stop = ctrl_c_flag()?;
-            let end = c.transport().now() + Duration::from_secs_f64(hold.max(0.0));
+            let start = c.transport().now();
+            let end = start + Duration::from_secs_f64(hold.max(0.0));
             let mut result = Ok(());
             while c.transport().now() < end && !stop.load(Ordering::SeqCst) {
                 if let Err(e) = c.write_pwm(link, value) {
@@ -378,7 +383,8 @@ fn legacy<T: Transport>(c: &mut LegacyClient<T>, cmd: Command) -> anyhow::Result
             let stopped = c.stop(&[link]);
             result?;
             stopped?;
-            println!("link {link}: drove at PWM {value} for {hold} s, PWM now 0");
+            let held = (c.transport().now() - start).as_secs_f64();
+            println!("link {link}: drove at PWM {value} for {held:.2} s, PWM now 0");
         }
         Command::Zero { link } => {
             c.zero(link)?;

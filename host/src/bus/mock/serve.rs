@@ -78,6 +78,8 @@ pub fn serve_stream<S: TimedStream>(
     let wall0 = Instant::now();
     let virt0 = bus.now();
     let mut stats = ServeStats::default();
+    // Whatever the boards said to a previous client is not for this one.
+    bus.lock().host_discard();
     let mut buf = [0u8; 512];
     let mut out = Vec::new();
     while !stop.load(Ordering::Relaxed) {

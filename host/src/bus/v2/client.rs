@@ -9,11 +9,11 @@
 use std::time::Duration;
 
 use protocol::v2::{
-    encode_frame, Address, Config, Decoder, Faults, Frame, FrameError, Identity, Request,
-    Response, State, MAX_ADDRESS,
+    encode_frame, Address, Config, Decoder, Faults, Frame, FrameError, Identity, Request, Response,
+    State, MAX_ADDRESS,
 };
 
-use super::replies::max_reply_len;
+use super::replies::{max_reply_len, reply_matches};
 use crate::bus::timing::{wire_time, Timing};
 use crate::bus::transport::{RxBuffer, Transport};
 use crate::bus::{BusError, BusResult, BusStats};
@@ -106,11 +106,12 @@ impl<T: Transport> V2Client<T> {
         self.rx.clear(&mut self.t)?;
         self.decoder.reset();
         self.t.take_line_errors();
-        let wire = encode_frame(&Frame::Request { to, msg }).map_err(|e| BusError::BadArgument {
-            port: self.port(),
-            link: to.raw(),
-            reason: format!("cannot encode: {e:?}"),
-        })?;
+        let wire =
+            encode_frame(&Frame::Request { to, msg }).map_err(|e| BusError::BadArgument {
+                port: self.port(),
+                link: to.raw(),
+                reason: format!("cannot encode: {e:?}"),
+            })?;
         self.stats.requests += 1;
         self.stats.bytes_out += wire.len() as u64;
         self.t.send(&wire)?;
@@ -157,7 +158,7 @@ impl<T: Transport> V2Client<T> {
         self.check_address(addr)?;
         let reply_len = max_reply_len(&msg);
         let t0 = self.t.now();
-        let out = self.send(Address::Board(addr), msg)?;
+        let out = self.send(Address::Board(addr), msg.clone())?;
         let timeout = self.timing.deadline(out, reply_len, Duration::ZERO);
         let deadline = t0 + timeout;
         loop {
@@ -179,10 +180,12 @@ impl<T: Transport> V2Client<T> {
                         detail: format!("frame dropped ({e:?}, {framing} UART framing errors)"),
                     })
                 }
-                Rx::Frame(Frame::Response { from, msg }) if from == addr => {
+                Rx::Frame(Frame::Response { from, msg: reply })
+                    if from == addr && reply_matches(&msg, &reply) =>
+                {
                     self.stats.replies += 1;
-                    self.finish_unicast(addr, deadline)?;
-                    return Ok(msg);
+                    self.finish_unicast(addr)?;
+                    return Ok(reply);
                 }
                 Rx::Frame(_) => self.stats.unexpected += 1,
             }
@@ -191,7 +194,7 @@ impl<T: Transport> V2Client<T> {
 
     /// After the awaited reply, a second frame within a byte time or two is another board
     /// answering on the same address: a collision (reported, the first reply is kept).
-    fn finish_unicast(&mut self, addr: u8, _deadline: Duration) -> BusResult<()> {
+    fn finish_unicast(&mut self, addr: u8) -> BusResult<()> {
         if self.rx.pending() > 0 {
             self.stats.collisions += 1;
             return Err(BusError::Garbled {

@@ -1,6 +1,18 @@
 //! How long each reply can be on the wire, for the deadlines.
 
-use protocol::v2::Request;
+use protocol::v2::{Request, Response};
+
+/// Whether `resp` is the kind of reply `req` asks for. Anything else from the right address
+/// is a stale reply (to an earlier request whose answer came late) and is skipped.
+pub fn reply_matches(req: &Request, resp: &Response) -> bool {
+    match req {
+        Request::Identify => matches!(resp, Response::Identity(_)),
+        Request::GetState => matches!(resp, Response::State(_)),
+        Request::GetConfig => matches!(resp, Response::Config(_)),
+        Request::Sync(_) => matches!(resp, Response::Sync(_)),
+        _ => matches!(resp, Response::Ack { .. } | Response::Nack { .. }),
+    }
+}
 
 /// Longest wire frame (COBS, end marker included) a board can send in answer to `req`
 /// (per board for a sync). Varints make lengths value-dependent; these are the worst cases
@@ -29,7 +41,9 @@ mod tests {
     use protocol::v2::*;
 
     fn len(msg: Response) -> usize {
-        encode_frame(&Frame::Response { from: 15, msg }).unwrap().len()
+        encode_frame(&Frame::Response { from: 15, msg })
+            .unwrap()
+            .len()
     }
 
     #[test]
