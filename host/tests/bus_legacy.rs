@@ -144,3 +144,36 @@ fn golden_bytes_reach_the_boards_and_adc_answers() {
     assert!(c.read_adc(1).unwrap() > 0, "a driven motor draws current");
     assert!(c.read_adc(6).unwrap() < 2, "an idle one does not");
 }
+
+/// Lost bytes knock original PIC boards out of step (they have no timeout); the host's
+/// recovery keeps the loop going, and every link reads again once the line is clean.
+#[test]
+fn lost_bytes_desynchronise_pics_and_the_loop_recovers() {
+    let bus = MockBus::pic(6, 115_200).with_seed(11);
+    bus.set_line_faults(vservo::bus::mock::LineFaults {
+        bit_error_rate: 0.0,
+        drop_rate: 0.003,
+    });
+    let mut c = LegacyClient::new(bus.port());
+    let links: Vec<(u8, i32)> = (1..=6).map(|l| (l, 150)).collect();
+    let (mut ok, mut failed) = (0, 0);
+    for _ in 0..500 {
+        for (_, r) in c.cycle(&links).unwrap().readings {
+            if r.is_ok() {
+                ok += 1
+            } else {
+                failed += 1
+            }
+        }
+    }
+    assert!(bus.counters().dropped > 50, "{:?}", bus.counters());
+    assert!(failed > 0 && c.stats().resyncs == failed, "{}", c.stats());
+    assert!(ok > 9 * (ok + failed) / 10, "{ok} ok, {failed} failed");
+    bus.set_line_faults(Default::default());
+    let clean = c.cycle(&links).unwrap();
+    assert!(
+        clean.readings.iter().all(|(_, r)| r.is_ok()),
+        "{:?}",
+        clean.readings
+    );
+}

@@ -255,3 +255,23 @@ fn a_board_answering_garbage_is_a_clear_error_naming_port_and_link() {
     // Scanning stops at the garbage instead of reporting an empty bus.
     assert!(c.scan(3).is_err());
 }
+
+#[test]
+fn lost_bytes_cost_replies_not_the_loop() {
+    let bus = MockBus::v2(6, 3_000_000).with_seed(5);
+    bus.set_line_faults(LineFaults {
+        bit_error_rate: 0.0,
+        drop_rate: 0.01,
+    });
+    let mut c = V2Client::new(bus.port());
+    let mut missing = 0;
+    for _ in 0..1000 {
+        missing += c.sync(&[100; 6]).unwrap().missing().len();
+    }
+    assert!(missing > 100, "{missing}");
+    assert_eq!(c.stats().timeouts, missing as u64);
+    assert_eq!(c.stats().cycles, 1000);
+    for a in 1..=6 {
+        assert_eq!(bus.joint(a).unwrap().duty(), 100);
+    }
+}
