@@ -15,7 +15,13 @@ fn control_step(c: &mut Criterion) {
     let world = World::new(&s, &robot).expect("scenario sets up");
     let q = world.q_start;
     let desired: Vec<Vector2<f64>> = world.desired_px.clone();
-    let feats: Vec<Feature> = desired.iter().map(|d| Feature { px: d + Vector2::new(40.0, -25.0), lost: false }).collect();
+    let feats: Vec<Feature> = desired
+        .iter()
+        .map(|d| Feature {
+            px: d + Vector2::new(40.0, -25.0),
+            lost: false,
+        })
+        .collect();
     for kind in Kind::ALL {
         let mut ctrl = vservo::sim::runner::build_controller(kind, &s, &world);
         ctrl.reset(&q);
@@ -23,7 +29,14 @@ fn control_step(c: &mut Criterion) {
         c.bench_function(&format!("control_step/{kind}"), |b| {
             b.iter(|| {
                 k += 1;
-                let inp = ControlInput { features: &feats, new_frame: true, desired: &desired, q, qd: Vector6::repeat(0.01 * (k % 7) as f64), dt: 1e-3 };
+                let inp = ControlInput {
+                    features: &feats,
+                    new_frame: true,
+                    desired: &desired,
+                    q,
+                    qd: Vector6::repeat(0.01 * (k % 7) as f64),
+                    dt: 1e-3,
+                };
                 black_box(ctrl.step(black_box(&inp)))
             })
         });
@@ -36,8 +49,15 @@ fn closed_loop(c: &mut Criterion) {
     g.sample_size(10);
     for kind in Kind::ALL {
         // One simulated second per iteration: the reported time is wall seconds per simulated second.
-        let opts = RunOptions { duration_s: Some(1.0), stop_when_settled_s: None, trace_every_frames: 0, ..Default::default() };
-        g.bench_function(format!("one_simulated_second/{kind}"), |b| b.iter(|| black_box(run(&s, kind, &opts).expect("runs"))));
+        let opts = RunOptions {
+            duration_s: Some(1.0),
+            stop_when_settled_s: None,
+            trace_every_frames: 0,
+            ..Default::default()
+        };
+        g.bench_function(format!("one_simulated_second/{kind}"), |b| {
+            b.iter(|| black_box(run(&s, kind, &opts).expect("runs")))
+        });
     }
     g.finish();
 }

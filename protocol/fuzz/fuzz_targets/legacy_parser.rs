@@ -7,7 +7,10 @@ use protocol::legacy::{encode_read_adc, BoardEvent, BoardParser};
 
 fuzz_target!(|data: &[u8]| {
     let link = data.first().map_or(1, |b| b & 0x0F);
-    for mut p in [BoardParser::new(link), BoardParser::new(link).hearing_replies()] {
+    for mut p in [
+        BoardParser::new(link),
+        BoardParser::new(link).hearing_replies(),
+    ] {
         for &b in data {
             let _ = p.feed(b);
         }

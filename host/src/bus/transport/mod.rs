@@ -120,7 +120,10 @@ impl PortSpec {
         if s == "mock" {
             Ok(PortSpec::Mock)
         } else if let Some(addr) = s.strip_prefix("tcp://") {
-            if addr.rsplit_once(':').is_none_or(|(h, p)| h.is_empty() || p.parse::<u16>().is_err()) {
+            if addr
+                .rsplit_once(':')
+                .is_none_or(|(h, p)| h.is_empty() || p.parse::<u16>().is_err())
+            {
                 return Err(BusError::Open {
                     port: s.to_string(),
                     reason: "expected tcp://HOST:PORT".into(),

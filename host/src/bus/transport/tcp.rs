@@ -36,7 +36,9 @@ impl TcpTransport {
             .ok_or_else(|| open_err("address did not resolve".into()))?;
         let stream = TcpStream::connect_timeout(&sa, Duration::from_secs(2))
             .map_err(|e| open_err(e.to_string()))?;
-        stream.set_nodelay(true).map_err(|e| open_err(e.to_string()))?;
+        stream
+            .set_nodelay(true)
+            .map_err(|e| open_err(e.to_string()))?;
         Ok(TcpTransport {
             stream,
             name,
