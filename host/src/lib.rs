@@ -14,6 +14,7 @@
 pub mod bus;
 pub mod cli;
 pub mod control;
+pub mod render;
 pub mod robot;
 pub mod sim;
 pub mod vision;

@@ -1,0 +1,148 @@
+//! The simulated eye-in-hand camera (issue #8, part 1): grey frames of a [`Scene`] by ray
+//! casting through the pinhole.
+//!
+//! For every pixel (u, v) the ray through the optical centre along K^-1 (u, v, 1) (the inverse
+//! of the projection [3.1-3.4], the same convention as [`Intrinsics::project`]: pixel (u, v) is
+//! the centre of column u, row v) is intersected with every object; the nearest hit is shaded
+//! by bilinear sampling of its pattern (and Lambert shading where the material asks for it).
+//! Pixels where the visible object (or box face) changes are re-rendered with
+//! `edge_samples`^2 sub-samples; markers are anti-aliased analytically. Then
+//! [`sensor`] applies lighting, lens blur, noise and 8-bit quantisation.
+//!
+//! - [`scene`]: objects, shapes, materials, light;
+//! - [`targets`]: the scenes of the three scenario targets of [`crate::sim::world`], with
+//!   their markers and texture features at the world's target points;
+//! - [`sensor`]: render options and the camera's exposure model.
+//!
+//! Rows are rendered in parallel (rayon); the result does not depend on the thread count.
+
+pub mod scene;
+pub mod sensor;
+pub mod targets;
+mod trace;
+
+pub use scene::{Attachment, Light, Marker, MarkerShape, Material, Object, Pattern, Scene, Shape};
+pub use sensor::{Lighting, LightingChange, OptionError, RenderOptions};
+pub use targets::{scenario_scene, TargetError};
+
+use nalgebra::{Isometry3, Vector3};
+use rayon::prelude::*;
+
+use crate::robot::camera::Intrinsics;
+use crate::vision::GreyImage;
+use trace::Prepared;
+
+/// Renders `scene` seen by a camera at `camera_pose` (camera frame in the world: z along the
+/// optical axis, x right, y down) with intrinsics `k`. Geometry behind the camera or outside
+/// the view is simply not seen; a camera with a non-positive or non-finite focal length sees
+/// only the background. `rng` seeds the sensor noise (one `u64` is drawn per frame).
+pub fn render(
+    scene: &Scene,
+    camera_pose: &Isometry3<f64>,
+    k: &Intrinsics,
+    opts: &RenderOptions,
+    rng: &mut impl rand::Rng,
+) -> GreyImage {
+    let seed: u64 = rng.random();
+    let mut img = radiance(scene, camera_pose, k, opts);
+    sensor::expose(&mut img, opts, seed);
+    img
+}
+
+/// The scene's radiance image (before lighting gain, blur, noise and quantisation).
+pub fn radiance(
+    scene: &Scene,
+    camera_pose: &Isometry3<f64>,
+    k: &Intrinsics,
+    opts: &RenderOptions,
+) -> GreyImage {
+    let (w, h) = (k.width as usize, k.height as usize);
+    let bg = opts.background;
+    let usable = k.fx.is_finite() && k.fy.is_finite() && k.fx > 0.0 && k.fy > 0.0;
+    if w == 0 || h == 0 || !usable || !camera_pose.translation.vector.iter().all(|x| x.is_finite())
+    {
+        return GreyImage::new(w, h, bg);
+    }
+    let prepared = Prepared::with_steps(scene, camera_pose, k.fx, k.fy);
+    let tracer = Tracer {
+        prepared: &prepared,
+        k,
+        background: bg,
+    };
+
+    // pass 1: one ray per pixel centre, remembering which surface it hit
+    let mut value = vec![0f32; w * h];
+    let mut id = vec![0u32; w * h];
+    value
+        .par_chunks_mut(w)
+        .zip(id.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(v, (vals, ids))| {
+            for (u, (val, i)) in vals.iter_mut().zip(ids.iter_mut()).enumerate() {
+                (*val, *i) = tracer.sample(u as f64, v as f64);
+            }
+        });
+
+    // pass 2: pixels on a silhouette or face edge, supersampled
+    let n = opts.edge_samples.clamp(1, 16);
+    if n > 1 {
+        let id = &id;
+        let edge = |u: usize, v: usize| {
+            let c = id[v * w + u];
+            (u > 0 && id[v * w + u - 1] != c)
+                || (u + 1 < w && id[v * w + u + 1] != c)
+                || (v > 0 && id[(v - 1) * w + u] != c)
+                || (v + 1 < h && id[(v + 1) * w + u] != c)
+        };
+        value.par_chunks_mut(w).enumerate().for_each(|(v, vals)| {
+            for (u, val) in vals.iter_mut().enumerate() {
+                if edge(u, v) {
+                    let mut acc = 0.0;
+                    for a in 0..n {
+                        for b in 0..n {
+                            let du = (a as f64 + 0.5) / n as f64 - 0.5;
+                            let dv = (b as f64 + 0.5) / n as f64 - 0.5;
+                            acc += tracer.sample(u as f64 + du, v as f64 + dv).0;
+                        }
+                    }
+                    *val = acc / (n * n) as f32;
+                }
+            }
+        });
+    }
+    GreyImage::from_vec(w, h, value).expect("w * h values")
+}
+
+/// Casts camera rays.
+struct Tracer<'a, 'b> {
+    prepared: &'a [Prepared<'b>],
+    k: &'a Intrinsics,
+    background: f32,
+}
+
+impl Tracer<'_, '_> {
+    /// Radiance and surface id (0: nothing; else 8 * (object + 1) + face) at real pixel (u, v).
+    #[inline]
+    fn sample(&self, u: f64, v: f64) -> (f32, u32) {
+        let d = Vector3::new(
+            (u - self.k.u0) / self.k.fx,
+            (v - self.k.v0) / self.k.fy,
+            1.0,
+        );
+        let mut best: Option<(usize, trace::Hit)> = None;
+        for (i, p) in self.prepared.iter().enumerate() {
+            if let Some(hit) = p.intersect(&d) {
+                if best.as_ref().is_none_or(|(_, b)| hit.t < b.t) {
+                    best = Some((i, hit));
+                }
+            }
+        }
+        match best {
+            None => (self.background, 0),
+            Some((i, hit)) => (
+                self.prepared[i].shade(&hit),
+                8 * (i as u32 + 1) + hit.face as u32,
+            ),
+        }
+    }
+}

@@ -1,0 +1,218 @@
+//! What happens between the scene's radiance and the frame grabber's bytes: illumination
+//! gain and offset, lens blur, sensor noise, 8-bit quantisation.
+//!
+//! Order: radiance -> gain/offset -> blur -> + noise -> round and clamp to 0..255. Gain and
+//! offset commute with the (normalised) blur, so they are applied with the noise in one pass.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
+
+use crate::vision::features::gaussian_blur;
+use crate::vision::GreyImage;
+
+/// Illumination at one instant: grey = gain * radiance + offset.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Lighting {
+    /// Multiplies the radiance (a brighter or dimmer light, or the camera's exposure).
+    pub gain: f32,
+    /// Added grey levels (ambient light on the lens, black-level drift).
+    pub offset: f32,
+}
+
+impl Default for Lighting {
+    fn default() -> Self {
+        Lighting {
+            gain: 1.0,
+            offset: 0.0,
+        }
+    }
+}
+
+/// How the lighting changes over a run.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case", tag = "kind")]
+pub enum LightingChange {
+    /// Constant.
+    Constant(Lighting),
+    /// gain = 1 + gain_amplitude sin(2 pi t / period), offset = offset_amplitude sin(...): a
+    /// slow drift such as clouds past a window.
+    Sine {
+        /// Relative gain swing.
+        gain_amplitude: f32,
+        /// Offset swing (grey levels).
+        offset_amplitude: f32,
+        /// Period (s).
+        period_s: f64,
+    },
+    /// Unit lighting until `at_s`, then `after`: a lamp switched on or off.
+    Step {
+        /// Time of the switch (s).
+        at_s: f64,
+        /// Lighting after it.
+        after: Lighting,
+    },
+}
+
+impl Default for LightingChange {
+    fn default() -> Self {
+        LightingChange::Constant(Lighting::default())
+    }
+}
+
+impl LightingChange {
+    /// The lighting at time `t` (s).
+    pub fn at(&self, t: f64) -> Lighting {
+        match *self {
+            LightingChange::Constant(l) => l,
+            LightingChange::Sine {
+                gain_amplitude,
+                offset_amplitude,
+                period_s,
+            } => {
+                let s = if period_s > 0.0 {
+                    (std::f64::consts::TAU * t / period_s).sin() as f32
+                } else {
+                    0.0
+                };
+                Lighting {
+                    gain: 1.0 + gain_amplitude * s,
+                    offset: offset_amplitude * s,
+                }
+            }
+            LightingChange::Step { at_s, after } => {
+                if t >= at_s {
+                    after
+                } else {
+                    Lighting::default()
+                }
+            }
+        }
+    }
+}
+
+/// Rendering options.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RenderOptions {
+    /// Grey level of rays that hit nothing.
+    pub background: f32,
+    /// Sub-samples per axis at pixels where the visible object or box face changes (silhouette
+    /// anti-aliasing); 1 turns it off. Markers on boards are anti-aliased analytically anyway.
+    pub edge_samples: usize,
+    /// Lens blur: Gaussian standard deviation (px); 0 = sharp.
+    pub blur_sigma_px: f32,
+    /// Sensor noise: Gaussian standard deviation (grey levels); 0 = none.
+    pub noise_sigma: f32,
+    /// Round to whole grey levels and clamp to 0..255, as an 8-bit frame grabber delivers.
+    pub quantise: bool,
+    /// Illumination gain and offset of this frame.
+    pub lighting: Lighting,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        RenderOptions {
+            background: 60.0,
+            edge_samples: 4,
+            blur_sigma_px: 0.0,
+            noise_sigma: 0.0,
+            quantise: true,
+            lighting: Lighting::default(),
+        }
+    }
+}
+
+/// An unusable render option, naming it.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("render option `{key}` {problem}")]
+pub struct OptionError {
+    /// The option.
+    pub key: &'static str,
+    /// What is wrong with its value.
+    pub problem: String,
+}
+
+impl RenderOptions {
+    /// Checks every value (for options that come from a user: flags, scenario files).
+    /// [`super::render`] itself never fails: it treats negative sigmas as 0 and clamps
+    /// `edge_samples` to 1..=16.
+    pub fn validate(&self) -> Result<(), OptionError> {
+        let bad = |key, problem: String| Err(OptionError { key, problem });
+        let nonneg = |x: f32| x.is_finite() && x >= 0.0;
+        if !(self.background.is_finite() && (0.0..=255.0).contains(&self.background)) {
+            return bad(
+                "background",
+                format!("must be in 0..255, got {}", self.background),
+            );
+        }
+        if !(1..=16).contains(&self.edge_samples) {
+            return bad(
+                "edge_samples",
+                format!("must be in 1..16, got {}", self.edge_samples),
+            );
+        }
+        if !nonneg(self.blur_sigma_px) || self.blur_sigma_px > 20.0 {
+            return bad(
+                "blur_sigma_px",
+                format!("must be in 0..20 px, got {}", self.blur_sigma_px),
+            );
+        }
+        if !nonneg(self.noise_sigma) || self.noise_sigma > 100.0 {
+            return bad(
+                "noise_sigma",
+                format!("must be in 0..100 grey levels, got {}", self.noise_sigma),
+            );
+        }
+        if !(self.lighting.gain.is_finite() && self.lighting.gain >= 0.0) {
+            return bad(
+                "lighting.gain",
+                format!("must be finite and >= 0, got {}", self.lighting.gain),
+            );
+        }
+        if !self.lighting.offset.is_finite() {
+            return bad(
+                "lighting.offset",
+                format!("must be finite, got {}", self.lighting.offset),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Applies blur, lighting, noise and quantisation to a radiance image in place. Noise comes
+/// from one ChaCha8 stream per row (seed `seed`, stream = row), so the frame is the same
+/// whatever the number of threads.
+pub(crate) fn expose(img: &mut GreyImage, opts: &RenderOptions, seed: u64) {
+    if opts.blur_sigma_px > 0.0 && opts.blur_sigma_px.is_finite() {
+        *img = gaussian_blur(img, opts.blur_sigma_px);
+    }
+    let Lighting { gain, offset } = opts.lighting;
+    let noise = (opts.noise_sigma > 0.0 && opts.noise_sigma.is_finite())
+        .then(|| Normal::new(0.0f32, opts.noise_sigma).expect("sigma is positive and finite"));
+    let identity = gain == 1.0 && offset == 0.0;
+    if identity && noise.is_none() && !opts.quantise {
+        return;
+    }
+    let w = img.width().max(1);
+    let quantise = opts.quantise;
+    img.data_mut()
+        .par_chunks_mut(w)
+        .enumerate()
+        .for_each(|(row, px)| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            rng.set_stream(row as u64);
+            for p in px {
+                let mut g = gain * *p + offset;
+                if let Some(n) = &noise {
+                    g += n.sample(&mut rng);
+                }
+                *p = if quantise {
+                    g.round().clamp(0.0, 255.0)
+                } else {
+                    g
+                };
+            }
+        });
+}
