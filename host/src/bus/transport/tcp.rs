@@ -84,10 +84,9 @@ impl Transport for TcpTransport {
             if now >= deadline {
                 return Ok(0);
             }
-            let wait = (deadline - now).max(Duration::from_micros(100));
-            self.stream
-                .set_read_timeout(Some(wait))
-                .map_err(|e| self.io(e))?;
+            if !wait_readable(&self.stream, deadline - now).map_err(|e| self.io(e))? {
+                continue;
+            }
             match self.stream.read(buf) {
                 Ok(0) => {
                     return Err(self.io(std::io::Error::new(
@@ -127,5 +126,38 @@ impl Transport for TcpTransport {
         };
         self.stream.set_nonblocking(false).map_err(|e| self.io(e))?;
         result
+    }
+}
+
+/// Waits until `stream` has bytes to read (or the peer closed it), for at most `wait`.
+///
+/// `ppoll` rather than `SO_RCVTIMEO`: Linux rounds a socket timeout up to a scheduler tick
+/// (4 ms and more here), which made every quiet wait after a reply cost 4-16 ms; `ppoll`
+/// sleeps on a high-resolution timer.
+fn wait_readable(stream: &TcpStream, wait: Duration) -> std::io::Result<bool> {
+    use std::os::fd::AsRawFd;
+    let mut fd = libc::pollfd {
+        fd: stream.as_raw_fd(),
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: wait.as_secs() as libc::time_t,
+        tv_nsec: wait.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: `fd` and `ts` are valid for the duration of the call; one descriptor is passed,
+    // and no signal mask.
+    let r = unsafe { libc::ppoll(&mut fd, 1, &ts, std::ptr::null()) };
+    match r {
+        -1 => {
+            let e = std::io::Error::last_os_error();
+            if e.kind() == ErrorKind::Interrupted {
+                Ok(false)
+            } else {
+                Err(e)
+            }
+        }
+        0 => Ok(false),
+        _ => Ok(true),
     }
 }
