@@ -61,8 +61,13 @@ eval "$(legacy-pic-asm/build.sh --print-env)"
 step "clippy (benches and tests included)"
 cargo clippy --workspace --all-targets -- -D warnings
 
-step "cargo test --workspace (unit, property, system tests)"
-cargo test --workspace --no-fail-fast
+step "cargo test: unit, property and integration tests of every crate"
+cargo test --workspace --exclude system-tests --no-fail-fast
+
+# The system tests start six emulated boards each (QEMU or gpsim, paced to real time); one at
+# a time, so their timing is not starved by each other on a 2-core machine.
+step "cargo test -p system-tests: six QEMU boards, six gpsim PIC boards"
+cargo test -p system-tests --no-fail-fast -- --test-threads=1
 
 echo
 echo "all tests passed"
