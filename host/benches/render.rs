@@ -1,0 +1,48 @@
+//! Speed of the renderer: one 640x480 frame of each scenario target seen from its start pose
+//! (target: well under 10 ms for a planar scene on this machine), and the exposure options
+//! (lens blur, sensor noise) on top of the planar-square frame.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::hint::black_box;
+use vservo::render::{render, scenario_scene, RenderOptions};
+use vservo::robot::{fkine, Robot};
+use vservo::sim::world::World;
+use vservo::sim::Scenario;
+
+fn frames(c: &mut Criterion) {
+    let robot = Robot::puma560();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    for name in ["planar-translation", "planar-rotation", "scene-3d"] {
+        let s = Scenario::load(name).expect("built-in");
+        let world = World::new(&s, &robot).expect("scenario sets up");
+        let scene = scenario_scene(s.target, &world, 1).expect("scene");
+        let pose = world.camera.pose(&fkine(&robot, &world.q_start));
+        let k = world.camera.intrinsics;
+        let plain = RenderOptions::default();
+        c.bench_function(&format!("render/{name}"), |b| {
+            b.iter(|| black_box(render(black_box(&scene), &pose, &k, &plain, &mut rng)))
+        });
+        if name == "planar-translation" {
+            let noisy = RenderOptions {
+                noise_sigma: 2.0,
+                ..plain
+            };
+            c.bench_function(&format!("render/{name}+noise"), |b| {
+                b.iter(|| black_box(render(&scene, &pose, &k, &noisy, &mut rng)))
+            });
+            let blurred = RenderOptions {
+                blur_sigma_px: 1.0,
+                noise_sigma: 2.0,
+                ..plain
+            };
+            c.bench_function(&format!("render/{name}+blur1+noise"), |b| {
+                b.iter(|| black_box(render(&scene, &pose, &k, &blurred, &mut rng)))
+            });
+        }
+    }
+}
+
+criterion_group!(benches, frames);
+criterion_main!(benches);
