@@ -209,11 +209,18 @@ impl<'a> Prepared<'a> {
         // d(local hit)/d(pixel) on the plane z = 0: t (a - dl a_z / dl_z)
         let ju = (self.step_u - hit.dl * (self.step_u.z / hit.dl.z)) * hit.t;
         let jv = (self.step_v - hit.dl * (self.step_v.z / hit.dl.z)) * hit.t;
+        // a bound on the pixel's footprint (m): farther than 2 footprints from a marker's edge
+        // the coverage is exactly 0 or 1, which skips the gradient for most board pixels
+        let reach = 2.0 * (ju.x.abs() + ju.y.abs() + jv.x.abs() + jv.y.abs());
         for mk in markers {
             let (dx, dy) = (hit.p.x - mk.centre[0], hit.p.y - mk.centre[1]);
+            let far = mk.size + reach;
+            if dx.abs() > far || dy.abs() > far {
+                continue;
+            }
             let (sd, gx, gy) = match mk.shape {
                 MarkerShape::Disc => {
-                    let r = dx.hypot(dy);
+                    let r = (dx * dx + dy * dy).sqrt();
                     if r < 1e-15 {
                         (-mk.size, 1.0, 0.0)
                     } else {
@@ -223,7 +230,7 @@ impl<'a> Prepared<'a> {
                 MarkerShape::Square => {
                     let (qx, qy) = (dx.abs() - mk.size, dy.abs() - mk.size);
                     let (ox, oy) = (qx.max(0.0), qy.max(0.0));
-                    let out = ox.hypot(oy);
+                    let out = (ox * ox + oy * oy).sqrt();
                     if out > 0.0 {
                         (out, dx.signum() * ox / out, dy.signum() * oy / out)
                     } else if qx > qy {
@@ -236,7 +243,7 @@ impl<'a> Prepared<'a> {
             // metres of signed distance per pixel step
             let su = gx * ju.x + gy * ju.y;
             let sv = gx * jv.x + gy * jv.y;
-            let per_px = su.hypot(sv);
+            let per_px = (su * su + sv * sv).sqrt();
             let cov = if per_px > 0.0 {
                 (0.5 - sd / per_px).clamp(0.0, 1.0)
             } else if sd < 0.0 {
