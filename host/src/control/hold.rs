@@ -38,6 +38,23 @@ impl Hold {
         self.target
     }
 
+    /// The controlled stop shared by every controller: `Some` (hold torques, `stopped`) while the
+    /// stop is latched or as soon as any feature of `inp` is lost; `None` to run the control law.
+    pub fn engage(
+        &mut self,
+        robot: &Robot,
+        drives: &Drives,
+        inp: &super::ControlInput,
+    ) -> Option<super::ControlOutput> {
+        if !self.active() && !super::any_lost(inp.features) {
+            return None;
+        }
+        Some(super::ControlOutput {
+            tau: self.torque(robot, drives, &inp.q, &inp.qd),
+            stopped: true,
+        })
+    }
+
     /// Torques of the stop at (q, qd); the first call latches q as the hold target.
     pub fn torque(
         &mut self,

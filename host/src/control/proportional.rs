@@ -12,7 +12,7 @@ use super::hold::Hold;
 use super::model::{pinv_solve, to_v6, JacobianAt, VisualModel};
 use super::pid::{JointPid, PidGains};
 use super::reference::JointReference;
-use super::{any_lost, feature_error, ControlInput, ControlOutput, Controller};
+use super::{feature_error, ControlInput, ControlOutput, Controller};
 use nalgebra::{DVector, Vector6};
 
 /// Gains of the P control.
@@ -89,11 +89,8 @@ impl Controller for Proportional {
     }
 
     fn step(&mut self, inp: &ControlInput) -> ControlOutput {
-        if self.hold.active() || any_lost(inp.features) {
-            let tau = self
-                .hold
-                .torque(&self.model.robot, &self.model.drives, &inp.q, &inp.qd);
-            return ControlOutput { tau, stopped: true };
+        if let Some(stop) = self.hold.engage(&self.model.robot, &self.model.drives, inp) {
+            return stop;
         }
         if inp.new_frame {
             let e = feature_error(inp.features, inp.desired);

@@ -11,7 +11,7 @@ use super::model::{JacobianAt, VisualModel};
 use super::pid::{JointPid, PidGains};
 use super::proportional::joint_velocity_from_twist;
 use super::reference::{FrameMotion, JointReference};
-use super::{any_lost, feature_error, ControlInput, ControlOutput, Controller};
+use super::{feature_error, ControlInput, ControlOutput, Controller};
 use nalgebra::{DMatrix, DVector, Vector6};
 
 /// Gains of the quasi-Newton control.
@@ -98,11 +98,8 @@ impl Controller for QuasiNewton {
     }
 
     fn step(&mut self, inp: &ControlInput) -> ControlOutput {
-        if self.hold.active() || any_lost(inp.features) {
-            let tau = self
-                .hold
-                .torque(&self.model.robot, &self.model.drives, &inp.q, &inp.qd);
-            return ControlOutput { tau, stopped: true };
+        if let Some(stop) = self.hold.engage(&self.model.robot, &self.model.drives, inp) {
+            return stop;
         }
         if inp.new_frame {
             let px: Vec<_> = inp.features.iter().map(|f| f.px).collect();

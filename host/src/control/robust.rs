@@ -21,7 +21,7 @@ use super::gain::AdaptiveGain;
 use super::hold::Hold;
 use super::model::{pinv_solve, to_v6, JacobianAt, VisualModel};
 use super::reference::{FrameMotion, JointReference};
-use super::{any_lost, feature_error, ControlInput, ControlOutput, Controller};
+use super::{feature_error, ControlInput, ControlOutput, Controller};
 use crate::robot::{regressor, theta_nominal, Theta};
 use nalgebra::{DMatrix, DVector, Vector6};
 
@@ -161,11 +161,8 @@ impl Controller for Robust {
     }
 
     fn step(&mut self, inp: &ControlInput) -> ControlOutput {
-        if self.hold.active() || any_lost(inp.features) {
-            let tau = self
-                .hold
-                .torque(&self.model.robot, &self.model.drives, &inp.q, &inp.qd);
-            return ControlOutput { tau, stopped: true };
+        if let Some(stop) = self.hold.engage(&self.model.robot, &self.model.drives, inp) {
+            return stop;
         }
         if let Some((_, t)) = &mut self.prev_frame {
             *t += inp.dt;
