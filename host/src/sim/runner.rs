@@ -98,8 +98,10 @@ pub struct TraceSample {
     pub error_px: f64,
     /// True feature pixels.
     pub features: Vec<[f64; 2]>,
-    /// Joint angles.
+    /// Joint angles (rad).
     pub q: [f64; 6],
+    /// True camera position in the base frame (m).
+    pub camera_xyz: [f64; 3],
     /// Controller in its controlled stop.
     pub stopped: bool,
 }
@@ -113,6 +115,10 @@ pub struct SimResult {
     pub trace: Vec<TraceSample>,
     /// Desired pixels.
     pub desired_px: Vec<Vector2<f64>>,
+    /// Joint angles at the desired pose (rad), for joint-error plots.
+    pub q_desired: [f64; 6],
+    /// Desired camera position in the base frame (m) at t = 0.
+    pub desired_camera_xyz: [f64; 3],
 }
 
 /// Why a run could not start.
@@ -304,6 +310,7 @@ pub fn run_with(
                     error_px: e,
                     features: f,
                     q: arm.state.q.into(),
+                    camera_xyz: cam.translation.vector.into(),
                     stopped,
                 });
             }
@@ -374,5 +381,7 @@ pub fn run_with(
         summary,
         trace,
         desired_px: world.desired_px.clone(),
+        q_desired: world.q_desired.into(),
+        desired_camera_xyz: world.desired_camera.translation.vector.into(),
     }
 }
