@@ -12,6 +12,8 @@
 //!   algorithm.
 
 pub mod bus;
+pub mod camera;
+pub mod config;
 pub mod cli;
 pub mod control;
 pub mod render;
