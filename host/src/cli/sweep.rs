@@ -1,11 +1,11 @@
 //! `vservo sweep`: the reference's parameter sweeps (thesis-facts §7) over the controllers, as a
-//! table, JSON and an SVG plot, with a progress bar. Also the SVG plots of one run for
-//! `vservo sim --plot`.
+//! table, JSON and an SVG plot, with a progress bar.
 
 use crate::control::Kind;
 use crate::sim::scenario::{
     initial_depth, initial_rotation, jacobian_depth, target_position, Scenario,
 };
+use crate::sim::plot::{plot_err, register_font, COLOURS};
 use crate::sim::{RunOptions, SimResult, Summary};
 use anyhow::Context;
 use plotters::prelude::*;
@@ -186,16 +186,6 @@ fn print_table(points: &[Point], kinds: &[Kind]) {
     }
 }
 
-const COLOURS: [RGBColor; 3] = [
-    RGBColor(200, 60, 40),
-    RGBColor(40, 110, 200),
-    RGBColor(30, 150, 60),
-];
-
-fn plot_err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
-    anyhow::anyhow!("plotting failed: {e:?}")
-}
-
 /// Plot of a sweep: settling time per value and controller; failures drawn on the axis as crosses.
 pub fn plot_sweep(
     sweep: Sweep,
@@ -203,6 +193,7 @@ pub fn plot_sweep(
     kinds: &[Kind],
     path: &std::path::Path,
 ) -> anyhow::Result<()> {
+    register_font()?;
     let root = SVGBackend::new(path, (800, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_err)?;
     let xmax = points.iter().map(|p| p.value).fold(0.0, f64::max) * 1.05 + 1.0;
@@ -265,123 +256,8 @@ pub fn plot_sweep(
     Ok(())
 }
 
-/// Plots of one run into `dir`: feature error over time, feature paths in the image, joints.
+/// Plots of one run into `dir` (PNG and SVG), for `vservo sim --plot`: see
+/// [`crate::sim::plot::write_run_plots`], where the one implementation lives.
 pub fn plot_run(r: &SimResult, dir: &std::path::Path) -> anyhow::Result<()> {
-    let m = &r.summary;
-    let tmax = r.trace.last().map_or(1.0, |s| s.t).max(1e-3);
-    // Feature error.
-    {
-        let path = dir.join("feature_error.svg");
-        let root = SVGBackend::new(&path, (800, 450)).into_drawing_area();
-        root.fill(&WHITE).map_err(plot_err)?;
-        let ymax = r.trace.iter().map(|s| s.error_px).fold(1.0, f64::max) * 1.05;
-        let mut c = ChartBuilder::on(&root)
-            .caption(
-                format!("{} / {}: mean feature error", m.scenario, m.controller),
-                ("sans-serif", 20),
-            )
-            .margin(15)
-            .x_label_area_size(40)
-            .y_label_area_size(50)
-            .build_cartesian_2d(0.0..tmax, 0.0..ymax)
-            .map_err(plot_err)?;
-        c.configure_mesh()
-            .x_desc("time (s)")
-            .y_desc("error (px)")
-            .draw()
-            .map_err(plot_err)?;
-        c.draw_series(LineSeries::new(
-            r.trace.iter().map(|s| (s.t, s.error_px)),
-            COLOURS[1].stroke_width(2),
-        ))
-        .map_err(plot_err)?;
-        root.present().map_err(plot_err)?;
-    }
-    // Image trajectories.
-    {
-        let path = dir.join("image_paths.svg");
-        let root = SVGBackend::new(&path, (700, 560)).into_drawing_area();
-        root.fill(&WHITE).map_err(plot_err)?;
-        let mut c = ChartBuilder::on(&root)
-            .caption(
-                format!(
-                    "{} / {}: feature paths (o desired)",
-                    m.scenario, m.controller
-                ),
-                ("sans-serif", 20),
-            )
-            .margin(15)
-            .x_label_area_size(40)
-            .y_label_area_size(50)
-            .build_cartesian_2d(0.0..640.0, 480.0..0.0)
-            .map_err(plot_err)?;
-        c.configure_mesh()
-            .x_desc("u (px)")
-            .y_desc("v (px)")
-            .draw()
-            .map_err(plot_err)?;
-        let nf = r.desired_px.len();
-        for k in 0..nf {
-            let col = Palette99::pick(k).to_rgba();
-            c.draw_series(LineSeries::new(
-                r.trace
-                    .iter()
-                    .map(|s| (s.features[k][0], s.features[k][1]))
-                    .filter(|p| p.0.is_finite()),
-                col.stroke_width(2),
-            ))
-            .map_err(plot_err)?;
-            let d = r.desired_px[k];
-            c.draw_series(std::iter::once(Circle::new(
-                (d.x, d.y),
-                6,
-                col.stroke_width(2),
-            )))
-            .map_err(plot_err)?;
-        }
-        root.present().map_err(plot_err)?;
-    }
-    // Joints.
-    {
-        let path = dir.join("joints.svg");
-        let root = SVGBackend::new(&path, (800, 450)).into_drawing_area();
-        root.fill(&WHITE).map_err(plot_err)?;
-        let (lo, hi) = r
-            .trace
-            .iter()
-            .flat_map(|s| s.q)
-            .fold((f64::MAX, f64::MIN), |(a, b), x| (a.min(x), b.max(x)));
-        let mut c = ChartBuilder::on(&root)
-            .caption(
-                format!("{} / {}: joint angles", m.scenario, m.controller),
-                ("sans-serif", 20),
-            )
-            .margin(15)
-            .x_label_area_size(40)
-            .y_label_area_size(50)
-            .build_cartesian_2d(0.0..tmax, (lo - 0.1)..(hi + 0.1))
-            .map_err(plot_err)?;
-        c.configure_mesh()
-            .x_desc("time (s)")
-            .y_desc("q (rad)")
-            .draw()
-            .map_err(plot_err)?;
-        for j in 0..6 {
-            let col = Palette99::pick(j).to_rgba();
-            c.draw_series(LineSeries::new(
-                r.trace.iter().map(|s| (s.t, s.q[j])),
-                col.stroke_width(2),
-            ))
-            .map_err(plot_err)?
-            .label(format!("q{}", j + 1))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], col));
-        }
-        c.configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(plot_err)?;
-        root.present().map_err(plot_err)?;
-    }
-    Ok(())
+    crate::sim::plot::write_run_plots(r, dir).map(|_| ())
 }

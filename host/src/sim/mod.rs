@@ -9,6 +9,7 @@
 
 pub mod actuation;
 pub mod feature_source;
+pub mod plot;
 pub mod runner;
 pub mod scenario;
 pub mod world;
