@@ -1,0 +1,795 @@
+//! The arm configuration file (`arm.toml`): the bus, the joints (addresses, encoders, gears,
+//! limits, drive scale), the camera and its mounting, the controller and the safety limits.
+//! Examples: `configs/puma560.toml`, `configs/puma560-legacy.toml`, `configs/bench-one-motor.toml`.
+//!
+//! Joint convention (stated once): with `sign` s, gear ratio G (motor turns per joint turn,
+//! positive), N encoder counts per motor revolution and home offset q0 (the joint angle at
+//! which the encoder reads 0),
+//!
+//!   q = q0 + s * 2 pi * counts / (N G),      duty = s * volts / volts_per_duty.
+//!
+//! `sign` is -1 when positive duty and rising counts turn the joint negative. With q0 = 0 and
+//! s * G equal to the simulator's signed gear, the conversion is the simulator's
+//! (`robot::Drives::encoder_counts`), which the tests check.
+
+use std::f64::consts::TAU;
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use serde::{Deserialize, Serialize};
+
+use super::toml_file::{read, ConfigError, TomlDoc};
+use crate::bus::{MockProtocol, PortSpec};
+use crate::control::Kind;
+use crate::robot::camera::Intrinsics;
+
+/// The whole arm configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmConfig {
+    /// The joint bus.
+    pub bus: BusConfig,
+    /// The joints, in kinematic order (joint 1 first); 1..=6 of them.
+    #[serde(rename = "joint")]
+    pub joints: Vec<JointConfig>,
+    /// The camera.
+    pub camera: CameraConfig,
+    /// Where the camera sits on the tool flange.
+    #[serde(default)]
+    pub tool_to_camera: ToolToCamera,
+    /// Which control law, how fast.
+    #[serde(default)]
+    pub controller: ControllerConfig,
+    /// When to stop.
+    #[serde(default)]
+    pub safety: SafetyConfig,
+}
+
+/// `[bus]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BusConfig {
+    /// A serial device (`/dev/ttyUSB0`), `tcp://HOST:PORT` (QEMU boards, `vservo mock-bus`) or
+    /// `mock` (the in-process mock bus): whatever [`PortSpec::parse`] accepts.
+    pub port: String,
+    /// Baud rate.
+    pub baud: u32,
+    /// What the boards speak.
+    pub protocol: Protocol,
+}
+
+/// The joint boards' protocol.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Protocol {
+    /// Bus protocol v2 (the new boards): joints have an `address`; duty in per mille.
+    V2,
+    /// The PIC byte protocol: joints have a `link`; PWM magnitude with 800 = full duty.
+    Legacy,
+}
+
+impl Protocol {
+    /// What a `mock` port simulates for this protocol.
+    pub fn mock(self) -> MockProtocol {
+        match self {
+            Protocol::V2 => MockProtocol::V2,
+            Protocol::Legacy => MockProtocol::Legacy,
+        }
+    }
+
+    /// Duty command of full (100 %) drive: 1000 (v2, per mille), 800 (legacy: the PIC's
+    /// Timer2 period, `joint_fw::board::LEGACY_PWM_FULL`; the PC clamps at 900, which
+    /// saturates).
+    pub fn duty_full_scale(self) -> i32 {
+        match self {
+            Protocol::V2 => 1000,
+            Protocol::Legacy => 800,
+        }
+    }
+}
+
+/// One `[[joint]]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointConfig {
+    /// Name for messages ("waist", "J1").
+    pub name: String,
+    /// v2 board address (1..=15); required with protocol "v2".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub address: Option<u8>,
+    /// Legacy link number (1..=15); required with protocol "legacy".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub link: Option<u8>,
+    /// Encoder counts per motor revolution as the board counts them (after any quadrature
+    /// multiplication: a 250-line encoder gives 1000 in x4 mode, 250 on one edge of A).
+    pub counts_per_rev: u32,
+    /// Gear ratio, motor turns per joint turn (positive; the direction is `sign`).
+    pub gear_ratio: f64,
+    /// +1, or -1 when positive duty and rising counts turn the joint negative.
+    pub sign: i8,
+    /// Soft joint limits [lo, hi] (deg).
+    pub limits_deg: [f64; 2],
+    /// Joint speed limit (deg/s).
+    pub max_velocity_deg_s: f64,
+    /// Volts at the motor per unit of duty command (supply / full-scale duty: 24 V / 1000 for
+    /// the v2 boards, 24 V / 800 for the PIC boards).
+    pub volts_per_duty: f64,
+    /// Joint angle (deg) at which the encoder reads 0 (where the count is preset at homing).
+    #[serde(default)]
+    pub home_offset_deg: f64,
+}
+
+impl JointConfig {
+    /// The board's bus id: the v2 address or the legacy link.
+    pub fn board_id(&self) -> u8 {
+        self.address.or(self.link).unwrap_or(0)
+    }
+
+    /// Signed gear s G (the simulator's `Link::gear`).
+    fn signed_gear(&self) -> f64 {
+        f64::from(self.sign) * self.gear_ratio
+    }
+
+    /// Joint angle (rad) for an encoder count. Evaluated in the same order as
+    /// `robot::Drives::angles_from_counts`, so that with home 0 the results are identical.
+    pub fn counts_to_rad(&self, counts: i64) -> f64 {
+        counts as f64 * TAU / (self.signed_gear() * f64::from(self.counts_per_rev))
+            + self.home_offset_deg.to_radians()
+    }
+
+    /// The count an encoder reads at joint angle `q` (rad): rounded down, as a counter counts
+    /// the edges passed (and as `robot::Drives::encoder_counts` does).
+    pub fn rad_to_counts(&self, q: f64) -> i64 {
+        ((q - self.home_offset_deg.to_radians())
+            * self.signed_gear()
+            * f64::from(self.counts_per_rev)
+            / TAU)
+            .floor() as i64
+    }
+
+    /// Joint velocity (rad/s) for a count rate (counts/s), e.g. a v2 board's estimate.
+    pub fn counts_per_s_to_rad_s(&self, counts_per_s: f64) -> f64 {
+        counts_per_s * TAU / (self.signed_gear() * f64::from(self.counts_per_rev))
+    }
+
+    /// Duty command for motor volts (joint-positive volts), rounded and clamped to the full
+    /// scale `full` ([`Protocol::duty_full_scale`]).
+    pub fn volts_to_duty(&self, volts: f64, full: i32) -> i32 {
+        let d = (f64::from(self.sign) * volts / self.volts_per_duty).round();
+        d.clamp(-f64::from(full), f64::from(full)) as i32
+    }
+
+    /// Limits (rad).
+    pub fn limits_rad(&self) -> (f64, f64) {
+        (
+            self.limits_deg[0].to_radians(),
+            self.limits_deg[1].to_radians(),
+        )
+    }
+}
+
+/// Which camera source.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CameraKind {
+    /// A V4L2 device (`device`).
+    V4l2,
+    /// Frames from disk (`frames`).
+    Replay,
+    /// The simulator's renderer driven by the measured joint angles.
+    Render,
+}
+
+/// `[camera]`. Intrinsics are given inline (`fx`, `fy`, `u0`, `v0`, optional `skew`) or as
+/// `intrinsics_file`, the JSON of `vservo calibrate --json` (relative to the config file).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    /// Source kind.
+    pub source: CameraKind,
+    /// V4L2 device path.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub device: Option<String>,
+    /// Frame width (px).
+    pub width: u32,
+    /// Frame height (px).
+    pub height: u32,
+    /// Frame rate (Hz).
+    pub rate_hz: f64,
+    /// Replay: a directory of PNG/PGM frames or a glob.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frames: Option<String>,
+    /// Replay: start over after the last frame.
+    #[serde(default, rename = "loop")]
+    pub loop_frames: bool,
+    /// Focal length along u (px).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fx: Option<f64>,
+    /// Focal length along v (px).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fy: Option<f64>,
+    /// Principal point u0 (px).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub u0: Option<f64>,
+    /// Principal point v0 (px).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub v0: Option<f64>,
+    /// Skew (px); the controllers' pinhole model assumes 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub skew: Option<f64>,
+    /// JSON written by `vservo calibrate --json`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub intrinsics_file: Option<PathBuf>,
+}
+
+/// The fields of `vservo calibrate --json` that make the intrinsics (the rest is ignored).
+#[derive(Debug, Deserialize)]
+struct CalibrationJson {
+    fx: f64,
+    fy: f64,
+    u0: f64,
+    v0: f64,
+    skew: f64,
+}
+
+/// Intrinsics with the skew the pinhole model of [`Intrinsics`] leaves out.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraIntrinsics {
+    /// fx, fy, u0, v0 and the image size.
+    pub intrinsics: Intrinsics,
+    /// Skew (px).
+    pub skew: f64,
+}
+
+impl CameraConfig {
+    /// The intrinsics, inline or read from `intrinsics_file` (a relative path is taken from
+    /// the current directory; [`ArmConfig::load`] makes it relative to the config file).
+    pub fn intrinsics(&self) -> Result<CameraIntrinsics, ConfigError> {
+        let (fx, fy, u0, v0, skew) =
+            match (&self.intrinsics_file, self.fx, self.fy, self.u0, self.v0) {
+                (Some(file), ..) => {
+                    let text = read(file)?;
+                    let j: CalibrationJson = serde_json::from_str(&text).map_err(|e| {
+                        ConfigError::io(
+                            file,
+                            format!("not the JSON of `vservo calibrate --json`: {e}"),
+                        )
+                    })?;
+                    (j.fx, j.fy, j.u0, j.v0, j.skew)
+                }
+                (None, Some(fx), Some(fy), Some(u0), Some(v0)) => {
+                    (fx, fy, u0, v0, self.skew.unwrap_or(0.0))
+                }
+                _ => {
+                    return Err(ConfigError::Io {
+                        file: PathBuf::from("[camera]"),
+                        reason: "give fx, fy, u0, v0 or intrinsics_file".into(),
+                    })
+                }
+            };
+        Ok(CameraIntrinsics {
+            intrinsics: Intrinsics {
+                fx,
+                fy,
+                u0,
+                v0,
+                width: self.width,
+                height: self.height,
+            },
+            skew,
+        })
+    }
+}
+
+/// `[tool_to_camera]`: the camera frame in the tool frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ToolToCamera {
+    /// Camera origin in the tool frame (cm).
+    pub translation_cm: [f64; 3],
+    /// Roll, pitch, yaw (deg) about the tool's x, y, z: R = Rz(yaw) Ry(pitch) Rx(roll)
+    /// (nalgebra's `from_euler_angles`).
+    pub rotation_deg: [f64; 3],
+}
+
+impl Default for ToolToCamera {
+    /// The simulator's rig (`sim::world::default_tool_to_camera`).
+    fn default() -> Self {
+        ToolToCamera {
+            translation_cm: [0.0, 3.0, 6.0],
+            rotation_deg: [0.0, -0.55f64.to_degrees(), 0.0],
+        }
+    }
+}
+
+impl ToolToCamera {
+    /// As an isometry (metres, radians).
+    pub fn isometry(&self) -> Isometry3<f64> {
+        let [x, y, z] = self.translation_cm.map(|c| c / 100.0);
+        let [r, p, w] = self.rotation_deg.map(f64::to_radians);
+        Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_euler_angles(r, p, w),
+        )
+    }
+}
+
+/// `[controller]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Control law.
+    #[serde(default = "default_kind")]
+    pub kind: Kind,
+    /// Control rate (Hz).
+    #[serde(default = "default_rate")]
+    pub rate_hz: f64,
+    /// Gains that differ from the controller's reference gains.
+    #[serde(default)]
+    pub gains: GainOverrides,
+}
+
+fn default_kind() -> Kind {
+    Kind::Robust
+}
+
+fn default_rate() -> f64 {
+    200.0
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        ControllerConfig {
+            kind: default_kind(),
+            rate_hz: default_rate(),
+            gains: GainOverrides::default(),
+        }
+    }
+}
+
+/// `[controller.gains]`: each key left out keeps the controller's reference value.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GainOverrides {
+    /// Visual gain (per second): K of [4.23] (robust) or kp (proportional, quasi-Newton).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub visual: Option<f64>,
+    /// Robust: joint Kp, one per joint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kp: Option<Vec<f64>>,
+    /// Robust: joint Kd, one per joint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kd: Option<Vec<f64>>,
+    /// Robust: rho of [4.31].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rho: Option<f64>,
+    /// Robust: Lambda^-1 of [4.32].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lambda_inv: Option<f64>,
+    /// Joint speed cap of the control law (deg/s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_joint_speed_deg_s: Option<f64>,
+}
+
+/// `[safety]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// Board watchdog period (ms): no valid command for this long -> duty 0, latched fault.
+    #[serde(default = "default_watchdog")]
+    pub watchdog_ms: u32,
+    /// Consecutive failed bus cycles before a controlled stop.
+    #[serde(default = "default_bus_errors")]
+    pub max_bus_errors: u32,
+    /// Stop when any feature is lost.
+    #[serde(default = "default_true")]
+    pub lost_feature_stop: bool,
+    /// Consecutive missed control deadlines before a controlled stop.
+    #[serde(default = "default_missed")]
+    pub max_missed_deadlines: u32,
+}
+
+fn default_watchdog() -> u32 {
+    100
+}
+fn default_bus_errors() -> u32 {
+    3
+}
+fn default_true() -> bool {
+    true
+}
+fn default_missed() -> u32 {
+    5
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        SafetyConfig {
+            watchdog_ms: default_watchdog(),
+            max_bus_errors: default_bus_errors(),
+            lost_feature_stop: true,
+            max_missed_deadlines: default_missed(),
+        }
+    }
+}
+
+/// A joint angle outside its soft limits.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("joint {index} ({name}) at {q_deg:.2} deg is outside its limits [{lo_deg}, {hi_deg}] deg")]
+pub struct LimitError {
+    /// Joint number (from 1).
+    pub index: usize,
+    /// Joint name.
+    pub name: String,
+    /// The angle (deg).
+    pub q_deg: f64,
+    /// Lower limit (deg).
+    pub lo_deg: f64,
+    /// Upper limit (deg).
+    pub hi_deg: f64,
+}
+
+impl ArmConfig {
+    /// Reads and checks `path`. Every error names the file, the key and the line.
+    pub fn load(path: &Path) -> Result<ArmConfig, ConfigError> {
+        let text = read(path)?;
+        let doc = TomlDoc::new(path, &text);
+        let mut cfg: ArmConfig = doc.parse()?;
+        if let Some(file) = &cfg.camera.intrinsics_file {
+            if file.is_relative() {
+                let dir = path.parent().unwrap_or(Path::new(""));
+                cfg.camera.intrinsics_file = Some(dir.join(file));
+            }
+        }
+        cfg.validate(&doc)?;
+        Ok(cfg)
+    }
+
+    /// Parses TOML text as if read from `path` (for tests and embedded defaults); relative
+    /// paths stay as written.
+    pub fn from_toml(path: &Path, text: &str) -> Result<ArmConfig, ConfigError> {
+        let doc = TomlDoc::new(path, text);
+        let cfg: ArmConfig = doc.parse()?;
+        cfg.validate(&doc)?;
+        Ok(cfg)
+    }
+
+    /// Joint angles (rad) from encoder counts, joint by joint.
+    pub fn counts_to_rad(&self, counts: &[i64]) -> Vec<f64> {
+        self.joints
+            .iter()
+            .zip(counts)
+            .map(|(j, &c)| j.counts_to_rad(c))
+            .collect()
+    }
+
+    /// Encoder counts for joint angles (rad), joint by joint.
+    pub fn rad_to_counts(&self, q: &[f64]) -> Vec<i64> {
+        self.joints
+            .iter()
+            .zip(q)
+            .map(|(j, &q)| j.rad_to_counts(q))
+            .collect()
+    }
+
+    /// The first joint of `q` (rad) outside its soft limits.
+    pub fn check_limits(&self, q: &[f64]) -> Result<(), LimitError> {
+        for (i, (j, &q)) in self.joints.iter().zip(q).enumerate() {
+            let (lo, hi) = j.limits_rad();
+            if !(lo..=hi).contains(&q) {
+                return Err(LimitError {
+                    index: i + 1,
+                    name: j.name.clone(),
+                    q_deg: q.to_degrees(),
+                    lo_deg: j.limits_deg[0],
+                    hi_deg: j.limits_deg[1],
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The semantic checks serde cannot do, each error located at its key.
+    fn validate(&self, doc: &TomlDoc<'_>) -> Result<(), ConfigError> {
+        let err = |key: &str, msg: String| Err(doc.key_error(key, msg));
+        if let Err(e) = PortSpec::parse(&self.bus.port) {
+            return err("bus.port", e.to_string());
+        }
+        if let Err(e) = crate::bus::transport::check_baud(&self.bus.port, self.bus.baud) {
+            return err("bus.baud", e.to_string());
+        }
+        if self.joints.is_empty() || self.joints.len() > 6 {
+            return err(
+                "joint",
+                format!(
+                    "{} joints given; give 1 to 6 [[joint]] tables",
+                    self.joints.len()
+                ),
+            );
+        }
+        let mut ids = Vec::new();
+        for (i, j) in self.joints.iter().enumerate() {
+            let key = |k: &str| format!("joint[{i}].{k}");
+            let (id_key, id, other) = match self.bus.protocol {
+                Protocol::V2 => ("address", j.address, j.link.map(|_| "link")),
+                Protocol::Legacy => ("link", j.link, j.address.map(|_| "address")),
+            };
+            if let Some(other) = other {
+                return err(
+                    &key(other),
+                    format!(
+                        "protocol {:?} joints have an `{id_key}`, not a `{other}`",
+                        self.bus.protocol
+                    ),
+                );
+            }
+            match id {
+                None => {
+                    return err(
+                        &format!("joint[{i}]"),
+                        format!("missing `{id_key}` (1..=15)"),
+                    )
+                }
+                Some(a) if !(1..=15).contains(&a) => {
+                    return err(&key(id_key), format!("{a} is outside 1..=15"))
+                }
+                Some(a) if ids.contains(&a) => {
+                    return err(&key(id_key), format!("{a} is used by another joint"))
+                }
+                Some(a) => ids.push(a),
+            }
+            if j.counts_per_rev == 0 {
+                return err(&key("counts_per_rev"), "must be positive".into());
+            }
+            if !(j.gear_ratio.is_finite() && j.gear_ratio > 0.0) {
+                return err(
+                    &key("gear_ratio"),
+                    format!(
+                        "{} must be positive (the direction is `sign`)",
+                        j.gear_ratio
+                    ),
+                );
+            }
+            if j.sign != 1 && j.sign != -1 {
+                return err(&key("sign"), format!("{} must be +1 or -1", j.sign));
+            }
+            let [lo, hi] = j.limits_deg;
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                return err(
+                    &key("limits_deg"),
+                    format!("[{lo}, {hi}] must be [lo, hi] with lo < hi"),
+                );
+            }
+            if !(lo..=hi).contains(&j.home_offset_deg) {
+                return err(
+                    &key("home_offset_deg"),
+                    format!("{} is outside limits_deg [{lo}, {hi}]", j.home_offset_deg),
+                );
+            }
+            if !(j.max_velocity_deg_s.is_finite() && j.max_velocity_deg_s > 0.0) {
+                return err(&key("max_velocity_deg_s"), "must be positive".into());
+            }
+            if !(j.volts_per_duty.is_finite() && j.volts_per_duty > 0.0 && j.volts_per_duty < 1.0) {
+                return err(
+                    &key("volts_per_duty"),
+                    format!(
+                        "{} is not volts per duty count (e.g. 24 V / {} = {})",
+                        j.volts_per_duty,
+                        self.bus.protocol.duty_full_scale(),
+                        24.0 / f64::from(self.bus.protocol.duty_full_scale())
+                    ),
+                );
+            }
+        }
+        let c = &self.camera;
+        if c.width == 0 || c.height == 0 {
+            return err(
+                if c.width == 0 {
+                    "camera.width"
+                } else {
+                    "camera.height"
+                },
+                "must be positive".into(),
+            );
+        }
+        if !(c.rate_hz.is_finite() && c.rate_hz > 0.0) {
+            return err("camera.rate_hz", "must be positive".into());
+        }
+        match c.source {
+            CameraKind::V4l2 if c.device.is_none() => {
+                return err(
+                    "camera.device",
+                    "source \"v4l2\" needs a device (e.g. /dev/video0)".into(),
+                )
+            }
+            CameraKind::Replay if c.frames.is_none() => {
+                return err(
+                    "camera.frames",
+                    "source \"replay\" needs frames (a directory or a glob)".into(),
+                )
+            }
+            _ => {}
+        }
+        let inline = [("fx", c.fx), ("fy", c.fy), ("u0", c.u0), ("v0", c.v0)];
+        let given = inline.iter().filter(|(_, v)| v.is_some()).count();
+        match (&c.intrinsics_file, given) {
+            (Some(_), 0) => {
+                if let Err(e) = c.intrinsics() {
+                    return err("camera.intrinsics_file", e.to_string());
+                }
+            }
+            (Some(_), _) => {
+                return err(
+                    "camera.intrinsics_file",
+                    "give intrinsics_file or fx, fy, u0, v0, not both".into(),
+                )
+            }
+            (None, 4) => {
+                for (k, v) in inline {
+                    let v = v.unwrap_or_default();
+                    if k.starts_with('f') && !(v.is_finite() && v > 0.0) {
+                        return err(&format!("camera.{k}"), format!("{v} must be positive"));
+                    }
+                }
+            }
+            (None, _) => {
+                let missing: Vec<_> = inline
+                    .iter()
+                    .filter(|(_, v)| v.is_none())
+                    .map(|(k, _)| *k)
+                    .collect();
+                return err(
+                    &format!("camera.{}", missing[0]),
+                    format!("missing {} (or give intrinsics_file)", missing.join(", ")),
+                );
+            }
+        }
+        let ctl = &self.controller;
+        if !(ctl.rate_hz.is_finite() && (1.0..=10_000.0).contains(&ctl.rate_hz)) {
+            return err(
+                "controller.rate_hz",
+                format!("{} is outside 1..=10000 Hz", ctl.rate_hz),
+            );
+        }
+        for k in ["kp", "kd"] {
+            let v = if k == "kp" {
+                &ctl.gains.kp
+            } else {
+                &ctl.gains.kd
+            };
+            if let Some(v) = v {
+                if v.len() != self.joints.len() {
+                    return err(
+                        &format!("controller.gains.{k}"),
+                        format!("{} values for {} joints", v.len(), self.joints.len()),
+                    );
+                }
+            }
+        }
+        if self.safety.watchdog_ms == 0 || self.safety.watchdog_ms > 60_000 {
+            return err(
+                "safety.watchdog_ms",
+                format!("{} is outside 1..=60000", self.safety.watchdog_ms),
+            );
+        }
+        Ok(())
+    }
+
+    /// `configs/puma560.toml`: six v2 boards (addresses 1..=6) on `/dev/ttyUSB0`, the PUMA 560
+    /// gears of the simulator's model, 250-line encoders counted x4, the reference camera.
+    pub fn puma_default() -> ArmConfig {
+        ArmConfig {
+            bus: BusConfig {
+                port: "/dev/ttyUSB0".into(),
+                baud: 1_000_000,
+                protocol: Protocol::V2,
+            },
+            joints: puma_joints(Protocol::V2),
+            camera: reference_camera(),
+            tool_to_camera: ToolToCamera::default(),
+            controller: ControllerConfig::default(),
+            safety: SafetyConfig::default(),
+        }
+    }
+
+    /// `configs/puma560-legacy.toml`: the original PIC boards (links 1..=6) at 115200 baud,
+    /// encoders counted on one edge of channel A (250 per motor turn, as the simulator).
+    pub fn puma_legacy_default() -> ArmConfig {
+        ArmConfig {
+            bus: BusConfig {
+                port: "/dev/ttyUSB0".into(),
+                baud: 115_200,
+                protocol: Protocol::Legacy,
+            },
+            joints: puma_joints(Protocol::Legacy),
+            controller: ControllerConfig {
+                rate_hz: 100.0,
+                ..ControllerConfig::default()
+            },
+            ..ArmConfig::puma_default()
+        }
+    }
+
+    /// `configs/bench-one-motor.toml`: one v2 board (address 1) with the PUMA waist drive on a
+    /// bench, frames replayed from disk, proportional control.
+    pub fn bench_default() -> ArmConfig {
+        let mut joint = puma_joints(Protocol::V2).swap_remove(0);
+        joint.name = "bench".into();
+        joint.limits_deg = [-90.0, 90.0];
+        ArmConfig {
+            bus: BusConfig {
+                port: "mock".into(),
+                baud: 1_000_000,
+                protocol: Protocol::V2,
+            },
+            joints: vec![joint],
+            camera: CameraConfig {
+                source: CameraKind::Replay,
+                device: None,
+                frames: Some("frames".into()),
+                loop_frames: true,
+                ..reference_camera()
+            },
+            tool_to_camera: ToolToCamera::default(),
+            controller: ControllerConfig {
+                kind: Kind::Proportional,
+                ..ControllerConfig::default()
+            },
+            safety: SafetyConfig::default(),
+        }
+    }
+}
+
+/// The reference camera of thesis-facts §1 on /dev/video0.
+fn reference_camera() -> CameraConfig {
+    let k = Intrinsics::reference_camera();
+    CameraConfig {
+        source: CameraKind::V4l2,
+        device: Some("/dev/video0".into()),
+        width: k.width,
+        height: k.height,
+        rate_hz: 30.0,
+        frames: None,
+        loop_frames: false,
+        fx: Some(k.fx),
+        fy: Some(k.fy),
+        u0: Some(k.u0),
+        v0: Some(k.v0),
+        skew: Some(0.0),
+        intrinsics_file: None,
+    }
+}
+
+/// The six PUMA 560 joints: gears and limits of `robot::Robot::puma560` (puma560.md), 24 V
+/// drives.
+fn puma_joints(protocol: Protocol) -> Vec<JointConfig> {
+    // (name, |G|, sign of G, limits deg, speed limit deg/s)
+    const JOINTS: [(&str, f64, i8, [f64; 2], f64); 6] = [
+        ("waist", 62.6111, -1, [-160.0, 160.0], 60.0),
+        ("shoulder", 107.815, 1, [-45.0, 225.0], 60.0),
+        ("elbow", 53.7063, -1, [-225.0, 45.0], 60.0),
+        ("wrist-roll", 76.0364, 1, [-110.0, 170.0], 90.0),
+        ("wrist-bend", 71.923, 1, [-100.0, 100.0], 90.0),
+        ("flange", 76.686, 1, [-266.0, 266.0], 90.0),
+    ];
+    let full = f64::from(protocol.duty_full_scale());
+    JOINTS
+        .iter()
+        .enumerate()
+        .map(|(i, &(name, gear, sign, limits, speed))| JointConfig {
+            name: name.into(),
+            address: (protocol == Protocol::V2).then_some(i as u8 + 1),
+            link: (protocol == Protocol::Legacy).then_some(i as u8 + 1),
+            counts_per_rev: match protocol {
+                Protocol::V2 => 1000,
+                Protocol::Legacy => 250,
+            },
+            gear_ratio: gear,
+            sign,
+            limits_deg: limits,
+            max_velocity_deg_s: speed,
+            volts_per_duty: 24.0 / full,
+            home_offset_deg: 0.0,
+        })
+        .collect()
+}

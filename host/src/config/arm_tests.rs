@@ -1,0 +1,229 @@
+//! Tests of the arm configuration: the example files, the conversions against hand values and
+//! the simulator's drives, and error locations.
+
+use std::f64::consts::PI;
+use std::path::{Path, PathBuf};
+
+use nalgebra::Vector6;
+
+use super::arm::*;
+use super::ConfigError;
+use crate::robot::{Drives, Robot};
+
+fn example(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../configs")
+        .join(name)
+}
+
+#[test]
+fn example_files_equal_the_defaults() {
+    for (file, default) in [
+        ("puma560.toml", ArmConfig::puma_default()),
+        ("puma560-legacy.toml", ArmConfig::puma_legacy_default()),
+        ("bench-one-motor.toml", ArmConfig::bench_default()),
+    ] {
+        let loaded = ArmConfig::load(&example(file)).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(loaded, default, "{file}");
+    }
+}
+
+#[test]
+fn puma_joints_are_the_simulator_model() {
+    let robot = Robot::puma560();
+    let cfg = ArmConfig::puma_default();
+    for (j, link) in cfg.joints.iter().zip(&robot.links) {
+        assert_eq!(f64::from(j.sign) * j.gear_ratio, link.gear, "{}", j.name);
+        let (lo, hi) = j.limits_rad();
+        assert!(
+            (lo - link.qlim.0).abs() < 1e-6 && (hi - link.qlim.1).abs() < 1e-6,
+            "{}",
+            j.name
+        );
+    }
+    let tool = cfg.tool_to_camera.isometry();
+    let sim = crate::sim::world::default_tool_to_camera();
+    assert!((tool.to_homogeneous() - sim.to_homogeneous()).abs().max() < 1e-12);
+}
+
+#[test]
+fn legacy_counts_agree_with_the_simulated_encoders() {
+    // The simulator's drives count 250 per motor turn through the signed gear: with home 0
+    // the legacy config must give exactly the same counts and angles.
+    let robot = Robot::puma560();
+    let drives = Drives::puma(&robot);
+    let cfg = ArmConfig::puma_legacy_default();
+    let q = Vector6::new(0.3, -0.2, 0.5, -1.0, 0.7, 2.0);
+    let sim = drives.encoder_counts(&q);
+    let ours = cfg.rad_to_counts(q.as_slice());
+    assert_eq!(ours, sim.to_vec());
+    let back = cfg.counts_to_rad(&ours);
+    let sim_back = drives.angles_from_counts(&sim);
+    for i in 0..6 {
+        assert!((back[i] - sim_back[i]).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn conversions_against_hand_values() {
+    let mut j = ArmConfig::puma_default().joints.remove(0);
+    // Waist: 1000 counts/rev, G = 62.6111, sign -1. One joint turn = 62611.1 counts.
+    assert_eq!(j.rad_to_counts(2.0 * PI), -62612); // -62611.1 rounded down
+    assert_eq!(j.rad_to_counts(PI / 2.0), -15653); // -15652.775
+    assert!((j.counts_to_rad(-62611) - 2.0 * PI * 62611.0 / 62611.1).abs() < 1e-12);
+    // Home offset: the encoder reads 0 at 10 deg.
+    j.home_offset_deg = 10.0;
+    assert_eq!(j.rad_to_counts(10f64.to_radians()), 0);
+    assert!((j.counts_to_rad(0) - 10f64.to_radians()).abs() < 1e-15);
+    // 10 deg further is 1/36 turn: 62611.1 / 36 = 1739.197.. counts, negative by the sign.
+    assert_eq!(j.rad_to_counts(20f64.to_radians()), -1740);
+    assert_eq!(j.rad_to_counts(0.0), 1739); // -10 deg: +1739.197..
+                                            // Velocity: 62611.1 counts/s is one joint turn per second, backwards.
+    assert!((j.counts_per_s_to_rad_s(62_611.1) + 2.0 * PI).abs() < 1e-12);
+    // Duty: 12 V at 0.024 V per count is 500 per mille, inverted by the sign; clamped.
+    assert_eq!(j.volts_to_duty(12.0, 1000), -500);
+    assert_eq!(j.volts_to_duty(-100.0, 1000), 1000);
+    let legacy = ArmConfig::puma_legacy_default().joints.remove(1);
+    assert_eq!(
+        legacy.volts_to_duty(12.0, Protocol::Legacy.duty_full_scale()),
+        400
+    );
+}
+
+#[test]
+fn check_limits_names_the_joint() {
+    let cfg = ArmConfig::puma_default();
+    let mut q = vec![0.0; 6];
+    assert!(cfg.check_limits(&q).is_ok());
+    q[2] = 46f64.to_radians();
+    let e = cfg.check_limits(&q).unwrap_err();
+    assert_eq!((e.index, e.name.as_str()), (3, "elbow"));
+    assert!(
+        e.to_string().contains("46.00 deg") && e.to_string().contains("[-225, 45]"),
+        "{e}"
+    );
+    q[2] = 45f64.to_radians();
+    assert!(cfg.check_limits(&q).is_ok());
+}
+
+/// Loads the puma example with `from` replaced by `to`; returns the error and the 1-based line
+/// of the first line containing `at` in the modified text.
+fn broken(from: &str, to: &str, at: &str) -> (ConfigError, usize) {
+    let text = std::fs::read_to_string(example("puma560.toml")).unwrap();
+    assert!(text.contains(from), "{from}");
+    let text = text.replacen(from, to, 1);
+    let line = 1 + text.lines().position(|l| l.contains(at)).unwrap();
+    let e = ArmConfig::from_toml(Path::new("arm.toml"), &text).unwrap_err();
+    (e, line)
+}
+
+fn assert_error(e: &ConfigError, line: usize, key: &str, what: &str) {
+    let msg = e.to_string();
+    assert!(
+        msg.starts_with(&format!("arm.toml:{line}:")),
+        "line {line}: {msg}"
+    );
+    assert!(msg.contains(&format!("`{key}`")), "key {key}: {msg}");
+    assert!(msg.contains(what), "{what}: {msg}");
+}
+
+#[test]
+fn wrong_type_names_key_and_line() {
+    let (e, line) = broken("baud = 1000000", "baud = \"fast\"", "baud =");
+    assert_error(&e, line, "bus.baud", "invalid type");
+    let (e, line) = broken(
+        "gear_ratio = 53.7063",
+        "gear_ratio = \"53\"",
+        "gear_ratio = \"53\"",
+    );
+    assert_error(&e, line, "joint[2].gear_ratio", "invalid type");
+}
+
+#[test]
+fn unknown_key_names_key_and_line() {
+    let (e, line) = broken(
+        "sign = 1\nlimits_deg = [-45.0",
+        "sing = 1\nlimits_deg = [-45.0",
+        "sing",
+    );
+    assert_error(&e, line, "joint[1].sing", "unknown field");
+    let (e, line) = broken("[safety]\n", "[safety]\nwatchdog = 5\n", "watchdog = 5");
+    assert_error(&e, line, "safety.watchdog", "unknown field");
+}
+
+#[test]
+fn missing_key_names_key_and_its_table() {
+    let (e, line) = broken("baud = 1000000", "", "[bus]");
+    assert_error(&e, line, "bus.baud", "missing field");
+    let (e, line) = broken(
+        "name = \"elbow\"\naddress = 3",
+        "name = \"elbow\"",
+        "name = \"elbow\"",
+    );
+    assert_error(&e, line - 1, "joint[2]", "missing `address`");
+}
+
+#[test]
+fn out_of_range_values_name_key_and_line() {
+    let (e, line) = broken(
+        "sign = 1\nlimits_deg = [-45.0",
+        "sign = 2\nlimits_deg = [-45.0",
+        "sign = 2",
+    );
+    assert_error(&e, line, "joint[1].sign", "+1 or -1");
+    let (e, line) = broken("address = 5", "address = 16", "address = 16");
+    assert_error(&e, line, "joint[4].address", "outside 1..=15");
+    // A duplicate address: reported at the second use (the fifth joint, wrist-bend).
+    let (e, line) = broken("address = 5", "address = 2", "name = \"wrist-bend\"");
+    assert_error(&e, line + 1, "joint[4].address", "used by another joint");
+    let (e, line) = broken("rate_hz = 200.0", "rate_hz = 0.0", "rate_hz = 0.0");
+    assert_error(&e, line, "controller.rate_hz", "outside");
+    let (e, line) = broken("[-110.0, 170.0]", "[170.0, -110.0]", "[170.0, -110.0]");
+    assert_error(&e, line, "joint[3].limits_deg", "lo < hi");
+    let (e, line) = broken(
+        "port = \"/dev/ttyUSB0\"",
+        "port = \"tcp://nohost\"",
+        "port =",
+    );
+    assert_error(&e, line, "bus.port", "tcp://HOST:PORT");
+    let (e, line) = broken("fx = 1300.23\n", "", "[camera]");
+    assert_error(&e, line, "camera.fx", "missing fx");
+}
+
+#[test]
+fn intrinsics_from_the_calibrate_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = r#"{"method":"zhang","fx":1290.5,"fy":1291.0,"u0":320.0,"v0":240.5,"skew":0.25,
+        "r":[[1,0,0],[0,1,0],[0,0,1]],"t":[0,0,1],"rms":0.2,"points":196}"#;
+    std::fs::write(dir.path().join("camera.json"), json).unwrap();
+    let text = std::fs::read_to_string(example("puma560.toml"))
+        .unwrap()
+        .replace(
+            "fx = 1300.23\nfy = 1301.21\nu0 = 323.15\nv0 = 241.26\nskew = 0.0\n",
+            "intrinsics_file = \"camera.json\"\n",
+        );
+    let path = dir.path().join("arm.toml");
+    std::fs::write(&path, &text).unwrap();
+    let cfg = ArmConfig::load(&path).unwrap();
+    let k = cfg.camera.intrinsics().unwrap();
+    assert_eq!(
+        (k.intrinsics.fx, k.intrinsics.v0, k.skew),
+        (1290.5, 240.5, 0.25)
+    );
+    assert_eq!((k.intrinsics.width, k.intrinsics.height), (640, 480));
+    // A broken JSON file is reported at the key, naming the JSON file.
+    std::fs::write(dir.path().join("camera.json"), "{\"fx\": 1}").unwrap();
+    let e = ArmConfig::load(&path).unwrap_err().to_string();
+    assert!(
+        e.contains("`camera.intrinsics_file`")
+            && e.contains("camera.json")
+            && e.contains("missing field"),
+        "{e}"
+    );
+}
+
+#[test]
+fn unreadable_file_is_named() {
+    let e = ArmConfig::load(Path::new("/nonexistent/arm.toml")).unwrap_err();
+    assert!(e.to_string().starts_with("/nonexistent/arm.toml: "), "{e}");
+}
