@@ -4,6 +4,14 @@
 //! The servo loop runs the source in its own capture thread and hands frames to the tracker
 //! through a bounded queue, so a source may block in [`CameraSource::grab`] until its next frame.
 
+pub mod replay;
+#[cfg(target_os = "linux")]
+pub mod v4l2;
+
+pub use replay::ReplayCamera;
+#[cfg(target_os = "linux")]
+pub use v4l2::{V4l2Camera, V4l2Settings};
+
 use crate::vision::GreyImage;
 use std::time::Instant;
 
