@@ -4,10 +4,12 @@
 //! The servo loop runs the source in its own capture thread and hands frames to the tracker
 //! through a bounded queue, so a source may block in [`CameraSource::grab`] until its next frame.
 
+pub mod open;
 pub mod replay;
 #[cfg(target_os = "linux")]
 pub mod v4l2;
 
+pub use open::open_configured;
 pub use replay::ReplayCamera;
 #[cfg(target_os = "linux")]
 pub use v4l2::{V4l2Camera, V4l2Settings};

@@ -196,7 +196,7 @@ pub struct CameraConfig {
     pub height: u32,
     /// Frame rate (Hz).
     pub rate_hz: f64,
-    /// Replay: a directory of PNG/PGM frames or a glob.
+    /// Replay: a directory of PNG/PGM frames or a glob (relative to the config file).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub frames: Option<String>,
     /// Replay: start over after the last frame.
@@ -371,6 +371,58 @@ pub struct GainOverrides {
     pub max_joint_speed_deg_s: Option<f64>,
 }
 
+impl GainOverrides {
+    /// The robust controller's reference gains with these overrides (`kp`/`kd` fill joints
+    /// 1..n of a bench with fewer than six).
+    pub fn robust(&self) -> crate::control::robust::Gains {
+        let mut g = crate::control::robust::Gains::default();
+        if let Some(k) = self.visual {
+            g.k = crate::control::gain::AdaptiveGain::constant(k);
+        }
+        for (dst, src) in [(&mut g.kp, &self.kp), (&mut g.kd, &self.kd)] {
+            if let Some(v) = src {
+                for (d, s) in dst.iter_mut().zip(v) {
+                    *d = *s;
+                }
+            }
+        }
+        if let Some(rho) = self.rho {
+            g.rho = rho;
+        }
+        if let Some(l) = self.lambda_inv {
+            g.lambda_inv = l;
+        }
+        if let Some(v) = self.max_joint_speed_deg_s {
+            g.max_joint_speed = v.to_radians();
+        }
+        g
+    }
+
+    /// The proportional controller's reference gains with these overrides.
+    pub fn proportional(&self) -> crate::control::proportional::Gains {
+        let mut g = crate::control::proportional::Gains::default();
+        if let Some(k) = self.visual {
+            g.kp = crate::control::gain::AdaptiveGain::constant(k);
+        }
+        if let Some(v) = self.max_joint_speed_deg_s {
+            g.max_joint_speed = v.to_radians();
+        }
+        g
+    }
+
+    /// The quasi-Newton controller's reference gains with these overrides.
+    pub fn quasi_newton(&self) -> crate::control::quasi_newton::Gains {
+        let mut g = crate::control::quasi_newton::Gains::default();
+        if let Some(k) = self.visual {
+            g.kp = crate::control::gain::AdaptiveGain::constant(k);
+        }
+        if let Some(v) = self.max_joint_speed_deg_s {
+            g.max_joint_speed = v.to_radians();
+        }
+        g
+    }
+}
+
 /// `[safety]`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -435,14 +487,24 @@ impl ArmConfig {
         let text = read(path)?;
         let doc = TomlDoc::new(path, &text);
         let mut cfg: ArmConfig = doc.parse()?;
-        if let Some(file) = &cfg.camera.intrinsics_file {
-            if file.is_relative() {
-                let dir = path.parent().unwrap_or(Path::new(""));
-                cfg.camera.intrinsics_file = Some(dir.join(file));
-            }
-        }
+        cfg.resolve_paths(path.parent().unwrap_or(Path::new("")));
         cfg.validate(&doc)?;
         Ok(cfg)
+    }
+
+    /// Makes the relative file names (`camera.frames`, `camera.intrinsics_file`) relative to
+    /// `dir`, the config file's directory ([`ArmConfig::load`] does this).
+    pub fn resolve_paths(&mut self, dir: &Path) {
+        if let Some(file) = &self.camera.intrinsics_file {
+            if file.is_relative() {
+                self.camera.intrinsics_file = Some(dir.join(file));
+            }
+        }
+        if let Some(frames) = &self.camera.frames {
+            if Path::new(frames).is_relative() {
+                self.camera.frames = Some(dir.join(frames).to_string_lossy().into_owned());
+            }
+        }
     }
 
     /// Parses TOML text as if read from `path` (for tests and embedded defaults); relative

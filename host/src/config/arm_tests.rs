@@ -24,6 +24,8 @@ fn example_files_equal_the_defaults() {
         ("bench-one-motor.toml", ArmConfig::bench_default()),
     ] {
         let loaded = ArmConfig::load(&example(file)).unwrap_or_else(|e| panic!("{e}"));
+        let mut default = default;
+        default.resolve_paths(example(file).parent().unwrap());
         assert_eq!(loaded, default, "{file}");
     }
 }
@@ -226,4 +228,38 @@ fn intrinsics_from_the_calibrate_json() {
 fn unreadable_file_is_named() {
     let e = ArmConfig::load(Path::new("/nonexistent/arm.toml")).unwrap_err();
     assert!(e.to_string().starts_with("/nonexistent/arm.toml: "), "{e}");
+}
+
+#[test]
+fn relative_frames_are_taken_from_the_config_directory() {
+    let cfg = ArmConfig::load(&example("bench-one-motor.toml")).unwrap();
+    let frames = cfg.camera.frames.unwrap();
+    assert!(Path::new(&frames).ends_with("configs/frames"), "{frames}");
+}
+
+#[test]
+fn gain_overrides_change_only_what_they_name() {
+    use crate::control::{proportional, robust};
+    let text = std::fs::read_to_string(example("bench-one-motor.toml"))
+        .unwrap()
+        .replace("rate_hz = 200.0\n", "rate_hz = 200.0\ngains = { visual = 2.5, kp = [7.0], rho = 0.5, max_joint_speed_deg_s = 90.0 }\n");
+    let cfg = ArmConfig::from_toml(Path::new("arm.toml"), &text).unwrap();
+    let g = cfg.controller.gains.robust();
+    let r = robust::Gains::default();
+    assert_eq!(g.kp[0], 7.0);
+    assert_eq!(g.kp.rows(1, 5), r.kp.rows(1, 5));
+    assert_eq!((g.rho, g.lambda_inv, g.kd), (0.5, r.lambda_inv, r.kd));
+    assert!((g.max_joint_speed - PI / 2.0).abs() < 1e-15);
+    assert_ne!(g.k, r.k);
+    let p = cfg.controller.gains.proportional();
+    assert_eq!(p.pid, proportional::Gains::default().pid);
+    // Six Kp values for a one-joint bench is an error at the key.
+    let bad = text.replace("kp = [7.0]", "kp = [7.0, 1.0]");
+    let e = ArmConfig::from_toml(Path::new("arm.toml"), &bad)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("`controller.gains.kp`") && e.contains("2 values for 1 joints"),
+        "{e}"
+    );
 }
