@@ -87,7 +87,8 @@ impl<'a> TomlDoc<'a> {
         TomlDoc {
             file,
             text,
-            tree: DeTable::parse(text).ok(),
+            // Recoverable, so that a syntax error still has the keys around it located.
+            tree: Some(DeTable::parse_recoverable(text).0),
         }
     }
 
@@ -132,9 +133,21 @@ impl<'a> TomlDoc<'a> {
 
     /// Key path of the deepest entry whose key or value covers `span`.
     fn path_at(&self, span: &Range<usize>) -> String {
-        self.tree
-            .as_ref()
-            .and_then(|tree| find_in_table(tree.get_ref(), span))
+        let Some(tree) = &self.tree else {
+            return String::new();
+        };
+        if let Some(path) = find_in_table(tree.get_ref(), span) {
+            return path;
+        }
+        // Not inside any entry (a syntax error next to a key): the last key before it on the
+        // same line.
+        let mut keys = Vec::new();
+        collect_keys(tree.get_ref(), "", &mut keys);
+        let line = line_col(self.text, span.start).0;
+        keys.into_iter()
+            .filter(|(_, at)| *at <= span.start && line_col(self.text, *at).0 == line)
+            .max_by_key(|(_, at)| *at)
+            .map(|(path, _)| path)
             .unwrap_or_default()
     }
 
@@ -203,6 +216,25 @@ fn find_in_value(value: &Spanned<DeValue<'_>>, span: &Range<usize>) -> Option<St
     }
 }
 
+/// Every key path below `table` with the offset of its key.
+fn collect_keys(table: &DeTable<'_>, prefix: &str, out: &mut Vec<(String, usize)>) {
+    for (key, value) in table.iter() {
+        let path = format!("{prefix}{}", key.get_ref());
+        out.push((path.clone(), key.span().start));
+        match value.get_ref() {
+            DeValue::Table(t) => collect_keys(t, &format!("{path}."), out),
+            DeValue::Array(items) => {
+                for (i, item) in items.iter().enumerate() {
+                    if let DeValue::Table(t) = item.get_ref() {
+                        collect_keys(t, &format!("{path}[{i}]."), out);
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
 /// The text between the backticks following `prefix` in `message`.
 fn backticked_after<'m>(message: &'m str, prefix: &str) -> Option<&'m str> {
     let rest = &message[message.find(prefix)? + prefix.len()..];
@@ -244,6 +276,16 @@ mod tests {
         assert_eq!(e.line(), Some(9));
         assert!(
             e.to_string().starts_with("t.toml:9:8: `joint[1].sign`"),
+            "{e}"
+        );
+        // A syntax error inside a table still names the key.
+        let broken = text.replace("sign = 3", "sign = = 3");
+        let e = TomlDoc::new(file, &broken)
+            .parse::<toml::Table>()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("t.toml:9:") && e.contains("`joint[1].sign`"),
             "{e}"
         );
         // A key that is not there: located at its table.
