@@ -44,7 +44,7 @@ use super::contour::ContourVector;
 use super::features::Gradients;
 use super::image::GreyImage;
 use super::integral::Integral;
-use super::similarity::{ncc_affinity, window_inv_norm, Histogram, NccTemplate};
+use super::similarity::{ncc_affinity, ncc_many, window_inv_norm, Histogram, NccTemplate};
 use super::VisionError;
 
 /// What a memory cell holds and how it is compared with an antigen.
@@ -207,15 +207,19 @@ struct BCell {
     theta: f32,
 }
 
+/// Distinct template cells scored without a heap allocation per position.
+const MAX_INLINE: usize = 8;
+
 /// Per-frame, per-feature evaluator of f(x_i, Y) at integer centres.
 enum Scorer<'a> {
     Template {
         img: &'a GreyImage,
         ii: Integral,
-        cells: &'a [NccTemplate],
-        /// `same[i]`: cell i equals cell i - 1 (with a fixed mutation rate all adapted cells
-        /// stay identical), so its affinity is copied, not recomputed.
-        same: Vec<bool>,
+        /// The distinct cells (with a fixed mutation rate all adapted cells stay identical, so
+        /// each is scored once), scored together at each position ([`ncc_many`]).
+        distinct: Vec<&'a NccTemplate>,
+        /// `source[i]`: index in `distinct` of cell i.
+        source: Vec<usize>,
         half: isize,
         size: usize,
     },
@@ -239,19 +243,24 @@ impl Scorer<'_> {
             Scorer::Template {
                 img,
                 ii,
-                cells,
-                same,
+                distinct,
+                source,
                 half,
                 size,
             } => {
                 let (u, v) = (x - half, y - half);
                 let inv = window_inv_norm(ii, u, v, *size);
-                for i in 0..cells.len().min(out.len()) {
-                    out[i] = if same[i] {
-                        out[i - 1]
-                    } else {
-                        ncc_affinity(cells[i].ncc_with_inv_norm(img, u, v, inv))
-                    };
+                let mut ncc = [0.0f32; MAX_INLINE];
+                let mut heap;
+                let ncc = if distinct.len() <= MAX_INLINE {
+                    &mut ncc[..distinct.len()]
+                } else {
+                    heap = vec![0.0f32; distinct.len()];
+                    &mut heap[..]
+                };
+                ncc_many(distinct, img, u, v, inv, ncc);
+                for (o, &k) in out.iter_mut().zip(source) {
+                    *o = ncc_affinity(ncc[k]);
                 }
             }
             Scorer::Histogram {
@@ -272,6 +281,54 @@ impl Scorer<'_> {
                 }
             }
         }
+    }
+}
+
+/// f(x_i, Y) of every cell at the integer positions of a feature's search box, each computed
+/// once per frame (the scores are deterministic, so a repeated position needs no new look).
+struct ScoreCache {
+    x0: isize,
+    y0: isize,
+    x1: isize,
+    y1: isize,
+    cells: usize,
+    /// Per position of the box, row-major: 1 + its entry in `f`, or 0 if not yet evaluated.
+    slot: Vec<u32>,
+    /// `cells` values per evaluated position.
+    f: Vec<f32>,
+}
+
+impl ScoreCache {
+    fn new(x0: isize, y0: isize, x1: isize, y1: isize, cells: usize) -> Self {
+        let w = (x1 - x0 + 1).max(0) as usize;
+        let h = (y1 - y0 + 1).max(0) as usize;
+        Self {
+            x0,
+            y0,
+            x1,
+            y1,
+            cells,
+            slot: vec![0; w * h],
+            f: Vec::with_capacity(512 * cells),
+        }
+    }
+
+    /// f of every cell at (x, y), evaluated on first use; `None` outside the box.
+    fn get(&mut self, scorer: &Scorer<'_>, x: isize, y: isize) -> Option<&[f32]> {
+        if x < self.x0 || x > self.x1 || y < self.y0 || y > self.y1 {
+            return None;
+        }
+        let w = (self.x1 - self.x0 + 1) as usize;
+        let i = (y - self.y0) as usize * w + (x - self.x0) as usize;
+        let n = self.cells;
+        if self.slot[i] == 0 {
+            let at = self.f.len();
+            self.f.resize(at + n, 0.0);
+            scorer.eval(x, y, &mut self.f[at..]);
+            self.slot[i] = (at / n.max(1)) as u32 + 1;
+        }
+        let at = (self.slot[i] - 1) as usize * n;
+        Some(&self.f[at..at + n])
     }
 }
 
@@ -396,9 +453,19 @@ impl BCell {
                     (bx1 - bx0) as usize + config.size,
                     (by1 - by0) as usize + config.size,
                 ),
-                cells: prepared,
-                same: (0..prepared.len())
-                    .map(|i| i > 0 && prepared[i] == prepared[i - 1])
+                distinct: prepared
+                    .iter()
+                    .enumerate()
+                    .filter(|&(i, c)| i == 0 || *c != prepared[i - 1])
+                    .map(|(_, c)| c)
+                    .collect(),
+                source: (0..prepared.len())
+                    .scan(0usize, |k, i| {
+                        if i > 0 && prepared[i] != prepared[i - 1] {
+                            *k += 1;
+                        }
+                        Some(*k)
+                    })
                     .collect(),
                 half,
                 size: config.size,
@@ -423,7 +490,9 @@ impl BCell {
         let total = |f: &[f32]| -> f32 { f.iter().zip(weights).map(|(f, w)| f * w).sum() };
 
         // Clones [3.22] and the counts of [3.29].
-        let mut f = vec![0.0f32; n];
+        // f of every cell at each evaluated position of the box: clones often land on the
+        // same pixel, and the climbs below revisit clone positions and each other's
+        let mut cache = ScoreCache::new(bx0, by0, bx1, by1, n);
         let mut counts = vec![0u32; n];
         // the best clones, best first; refinement climbs from each of them
         const STARTS: usize = 3;
@@ -432,14 +501,16 @@ impl BCell {
         for _ in 0..config.clones {
             let x = (cx + self.rng.random_range(-r32..=r32) as isize).clamp(bx0, bx1);
             let y = (cy + self.rng.random_range(-r32..=r32) as isize).clamp(by0, by1);
-            scorer.eval(x, y, &mut f);
+            let f = cache
+                .get(&scorer, x, y)
+                .expect("clones are clamped to the box");
             let d = dyn_factor(x, y);
-            for (c, &fi) in counts.iter_mut().zip(&f) {
+            for (c, &fi) in counts.iter_mut().zip(f) {
                 if fi * d > config.weight_threshold {
                     *c += 1;
                 }
             }
-            let a = total(&f) * d;
+            let a = total(f) * d;
             if top.len() < STARTS || a > top[top.len() - 1].2 {
                 if top.iter().any(|&(tx, ty, _)| (tx, ty) == (x, y)) {
                     continue;
@@ -450,19 +521,12 @@ impl BCell {
             }
         }
         let mut best = top[0];
-        // total affinity at any position of the box, each computed once (the climbs overlap)
-        let bw = (bx1 - bx0 + 1) as usize;
-        let mut cache = vec![f32::NAN; bw * (by1 - by0 + 1) as usize];
-        let mut affinity_at = |x: isize, y: isize, f: &mut [f32]| -> f32 {
-            if x < bx0 || x > bx1 || y < by0 || y > by1 {
-                return f32::NEG_INFINITY;
+        // total affinity at any position of the box (-inf outside)
+        let mut affinity_at = |x: isize, y: isize| -> f32 {
+            match cache.get(&scorer, x, y) {
+                Some(f) => total(f) * dyn_factor(x, y),
+                None => f32::NEG_INFINITY,
             }
-            let slot = &mut cache[(y - by0) as usize * bw + (x - bx0) as usize];
-            if slot.is_nan() {
-                scorer.eval(x, y, f);
-                *slot = total(f) * dyn_factor(x, y);
-            }
-            *slot
         };
         let (mut bu, mut bv) = (best.0 as f32, best.1 as f32);
         if config.refine {
@@ -470,7 +534,7 @@ impl BCell {
             // beat every clone near the true one. Climbing from the few best clones and from
             // the prediction itself, then comparing the peaks, avoids that.
             let mut starts = top.clone();
-            starts.push((cx, cy, affinity_at(cx, cy, &mut f)));
+            starts.push((cx, cy, affinity_at(cx, cy)));
             best = (cx, cy, f32::NEG_INFINITY);
             for &(sx, sy, sa) in &starts {
                 let (mut x, mut y, mut a) = (sx, sy, sa);
@@ -486,7 +550,7 @@ impl BCell {
                         (0, 1),
                         (1, 1),
                     ] {
-                        let an = affinity_at(x + dx, y + dy, &mut f);
+                        let an = affinity_at(x + dx, y + dy);
                         if an > next.2 {
                             next = (x + dx, y + dy, an);
                         }
@@ -509,16 +573,8 @@ impl BCell {
                     0.0
                 }
             };
-            let du = parabola(
-                affinity_at(x - 1, y, &mut f),
-                a,
-                affinity_at(x + 1, y, &mut f),
-            );
-            let dv = parabola(
-                affinity_at(x, y - 1, &mut f),
-                a,
-                affinity_at(x, y + 1, &mut f),
-            );
+            let du = parabola(affinity_at(x - 1, y), a, affinity_at(x + 1, y));
+            let dv = parabola(affinity_at(x, y - 1), a, affinity_at(x, y + 1));
             bu = x as f32 + du;
             bv = y as f32 + dv;
         }
@@ -540,8 +596,10 @@ impl BCell {
                 anchored = Some(ncc_affinity(r.ncc));
             }
         }
-        scorer.eval(best.0, best.1, &mut f);
-        let mut score = total(&f).clamp(0.0, 1.0);
+        let f = cache
+            .get(&scorer, best.0, best.1)
+            .expect("the best position is in the box");
+        let mut score = total(f).clamp(0.0, 1.0);
         drop(scorer);
         // a good fit to the unchanging cell 1 is proof of the feature by itself
         if let Some(a) = anchored {
@@ -608,7 +666,12 @@ impl BCell {
                     for (x, &yb) in raw[i].iter_mut().zip(&y) {
                         *x = a * *x + (1.0 - a) * yb;
                     }
-                    prepared[i] = NccTemplate::new(&raw[i], config.size);
+                    // with a fixed rate the adapted cells stay identical: prepare once
+                    prepared[i] = if i > 1 && raw[i] == raw[i - 1] {
+                        prepared[i - 1].clone()
+                    } else {
+                        NccTemplate::new(&raw[i], config.size)
+                    };
                 }
             }
             Cells::Histogram(cells) => {
@@ -637,6 +700,29 @@ impl BCell {
 /// The `size x size` patch centred on real (u, v), bilinearly sampled.
 fn sample_patch(frame: &GreyImage, u: f32, v: f32, size: usize) -> Vec<f32> {
     let half = (size / 2) as f32;
+    let (u0, v0) = (u - half, v - half);
+    let (iu, iv) = (u0.floor(), v0.floor());
+    if iu >= 0.0
+        && iv >= 0.0
+        && iu as usize + size < frame.width()
+        && iv as usize + size < frame.height()
+    {
+        // Inside the frame every sample has the same fractional offset, so the patch is a
+        // fixed blend of four shifted integer windows (no per-pixel floor or border test).
+        let (fu, fv) = (u0 - iu, v0 - iv);
+        let (iu, iv) = (iu as usize, iv as usize);
+        let mut p = Vec::with_capacity(size * size);
+        for r in 0..size {
+            let top = &frame.row(iv + r)[iu..iu + size + 1];
+            let bottom = &frame.row(iv + r + 1)[iu..iu + size + 1];
+            for c in 0..size {
+                let t = top[c] + fu * (top[c + 1] - top[c]);
+                let b = bottom[c] + fu * (bottom[c + 1] - bottom[c]);
+                p.push(t + fv * (b - t));
+            }
+        }
+        return p;
+    }
     let mut p = Vec::with_capacity(size * size);
     for r in 0..size {
         for c in 0..size {

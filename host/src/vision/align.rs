@@ -21,8 +21,11 @@ pub struct Aligner {
     /// Zero-mean template, row-major.
     t: Vec<f32>,
     t_norm: f32,
-    /// Steepest-descent images `grad T . dW/dp` for p = (theta, tx, ty).
-    sd: Vec<[f32; 3]>,
+    /// Steepest-descent images `grad T . dW/dp` for p = (theta, tx, ty), one plane per
+    /// parameter (structure of arrays, so the per-iteration sums vectorise).
+    sd: [Vec<f32>; 3],
+    /// `sum sd t`, the constant part of the Gauss-Newton right-hand side.
+    sd_t: Vector3<f32>,
     h_inv: Matrix3<f32>,
 }
 
@@ -48,8 +51,13 @@ impl Aligner {
         let t_norm = t.iter().map(|x| x * x).sum::<f32>().sqrt();
         let c = (size as f32 - 1.0) / 2.0;
         let at = |x: usize, y: usize| t[y.min(size - 1) * size + x.min(size - 1)];
-        let mut sd = Vec::with_capacity(n);
+        let mut sd = [
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+        ];
         let mut h = Matrix3::<f32>::zeros();
+        let mut sd_t = Vector3::<f32>::zeros();
         for y in 0..size {
             for x in 0..size {
                 let gx = 0.5 * (at(x + 1, y) - at(x.saturating_sub(1), y));
@@ -58,7 +66,10 @@ impl Aligner {
                 let s = [gx * -py + gy * px, gx, gy];
                 let sv = Vector3::from(s);
                 h += sv * sv.transpose();
-                sd.push(s);
+                sd_t += sv * t[y * size + x];
+                for (plane, &sk) in sd.iter_mut().zip(&s) {
+                    plane.push(sk);
+                }
             }
         }
         let h_inv = h.try_inverse()?;
@@ -67,6 +78,7 @@ impl Aligner {
             t,
             t_norm,
             sd,
+            sd_t,
             h_inv,
         })
     }
@@ -96,31 +108,20 @@ impl Aligner {
                 return None;
             }
             let (cs, sn) = (th.cos(), th.sin());
-            for y in 0..self.size {
-                for x in 0..self.size {
-                    let (px, py) = (x as f32 - c, y as f32 - c);
-                    warped[y * self.size + x] =
-                        frame.sample(tu + cs * px - sn * py, tv + sn * px + cs * py);
-                }
-            }
-            let mean = warped.iter().sum::<f32>() / n as f32;
-            let norm = warped
-                .iter()
-                .map(|w| (w - mean) * (w - mean))
-                .sum::<f32>()
-                .sqrt();
+            // the margin test above keeps every sample and its 2x2 neighbourhood inside
+            warp(frame, (tu, tv), (cs, sn), c, self.size, &mut warped);
+            let mean = lane_sum(&warped) / n as f32;
+            // One pass for the zero-mean sums; the photometric gain is applied afterwards:
+            // with wi = (w - mean) gain, sum sd (wi - t) = gain sum sd (w - mean) - sum sd t.
+            let sums = self.centred_sums(&warped, mean);
+            let norm = sums[0].max(0.0).sqrt();
             if norm < 1e-3 {
                 return None;
             }
             // photometric normalisation: compare zero-mean patches at the template's contrast
             let gain = self.t_norm / norm;
-            let mut b = Vector3::<f32>::zeros();
-            let mut dot = 0.0;
-            for ((&w, &t), sd) in warped.iter().zip(&self.t).zip(&self.sd) {
-                let wi = (w - mean) * gain;
-                dot += wi * t;
-                b += Vector3::from(*sd) * (wi - t);
-            }
+            let dot = gain * sums[1];
+            let b = Vector3::new(sums[2], sums[3], sums[4]) * gain - self.sd_t;
             ncc = dot / (self.t_norm * self.t_norm);
             if converged || it == iterations {
                 break;
@@ -146,10 +147,176 @@ impl Aligner {
     }
 }
 
+impl Aligner {
+    /// With d = w - mean: `[sum d^2, sum d t, sum d sd_theta, sum d sd_x, sum d sd_y]`, in
+    /// eight lanes (vectorisable).
+    #[inline]
+    fn centred_sums(&self, warped: &[f32], mean: f32) -> [f32; 5] {
+        let [s0, s1, s2] = &self.sd;
+        let planes = [&self.t[..], &s0[..], &s1[..], &s2[..]];
+        let mut acc = [[0.0f32; 8]; 5];
+        let full = warped.len() / 8 * 8;
+        for base in (0..full).step_by(8) {
+            let w: &[f32; 8] = warped[base..base + 8].try_into().expect("8 lanes");
+            let p: [&[f32; 8]; 4] = planes.map(|q| q[base..base + 8].try_into().expect("8 lanes"));
+            for l in 0..8 {
+                let d = w[l] - mean;
+                acc[0][l] += d * d;
+                for k in 0..4 {
+                    acc[k + 1][l] += d * p[k][l];
+                }
+            }
+        }
+        let mut out = acc.map(|a| a.iter().sum::<f32>());
+        for (i, &w) in warped.iter().enumerate().skip(full) {
+            let d = w - mean;
+            out[0] += d * d;
+            for k in 0..4 {
+                out[k + 1] += d * planes[k][i];
+            }
+        }
+        out
+    }
+}
+
+/// Bilinear samples of the frame on the `size x size` grid centred on `t`, rotated by the
+/// angle whose cosine and sine are `rot`: `out[y size + x] = I(t + R (x - c, y - c))`. Every
+/// sample and its 2x2 neighbourhood must lie inside the frame (the caller checks the margin).
+fn warp(frame: &GreyImage, t: (f32, f32), rot: (f32, f32), c: f32, size: usize, out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports the features the function is compiled for.
+            return unsafe { warp_avx2(frame, t, rot, c, size, out) };
+        }
+    }
+    warp_scalar(frame, t, rot, c, size, out, 0);
+}
+
+/// Portable [`warp`] of the columns from `x0` on.
+#[inline(always)]
+fn warp_scalar(
+    frame: &GreyImage,
+    (tu, tv): (f32, f32),
+    (cs, sn): (f32, f32),
+    c: f32,
+    size: usize,
+    out: &mut [f32],
+    x0: usize,
+) {
+    for (y, row) in out.chunks_exact_mut(size).enumerate() {
+        let py = y as f32 - c;
+        let (ru, rv) = (tu - sn * py, tv + cs * py);
+        for (x, w) in row.iter_mut().enumerate().skip(x0) {
+            let px = x as f32 - c;
+            *w = frame.sample_inside(ru + cs * px, rv + sn * px);
+        }
+    }
+}
+
+/// [`warp`] eight columns at a time with AVX2 gathers (the scalar loop spends most of its time
+/// converting and bounds-checking indices one sample at a time).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn warp_avx2(
+    frame: &GreyImage,
+    (tu, tv): (f32, f32),
+    (cs, sn): (f32, f32),
+    c: f32,
+    size: usize,
+    out: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let (w, h) = (frame.width(), frame.height());
+    let data = frame.data();
+    assert!(out.len() >= size * size && w >= 2 && h >= 2 && w * h <= i32::MAX as usize);
+    // The caller's margin keeps all samples inside; clamping the integer parts to
+    // [0, w - 2] x [0, h - 2] anyway makes every gather below provably in bounds.
+    let full = size / 8 * 8;
+    let lanes = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+    let (vcs, vsn) = (_mm256_set1_ps(cs), _mm256_set1_ps(sn));
+    let umax = _mm256_set1_epi32(w as i32 - 2);
+    let vmax = _mm256_set1_epi32(h as i32 - 2);
+    let zero = _mm256_setzero_si256();
+    let stride = _mm256_set1_epi32(w as i32);
+    let base = data.as_ptr();
+    for y in 0..size {
+        let py = y as f32 - c;
+        let ru = _mm256_set1_ps(tu - sn * py);
+        let rv = _mm256_set1_ps(tv + cs * py);
+        for x in (0..full).step_by(8) {
+            let px = _mm256_add_ps(lanes, _mm256_set1_ps(x as f32 - c));
+            let su = _mm256_fmadd_ps(vcs, px, ru);
+            let sv = _mm256_fmadd_ps(vsn, px, rv);
+            // truncation is floor for the positive coordinates the margin guarantees
+            let iu = _mm256_min_epi32(_mm256_max_epi32(_mm256_cvttps_epi32(su), zero), umax);
+            let iv = _mm256_min_epi32(_mm256_max_epi32(_mm256_cvttps_epi32(sv), zero), vmax);
+            let fu = _mm256_sub_ps(su, _mm256_cvtepi32_ps(iu));
+            let fv = _mm256_sub_ps(sv, _mm256_cvtepi32_ps(iv));
+            let i = _mm256_add_epi32(_mm256_mullo_epi32(iv, stride), iu);
+            // SAFETY: 0 <= i <= (h - 2) w + w - 2, so i + w + 1 <= h w - 1 < data.len().
+            let (p00, p10, p01, p11) = unsafe {
+                (
+                    _mm256_i32gather_ps::<4>(base, i),
+                    _mm256_i32gather_ps::<4>(base.add(1), i),
+                    _mm256_i32gather_ps::<4>(base.add(w), i),
+                    _mm256_i32gather_ps::<4>(base.add(w + 1), i),
+                )
+            };
+            let top = _mm256_fmadd_ps(fu, _mm256_sub_ps(p10, p00), p00);
+            let bottom = _mm256_fmadd_ps(fu, _mm256_sub_ps(p11, p01), p01);
+            let v = _mm256_fmadd_ps(fv, _mm256_sub_ps(bottom, top), top);
+            // SAFETY: y size + x + 8 <= y size + full <= out.len().
+            unsafe { _mm256_storeu_ps(out.as_mut_ptr().add(y * size + x), v) };
+        }
+    }
+    warp_scalar(frame, (tu, tv), (cs, sn), c, size, out, full);
+}
+
+/// `sum x` with eight independent accumulators, so that the compiler may vectorise it
+/// (it will not reorder a single floating-point accumulator's additions).
+#[inline]
+fn lane_sum(x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let mut chunks = x.chunks_exact(8);
+    for c in &mut chunks {
+        for (a, &v) in acc.iter_mut().zip(c) {
+            *a += v;
+        }
+    }
+    acc.iter().sum::<f32>() + chunks.remainder().iter().sum::<f32>()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::vision::synth::{render_target, value_noise};
+
+    #[test]
+    fn vector_warp_equals_per_pixel_bilinear_sampling() {
+        let img = value_noise(90, 80, 3);
+        let (size, c) = (25usize, 12.0f32);
+        let th = 0.4f32;
+        let (mut fast, mut slow) = (vec![0.0; size * size], vec![0.0; size * size]);
+        warp(&img, (45.3, 39.8), (th.cos(), th.sin()), c, size, &mut fast);
+        warp_scalar(
+            &img,
+            (45.3, 39.8),
+            (th.cos(), th.sin()),
+            c,
+            size,
+            &mut slow,
+            0,
+        );
+        for (i, (a, b)) in fast.iter().zip(&slow).enumerate() {
+            assert!((a - b).abs() < 1e-3, "pixel {i}: {a} vs {b}");
+        }
+        // the first and last samples are the rotated grid's corners
+        let (cs, sn) = (th.cos(), th.sin());
+        let corner = img.sample(45.3 - c * cs + c * sn, 39.8 - c * sn - c * cs);
+        assert!((fast[0] - corner).abs() < 1e-3);
+    }
 
     #[test]
     fn recovers_rotation_and_subpixel_translation() {

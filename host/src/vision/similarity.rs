@@ -110,6 +110,126 @@ pub fn window_inv_norm(ii: &Integral, u: isize, v: isize, size: usize) -> f32 {
     }
 }
 
+/// Zero-mean NCC of several templates of one size with the window whose top-left is (u, v),
+/// given the window's `1 / ||I_w - mean||` ([`window_inv_norm`]): `out[k]` for
+/// `templates[k]`. Each window row is loaded once for all of them (the tracker scores all of a
+/// feature's memory cells at every clone position).
+pub fn ncc_many(
+    templates: &[&NccTemplate],
+    img: &GreyImage,
+    u: isize,
+    v: isize,
+    inv_norm: f32,
+    out: &mut [f32],
+) {
+    assert!(out.len() >= templates.len());
+    let Some(first) = templates.first() else {
+        return;
+    };
+    let (size, stride) = (first.size, first.stride);
+    assert!(
+        templates.iter().all(|t| t.size == size),
+        "templates of one size"
+    );
+    let (u, v) = (u as usize, v as usize);
+    let w = img.width();
+    let start = v * w + u;
+    let data = img.data();
+    let padded_fits = start + (size - 1) * w + stride <= data.len();
+    for (group, out) in templates.chunks(4).zip(out.chunks_mut(4)) {
+        let mut dots = [0.0f32; 4];
+        let mut done = false;
+        #[cfg(target_arch = "x86_64")]
+        if padded_fits
+            && stride.is_multiple_of(16)
+            && std::arch::is_x86_feature_detected!("avx512f")
+        {
+            let img = &data[start..];
+            let t = |k: usize| group[k.min(group.len() - 1)].data.as_slice();
+            // SAFETY: the CPU supports AVX-512F; the bounds are asserted inside.
+            unsafe {
+                match group.len() {
+                    1 => dots[..1].copy_from_slice(&dots32_avx512([t(0)], size, img, w)),
+                    2 => dots[..2].copy_from_slice(&dots32_avx512([t(0), t(1)], size, img, w)),
+                    3 => {
+                        dots[..3].copy_from_slice(&dots32_avx512([t(0), t(1), t(2)], size, img, w))
+                    }
+                    _ => {
+                        dots = dots32_avx512([t(0), t(1), t(2), t(3)], size, img, w);
+                    }
+                }
+            }
+            done = true;
+        }
+        if !done {
+            for (d, t) in dots.iter_mut().zip(group.iter()) {
+                *d = dot_window(&t.data, stride, size, img, u, v);
+            }
+        }
+        for ((o, t), d) in out.iter_mut().zip(group.iter()).zip(dots) {
+            *o = if !t.textured || inv_norm == 0.0 {
+                0.0
+            } else {
+                (d * inv_norm).clamp(-1.0, 1.0)
+            };
+        }
+    }
+}
+
+/// AVX-512F kernel of [`ncc_many`] for rows of 32 floats (templates of 17 to 32 px): K
+/// templates against one image window. Each window row (two 16-float chunks) is loaded once
+/// and feeds 2 K fused multiply-adds, into four accumulators per template (row parity x chunk)
+/// so that consecutive FMAs do not wait on each other; all indices are constants, so the
+/// accumulators stay in registers.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn dots32_avx512<const K: usize>(
+    t: [&[f32]; K],
+    rows: usize,
+    img: &[f32],
+    img_stride: usize,
+) -> [f32; K] {
+    use std::arch::x86_64::*;
+    const STRIDE: usize = 32;
+    if rows == 0 {
+        return [0.0; K];
+    }
+    // every load below stays inside these bounds
+    assert!(t.iter().all(|t| t.len() >= rows * STRIDE));
+    assert!(img.len() >= (rows - 1) * img_stride + STRIDE);
+    let ip = img.as_ptr();
+    let tp = t.map(|t| t.as_ptr());
+    let mut acc = [[_mm512_setzero_ps(); 4]; K];
+    let mut r = 0;
+    while r < rows {
+        let pairs = if r + 1 < rows { 2 } else { 1 };
+        for p in 0..2 {
+            if p == pairs {
+                break;
+            }
+            // SAFETY: (r + p) * STRIDE + 32 <= rows * STRIDE <= t.len() and
+            // (r + p) * img_stride + 32 <= img.len() by the assertions.
+            unsafe {
+                let row = ip.add((r + p) * img_stride);
+                let (w0, w1) = (_mm512_loadu_ps(row), _mm512_loadu_ps(row.add(16)));
+                for k in 0..K {
+                    let tr = tp[k].add((r + p) * STRIDE);
+                    acc[k][2 * p] = _mm512_fmadd_ps(_mm512_loadu_ps(tr), w0, acc[k][2 * p]);
+                    acc[k][2 * p + 1] =
+                        _mm512_fmadd_ps(_mm512_loadu_ps(tr.add(16)), w1, acc[k][2 * p + 1]);
+                }
+            }
+        }
+        r += 2;
+    }
+    acc.map(|a| {
+        _mm512_reduce_add_ps(_mm512_add_ps(
+            _mm512_add_ps(a[0], a[1]),
+            _mm512_add_ps(a[2], a[3]),
+        ))
+    })
+}
+
 /// The dot product of a padded template with the image window whose top-left is (u, v).
 /// Reads `stride` pixels per row; near the image's end, where that would run past the buffer,
 /// it falls back to an exact-width loop.
@@ -478,6 +598,33 @@ mod tests {
                 (got - want).abs() < 1e-3 * want.abs().max(1.0),
                 "size {size}: {got} vs {want}"
             );
+        }
+    }
+
+    #[test]
+    fn scoring_several_templates_at_once_equals_scoring_each() {
+        let img = texture(90, 60);
+        let ii = Integral::new(&img);
+        for size in [7usize, 25] {
+            let ts: Vec<NccTemplate> = (0..5)
+                .map(|k| NccTemplate::new(img.crop(3 * k, 2 * k, size, size).data(), size))
+                .collect();
+            let refs: Vec<&NccTemplate> = ts.iter().collect();
+            // interior, and the bottom-right corner where the padded rows would overrun
+            for (u, v) in [(11isize, 9isize), (90 - size as isize, 60 - size as isize)] {
+                let inv = window_inv_norm(&ii, u, v, size);
+                for k in 1..=refs.len() {
+                    let mut out = vec![9.0f32; k];
+                    ncc_many(&refs[..k], &img, u, v, inv, &mut out);
+                    for (t, &got) in refs[..k].iter().zip(&out) {
+                        let want = t.ncc(&img, &ii, u, v);
+                        assert!(
+                            (got - want).abs() < 1e-4,
+                            "size {size} k {k}: {got} vs {want}"
+                        );
+                    }
+                }
+            }
         }
     }
 
