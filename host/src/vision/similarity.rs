@@ -538,7 +538,12 @@ pub fn ncc_search(
     let mut best: Option<Match> = None;
     for v in v0..=v1 - s {
         for u in u0..=u1 - s {
-            let c = template.ncc(img, &ii, u as isize, v as isize);
+            let (x, y) = (u as isize, v as isize);
+            let inv = window_inv_norm(&ii, x, y, s);
+            let mut c = [0.0f32];
+            // the single-template case of the tracker's kernel (AVX-512 where available)
+            ncc_many(&[template], img, x, y, inv, &mut c);
+            let c = c[0];
             if best.is_none_or(|b| c > b.ncc) {
                 best = Some(Match {
                     u: u + s / 2,
