@@ -5,9 +5,11 @@
 //! Zero-mean NCC is computed as `<t_hat, I_w> / ||I_w - mean(I_w)||`, where `t_hat` is the
 //! template minus its mean, scaled to unit norm. Because `t_hat` sums to zero, the window mean
 //! need not be subtracted inside the dot product, and the window's norm comes from the integral
-//! images in O(1). What remains per position is one dot product, done by [`dot_padded`] on
-//! rows padded to a multiple of 8 so that the compiler emits full-width SIMD (AVX2 + FMA when
-//! the CPU has it, chosen at run time).
+//! images in O(1). What remains per position is one dot product per template, on rows padded
+//! to a multiple of 8 so that every load is full-width SIMD: [`dot_padded`] (AVX2 + FMA when
+//! the CPU has it, chosen at run time), or, for all of a feature's distinct memory cells at
+//! once, [`ncc_many`], which loads each window row once for all of them (AVX-512 for rows of
+//! 32 floats, i.e. the 25x25 template, when the CPU has it).
 
 use super::image::GreyImage;
 use super::integral::Integral;
