@@ -18,5 +18,6 @@ pub mod cli;
 pub mod control;
 pub mod render;
 pub mod robot;
+pub mod servo;
 pub mod sim;
 pub mod vision;

@@ -198,6 +198,11 @@ impl Robot {
         Vector6::from_fn(|i, _| self.links[i].gear)
     }
 
+    /// Joint limits (rad), (min, max) per joint.
+    pub fn joint_limits(&self) -> [(f64, f64); 6] {
+        std::array::from_fn(|i| self.links[i].qlim)
+    }
+
     /// True when every joint of `q` is inside its limits.
     pub fn within_limits(&self, q: &Vector6<f64>) -> bool {
         (0..6).all(|i| q[i] >= self.links[i].qlim.0 && q[i] <= self.links[i].qlim.1)

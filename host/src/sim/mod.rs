@@ -8,6 +8,8 @@
 //! encoders directly now; the joint boards over a bus later).
 
 pub mod actuation;
+pub mod chain;
+pub mod evaluate;
 pub mod feature_source;
 pub mod runner;
 pub mod scenario;

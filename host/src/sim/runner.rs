@@ -7,7 +7,8 @@
 
 use super::actuation::{Actuation, DirectDrives};
 use super::feature_source::{ExactProjection, FeatureSource, SceneView};
-use super::scenario::{DepthChoice, MotionKind, Scenario};
+use super::evaluate::Evaluator;
+use super::scenario::{DepthChoice, Scenario};
 use super::world::World;
 use crate::control::depth::DepthSource;
 use crate::control::{robust, ControlInput, Controller, Feature, Kind, VisualModel};
@@ -208,15 +209,6 @@ pub fn run(s: &Scenario, kind: Kind, opts: &RunOptions) -> Result<SimResult, Run
     ))
 }
 
-fn mean_error(px: &[Option<Vector2<f64>>], desired: &[Vector2<f64>]) -> f64 {
-    let n = desired.len().max(1) as f64;
-    px.iter()
-        .zip(desired)
-        .map(|(p, d)| p.map_or(1e4, |p| (p - d).norm()))
-        .sum::<f64>()
-        / n
-}
-
 /// The loop, with any controller, feature source and actuation.
 pub fn run_with(
     s: &Scenario,
@@ -232,24 +224,15 @@ pub fn run_with(
     let mut arm = Arm::new(robot, world.q_start);
     let dt = opts.plant_dt;
     let ctrl_dt = dt * opts.control_every as f64;
-    let moving = s.target_motion.kind != MotionKind::None;
     let mut measured = act.measure(&arm, dt);
     ctrl.reset(&measured.q);
     let mut features: Vec<Feature> = vec![];
     let mut new_frame = false;
-    let mut trace = vec![];
-    let (mut err_sum, mut err2_sum, mut frames) = (0.0, 0.0, 0usize);
-    let mut initial = None;
-    let mut last_err = 0.0;
-    let mut last_out_of_band = 0.0;
-    let mut lost_at = None;
-    let mut max_tau: f64 = 0.0;
+    let mut eval = Evaluator::new(s, duration, opts.stop_when_settled_s, opts.trace_every_frames);
     let mut stopped = false;
-    let mut frame_index = 0usize;
     let steps = (duration / dt).round() as usize;
-    let mut t = 0.0;
     for step in 0..steps {
-        t = step as f64 * dt;
+        let t = step as f64 * dt;
         let cam = world.camera.pose(&fkine(&arm.robot, &arm.state.q));
         let pts = world.points_at(t);
         if let Some(f) = source.poll(&SceneView {
@@ -271,10 +254,7 @@ pub fn run_with(
                 dt: ctrl_dt,
             });
             new_frame = false;
-            max_tau = max_tau.max(out.tau.amax());
-            if out.stopped && lost_at.is_none() {
-                lost_at = Some(t);
-            }
+            eval.control(t, &out.tau, out.stopped);
             stopped = out.stopped;
             act.command(&arm, &out.tau, &measured);
         } else if features.is_empty() {
@@ -282,104 +262,17 @@ pub fn run_with(
             let g = crate::robot::gravload(&arm.robot, &measured.q);
             act.command(&arm, &g, &measured);
         }
-        // Evaluation at the camera rate, on the true (noise-free) projection.
-        let frame_now = (t * s.camera_fps).floor() as usize;
-        if frame_now >= frame_index {
-            frame_index = frame_now + 1;
-            let e = mean_error(&world.camera.project_world(&cam, &pts), &world.desired_px);
-            let e0 = *initial.get_or_insert(e);
-            err_sum += e;
-            err2_sum += e * e;
-            frames += 1;
-            last_err = e;
-            let band = CONVERGED_PX.max(SETTLING_FRACTION * e0);
-            if e > band {
-                last_out_of_band = t;
-            }
-            if opts.trace_every_frames > 0
-                && frames % opts.trace_every_frames == 1 % opts.trace_every_frames.max(1)
-            {
-                let f = world
-                    .camera
-                    .project_world(&cam, &pts)
-                    .iter()
-                    .map(|p| p.map_or([f64::NAN; 2], |p| [p.x, p.y]))
-                    .collect();
-                trace.push(TraceSample {
-                    t,
-                    error_px: e,
-                    features: f,
-                    q: arm.state.q.into(),
-                    camera_xyz: cam.translation.vector.into(),
-                    stopped,
-                });
-            }
-            let settled_long = opts
-                .stop_when_settled_s
-                .is_some_and(|w| !moving && t - last_out_of_band > w && e < band);
-            let hold_done = lost_at.is_some_and(|tl| t - tl > 1.0);
-            if settled_long || hold_done || !arm.state.q.iter().all(|x| x.is_finite()) {
-                break;
-            }
+        if eval.sample(world, t, &cam, &pts, &arm.state.q, stopped) {
+            break;
         }
         act.step(&mut arm, dt);
         measured = act.measure(&arm, dt);
     }
-    let sim_time = t;
-    let e0 = initial.unwrap_or(0.0);
-    let band = CONVERGED_PX.max(SETTLING_FRACTION * e0);
-    let lost = lost_at.is_some();
     let cam = world.camera.pose(&fkine(&arm.robot, &arm.state.q));
-    let want = world.desired_camera_at(t);
-    let pose_cm = (cam.translation.vector - want.translation.vector).norm() * 100.0;
-    let rot_deg = (cam.rotation.inverse() * want.rotation)
-        .angle()
-        .to_degrees();
-    // A settled static-target run stops early; the rest of its duration counts at the final
-    // error, so that means compare runs over the same horizon.
-    let settled_early = !lost && !moving && last_err < band;
-    let rest = if settled_early {
-        ((duration - sim_time) * s.camera_fps).max(0.0)
-    } else {
-        0.0
-    };
-    let (err_sum, err2_sum, frames) = (
-        err_sum + rest * last_err,
-        err2_sum + rest * last_err * last_err,
-        frames as f64 + rest,
-    );
-    let mean = if frames > 0.0 { err_sum / frames } else { 0.0 };
-    let converged = !lost
-        && if moving {
-            mean < 100.0
-        } else {
-            last_err < band
-        };
-    let summary = Summary {
-        scenario: s.name.clone(),
-        controller: ctrl.name().to_string(),
-        converged,
-        settling_time_s: (!lost && last_err < band && !moving).then_some(last_out_of_band),
-        final_feature_error_px: last_err,
-        mean_feature_error_px: mean,
-        rms_feature_error_px: if frames > 0.0 {
-            (err2_sum / frames).sqrt()
-        } else {
-            0.0
-        },
-        initial_feature_error_px: e0,
-        features_lost: lost,
-        lost_at_s: lost_at,
-        final_pose_error_cm: pose_cm,
-        final_rotation_error_deg: rot_deg,
-        wrong_pose: converged && !moving && pose_cm > WRONG_POSE_CM,
-        max_torque_nm: max_tau,
-        sim_time_s: sim_time,
-        wall_time_s: wall.elapsed().as_secs_f64(),
-    };
+    let summary = eval.finish(s, world, ctrl.name(), &cam, wall.elapsed().as_secs_f64());
     SimResult {
         summary,
-        trace,
+        trace: eval.trace,
         desired_px: world.desired_px.clone(),
         q_desired: world.q_desired.into(),
         desired_camera_xyz: world.desired_camera.translation.vector.into(),

@@ -1,0 +1,318 @@
+//! The arm's joints as the servo loop sees them: volts out, measured angles in, over either bus
+//! protocol. The same code drives the simulated boards of the mock bus, the firmware under QEMU
+//! and a real arm: only the transport differs.
+//!
+//! Conventions: joint angles in radians, the robot model's signs; a board's position in encoder
+//! counts (motor side, after the board's own `invert`); `q = offset + counts / counts_per_rad`.
+
+use crate::bus::legacy::LegacyClient;
+use crate::bus::transport::Transport;
+use crate::bus::v2::V2Client;
+use crate::bus::{BusError, BusStats};
+use crate::robot::Drives;
+use nalgebra::Vector6;
+use protocol::v2::{Config, Faults};
+
+/// How one joint's counts and drive map to the model: a row of the arm configuration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointScale {
+    /// Encoder counts per joint radian, signed (gear ratio x counts per motor turn / 2 pi, times
+    /// the wiring's sign).
+    pub counts_per_rad: f64,
+    /// Joint angle at count 0 (rad).
+    pub offset_rad: f64,
+    /// Volts at full duty (the H-bridge supply).
+    pub volts_full_scale: f64,
+    /// Joint limits (rad), enforced by the host and, on v2 boards, by the boards' soft limits.
+    pub limits_rad: (f64, f64),
+}
+
+impl JointScale {
+    /// The six joints of the simulated PUMA: the drives' gears and encoders, no offset.
+    pub fn from_drives(d: &Drives, limits: &[(f64, f64); 6]) -> [JointScale; 6] {
+        std::array::from_fn(|i| JointScale {
+            counts_per_rad: d.gear[i] * d.encoder_counts_per_motor_rev / std::f64::consts::TAU,
+            offset_rad: 0.0,
+            volts_full_scale: d.supply_v,
+            limits_rad: limits[i],
+        })
+    }
+
+    /// Joint angle (rad) of a board position.
+    pub fn angle(&self, counts: i64) -> f64 {
+        self.offset_rad + counts as f64 / self.counts_per_rad
+    }
+
+    /// Board position of a joint angle (rounded to the count).
+    pub fn counts(&self, q: f64) -> i64 {
+        ((q - self.offset_rad) * self.counts_per_rad).round() as i64
+    }
+
+    /// Duty fraction in [-1, 1] for `volts` (clamped).
+    pub fn duty(&self, volts: f64) -> f64 {
+        if volts.is_finite() {
+            (volts / self.volts_full_scale).clamp(-1.0, 1.0)
+        } else {
+            0.0
+        }
+    }
+}
+
+/// One reading of every joint.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointReading {
+    /// Joint angles (rad); a joint that did not answer keeps its previous value.
+    pub q: Vector6<f64>,
+    /// Which joints answered this exchange.
+    pub answered: [bool; 6],
+    /// Latched faults (watchdog, e-stop, over-current, driver) reported by any joint.
+    pub latched_fault: Option<(usize, String)>,
+    /// Frames dropped or links that failed during the exchange.
+    pub errors: u32,
+}
+
+/// Why the joints could not be driven at all.
+pub type JointError = BusError;
+
+/// The joints behind a bus.
+pub trait JointBus: Send {
+    /// Port and protocol, for messages and the run log.
+    fn describe(&self) -> String;
+    /// Number of joints driven (1..=6; the rest of the 6-vector is held at 0).
+    fn len(&self) -> usize;
+    /// Whether no joint is driven.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Finds every joint, configures its watchdog (ms) and limits, clears stale faults and
+    /// reads where the joints are. `home`, when given, presets the board positions to those
+    /// angles first (the arm is known to be there).
+    fn start(&mut self, watchdog_ms: u16, home: Option<&Vector6<f64>>)
+        -> Result<JointReading, JointError>;
+    /// Commands `volts` to every joint and reads them back (one bus cycle).
+    fn exchange(&mut self, volts: &Vector6<f64>) -> Result<JointReading, JointError>;
+    /// Stops every joint (duty 0; on v2 an emergency stop as well when `hard`).
+    fn stop(&mut self, hard: bool) -> Result<(), JointError>;
+    /// Bus statistics so far.
+    fn stats(&self) -> BusStats;
+}
+
+/// Joints on v2 boards at addresses 1..=n, driven by one sync cycle per exchange.
+pub struct V2Joints<T: Transport> {
+    client: V2Client<T>,
+    scale: Vec<JointScale>,
+    last_q: Vector6<f64>,
+}
+
+impl<T: Transport> V2Joints<T> {
+    /// Joints `scale[i]` at address `i + 1`.
+    pub fn new(client: V2Client<T>, scale: &[JointScale]) -> Self {
+        V2Joints {
+            client,
+            scale: scale.iter().take(6).copied().collect(),
+            last_q: Vector6::zeros(),
+        }
+    }
+
+    /// The client (for tests and diagnostics).
+    pub fn client_mut(&mut self) -> &mut V2Client<T> {
+        &mut self.client
+    }
+
+    fn duties(&self, volts: &Vector6<f64>) -> Vec<i16> {
+        let full = protocol::v2::DUTY_FULL_SCALE as f64;
+        self.scale
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (s.duty(volts[i]) * full).round() as i16)
+            .collect()
+    }
+}
+
+fn latched(i: usize, f: Faults) -> Option<(usize, String)> {
+    f.latched().then(|| (i, format!("{f:?}")))
+}
+
+impl<T: Transport> JointBus for V2Joints<T> {
+    fn describe(&self) -> String {
+        format!("{} (v2, {} baud)", self.client.transport().port(), self.client.transport().baud())
+    }
+
+    fn len(&self) -> usize {
+        self.scale.len()
+    }
+
+    fn start(
+        &mut self,
+        watchdog_ms: u16,
+        home: Option<&Vector6<f64>>,
+    ) -> Result<JointReading, JointError> {
+        for (i, s) in self.scale.clone().iter().enumerate() {
+            let addr = i as u8 + 1;
+            self.client.identify(addr)?;
+            if let Some(q) = home {
+                self.client.set_position(addr, s.counts(q[i]) as i32)?;
+            }
+            let (lo, hi) = (s.counts(s.limits_rad.0), s.counts(s.limits_rad.1));
+            let config = Config {
+                watchdog_ms,
+                position_min: lo.min(hi).clamp(i32::MIN as i64, i32::MAX as i64) as i32,
+                position_max: lo.max(hi).clamp(i32::MIN as i64, i32::MAX as i64) as i32,
+                limits_enabled: true,
+                ..self.client.config(addr)?
+            };
+            self.client.configure(addr, config)?;
+            self.client.clear_faults(addr)?;
+            let st = self.client.state(addr)?;
+            self.last_q[i] = s.angle(st.position as i64);
+        }
+        Ok(JointReading {
+            q: self.last_q,
+            answered: std::array::from_fn(|i| i < self.scale.len()),
+            latched_fault: None,
+            errors: 0,
+        })
+    }
+
+    fn exchange(&mut self, volts: &Vector6<f64>) -> Result<JointReading, JointError> {
+        let duties = self.duties(volts);
+        let report = self.client.sync(&duties)?;
+        let mut answered = [false; 6];
+        let mut fault = None;
+        for (i, r) in report.replies.iter().enumerate().take(6) {
+            if let Some(st) = r {
+                answered[i] = true;
+                self.last_q[i] = self.scale[i].angle(st.position as i64);
+                fault = fault.or_else(|| latched(i, st.faults));
+            }
+        }
+        Ok(JointReading {
+            q: self.last_q,
+            answered,
+            latched_fault: fault,
+            errors: report.dropped + report.collisions,
+        })
+    }
+
+    fn stop(&mut self, hard: bool) -> Result<(), JointError> {
+        let zeros = vec![0i16; self.scale.len()];
+        let first = self.client.sync(&zeros).map(|_| ());
+        if hard {
+            self.client.estop()?;
+        }
+        first
+    }
+
+    fn stats(&self) -> BusStats {
+        self.client.stats().clone()
+    }
+}
+
+/// Joints on legacy (PIC-protocol) boards at links 1..=n, driven by the reference's
+/// read-then-write cycle.
+pub struct LegacyJoints<T: Transport> {
+    client: LegacyClient<T>,
+    scale: Vec<JointScale>,
+    /// PWM value for full duty (the PIC's Timer2 period).
+    pwm_full_scale: f64,
+    /// Position (counts) at which each joint was homed: the PIC boards count from 0x8000 at
+    /// reset and have no preset in the cycle, so the host keeps the home itself.
+    zero: [i64; 6],
+    last_q: Vector6<f64>,
+}
+
+impl<T: Transport> LegacyJoints<T> {
+    /// Joints `scale[i]` at link `i + 1`; PWM `pwm_full_scale` is full duty.
+    pub fn new(client: LegacyClient<T>, scale: &[JointScale], pwm_full_scale: f64) -> Self {
+        LegacyJoints {
+            client,
+            scale: scale.iter().take(6).copied().collect(),
+            pwm_full_scale,
+            zero: [0; 6],
+            last_q: Vector6::zeros(),
+        }
+    }
+
+    fn links(&self) -> Vec<u8> {
+        (1..=self.scale.len() as u8).collect()
+    }
+}
+
+impl<T: Transport> JointBus for LegacyJoints<T> {
+    fn describe(&self) -> String {
+        format!(
+            "{} (legacy, {} baud)",
+            self.client.transport().port(),
+            self.client.transport().baud()
+        )
+    }
+
+    fn len(&self) -> usize {
+        self.scale.len()
+    }
+
+    fn start(
+        &mut self,
+        _watchdog_ms: u16,
+        home: Option<&Vector6<f64>>,
+    ) -> Result<JointReading, JointError> {
+        // The PIC boards have no watchdog to configure; the host's own deadline checks stand in.
+        for i in 0..self.scale.len() {
+            let r = self.client.read_encoder(i as u8 + 1)?;
+            let s = self.scale[i];
+            self.zero[i] = match home {
+                Some(q) => r.position - s.counts(q[i]),
+                None => 0,
+            };
+            self.last_q[i] = s.angle(r.position - self.zero[i]);
+        }
+        Ok(JointReading {
+            q: self.last_q,
+            answered: std::array::from_fn(|i| i < self.scale.len()),
+            latched_fault: None,
+            errors: 0,
+        })
+    }
+
+    fn exchange(&mut self, volts: &Vector6<f64>) -> Result<JointReading, JointError> {
+        let commands: Vec<(u8, i32)> = self
+            .scale
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                (
+                    i as u8 + 1,
+                    (s.duty(volts[i]) * self.pwm_full_scale).round() as i32,
+                )
+            })
+            .collect();
+        let cycle = self.client.cycle(&commands)?;
+        let mut answered = [false; 6];
+        let mut errors = 0;
+        for (link, r) in cycle.readings {
+            let i = link as usize - 1;
+            match r {
+                Ok(r) => {
+                    answered[i] = true;
+                    self.last_q[i] = self.scale[i].angle(r.position - self.zero[i]);
+                }
+                Err(_) => errors += 1,
+            }
+        }
+        Ok(JointReading {
+            q: self.last_q,
+            answered,
+            latched_fault: None,
+            errors,
+        })
+    }
+
+    fn stop(&mut self, _hard: bool) -> Result<(), JointError> {
+        let links = self.links();
+        self.client.stop(&links)
+    }
+
+    fn stats(&self) -> BusStats {
+        self.client.stats().clone()
+    }
+}

@@ -1,0 +1,556 @@
+//! The servo loop: one control tick per bus cycle, features predicted between frames, safety
+//! checks on every tick. The simulator and the live arm run this same function; a
+//! [`Backend`] supplies the clock, the joints and the features.
+//!
+//! One tick at time t_k = k / rate:
+//! 1. wait until t_k (the simulator integrates the arm and runs the boards meanwhile);
+//! 2. one bus exchange: the previous tick's volts out, joint angles in;
+//! 3. take a new feature measurement if one arrived, else predict the features from the last
+//!    one and the joint motion since its exposure, s(t) = s(t_e) + J(q) (q(t) - q(t_e)) [4.20];
+//! 4. safety: silent boards, bus errors, latched board faults, joint and velocity limits,
+//!    operator stop; lost features make the controller hold (its controlled stop);
+//! 5. the controller's torques, [5.3] to volts, sent at the next tick's exchange.
+//!
+//! The run ends on its duration, when the measured feature error has settled, on an operator
+//! stop, or on a fault; every ending stops every joint before returning.
+
+use super::joints::{JointBus, JointReading};
+use super::stats::{Stage, Timings};
+use crate::control::{ControlInput, Controller, Feature, VisualModel};
+use crate::robot::Drives;
+use nalgebra::{Vector2, Vector6};
+use std::time::Instant;
+
+/// A feature measurement from the camera and tracker.
+#[derive(Debug, Clone)]
+pub struct Measurement {
+    /// Features in the order of the desired ones.
+    pub features: Vec<Feature>,
+    /// When the frame was exposed, on the backend's clock (s).
+    pub exposure_t: f64,
+}
+
+/// What the loop runs against: the simulator or the live arm.
+pub trait Backend {
+    /// Seconds since the run started, on the backend's clock.
+    fn now(&self) -> f64;
+    /// Waits (live) or simulates (sim) until time `t`.
+    fn wait_until(&mut self, t: f64);
+    /// The joints.
+    fn joints(&mut self) -> &mut dyn JointBus;
+    /// A new measurement, if one arrived since the last poll. `hints` are the loop's
+    /// predictions of the features now (search centres for the tracker).
+    fn poll_features(&mut self, t: f64, hints: &[Option<(f32, f32)>]) -> Option<Measurement>;
+    /// An operator stop (Ctrl-C, key press, a killed pipeline), with its reason.
+    fn stop_requested(&mut self) -> Option<String> {
+        None
+    }
+    /// Called after every tick (the simulator evaluates the true error here); returning true
+    /// ends the run as [`EndReason::Finished`].
+    fn observe(&mut self, _tick: &Tick) -> bool {
+        false
+    }
+    /// Wall time the backend spent in its own stages (rendering, tracking, plant...), added to
+    /// the loop's figures.
+    fn stage_times(&self) -> Vec<(Stage, f64)> {
+        Vec::new()
+    }
+}
+
+/// Loop settings.
+#[derive(Debug, Clone)]
+pub struct LoopConfig {
+    /// Control (bus) rate (Hz).
+    pub rate_hz: f64,
+    /// Longest run (s).
+    pub duration_s: f64,
+    /// The boards' watchdog (ms): a host that stops commanding stops the arm within this.
+    pub watchdog_ms: u16,
+    /// Exchanges in a row with a joint missing before the loop stops the arm.
+    pub max_silent_cycles: u32,
+    /// Bus errors (dropped frames, failed links) tolerated per second of run before stopping.
+    pub max_bus_errors_per_s: f64,
+    /// Missed deadlines in a row tolerated before stopping.
+    pub max_missed_in_row: u32,
+    /// How long the controller holds after losing features before the joints are stopped (s).
+    pub hold_s: f64,
+    /// Joint speed limits (rad/s).
+    pub velocity_limit: Vector6<f64>,
+    /// Joint limits (rad): the run stops when a joint gets within `limit_margin_rad` of one.
+    pub limits: [(f64, f64); 6],
+    /// See `limits`.
+    pub limit_margin_rad: f64,
+    /// Preset the boards' positions to this pose at start (the arm is known to be there).
+    pub home: Option<Vector6<f64>>,
+    /// End once the measured error stayed under max(settle_px, settle_fraction x initial error)
+    /// for `settle_s` (None: run the whole duration).
+    pub settle_s: Option<f64>,
+    /// See `settle_s`.
+    pub settle_px: f64,
+    /// See `settle_s`.
+    pub settle_fraction: f64,
+    /// Time constant of the velocity estimate from successive positions (s).
+    pub velocity_filter_s: f64,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        LoopConfig {
+            rate_hz: 200.0,
+            duration_s: 30.0,
+            watchdog_ms: 100,
+            max_silent_cycles: 3,
+            max_bus_errors_per_s: 50.0,
+            max_missed_in_row: 20,
+            hold_s: 1.0,
+            velocity_limit: Vector6::repeat(3.0),
+            limits: [(-f64::INFINITY, f64::INFINITY); 6],
+            limit_margin_rad: 0.0,
+            home: None,
+            settle_s: Some(3.0),
+            settle_px: 2.0,
+            settle_fraction: 0.02,
+            velocity_filter_s: 0.01,
+        }
+    }
+}
+
+/// Why the loop ended.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum EndReason {
+    /// The duration ran out.
+    Duration,
+    /// The measured feature error settled.
+    Settled,
+    /// The backend ended the run (the simulator's own end condition).
+    Finished,
+    /// Operator stop (Ctrl-C, key press).
+    Operator {
+        /// What the operator did.
+        what: String,
+    },
+    /// Features were lost: the controller held, then the joints were stopped.
+    FeaturesLost,
+    /// A joint stopped answering.
+    BoardSilent {
+        /// Joint number (1-based).
+        joint: usize,
+    },
+    /// Too many bus errors.
+    BusErrors {
+        /// Errors counted.
+        errors: u64,
+    },
+    /// The bus failed outright (port gone).
+    BusFailed {
+        /// The error.
+        error: String,
+    },
+    /// A board latched a fault (watchdog, e-stop, over-current, driver).
+    BoardFault {
+        /// Joint number (1-based).
+        joint: usize,
+        /// The fault bits.
+        fault: String,
+    },
+    /// A joint came too close to a limit.
+    JointLimit {
+        /// Joint number (1-based).
+        joint: usize,
+        /// Its angle (rad).
+        q: f64,
+    },
+    /// A joint moved faster than its limit.
+    VelocityLimit {
+        /// Joint number (1-based).
+        joint: usize,
+        /// Its speed (rad/s).
+        qd: f64,
+    },
+    /// The loop could not keep its rate.
+    MissedDeadlines {
+        /// Deadlines missed in a row.
+        in_row: u32,
+    },
+}
+
+impl EndReason {
+    /// Whether the run ended on a fault or safety stop rather than normally.
+    pub fn is_fault(&self) -> bool {
+        !matches!(
+            self,
+            EndReason::Duration | EndReason::Settled | EndReason::Finished
+        )
+    }
+}
+
+/// One tick, as the loop saw it.
+#[derive(Debug, Clone)]
+pub struct Tick<'a> {
+    /// Scheduled time (s).
+    pub t: f64,
+    /// Measured joints.
+    pub q: Vector6<f64>,
+    /// Estimated joint velocities.
+    pub qd: Vector6<f64>,
+    /// Features the controller used (measured or predicted).
+    pub features: &'a [Feature],
+    /// Desired features.
+    pub desired: &'a [Vector2<f64>],
+    /// A new measurement arrived this tick.
+    pub new_frame: bool,
+    /// The controller's torques (N m).
+    pub tau: Vector6<f64>,
+    /// Commanded volts (sent at the next exchange).
+    pub volts: Vector6<f64>,
+    /// The controller is in its controlled stop.
+    pub holding: bool,
+    /// Mean measured feature error (px; lost features excluded, NaN if none).
+    pub error_px: f64,
+}
+
+/// The loop's result.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct LoopReport {
+    /// Why it ended.
+    pub end: EndReason,
+    /// When it ended (s, backend clock).
+    pub t_end: f64,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Feature measurements received.
+    pub frames: u64,
+    /// When features were first lost (s).
+    pub lost_at_s: Option<f64>,
+    /// Final measured feature error (px).
+    pub final_error_px: f64,
+    /// Initial measured feature error (px).
+    pub initial_error_px: f64,
+    /// Whether every joint was commanded to stop at the end and the command went out.
+    pub joints_stopped: bool,
+    /// Bus errors counted.
+    pub bus_errors: u64,
+    /// Per-stage timings, jitter, missed deadlines, latency.
+    pub timings: Timings,
+}
+
+fn mean_error(features: &[Feature], desired: &[Vector2<f64>]) -> f64 {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (f, d) in features.iter().zip(desired) {
+        if !f.lost {
+            sum += (f.px - d).norm();
+            n += 1;
+        }
+    }
+    if n == 0 {
+        f64::NAN
+    } else {
+        sum / n as f64
+    }
+}
+
+/// Predicts features at q from a measurement taken at q_e: s + J(q) (q - q_e) [4.20].
+fn predict(model: &VisualModel, m: &[Feature], q_e: &Vector6<f64>, q: &Vector6<f64>) -> Vec<Feature> {
+    if m.iter().any(|f| f.lost) || m.len() != model.n_features() {
+        return m.to_vec();
+    }
+    let px: Vec<Vector2<f64>> = m.iter().map(|f| f.px).collect();
+    let l = model.image_jacobian(&px, &model.depth.depths());
+    let j = model.system_jacobian(&l, q);
+    let dq = nalgebra::DVector::from_iterator(6, (q - q_e).iter().copied());
+    let ds = j * dq;
+    m.iter()
+        .enumerate()
+        .map(|(k, f)| Feature {
+            px: f.px + Vector2::new(ds[2 * k], ds[2 * k + 1]),
+            lost: f.lost,
+        })
+        .collect()
+}
+
+/// Runs the loop until it ends; every ending stops the joints.
+pub fn run(
+    backend: &mut dyn Backend,
+    ctrl: &mut dyn Controller,
+    model: &VisualModel,
+    drives: &Drives,
+    desired: &[Vector2<f64>],
+    cfg: &LoopConfig,
+    mut log: Option<&mut super::log::RunLog>,
+) -> LoopReport {
+    let period = 1.0 / cfg.rate_hz;
+    let mut timings = Timings::new(period);
+    let report = |end: EndReason, backend: &mut dyn Backend, t: f64, timings: Timings, st: &State| {
+        // A soft stop (duty 0) after a normal end; an emergency stop as well after a fault.
+        let stopped = backend.joints().stop(end.is_fault()).is_ok();
+        let mut timings = timings;
+        for (stage, s) in backend.stage_times() {
+            timings.add_total(stage, s);
+        }
+        timings.finish();
+        LoopReport {
+            end,
+            t_end: t,
+            ticks: st.ticks,
+            frames: st.frames,
+            lost_at_s: st.lost_at,
+            final_error_px: st.last_error,
+            initial_error_px: st.initial_error.unwrap_or(f64::NAN),
+            joints_stopped: stopped,
+            bus_errors: st.bus_errors,
+            timings,
+        }
+    };
+    let mut st = State::default();
+    let t0 = backend.now();
+    let first = match backend.joints().start(cfg.watchdog_ms, cfg.home.as_ref()) {
+        Ok(r) => r,
+        Err(e) => {
+            return report(
+                EndReason::BusFailed {
+                    error: e.to_string(),
+                },
+                backend,
+                t0,
+                timings,
+                &st,
+            )
+        }
+    };
+    let n_joints = backend.joints().len();
+    ctrl.reset(&first.q);
+    let mut q = first.q;
+    let mut qd = Vector6::zeros();
+    let mut last_read_t = backend.now();
+    let mut volts = Vector6::zeros();
+    // (features, q at exposure) of the latest measurement.
+    let mut latest: Option<(Vec<Feature>, Vector6<f64>, f64)> = None;
+    let mut q_history: std::collections::VecDeque<(f64, Vector6<f64>)> = Default::default();
+    let mut silent = [0u32; 6];
+    let mut missed_in_row = 0u32;
+    let mut last_out_of_band = 0.0;
+    let mut k: u64 = 0;
+    let start = backend.now();
+    loop {
+        let t_k = start + k as f64 * period;
+        let wall = Instant::now();
+        backend.wait_until(t_k);
+        timings.add(Stage::Wait, wall.elapsed().as_secs_f64());
+        let now = backend.now();
+        timings.lateness(now - t_k);
+        if t_k - start >= cfg.duration_s {
+            return report(EndReason::Duration, backend, now, timings, &st);
+        }
+        if let Some(what) = backend.stop_requested() {
+            return report(EndReason::Operator { what }, backend, now, timings, &st);
+        }
+        // 2. The bus.
+        let wall = Instant::now();
+        let reading: JointReading = match backend.joints().exchange(&volts) {
+            Ok(r) => r,
+            Err(e) => {
+                return report(
+                    EndReason::BusFailed {
+                        error: e.to_string(),
+                    },
+                    backend,
+                    now,
+                    timings,
+                    &st,
+                )
+            }
+        };
+        timings.add(Stage::Bus, wall.elapsed().as_secs_f64());
+        let t_read = backend.now();
+        st.bus_errors += reading.errors as u64;
+        for (i, s) in silent.iter_mut().enumerate().take(n_joints) {
+            *s = if reading.answered[i] { 0 } else { *s + 1 };
+            if *s > cfg.max_silent_cycles {
+                return report(
+                    EndReason::BoardSilent { joint: i + 1 },
+                    backend,
+                    t_read,
+                    timings,
+                    &st,
+                );
+            }
+        }
+        if st.bus_errors as f64 > cfg.max_bus_errors_per_s * (t_read - start).max(1.0) {
+            let errors = st.bus_errors;
+            return report(EndReason::BusErrors { errors }, backend, t_read, timings, &st);
+        }
+        if let Some((i, fault)) = reading.latched_fault.clone() {
+            return report(
+                EndReason::BoardFault { joint: i + 1, fault },
+                backend,
+                t_read,
+                timings,
+                &st,
+            );
+        }
+        let dt_read = t_read - last_read_t;
+        if dt_read > 0.0 && st.ticks > 0 {
+            let raw = (reading.q - q) / dt_read;
+            let a = dt_read / (cfg.velocity_filter_s + dt_read);
+            qd += (raw - qd) * a;
+        }
+        last_read_t = t_read;
+        q = reading.q;
+        q_history.push_back((t_read, q));
+        while q_history.len() > 256 {
+            q_history.pop_front();
+        }
+        for i in 0..n_joints {
+            let (lo, hi) = cfg.limits[i];
+            if q[i] < lo + cfg.limit_margin_rad || q[i] > hi - cfg.limit_margin_rad {
+                return report(
+                    EndReason::JointLimit { joint: i + 1, q: q[i] },
+                    backend,
+                    t_read,
+                    timings,
+                    &st,
+                );
+            }
+            if qd[i].abs() > cfg.velocity_limit[i] {
+                return report(
+                    EndReason::VelocityLimit {
+                        joint: i + 1,
+                        qd: qd[i],
+                    },
+                    backend,
+                    t_read,
+                    timings,
+                    &st,
+                );
+            }
+        }
+        // 3. Features: measured, or predicted from the joint motion since the exposure.
+        let predicted = latest
+            .as_ref()
+            .map(|(f, q_e, _)| predict(model, f, q_e, &q));
+        let hints: Vec<Option<(f32, f32)>> = predicted
+            .as_ref()
+            .map(|p| {
+                p.iter()
+                    .map(|f| (!f.lost).then_some((f.px.x as f32, f.px.y as f32)))
+                    .collect()
+            })
+            .unwrap_or_default();
+        let wall = Instant::now();
+        let m = backend.poll_features(t_read, &hints);
+        timings.add(Stage::Vision, wall.elapsed().as_secs_f64());
+        let new_frame = m.is_some();
+        let features = match m {
+            Some(m) => {
+                st.frames += 1;
+                let q_e = q_history
+                    .iter()
+                    .rev()
+                    .find(|(t, _)| *t <= m.exposure_t + 1e-9)
+                    .or(q_history.front())
+                    .map_or(q, |(_, q)| *q);
+                timings.latency(t_read - m.exposure_t);
+                latest = Some((m.features.clone(), q_e, m.exposure_t));
+                predict(model, &m.features, &q_e, &q)
+            }
+            None => predicted.unwrap_or_default(),
+        };
+        if features.is_empty() {
+            // No frame yet: hold still under gravity compensation.
+            let g = crate::robot::gravload(&model.robot, &q);
+            volts = drives.torque_to_volts(&qd, &g);
+            k += 1;
+            st.ticks += 1;
+            continue;
+        }
+        // 4./5. The controller.
+        let wall = Instant::now();
+        let out = ctrl.step(&ControlInput {
+            features: &features,
+            new_frame,
+            desired,
+            q,
+            qd,
+            dt: period,
+        });
+        volts = drives.torque_to_volts(&qd, &out.tau);
+        if !volts.iter().all(|v| v.is_finite()) {
+            volts = Vector6::zeros();
+        }
+        timings.add(Stage::Control, wall.elapsed().as_secs_f64());
+        let e = mean_error(&features, desired);
+        if e.is_finite() {
+            st.last_error = e;
+            st.initial_error.get_or_insert(e);
+        }
+        if out.stopped && st.lost_at.is_none() {
+            st.lost_at = Some(t_read);
+        }
+        let tick = Tick {
+            t: t_k,
+            q,
+            qd,
+            features: &features,
+            desired,
+            new_frame,
+            tau: out.tau,
+            volts,
+            holding: out.stopped,
+            error_px: e,
+        };
+        if let Some(l) = log.as_deref_mut() {
+            l.write(&tick, backend.now() - t_k);
+        }
+        let finished = backend.observe(&tick);
+        st.ticks += 1;
+        k += 1;
+        // Deadline: the tick's work must end before the next tick is due.
+        let done = backend.now();
+        if done > t_k + period {
+            timings.missed();
+            missed_in_row += 1;
+            // Catch up rather than run a burst of late ticks.
+            let behind = ((done - start) / period).floor() as u64;
+            k = k.max(behind);
+            if missed_in_row > cfg.max_missed_in_row {
+                return report(
+                    EndReason::MissedDeadlines { in_row: missed_in_row },
+                    backend,
+                    done,
+                    timings,
+                    &st,
+                );
+            }
+        } else {
+            missed_in_row = 0;
+        }
+        if finished {
+            return report(EndReason::Finished, backend, done, timings, &st);
+        }
+        if let Some(tl) = st.lost_at {
+            if t_read - tl > cfg.hold_s {
+                return report(EndReason::FeaturesLost, backend, done, timings, &st);
+            }
+        }
+        if let (Some(w), Some(e0)) = (cfg.settle_s, st.initial_error) {
+            let band = cfg.settle_px.max(cfg.settle_fraction * e0);
+            if !(e <= band) {
+                last_out_of_band = t_read;
+            } else if t_read - last_out_of_band > w {
+                return report(EndReason::Settled, backend, done, timings, &st);
+            }
+        }
+    }
+}
+
+/// Counters of one run.
+#[derive(Debug, Default)]
+struct State {
+    ticks: u64,
+    frames: u64,
+    bus_errors: u64,
+    lost_at: Option<f64>,
+    last_error: f64,
+    initial_error: Option<f64>,
+}

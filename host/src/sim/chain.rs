@@ -1,0 +1,603 @@
+//! The whole chain in simulation (issue #8): rendered frames, the AIS tracker, the controller,
+//! and six simulated boards running the firmware's board core on the mock bus, driven through
+//! the same servo loop ([`crate::servo::run`]) and bus code as the live arm.
+//!
+//! The simulator is the loop's backend: waiting for the next tick integrates the arm (RK4 at
+//! 1 kHz) on the duties the boards apply and feeds the boards' encoders from the joint angles;
+//! polling features renders the camera's view at its frame rate and tracks it, delivering the
+//! result one frame period after the exposure. Faults (a silent board, bit errors, occluded
+//! features) are injected at set times; the loop's safety checks decide what happens.
+
+use super::evaluate::Evaluator;
+use super::feature_source::{ExactProjection, FeatureSource, SceneView};
+use super::runner::{build_controller, controller_model, plant_robot, SimResult};
+use super::scenario::Scenario;
+use super::world::World;
+use crate::bus::legacy::LegacyClient;
+use crate::bus::mock::{JointHandle, LineFaults, MockBus};
+use crate::bus::v2::V2Client;
+use crate::bus::BusStats;
+use crate::control::{Feature, Kind};
+use crate::render::{self, RenderOptions, Scene};
+use crate::robot::{fkine, Arm, Drive};
+use crate::servo::{self, Backend, EndReason, JointBus, JointScale, LoopConfig, Measurement};
+use crate::servo::{LoopReport, Stage, Tick};
+use crate::vision::{GreyImage, Tracker, TrackerConfig};
+use nalgebra::Vector6;
+use rand::SeedableRng;
+use std::collections::VecDeque;
+use std::time::Instant;
+
+/// Where the controller's features come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum FeatureMode {
+    /// Rendered frames tracked by the AIS tracker.
+    Tracked,
+    /// The exact projection of the target points (for comparison).
+    Exact,
+}
+
+/// Which simulated boards sit on the bus.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum BusKind {
+    /// v2 boards running the firmware's board core.
+    V2,
+    /// The firmware's board core in legacy (PIC-protocol) mode.
+    Legacy,
+}
+
+/// A fault injected during a run.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum Fault {
+    /// Joint `joint` (1-based) stops answering from `at_s`.
+    SilentBoard {
+        /// Joint (1-based).
+        joint: u8,
+        /// From (s).
+        at_s: f64,
+    },
+    /// Bit errors on the line from `at_s` (probability per bit).
+    BitErrors {
+        /// Bit error rate.
+        ber: f64,
+        /// From (s).
+        at_s: f64,
+    },
+    /// Something passes in front of the features from `at_s` for `for_s`.
+    Occlusion {
+        /// The feature (0-based), or every feature.
+        feature: Option<usize>,
+        /// From (s).
+        at_s: f64,
+        /// For (s).
+        for_s: f64,
+    },
+}
+
+impl Fault {
+    /// Parses `silent:J@T`, `ber:RATE@T`, `occlude[:F]@T[+D]` (D defaults to 5 s).
+    pub fn parse(s: &str) -> Result<Fault, String> {
+        let bad = || {
+            format!(
+                "bad fault {s:?}: expected silent:JOINT@SECONDS, ber:RATE@SECONDS or \
+                 occlude[:FEATURE]@SECONDS[+DURATION]"
+            )
+        };
+        let (what, when) = s.split_once('@').ok_or_else(bad)?;
+        let (at, dur) = match when.split_once('+') {
+            Some((a, d)) => (a, Some(d)),
+            None => (when, None),
+        };
+        let num = |x: &str| -> Result<f64, String> {
+            x.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite() && *v >= 0.0)
+                .ok_or_else(bad)
+        };
+        let at_s = num(at)?;
+        let (kind, arg) = match what.split_once(':') {
+            Some((k, a)) => (k, Some(a)),
+            None => (what, None),
+        };
+        match (kind, arg) {
+            ("silent", Some(j)) => {
+                let joint = j.trim().parse::<u8>().ok().filter(|j| (1..=6).contains(j));
+                Ok(Fault::SilentBoard {
+                    joint: joint.ok_or_else(|| format!("bad fault {s:?}: joint must be 1..=6"))?,
+                    at_s,
+                })
+            }
+            ("ber", Some(r)) => {
+                let ber = num(r)?;
+                if ber > 0.5 {
+                    return Err(format!("bad fault {s:?}: a bit error rate is at most 0.5"));
+                }
+                Ok(Fault::BitErrors { ber, at_s })
+            }
+            ("occlude", f) => Ok(Fault::Occlusion {
+                feature: match f {
+                    Some(f) => Some(f.trim().parse::<usize>().map_err(|_| bad())?),
+                    None => None,
+                },
+                at_s,
+                for_s: dur.map(num).transpose()?.unwrap_or(5.0),
+            }),
+            _ => Err(bad()),
+        }
+    }
+}
+
+/// Settings of a whole-chain run.
+#[derive(Debug, Clone)]
+pub struct ChainOptions {
+    /// Tracked (rendered) or exact features.
+    pub features: FeatureMode,
+    /// Boards on the bus.
+    pub bus: BusKind,
+    /// Bus baud rate.
+    pub baud: u32,
+    /// Control (bus) rate (Hz).
+    pub rate_hz: f64,
+    /// Overrides the scenario's duration (s).
+    pub duration_s: Option<f64>,
+    /// End a static-target run this long after its error settled (s).
+    pub stop_when_settled_s: Option<f64>,
+    /// Faults to inject.
+    pub faults: Vec<Fault>,
+    /// Renderer settings.
+    pub render: RenderOptions,
+    /// Tracker settings.
+    pub tracker: TrackerConfig,
+    /// Record a trace sample every this many camera frames.
+    pub trace_every_frames: usize,
+}
+
+impl Default for ChainOptions {
+    fn default() -> Self {
+        ChainOptions {
+            features: FeatureMode::Tracked,
+            bus: BusKind::V2,
+            baud: 1_000_000,
+            rate_hz: 500.0,
+            duration_s: None,
+            stop_when_settled_s: Some(3.0),
+            faults: Vec::new(),
+            render: RenderOptions::default(),
+            tracker: TrackerConfig::default(),
+            trace_every_frames: 1,
+        }
+    }
+}
+
+/// Why a whole-chain run could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum ChainError {
+    /// The scenario is out of reach.
+    #[error(transparent)]
+    World(#[from] super::world::WorldError),
+    /// The scene cannot be built.
+    #[error(transparent)]
+    Scene(#[from] render::TargetError),
+    /// The tracker cannot start on the first frame.
+    #[error("the tracker cannot start on the first rendered frame: {0}")]
+    Tracker(#[from] crate::vision::VisionError),
+    /// Bad option.
+    #[error("{0}")]
+    Option(String),
+}
+
+/// What a whole-chain run produced.
+#[derive(Debug, Clone)]
+pub struct ChainResult {
+    /// The true-error evaluation (same as the exact-feature runner's) and trace.
+    pub sim: SimResult,
+    /// The loop's own report (end reason, timings, frames, bus errors).
+    pub report: LoopReport,
+    /// The client's bus statistics.
+    pub bus: BusStats,
+    /// Whether every board's applied duty was 0 at the end (checked on the simulated boards).
+    pub boards_stopped: bool,
+}
+
+/// Called with every frame the chain's camera rendered and its tracked features (overlays,
+/// animations).
+pub type FrameHook<'h> = &'h mut dyn FnMut(f64, &GreyImage, &[Feature]);
+/// Called with the simulated time at every tick (a progress bar).
+pub type ProgressHook<'h> = &'h mut dyn FnMut(f64);
+
+enum Vision {
+    Exact(ExactProjection),
+    Tracked {
+        tracker: Tracker,
+        scene: Scene,
+        next_exposure: f64,
+        period: f64,
+        pending: VecDeque<(f64, Measurement)>,
+        rng: rand_chacha::ChaCha8Rng,
+    },
+}
+
+struct SimChain<'a, 'h> {
+    world: &'a World,
+    opts: &'a ChainOptions,
+    arm: Arm,
+    bus: MockBus,
+    handles: Vec<JointHandle>,
+    joints: Box<dyn JointBus>,
+    plant_t: f64,
+    plant_dt: f64,
+    vision: Vision,
+    eval: Evaluator,
+    faults: Vec<(Fault, bool)>,
+    render_s: f64,
+    track_s: f64,
+    plant_s: f64,
+    progress: Option<ProgressHook<'h>>,
+    frame_hook: Option<FrameHook<'h>>,
+}
+
+impl SimChain<'_, '_> {
+    fn feed_encoders(&mut self) {
+        let c = self.arm.drives.encoder_counts(&self.arm.state.q);
+        for (h, c) in self.handles.iter().zip(c) {
+            h.set_external_counts(c);
+        }
+    }
+
+    fn inject_faults(&mut self, t: f64) {
+        for (f, done) in self.faults.iter_mut() {
+            if *done {
+                continue;
+            }
+            match *f {
+                Fault::SilentBoard { joint, at_s } if t >= at_s => {
+                    self.bus.set_silent(joint, true);
+                    *done = true;
+                }
+                Fault::BitErrors { ber, at_s } if t >= at_s => {
+                    self.bus.set_line_faults(LineFaults {
+                        bit_error_rate: ber,
+                        drop_rate: 0.0,
+                    });
+                    *done = true;
+                }
+                _ => {}
+            }
+        }
+    }
+
+    fn occlusions(&self, t: f64) -> Vec<Option<usize>> {
+        self.faults
+            .iter()
+            .filter_map(|(f, _)| match *f {
+                Fault::Occlusion {
+                    feature,
+                    at_s,
+                    for_s,
+                } if t >= at_s && t < at_s + for_s => Some(feature),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn camera_pose(&self) -> nalgebra::Isometry3<f64> {
+        self.world
+            .camera
+            .pose(&fkine(&self.arm.robot, &self.arm.state.q))
+    }
+}
+
+/// Paints a flat occluder (a hand, a cable) over the features it hides.
+fn occlude(img: &mut GreyImage, centres: &[nalgebra::Vector2<f64>], half: isize) {
+    let (w, h) = (img.width() as isize, img.height() as isize);
+    for c in centres {
+        let (cu, cv) = (c.x.round() as isize, c.y.round() as isize);
+        for v in (cv - half).max(0)..(cv + half).min(h) {
+            for u in (cu - half).max(0)..(cu + half).min(w) {
+                img.set(u as usize, v as usize, 0.08);
+            }
+        }
+    }
+}
+
+impl Backend for SimChain<'_, '_> {
+    fn now(&self) -> f64 {
+        self.bus.now().as_secs_f64()
+    }
+
+    fn wait_until(&mut self, t: f64) {
+        let wall = Instant::now();
+        while self.plant_t + self.plant_dt <= t + 1e-12 {
+            let duty = Vector6::from_fn(|i, _| {
+                self.handles.get(i).map_or(0.0, |h| h.duty() as f64 / 1000.0)
+            });
+            self.arm.step(self.plant_dt, &Drive::Duty(duty));
+            self.plant_t += self.plant_dt;
+            self.feed_encoders();
+            let tb = std::time::Duration::from_secs_f64(self.plant_t);
+            if self.bus.now() < tb {
+                self.bus.advance_to(tb);
+            }
+            if !self.arm.state.q.iter().all(|x| x.is_finite()) {
+                break;
+            }
+        }
+        let tb = std::time::Duration::from_secs_f64(t.max(0.0));
+        if self.bus.now() < tb {
+            self.bus.advance_to(tb);
+        }
+        self.inject_faults(t);
+        if let Some(p) = self.progress.as_deref_mut() {
+            p(t);
+        }
+        self.plant_s += wall.elapsed().as_secs_f64();
+    }
+
+    fn joints(&mut self) -> &mut dyn JointBus {
+        self.joints.as_mut()
+    }
+
+    fn poll_features(&mut self, t: f64, hints: &[Option<(f32, f32)>]) -> Option<Measurement> {
+        let cam = self.camera_pose();
+        let pts = self.world.points_at(t);
+        let occluded = self.occlusions(t);
+        match &mut self.vision {
+            Vision::Exact(src) => {
+                let latency = src.latency_s;
+                let mut f = src.poll(&SceneView {
+                    t,
+                    camera_pose: &cam,
+                    points: &pts,
+                })?;
+                for (i, f) in f.iter_mut().enumerate() {
+                    if occluded.iter().any(|o| o.is_none_or(|k| k == i)) {
+                        f.lost = true;
+                    }
+                }
+                Some(Measurement {
+                    features: f,
+                    exposure_t: t - latency,
+                })
+            }
+            Vision::Tracked {
+                tracker,
+                scene,
+                next_exposure,
+                period,
+                pending,
+                rng,
+            } => {
+                if t + 1e-9 >= *next_exposure {
+                    let exposure = *next_exposure;
+                    *next_exposure += *period;
+                    let wall = Instant::now();
+                    scene.follow(self.world, t);
+                    let k = self.world.camera.intrinsics;
+                    let mut img = render::render(scene, &cam, &k, &self.opts.render, rng);
+                    if !occluded.is_empty() {
+                        let px = self.world.camera.project_world(&cam, &pts);
+                        let hidden: Vec<_> = px
+                            .iter()
+                            .enumerate()
+                            .filter(|(i, _)| occluded.iter().any(|o| o.is_none_or(|k| k == *i)))
+                            .filter_map(|(_, p)| *p)
+                            .collect();
+                        occlude(&mut img, &hidden, 30);
+                    }
+                    self.render_s += wall.elapsed().as_secs_f64();
+                    let wall = Instant::now();
+                    let states = tracker.update_with_hints(&img, hints);
+                    self.track_s += wall.elapsed().as_secs_f64();
+                    let features: Vec<Feature> = match states {
+                        Ok(st) => st
+                            .iter()
+                            .map(|s| Feature {
+                                px: nalgebra::Vector2::new(s.u as f64, s.v as f64),
+                                lost: s.lost
+                                    || !k.in_view(
+                                        &nalgebra::Vector2::new(s.u as f64, s.v as f64),
+                                        12.0,
+                                    ),
+                            })
+                            .collect(),
+                        // Frame sizes never change in the simulator; count it as all lost.
+                        Err(_) => vec![
+                            Feature {
+                                px: nalgebra::Vector2::zeros(),
+                                lost: true
+                            };
+                            tracker.len()
+                        ],
+                    };
+                    if let Some(hook) = self.frame_hook.as_deref_mut() {
+                        hook(exposure, &img, &features);
+                    }
+                    pending.push_back((
+                        exposure + *period,
+                        Measurement {
+                            features,
+                            exposure_t: exposure,
+                        },
+                    ));
+                }
+                let mut out = None;
+                while pending.front().is_some_and(|(td, _)| *td <= t + 1e-9) {
+                    out = pending.pop_front().map(|(_, m)| m);
+                }
+                out
+            }
+        }
+    }
+
+    fn observe(&mut self, tick: &Tick) -> bool {
+        self.eval.control(tick.t, &tick.tau, tick.holding);
+        let cam = self.camera_pose();
+        let pts = self.world.points_at(tick.t);
+        let q = self.arm.state.q;
+        self.eval
+            .sample(self.world, tick.t, &cam, &pts, &q, tick.holding)
+    }
+
+    fn stage_times(&self) -> Vec<(Stage, f64)> {
+        vec![
+            (Stage::Render, self.render_s),
+            (Stage::Track, self.track_s),
+            (Stage::Plant, self.plant_s),
+        ]
+    }
+}
+
+/// The first frame, rendered at the starting pose, and the features a user would pick on it:
+/// the target points' projections.
+fn first_frame(
+    world: &World,
+    scene: &mut Scene,
+    opts: &RenderOptions,
+    robot: &crate::robot::Robot,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> (GreyImage, Vec<(f32, f32)>) {
+    let cam = world.camera.pose(&fkine(robot, &world.q_start));
+    scene.follow(world, 0.0);
+    let img = render::render(scene, &cam, &world.camera.intrinsics, opts, rng);
+    let seeds = world
+        .camera
+        .project_world(&cam, &world.points_at(0.0))
+        .iter()
+        .map(|p| p.map_or((f32::NAN, f32::NAN), |p| (p.x as f32, p.y as f32)))
+        .collect();
+    (img, seeds)
+}
+
+/// Runs scenario `s` through the whole chain with controller `kind`. `progress` is called with
+/// the simulated time at every tick; `frame_hook` with every rendered frame and its features.
+pub fn run_chain<'h>(
+    s: &Scenario,
+    kind: Kind,
+    opts: &ChainOptions,
+    progress: Option<ProgressHook<'h>>,
+    frame_hook: Option<FrameHook<'h>>,
+) -> Result<ChainResult, ChainError> {
+    if !(opts.rate_hz.is_finite() && (50.0..=5000.0).contains(&opts.rate_hz)) {
+        return Err(ChainError::Option(format!(
+            "the control rate must be in [50, 5000] Hz, got {}",
+            opts.rate_hz
+        )));
+    }
+    let wall = Instant::now();
+    let robot = plant_robot(s);
+    let world = World::new(s, &robot)?;
+    let mut ctrl = build_controller(kind, s, &world);
+    let model = controller_model(s, &world, &robot);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(s.seed.wrapping_add(11));
+    let vision = match opts.features {
+        FeatureMode::Exact => {
+            let mut src = ExactProjection::new(
+                world.camera,
+                s.camera_fps,
+                1.0 / s.camera_fps,
+                s.pixel_noise_px,
+                s.seed.wrapping_add(7),
+            );
+            if !s.view_limits {
+                src.margin_px = -1e9;
+            }
+            Vision::Exact(src)
+        }
+        FeatureMode::Tracked => {
+            let mut scene = render::scenario_scene(s.target, &world, s.seed)?;
+            let (img, seeds) = first_frame(&world, &mut scene, &opts.render, &robot, &mut rng);
+            let tracker = Tracker::new(&img, &seeds, opts.tracker.clone())?;
+            Vision::Tracked {
+                tracker,
+                scene,
+                next_exposure: 0.0,
+                period: 1.0 / s.camera_fps,
+                pending: VecDeque::new(),
+                rng,
+            }
+        }
+    };
+    let arm = Arm::new(robot.clone(), world.q_start);
+    let scale = JointScale::from_drives(&arm.drives, &robot.joint_limits());
+    let (bus, joints): (MockBus, Box<dyn JointBus>) = match opts.bus {
+        BusKind::V2 => {
+            let bus = MockBus::v2(6, opts.baud).with_seed(s.seed);
+            let c = V2Client::new(bus.port());
+            (bus, Box::new(servo::V2Joints::new(c, &scale)))
+        }
+        BusKind::Legacy => {
+            let bus = MockBus::legacy(6, opts.baud).with_seed(s.seed);
+            let c = LegacyClient::new(bus.port());
+            let full = joint_fw::board::LEGACY_PWM_FULL as f64;
+            (bus, Box::new(servo::LegacyJoints::new(c, &scale, full)))
+        }
+    };
+    let handles: Vec<JointHandle> = bus.addresses().iter().filter_map(|a| bus.joint(*a)).collect();
+    let duration = opts.duration_s.unwrap_or(s.duration_s);
+    let mut backend = SimChain {
+        world: &world,
+        opts,
+        arm,
+        bus: bus.clone(),
+        handles,
+        joints,
+        plant_t: 0.0,
+        plant_dt: 1e-3,
+        vision,
+        eval: Evaluator::new(s, duration, opts.stop_when_settled_s, opts.trace_every_frames),
+        faults: opts.faults.iter().map(|f| (*f, false)).collect(),
+        render_s: 0.0,
+        track_s: 0.0,
+        plant_s: 0.0,
+        progress,
+        frame_hook,
+    };
+    backend.feed_encoders();
+    let cfg = LoopConfig {
+        rate_hz: opts.rate_hz,
+        duration_s: duration,
+        limits: robot.joint_limits(),
+        home: Some(world.q_start),
+        settle_s: None,
+        velocity_limit: Vector6::repeat(4.0),
+        ..LoopConfig::default()
+    };
+    let report = servo::run(
+        &mut backend,
+        ctrl.as_mut(),
+        &model,
+        &model.drives,
+        &world.desired_px,
+        &cfg,
+        None,
+    );
+    let boards_stopped = backend.handles.iter().all(|h| h.duty() == 0);
+    let bus_stats = backend.joints.stats();
+    let cam = backend.camera_pose();
+    let mut summary =
+        backend
+            .eval
+            .finish(s, &world, ctrl.name(), &cam, wall.elapsed().as_secs_f64());
+    // A run the loop ended on a fault has not converged, whatever the image says.
+    if report.end.is_fault() && !matches!(report.end, EndReason::FeaturesLost) {
+        summary.converged = false;
+    }
+    let trace = std::mem::take(&mut backend.eval.trace);
+    drop(backend);
+    Ok(ChainResult {
+        sim: SimResult {
+            summary,
+            trace,
+            desired_px: world.desired_px.clone(),
+            q_desired: world.q_desired.into(),
+            desired_camera_xyz: world.desired_camera.translation.vector.into(),
+        },
+        report,
+        bus: bus_stats,
+        boards_stopped,
+    })
+}

@@ -1,0 +1,194 @@
+//! How a simulated run is judged: on the true (noise-free) projection of the target points by
+//! the true camera, sampled at the camera rate, whatever the controller was fed (exact
+//! features, tracked features, predictions). One evaluator serves the exact-feature runner and
+//! the whole chain, so their summaries compare like with like.
+
+use super::runner::{Summary, TraceSample, CONVERGED_PX, SETTLING_FRACTION, WRONG_POSE_CM};
+use super::scenario::{MotionKind, Scenario};
+use super::world::World;
+use nalgebra::{Isometry3, Point3, Vector2, Vector6};
+
+/// Mean pixel distance of projected points from the desired ones (a point behind the camera
+/// counts as 10^4 px).
+pub fn mean_error(px: &[Option<Vector2<f64>>], desired: &[Vector2<f64>]) -> f64 {
+    let n = desired.len().max(1) as f64;
+    px.iter()
+        .zip(desired)
+        .map(|(p, d)| p.map_or(1e4, |p| (p - d).norm()))
+        .sum::<f64>()
+        / n
+}
+
+/// Running evaluation of one run.
+#[derive(Debug, Clone)]
+pub struct Evaluator {
+    fps: f64,
+    duration: f64,
+    moving: bool,
+    stop_when_settled_s: Option<f64>,
+    trace_every: usize,
+    frame_index: usize,
+    err_sum: f64,
+    err2_sum: f64,
+    frames: usize,
+    initial: Option<f64>,
+    last_err: f64,
+    last_out_of_band: f64,
+    /// When the controller first made its controlled stop.
+    pub lost_at: Option<f64>,
+    /// Largest joint torque commanded (N m).
+    pub max_tau: f64,
+    /// Trace samples.
+    pub trace: Vec<TraceSample>,
+    last_t: f64,
+}
+
+impl Evaluator {
+    /// An evaluator for scenario `s` over `duration` s; it asks to stop `stop_when_settled_s`
+    /// after a static target's error settled, and records every `trace_every` camera frames.
+    pub fn new(
+        s: &Scenario,
+        duration: f64,
+        stop_when_settled_s: Option<f64>,
+        trace_every: usize,
+    ) -> Evaluator {
+        Evaluator {
+            fps: s.camera_fps,
+            duration,
+            moving: s.target_motion.kind != MotionKind::None,
+            stop_when_settled_s,
+            trace_every,
+            frame_index: 0,
+            err_sum: 0.0,
+            err2_sum: 0.0,
+            frames: 0,
+            initial: None,
+            last_err: 0.0,
+            last_out_of_band: 0.0,
+            lost_at: None,
+            max_tau: 0.0,
+            trace: Vec::new(),
+            last_t: 0.0,
+        }
+    }
+
+    /// Notes the controller's output at `t` (its torque and whether it is holding).
+    pub fn control(&mut self, t: f64, tau: &Vector6<f64>, stopped: bool) {
+        self.max_tau = self.max_tau.max(tau.amax());
+        if stopped && self.lost_at.is_none() {
+            self.lost_at = Some(t);
+        }
+    }
+
+    /// Samples the true error at `t` if a camera frame is due; returns true when the run can end
+    /// (settled long enough, held long enough after a loss, or the arm state blew up).
+    pub fn sample(
+        &mut self,
+        world: &World,
+        t: f64,
+        cam: &Isometry3<f64>,
+        pts: &[Point3<f64>],
+        q: &Vector6<f64>,
+        stopped: bool,
+    ) -> bool {
+        self.last_t = t;
+        let frame_now = (t * self.fps).floor() as usize;
+        if frame_now < self.frame_index {
+            return false;
+        }
+        self.frame_index = frame_now + 1;
+        let px = world.camera.project_world(cam, pts);
+        let e = mean_error(&px, &world.desired_px);
+        let e0 = *self.initial.get_or_insert(e);
+        self.err_sum += e;
+        self.err2_sum += e * e;
+        self.frames += 1;
+        self.last_err = e;
+        let band = CONVERGED_PX.max(SETTLING_FRACTION * e0);
+        if e > band {
+            self.last_out_of_band = t;
+        }
+        if self.trace_every > 0 && self.frames % self.trace_every == 1 % self.trace_every {
+            self.trace.push(TraceSample {
+                t,
+                error_px: e,
+                features: px
+                    .iter()
+                    .map(|p| p.map_or([f64::NAN; 2], |p| [p.x, p.y]))
+                    .collect(),
+                q: (*q).into(),
+                camera_xyz: cam.translation.vector.into(),
+                stopped,
+            });
+        }
+        let settled_long = self
+            .stop_when_settled_s
+            .is_some_and(|w| !self.moving && t - self.last_out_of_band > w && e < band);
+        let hold_done = self.lost_at.is_some_and(|tl| t - tl > 1.0);
+        settled_long || hold_done || !q.iter().all(|x| x.is_finite())
+    }
+
+    /// The summary at the end of the run, with the arm's final camera pose `cam`.
+    pub fn finish(
+        &self,
+        s: &Scenario,
+        world: &World,
+        controller: &str,
+        cam: &Isometry3<f64>,
+        wall_time_s: f64,
+    ) -> Summary {
+        let sim_time = self.last_t;
+        let e0 = self.initial.unwrap_or(0.0);
+        let band = CONVERGED_PX.max(SETTLING_FRACTION * e0);
+        let lost = self.lost_at.is_some();
+        let last_err = self.last_err;
+        let want = world.desired_camera_at(sim_time);
+        let pose_cm = (cam.translation.vector - want.translation.vector).norm() * 100.0;
+        let rot_deg = (cam.rotation.inverse() * want.rotation)
+            .angle()
+            .to_degrees();
+        // A settled static-target run stops early; the rest of its duration counts at the
+        // final error, so that means compare runs over the same horizon.
+        let settled_early = !lost && !self.moving && last_err < band;
+        let rest = if settled_early {
+            ((self.duration - sim_time) * self.fps).max(0.0)
+        } else {
+            0.0
+        };
+        let (err_sum, err2_sum, frames) = (
+            self.err_sum + rest * last_err,
+            self.err2_sum + rest * last_err * last_err,
+            self.frames as f64 + rest,
+        );
+        let mean = if frames > 0.0 { err_sum / frames } else { 0.0 };
+        let converged = !lost
+            && if self.moving {
+                mean < 100.0
+            } else {
+                last_err < band
+            };
+        Summary {
+            scenario: s.name.clone(),
+            controller: controller.to_string(),
+            converged,
+            settling_time_s: (!lost && last_err < band && !self.moving)
+                .then_some(self.last_out_of_band),
+            final_feature_error_px: last_err,
+            mean_feature_error_px: mean,
+            rms_feature_error_px: if frames > 0.0 {
+                (err2_sum / frames).sqrt()
+            } else {
+                0.0
+            },
+            initial_feature_error_px: e0,
+            features_lost: lost,
+            lost_at_s: self.lost_at,
+            final_pose_error_cm: pose_cm,
+            final_rotation_error_deg: rot_deg,
+            wrong_pose: converged && !self.moving && pose_cm > WRONG_POSE_CM,
+            max_torque_nm: self.max_tau,
+            sim_time_s: sim_time,
+            wall_time_s: wall_time_s,
+        }
+    }
+}
