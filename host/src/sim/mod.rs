@@ -11,6 +11,7 @@ pub mod actuation;
 pub mod chain;
 pub mod evaluate;
 pub mod feature_source;
+pub mod plot;
 pub mod runner;
 pub mod scenario;
 pub mod world;
