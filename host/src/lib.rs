@@ -13,8 +13,8 @@
 
 pub mod bus;
 pub mod camera;
-pub mod config;
 pub mod cli;
+pub mod config;
 pub mod control;
 pub mod render;
 pub mod robot;

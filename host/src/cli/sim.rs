@@ -1,12 +1,32 @@
 //! `vservo sim`: closed-loop visual-servo simulation of a scenario (thesis-facts §7).
+//!
+//! By default the whole chain (issue #8): rendered frames, the AIS tracker, the controller and
+//! six simulated boards on the mock bus, through the servo loop the live arm uses. `--bus
+//! direct` runs the exact-feature study instead (drives and encoders modelled directly, control
+//! at 1 kHz), which is what `vservo sweep` and the §7 table use.
 
 use crate::control::Kind;
+use crate::servo::Stage;
+use crate::sim::chain::{self, BusKind, ChainOptions, ChainResult, Fault, FeatureMode};
+use crate::sim::plot;
 use crate::sim::scenario::{builtin, builtin_names};
-use crate::sim::{RunOptions, Scenario};
+use crate::sim::{RunOptions, Scenario, SimResult};
 use anyhow::Context;
+use std::path::{Path, PathBuf};
 
 /// The scenario `vservo sim` runs when none is named.
 pub const DEFAULT_SCENARIO: &str = "planar-rotation";
+
+/// How the joints are reached.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BusArg {
+    /// v2 boards (the firmware's board core) on the mock bus.
+    V2,
+    /// The board core in legacy (PIC-protocol) mode on the mock bus.
+    Legacy,
+    /// No bus: drives and encoders modelled directly (the exact-feature study of issue #7).
+    Direct,
+}
 
 /// Arguments of `vservo sim`.
 #[derive(Debug, clap::Args)]
@@ -20,18 +40,66 @@ pub struct Args {
     /// Simulated seconds (overrides the scenario's duration_s).
     #[arg(long)]
     pub duration: Option<f64>,
+    /// Features from rendered frames tracked by the AIS tracker, or the exact projections.
+    #[arg(long, value_enum, default_value_t = FeatureMode::Tracked)]
+    pub features: FeatureMode,
+    /// The joints' bus.
+    #[arg(long, value_enum, default_value_t = BusArg::V2)]
+    pub bus: BusArg,
+    /// Bus baud rate.
+    #[arg(long, default_value_t = 1_000_000)]
+    pub baud: u32,
+    /// Control (bus) rate, Hz.
+    #[arg(long, default_value_t = 1000.0)]
+    pub rate: f64,
+    /// Inject a fault: silent:JOINT@S (a board falls silent), ber:RATE@S (bit errors on the
+    /// line), occlude[:FEATURE]@S[+DURATION] (features hidden). Repeatable.
+    #[arg(long = "fault", value_parser = Fault::parse)]
+    pub faults: Vec<Fault>,
+    /// Where to write the summary, trace and plots (default: sim-out/<scenario>-<controller>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write plots (PNG and SVG) into this directory instead of the output directory.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+    /// Also write every Nth rendered frame with the tracked features drawn on it (PNG).
+    #[arg(long, value_name = "N")]
+    pub frames_every: Option<usize>,
+    /// Also write an animated GIF of the tracked frames (run.gif in the output directory).
+    #[arg(long)]
+    pub gif: bool,
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
-    /// Write plots (SVG) of the feature error, image trajectories and joints into this directory.
-    #[arg(long)]
-    pub plot: Option<std::path::PathBuf>,
     /// List the built-in scenarios and exit.
     #[arg(long)]
     pub list: bool,
     /// Run the full duration even after the error has settled.
     #[arg(long)]
     pub full: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// The JSON summary of a whole-chain run: the exact runner's fields plus the chain's own.
+#[derive(Debug, serde::Serialize)]
+struct ChainSummary<'a> {
+    #[serde(flatten)]
+    summary: &'a crate::sim::Summary,
+    features: FeatureMode,
+    bus: &'a str,
+    end: &'a crate::servo::EndReason,
+    joints_stopped: bool,
+    frames: u64,
+    ticks: u64,
+    control_rate_hz: f64,
+    bus_errors: u64,
+    bus_timeouts: u64,
+    bus_crc_errors: u64,
+    sim_seconds_per_wall_second: f64,
+    time_share: Vec<(&'static str, f64)>,
+    output_dir: String,
 }
 
 /// Runs `vservo sim`.
@@ -50,57 +118,300 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     let s = Scenario::load(&args.scenario)?;
+    let out = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from("sim-out").join(format!("{}-{}", s.name, args.controller.name()))
+    });
+    std::fs::create_dir_all(&out)
+        .with_context(|| format!("cannot create output directory {}", out.display()))?;
+    let plot_dir = args.plot.clone().unwrap_or_else(|| out.clone());
+    std::fs::create_dir_all(&plot_dir)
+        .with_context(|| format!("cannot create plot directory {}", plot_dir.display()))?;
+    let bus = match args.bus {
+        BusArg::Direct => return run_direct(&args, &s, &out, &plot_dir),
+        BusArg::V2 => BusKind::V2,
+        BusArg::Legacy => BusKind::Legacy,
+    };
+    let opts = ChainOptions {
+        features: args.features,
+        bus,
+        baud: args.baud,
+        rate_hz: args.rate,
+        duration_s: args.duration,
+        stop_when_settled_s: (!args.full).then_some(3.0),
+        faults: args.faults.clone(),
+        ..ChainOptions::default()
+    };
+    let duration = args.duration.unwrap_or(s.duration_s);
+    let bar = progress_bar(duration, args.quiet || args.json);
+    let mut on_tick = |t: f64| bar.set_position((t * 100.0) as u64);
+    let mut frames = FrameOutput::new(&out, args.frames_every, args.gif, &s)?;
+    let mut on_frame = |t: f64, img: &crate::vision::GreyImage, f: &[crate::control::Feature]| {
+        frames.push(t, img, f)
+    };
+    let r = chain::run_chain(
+        &s,
+        args.controller,
+        &opts,
+        Some(&mut on_tick),
+        (args.frames_every.is_some() || args.gif).then_some(&mut on_frame),
+    )?;
+    bar.finish_and_clear();
+    let written = frames.finish()?;
+    write_outputs(&r.sim, &out, &plot_dir)?;
+    let summary = chain_summary(&r, &args, &out);
+    std::fs::write(
+        out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)? + "\n",
+    )
+    .with_context(|| format!("cannot write {}", out.join("summary.json").display()))?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        print_summary(&r.sim.summary);
+        print_chain(&summary, &r);
+        if written > 0 {
+            println!("  frames written     {written}");
+        }
+        println!("wrote {}", out.display());
+    }
+    Ok(())
+}
+
+fn progress_bar(duration: f64, hidden: bool) -> indicatif::ProgressBar {
+    if hidden {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new((duration * 100.0) as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {msg} {elapsed_precise} eta {eta}")
+            .expect("valid template"),
+    );
+    bar.set_message("simulating");
+    bar
+}
+
+/// Rendered frames with the tracked features drawn on them, as PNGs and/or a GIF.
+struct FrameOutput {
+    dir: PathBuf,
+    every: Option<usize>,
+    gif: Option<plot::Animation>,
+    desired: Vec<nalgebra::Vector2<f64>>,
+    seen: usize,
+    written: usize,
+    error: Option<anyhow::Error>,
+}
+
+impl FrameOutput {
+    fn new(out: &Path, every: Option<usize>, gif: bool, s: &Scenario) -> anyhow::Result<Self> {
+        let desired = if every.is_some() || gif {
+            let robot = crate::sim::runner::plant_robot(s);
+            crate::sim::world::World::new(s, &robot)?.desired_px
+        } else {
+            Vec::new()
+        };
+        let dir = out.join("frames");
+        if every.is_some() {
+            std::fs::create_dir_all(&dir)
+                .with_context(|| format!("cannot create {}", dir.display()))?;
+        }
+        Ok(FrameOutput {
+            dir,
+            every: every.map(|n| n.max(1)),
+            gif: gif.then(|| plot::Animation::new(2)),
+            desired,
+            seen: 0,
+            written: 0,
+            error: None,
+        })
+    }
+
+    fn push(&mut self, _t: f64, img: &crate::vision::GreyImage, f: &[crate::control::Feature]) {
+        let i = self.seen;
+        self.seen += 1;
+        let want_png = self.every.is_some_and(|n| i % n == 0);
+        if !want_png && self.gif.is_none() {
+            return;
+        }
+        let tracked: Vec<(f64, f64, bool)> = f.iter().map(|f| (f.px.x, f.px.y, !f.lost)).collect();
+        let rgb = plot::overlay(img, &tracked, &self.desired);
+        if want_png && self.error.is_none() {
+            let p = self.dir.join(format!("frame-{i:05}.png"));
+            match rgb.save(&p) {
+                Ok(()) => self.written += 1,
+                Err(e) => self.error = Some(anyhow::anyhow!("cannot write {}: {e}", p.display())),
+            }
+        }
+        if let Some(g) = &mut self.gif {
+            g.push(&rgb);
+        }
+    }
+
+    fn finish(self) -> anyhow::Result<usize> {
+        if let Some(e) = self.error {
+            return Err(e);
+        }
+        if let Some(g) = &self.gif {
+            if !g.is_empty() {
+                g.write(&self.dir.with_file_name("run.gif"))?;
+            }
+        }
+        Ok(self.written)
+    }
+}
+
+/// Plots and the trace CSV.
+fn write_outputs(r: &SimResult, out: &Path, plot_dir: &Path) -> anyhow::Result<()> {
+    plot::write_run_plots(r, plot_dir)?;
+    let mut csv = String::from("t_s,error_px,stopped");
+    for i in 0..r.desired_px.len() {
+        csv += &format!(",u{i},v{i}");
+    }
+    for j in 1..=6 {
+        csv += &format!(",q{j}_rad");
+    }
+    csv += ",camera_x_m,camera_y_m,camera_z_m\n";
+    for t in &r.trace {
+        csv += &format!("{:.4},{:.4},{}", t.t, t.error_px, t.stopped as u8);
+        for f in &t.features {
+            csv += &format!(",{:.3},{:.3}", f[0], f[1]);
+        }
+        for q in t.q.iter().chain(t.camera_xyz.iter()) {
+            csv += &format!(",{q:.6}");
+        }
+        csv += "\n";
+    }
+    let p = out.join("trace.csv");
+    std::fs::write(&p, csv).with_context(|| format!("cannot write {}", p.display()))
+}
+
+fn chain_summary<'a>(r: &'a ChainResult, args: &Args, out: &Path) -> ChainSummary<'a> {
+    let m = &r.sim.summary;
+    let t = &r.report.timings;
+    let stages = [
+        Stage::Render,
+        Stage::Track,
+        Stage::Control,
+        Stage::Bus,
+        Stage::Plant,
+    ];
+    let total: f64 = stages.iter().map(|s| t.stage(*s)).sum::<f64>().max(1e-12);
+    ChainSummary {
+        summary: m,
+        features: args.features,
+        bus: match args.bus {
+            BusArg::V2 => "v2",
+            BusArg::Legacy => "legacy",
+            BusArg::Direct => "direct",
+        },
+        end: &r.report.end,
+        joints_stopped: r.report.joints_stopped && r.boards_stopped,
+        frames: r.report.frames,
+        ticks: r.report.ticks,
+        control_rate_hz: args.rate,
+        bus_errors: r.report.bus_errors,
+        bus_timeouts: r.bus.timeouts,
+        bus_crc_errors: r.bus.crc_errors,
+        sim_seconds_per_wall_second: m.sim_time_s / m.wall_time_s.max(1e-9),
+        time_share: stages
+            .iter()
+            .map(|s| (s.name(), t.stage(*s) / total))
+            .collect(),
+        output_dir: out.display().to_string(),
+    }
+}
+
+fn print_chain(c: &ChainSummary, r: &ChainResult) {
+    println!(
+        "  chain              {:?} features, {} bus at {} Hz: {} frames, {} ticks",
+        c.features, c.bus, c.control_rate_hz, c.frames, c.ticks
+    );
+    println!(
+        "  ended              {}",
+        serde_json::to_string(c.end).unwrap_or_default()
+    );
+    println!(
+        "  joints stopped     {} (every board's applied duty 0 at the end: {})",
+        c.joints_stopped, r.boards_stopped
+    );
+    println!(
+        "  bus                {} errors, {} timeouts, {} CRC errors",
+        c.bus_errors, c.bus_timeouts, c.bus_crc_errors
+    );
+    let shares: Vec<String> = c
+        .time_share
+        .iter()
+        .map(|(n, f)| format!("{n} {:.0} %", f * 100.0))
+        .collect();
+    println!("  wall time share    {}", shares.join(", "));
+}
+
+fn print_summary(m: &crate::sim::Summary) {
+    println!(
+        "scenario {} with the {} controller",
+        m.scenario, m.controller
+    );
+    println!("  converged          {}", m.converged);
+    match m.settling_time_s {
+        Some(t) => println!("  settling time      {t:.2} s"),
+        None => println!("  settling time      - (did not settle)"),
+    }
+    println!(
+        "  feature error      initial {:.1} px, final {:.2} px, mean {:.2} px",
+        m.initial_feature_error_px, m.final_feature_error_px, m.mean_feature_error_px
+    );
+    println!(
+        "  features lost      {}{}",
+        m.features_lost,
+        m.lost_at_s
+            .map(|t| format!(" (at {t:.2} s; controlled stop)"))
+            .unwrap_or_default()
+    );
+    println!(
+        "  camera pose error  {:.2} cm, {:.2} deg{}",
+        m.final_pose_error_cm,
+        m.final_rotation_error_deg,
+        if m.wrong_pose {
+            " (wrong pose matching the image)"
+        } else {
+            ""
+        }
+    );
+    println!(
+        "  simulated {:.2} s in {:.2} s wall ({:.1}x real time)",
+        m.sim_time_s,
+        m.wall_time_s,
+        m.sim_time_s / m.wall_time_s.max(1e-9)
+    );
+}
+
+/// The exact-feature study: drives and encoders modelled directly, control at 1 kHz.
+fn run_direct(args: &Args, s: &Scenario, out: &Path, plot_dir: &Path) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.features == FeatureMode::Exact,
+        "--bus direct runs with exact features only: add --features exact"
+    );
+    anyhow::ensure!(
+        args.faults.is_empty(),
+        "--fault needs the mock bus (--bus v2 or legacy)"
+    );
     let opts = RunOptions {
         duration_s: args.duration,
         stop_when_settled_s: (!args.full).then_some(3.0),
         ..Default::default()
     };
-    let r = crate::sim::run(&s, args.controller, &opts)?;
-    if let Some(dir) = &args.plot {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create plot directory {}", dir.display()))?;
-        super::sweep::plot_run(&r, dir)?;
-    }
+    let r = crate::sim::run(s, args.controller, &opts)?;
+    write_outputs(&r, out, plot_dir)?;
     let m = &r.summary;
+    std::fs::write(
+        out.join("summary.json"),
+        serde_json::to_string_pretty(m)? + "\n",
+    )
+    .with_context(|| format!("cannot write {}", out.join("summary.json").display()))?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(m)?);
     } else {
-        println!(
-            "scenario {} with the {} controller",
-            m.scenario, m.controller
-        );
-        println!("  converged          {}", m.converged);
-        match m.settling_time_s {
-            Some(t) => println!("  settling time      {t:.2} s"),
-            None => println!("  settling time      - (did not settle)"),
-        }
-        println!(
-            "  feature error      initial {:.1} px, final {:.2} px, mean {:.2} px",
-            m.initial_feature_error_px, m.final_feature_error_px, m.mean_feature_error_px
-        );
-        println!(
-            "  features lost      {}{}",
-            m.features_lost,
-            m.lost_at_s
-                .map(|t| format!(" (at {t:.2} s; controlled stop)"))
-                .unwrap_or_default()
-        );
-        println!(
-            "  camera pose error  {:.2} cm, {:.2} deg{}",
-            m.final_pose_error_cm,
-            m.final_rotation_error_deg,
-            if m.wrong_pose {
-                " (wrong pose matching the image)"
-            } else {
-                ""
-            }
-        );
-        println!(
-            "  simulated {:.2} s in {:.2} s wall ({:.1}x real time)",
-            m.sim_time_s,
-            m.wall_time_s,
-            m.sim_time_s / m.wall_time_s.max(1e-9)
-        );
+        print_summary(m);
+        println!("wrote {}", out.display());
     }
     Ok(())
 }

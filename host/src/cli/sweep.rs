@@ -2,11 +2,11 @@
 //! table, JSON and an SVG plot, with a progress bar.
 
 use crate::control::Kind;
+use crate::sim::plot::{plot_err, register_font, COLOURS};
 use crate::sim::scenario::{
     initial_depth, initial_rotation, jacobian_depth, target_position, Scenario,
 };
-use crate::sim::plot::{plot_err, register_font, COLOURS};
-use crate::sim::{RunOptions, SimResult, Summary};
+use crate::sim::{RunOptions, Summary};
 use anyhow::Context;
 use plotters::prelude::*;
 use rayon::prelude::*;
@@ -254,10 +254,4 @@ pub fn plot_sweep(
         .map_err(plot_err)?;
     root.present().map_err(plot_err)?;
     Ok(())
-}
-
-/// Plots of one run into `dir` (PNG and SVG), for `vservo sim --plot`: see
-/// [`crate::sim::plot::write_run_plots`], where the one implementation lives.
-pub fn plot_run(r: &SimResult, dir: &std::path::Path) -> anyhow::Result<()> {
-    crate::sim::plot::write_run_plots(r, dir).map(|_| ())
 }

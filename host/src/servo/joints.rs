@@ -87,8 +87,11 @@ pub trait JointBus: Send {
     /// Finds every joint, configures its watchdog (ms) and limits, clears stale faults and
     /// reads where the joints are. `home`, when given, presets the board positions to those
     /// angles first (the arm is known to be there).
-    fn start(&mut self, watchdog_ms: u16, home: Option<&Vector6<f64>>)
-        -> Result<JointReading, JointError>;
+    fn start(
+        &mut self,
+        watchdog_ms: u16,
+        home: Option<&Vector6<f64>>,
+    ) -> Result<JointReading, JointError>;
     /// Commands `volts` to every joint and reads them back (one bus cycle).
     fn exchange(&mut self, volts: &Vector6<f64>) -> Result<JointReading, JointError>;
     /// Stops every joint (duty 0; on v2 an emergency stop as well when `hard`).
@@ -135,7 +138,11 @@ fn latched(i: usize, f: Faults) -> Option<(usize, String)> {
 
 impl<T: Transport> JointBus for V2Joints<T> {
     fn describe(&self) -> String {
-        format!("{} (v2, {} baud)", self.client.transport().port(), self.client.transport().baud())
+        format!(
+            "{} (v2, {} baud)",
+            self.client.transport().port(),
+            self.client.transport().baud()
+        )
     }
 
     fn len(&self) -> usize {
@@ -309,7 +316,14 @@ impl<T: Transport> JointBus for LegacyJoints<T> {
 
     fn stop(&mut self, _hard: bool) -> Result<(), JointError> {
         let links = self.links();
-        self.client.stop(&links)
+        self.client.stop(&links)?;
+        // The stop is unanswered: return once its bytes have left the wire (two rounds of a
+        // 3-byte resync and a 3-byte PWM command per link).
+        let t = self.client.transport_mut();
+        let bytes = 2 * (3 + 3 * links.len());
+        let done = t.now() + crate::bus::timing::wire_time(bytes, t.baud());
+        t.wait_until(done);
+        Ok(())
     }
 
     fn stats(&self) -> BusStats {

@@ -66,8 +66,8 @@ pub struct LoopConfig {
     pub duration_s: f64,
     /// The boards' watchdog (ms): a host that stops commanding stops the arm within this.
     pub watchdog_ms: u16,
-    /// Exchanges in a row with a joint missing before the loop stops the arm.
-    pub max_silent_cycles: u32,
+    /// How long a joint may go without answering before the loop stops the arm (s).
+    pub max_silent_s: f64,
     /// Bus errors (dropped frames, failed links) tolerated per second of run before stopping.
     pub max_bus_errors_per_s: f64,
     /// Missed deadlines in a row tolerated before stopping.
@@ -99,7 +99,7 @@ impl Default for LoopConfig {
             rate_hz: 200.0,
             duration_s: 30.0,
             watchdog_ms: 100,
-            max_silent_cycles: 3,
+            max_silent_s: 0.02,
             max_bus_errors_per_s: 50.0,
             max_missed_in_row: 20,
             hold_s: 1.0,
@@ -251,7 +251,12 @@ fn mean_error(features: &[Feature], desired: &[Vector2<f64>]) -> f64 {
 }
 
 /// Predicts features at q from a measurement taken at q_e: s + J(q) (q - q_e) [4.20].
-fn predict(model: &VisualModel, m: &[Feature], q_e: &Vector6<f64>, q: &Vector6<f64>) -> Vec<Feature> {
+fn predict(
+    model: &VisualModel,
+    m: &[Feature],
+    q_e: &Vector6<f64>,
+    q: &Vector6<f64>,
+) -> Vec<Feature> {
     if m.iter().any(|f| f.lost) || m.len() != model.n_features() {
         return m.to_vec();
     }
@@ -281,27 +286,28 @@ pub fn run(
 ) -> LoopReport {
     let period = 1.0 / cfg.rate_hz;
     let mut timings = Timings::new(period);
-    let report = |end: EndReason, backend: &mut dyn Backend, t: f64, timings: Timings, st: &State| {
-        // A soft stop (duty 0) after a normal end; an emergency stop as well after a fault.
-        let stopped = backend.joints().stop(end.is_fault()).is_ok();
-        let mut timings = timings;
-        for (stage, s) in backend.stage_times() {
-            timings.add_total(stage, s);
-        }
-        timings.finish();
-        LoopReport {
-            end,
-            t_end: t,
-            ticks: st.ticks,
-            frames: st.frames,
-            lost_at_s: st.lost_at,
-            final_error_px: st.last_error,
-            initial_error_px: st.initial_error.unwrap_or(f64::NAN),
-            joints_stopped: stopped,
-            bus_errors: st.bus_errors,
-            timings,
-        }
-    };
+    let report =
+        |end: EndReason, backend: &mut dyn Backend, t: f64, timings: Timings, st: &State| {
+            // A soft stop (duty 0) after a normal end; an emergency stop as well after a fault.
+            let stopped = backend.joints().stop(end.is_fault()).is_ok();
+            let mut timings = timings;
+            for (stage, s) in backend.stage_times() {
+                timings.add_total(stage, s);
+            }
+            timings.finish();
+            LoopReport {
+                end,
+                t_end: t,
+                ticks: st.ticks,
+                frames: st.frames,
+                lost_at_s: st.lost_at,
+                final_error_px: st.last_error,
+                initial_error_px: st.initial_error.unwrap_or(f64::NAN),
+                joints_stopped: stopped,
+                bus_errors: st.bus_errors,
+                timings,
+            }
+        };
     let mut st = State::default();
     let t0 = backend.now();
     let first = match backend.joints().start(cfg.watchdog_ms, cfg.home.as_ref()) {
@@ -327,7 +333,7 @@ pub fn run(
     // (features, q at exposure) of the latest measurement.
     let mut latest: Option<(Vec<Feature>, Vector6<f64>, f64)> = None;
     let mut q_history: std::collections::VecDeque<(f64, Vector6<f64>)> = Default::default();
-    let mut silent = [0u32; 6];
+    let mut last_answer = [backend.now(); 6];
     let mut missed_in_row = 0u32;
     let mut last_out_of_band = 0.0;
     let mut k: u64 = 0;
@@ -364,9 +370,10 @@ pub fn run(
         timings.add(Stage::Bus, wall.elapsed().as_secs_f64());
         let t_read = backend.now();
         st.bus_errors += reading.errors as u64;
-        for (i, s) in silent.iter_mut().enumerate().take(n_joints) {
-            *s = if reading.answered[i] { 0 } else { *s + 1 };
-            if *s > cfg.max_silent_cycles {
+        for (i, last) in last_answer.iter_mut().enumerate().take(n_joints) {
+            if reading.answered[i] {
+                *last = t_read;
+            } else if t_read - *last > cfg.max_silent_s {
                 return report(
                     EndReason::BoardSilent { joint: i + 1 },
                     backend,
@@ -378,11 +385,20 @@ pub fn run(
         }
         if st.bus_errors as f64 > cfg.max_bus_errors_per_s * (t_read - start).max(1.0) {
             let errors = st.bus_errors;
-            return report(EndReason::BusErrors { errors }, backend, t_read, timings, &st);
+            return report(
+                EndReason::BusErrors { errors },
+                backend,
+                t_read,
+                timings,
+                &st,
+            );
         }
         if let Some((i, fault)) = reading.latched_fault.clone() {
             return report(
-                EndReason::BoardFault { joint: i + 1, fault },
+                EndReason::BoardFault {
+                    joint: i + 1,
+                    fault,
+                },
                 backend,
                 t_read,
                 timings,
@@ -405,7 +421,10 @@ pub fn run(
             let (lo, hi) = cfg.limits[i];
             if q[i] < lo + cfg.limit_margin_rad || q[i] > hi - cfg.limit_margin_rad {
                 return report(
-                    EndReason::JointLimit { joint: i + 1, q: q[i] },
+                    EndReason::JointLimit {
+                        joint: i + 1,
+                        q: q[i],
+                    },
                     backend,
                     t_read,
                     timings,
@@ -515,7 +534,9 @@ pub fn run(
             k = k.max(behind);
             if missed_in_row > cfg.max_missed_in_row {
                 return report(
-                    EndReason::MissedDeadlines { in_row: missed_in_row },
+                    EndReason::MissedDeadlines {
+                        in_row: missed_in_row,
+                    },
                     backend,
                     done,
                     timings,

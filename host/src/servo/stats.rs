@@ -52,12 +52,18 @@ pub struct Spread {
     pub max_s: f64,
 }
 
-#[derive(Debug, Clone, Default)]
+#[derive(Clone, Default)]
 struct Samples {
     n: u64,
     sum: f64,
     max: f64,
     kept: Vec<f64>,
+}
+
+impl std::fmt::Debug for Samples {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Samples({})", self.n)
+    }
 }
 
 impl Samples {
@@ -178,7 +184,11 @@ impl Samples {
     fn spread_cheap(&self) -> Spread {
         Spread {
             n: self.n,
-            mean_s: if self.n > 0 { self.sum / self.n as f64 } else { 0.0 },
+            mean_s: if self.n > 0 {
+                self.sum / self.n as f64
+            } else {
+                0.0
+            },
             p99_s: f64::NAN,
             max_s: self.max,
         }

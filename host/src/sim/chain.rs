@@ -162,7 +162,7 @@ impl Default for ChainOptions {
             features: FeatureMode::Tracked,
             bus: BusKind::V2,
             baud: 1_000_000,
-            rate_hz: 500.0,
+            rate_hz: 1000.0,
             duration_s: None,
             stop_when_settled_s: Some(3.0),
             faults: Vec::new(),
@@ -313,7 +313,9 @@ impl Backend for SimChain<'_, '_> {
         let wall = Instant::now();
         while self.plant_t + self.plant_dt <= t + 1e-12 {
             let duty = Vector6::from_fn(|i, _| {
-                self.handles.get(i).map_or(0.0, |h| h.duty() as f64 / 1000.0)
+                self.handles
+                    .get(i)
+                    .map_or(0.0, |h| h.duty() as f64 / 1000.0)
             });
             self.arm.step(self.plant_dt, &Drive::Duty(duty));
             self.plant_t += self.plant_dt;
@@ -438,8 +440,11 @@ impl Backend for SimChain<'_, '_> {
         let cam = self.camera_pose();
         let pts = self.world.points_at(tick.t);
         let q = self.arm.state.q;
-        self.eval
-            .sample(self.world, tick.t, &cam, &pts, &q, tick.holding)
+        let done = self
+            .eval
+            .sample(self.world, tick.t, &cam, &pts, &q, tick.holding);
+        // After a loss the loop's own hold-then-stop decides the end.
+        done && self.eval.lost_at.is_none()
     }
 
     fn stage_times(&self) -> Vec<(Stage, f64)> {
@@ -451,25 +456,50 @@ impl Backend for SimChain<'_, '_> {
     }
 }
 
-/// The first frame, rendered at the starting pose, and the features a user would pick on it:
-/// the target points' projections.
-fn first_frame(
+/// Teaching by showing. The user points the features out in the first frame, at the starting
+/// pose (the target points' projections, as a user would click them), and the tracker takes its
+/// templates there; the desired features are where that tracker finds them in the desired image,
+/// rendered with the arm at the desired pose. So at the goal the controller asks for what the
+/// tracker will measure there, not for exact projections it cannot see.
+fn teach(
     world: &World,
     scene: &mut Scene,
-    opts: &RenderOptions,
+    opts: &ChainOptions,
     robot: &crate::robot::Robot,
     rng: &mut rand_chacha::ChaCha8Rng,
-) -> (GreyImage, Vec<(f32, f32)>) {
-    let cam = world.camera.pose(&fkine(robot, &world.q_start));
+) -> Result<(Tracker, Vec<nalgebra::Vector2<f64>>), ChainError> {
     scene.follow(world, 0.0);
-    let img = render::render(scene, &cam, &world.camera.intrinsics, opts, rng);
-    let seeds = world
+    let k = world.camera.intrinsics;
+    let start = world.camera.pose(&fkine(robot, &world.q_start));
+    let first = render::render(scene, &start, &k, &opts.render, rng);
+    let seeds: Vec<(f32, f32)> = world
         .camera
-        .project_world(&cam, &world.points_at(0.0))
+        .project_world(&start, &world.points_at(0.0))
         .iter()
         .map(|p| p.map_or((f32::NAN, f32::NAN), |p| (p.x as f32, p.y as f32)))
         .collect();
-    (img, seeds)
+    let tracker = Tracker::new(&first, &seeds, opts.tracker.clone())?;
+    let goal = world.camera.pose(&fkine(robot, &world.q_desired));
+    let desired_img = render::render(scene, &goal, &k, &opts.render, rng);
+    let hints: Vec<Option<(f32, f32)>> = world
+        .desired_px
+        .iter()
+        .map(|p| Some((p.x as f32, p.y as f32)))
+        .collect();
+    let taught = tracker.clone().update_with_hints(&desired_img, &hints)?;
+    let desired = taught
+        .iter()
+        .zip(&world.desired_px)
+        .map(|(s, exact)| {
+            // A feature the tracker cannot find in the desired image keeps the user's click.
+            if s.lost {
+                *exact
+            } else {
+                nalgebra::Vector2::new(s.u as f64, s.v as f64)
+            }
+        })
+        .collect();
+    Ok((tracker, desired))
 }
 
 /// Runs scenario `s` through the whole chain with controller `kind`. `progress` is called with
@@ -493,6 +523,7 @@ pub fn run_chain<'h>(
     let mut ctrl = build_controller(kind, s, &world);
     let model = controller_model(s, &world, &robot);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(s.seed.wrapping_add(11));
+    let mut desired = world.desired_px.clone();
     let vision = match opts.features {
         FeatureMode::Exact => {
             let mut src = ExactProjection::new(
@@ -509,8 +540,8 @@ pub fn run_chain<'h>(
         }
         FeatureMode::Tracked => {
             let mut scene = render::scenario_scene(s.target, &world, s.seed)?;
-            let (img, seeds) = first_frame(&world, &mut scene, &opts.render, &robot, &mut rng);
-            let tracker = Tracker::new(&img, &seeds, opts.tracker.clone())?;
+            let (tracker, taught) = teach(&world, &mut scene, opts, &robot, &mut rng)?;
+            desired = taught;
             Vision::Tracked {
                 tracker,
                 scene,
@@ -536,7 +567,11 @@ pub fn run_chain<'h>(
             (bus, Box::new(servo::LegacyJoints::new(c, &scale, full)))
         }
     };
-    let handles: Vec<JointHandle> = bus.addresses().iter().filter_map(|a| bus.joint(*a)).collect();
+    let handles: Vec<JointHandle> = bus
+        .addresses()
+        .iter()
+        .filter_map(|a| bus.joint(*a))
+        .collect();
     let duration = opts.duration_s.unwrap_or(s.duration_s);
     let mut backend = SimChain {
         world: &world,
@@ -548,7 +583,12 @@ pub fn run_chain<'h>(
         plant_t: 0.0,
         plant_dt: 1e-3,
         vision,
-        eval: Evaluator::new(s, duration, opts.stop_when_settled_s, opts.trace_every_frames),
+        eval: Evaluator::new(
+            s,
+            duration,
+            opts.stop_when_settled_s,
+            opts.trace_every_frames,
+        ),
         faults: opts.faults.iter().map(|f| (*f, false)).collect(),
         render_s: 0.0,
         track_s: 0.0,
@@ -571,7 +611,7 @@ pub fn run_chain<'h>(
         ctrl.as_mut(),
         &model,
         &model.drives,
-        &world.desired_px,
+        &desired,
         &cfg,
         None,
     );

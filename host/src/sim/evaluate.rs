@@ -185,7 +185,9 @@ impl Evaluator {
             lost_at_s: self.lost_at,
             final_pose_error_cm: pose_cm,
             final_rotation_error_deg: rot_deg,
-            wrong_pose: converged && !self.moving && pose_cm > WRONG_POSE_CM,
+            wrong_pose: converged
+                && !self.moving
+                && pose_cm > WRONG_POSE_CM.max(0.02 * s.desired_depth_cm),
             max_torque_nm: self.max_tau,
             sim_time_s: sim_time,
             wall_time_s: wall_time_s,

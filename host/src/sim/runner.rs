@@ -6,8 +6,8 @@
 //! distance of the (noise-free) projected features from the desired ones.
 
 use super::actuation::{Actuation, DirectDrives};
-use super::feature_source::{ExactProjection, FeatureSource, SceneView};
 use super::evaluate::Evaluator;
+use super::feature_source::{ExactProjection, FeatureSource, SceneView};
 use super::scenario::{DepthChoice, Scenario};
 use super::world::World;
 use crate::control::depth::DepthSource;
@@ -228,7 +228,12 @@ pub fn run_with(
     ctrl.reset(&measured.q);
     let mut features: Vec<Feature> = vec![];
     let mut new_frame = false;
-    let mut eval = Evaluator::new(s, duration, opts.stop_when_settled_s, opts.trace_every_frames);
+    let mut eval = Evaluator::new(
+        s,
+        duration,
+        opts.stop_when_settled_s,
+        opts.trace_every_frames,
+    );
     let mut stopped = false;
     let steps = (duration / dt).round() as usize;
     for step in 0..steps {

@@ -1,0 +1,218 @@
+//! The whole chain in simulation (issue #8): rendered frames, the AIS tracker, the servo loop,
+//! six simulated boards running the firmware's board core on the mock bus. Faults end in a
+//! controlled stop with every board's duty at zero, and the summary says what happened.
+
+use vservo::control::Kind;
+use vservo::servo::EndReason;
+use vservo::sim::chain::{run_chain, BusKind, ChainOptions, ChainResult, Fault, FeatureMode};
+use vservo::sim::{RunOptions, Scenario};
+
+fn scenario(name: &str) -> Scenario {
+    Scenario::load(name).expect("built-in scenario")
+}
+
+fn chain(name: &str, opts: ChainOptions) -> ChainResult {
+    run_chain(&scenario(name), Kind::Robust, &opts, None, None).expect("chain runs")
+}
+
+fn exact() -> ChainOptions {
+    ChainOptions {
+        features: FeatureMode::Exact,
+        ..ChainOptions::default()
+    }
+}
+
+#[test]
+fn tracked_features_through_the_bus_converge_to_the_taught_pose() {
+    let r = chain("planar-rotation", ChainOptions::default());
+    let m = &r.sim.summary;
+    assert_eq!(r.report.end, EndReason::Finished, "{:?}", r.report);
+    assert!(m.converged && !m.features_lost, "{m:?}");
+    assert!(m.final_feature_error_px < 2.0, "{m:?}");
+    assert!(m.initial_feature_error_px > 100.0, "{m:?}");
+    // The taught pose, to about 2 % of the 1 m viewing distance.
+    assert!(m.final_pose_error_cm < 2.0, "{m:?}");
+    assert!(m.final_rotation_error_deg < 1.5, "{m:?}");
+    // Every frame at 30 Hz was tracked, every tick was one sync cycle on the bus.
+    assert!(
+        r.report.frames as f64 >= 29.0 * m.sim_time_s,
+        "{:?}",
+        r.report
+    );
+    assert_eq!(r.bus.timeouts, 0);
+    assert!(
+        r.bus.cycles as f64 >= 0.99 * 1000.0 * m.sim_time_s,
+        "{:?}",
+        r.bus
+    );
+    assert!(r.report.joints_stopped && r.boards_stopped);
+}
+
+#[test]
+fn exact_features_through_the_bus_behave_like_the_direct_model() {
+    let s = scenario("planar-rotation");
+    let direct = vservo::sim::run(&s, Kind::Robust, &RunOptions::default()).unwrap();
+    let bus = chain("planar-rotation", exact());
+    let (a, b) = (&direct.summary, &bus.sim.summary);
+    assert!(a.converged && b.converged, "{a:?}\n{b:?}");
+    let (ta, tb) = (a.settling_time_s.unwrap(), b.settling_time_s.unwrap());
+    assert!(
+        (ta - tb).abs() < 0.3 * ta,
+        "settling {ta} s direct vs {tb} s over the bus"
+    );
+    assert!(b.final_pose_error_cm < 0.5, "{b:?}");
+}
+
+#[test]
+fn the_legacy_boards_run_the_same_loop() {
+    let r = chain(
+        "planar-rotation",
+        ChainOptions {
+            bus: BusKind::Legacy,
+            baud: 115_200,
+            rate_hz: 200.0,
+            ..exact()
+        },
+    );
+    let m = &r.sim.summary;
+    // 200 Hz over the 115200-baud PIC protocol: the reference's bus, slower but it servos.
+    assert!(
+        m.final_feature_error_px < 0.3 * m.initial_feature_error_px,
+        "{m:?}"
+    );
+    assert_eq!(r.bus.timeouts, 0, "{:?}", r.bus);
+    assert!(r.boards_stopped);
+}
+
+#[test]
+fn a_board_falling_silent_stops_every_joint() {
+    let r = chain(
+        "planar-rotation",
+        ChainOptions {
+            faults: vec![Fault::SilentBoard {
+                joint: 3,
+                at_s: 1.0,
+            }],
+            ..exact()
+        },
+    );
+    assert_eq!(r.report.end, EndReason::BoardSilent { joint: 3 });
+    // Within the silence allowance (20 ms) plus a cycle of the fault.
+    assert!(
+        r.report.t_end > 1.0 && r.report.t_end < 1.05,
+        "{:?}",
+        r.report
+    );
+    assert!(!r.sim.summary.converged);
+    assert!(r.report.joints_stopped && r.boards_stopped);
+}
+
+#[test]
+fn light_bit_errors_are_survived_and_counted() {
+    let r = chain(
+        "planar-rotation",
+        ChainOptions {
+            faults: vec![Fault::BitErrors {
+                ber: 1e-5,
+                at_s: 0.0,
+            }],
+            ..exact()
+        },
+    );
+    let m = &r.sim.summary;
+    assert!(m.converged, "{m:?} {:?}", r.report.end);
+    assert!(r.report.bus_errors + r.bus.timeouts > 0, "{:?}", r.bus);
+}
+
+#[test]
+fn heavy_bit_errors_end_in_a_stop() {
+    let r = chain(
+        "planar-rotation",
+        ChainOptions {
+            faults: vec![Fault::BitErrors {
+                ber: 1e-2,
+                at_s: 0.5,
+            }],
+            ..exact()
+        },
+    );
+    assert!(
+        matches!(
+            r.report.end,
+            EndReason::BoardSilent { .. } | EndReason::BusErrors { .. }
+        ),
+        "{:?}",
+        r.report.end
+    );
+    assert!(r.report.t_end < 1.0, "{:?}", r.report);
+    assert!(r.boards_stopped);
+}
+
+#[test]
+fn occluded_features_are_seen_by_the_tracker_and_end_in_a_hold_then_a_stop() {
+    let r = chain(
+        "planar-rotation",
+        ChainOptions {
+            faults: vec![Fault::Occlusion {
+                feature: Some(0),
+                at_s: 1.0,
+                for_s: 10.0,
+            }],
+            ..ChainOptions::default()
+        },
+    );
+    let m = &r.sim.summary;
+    assert_eq!(r.report.end, EndReason::FeaturesLost, "{:?}", r.report);
+    let lost = m.lost_at_s.expect("the loss is reported");
+    // Seen within a few frames of the occlusion (30 Hz, one frame of latency).
+    assert!((1.0..1.2).contains(&lost), "lost at {lost}");
+    // The hold is bounded: no runaway torque, and the camera stayed put meanwhile.
+    let moved: f64 = r
+        .sim
+        .trace
+        .iter()
+        .filter(|s| s.t > lost + 0.3)
+        .map(|s| s.error_px)
+        .fold(f64::NAN, |a, e| if a.is_nan() { e } else { a.max(e) })
+        - r.sim
+            .trace
+            .iter()
+            .filter(|s| s.t > lost + 0.3)
+            .map(|s| s.error_px)
+            .fold(f64::INFINITY, f64::min);
+    assert!(
+        moved < 5.0,
+        "the image kept moving by {moved} px during the hold"
+    );
+    assert!(r.report.joints_stopped && r.boards_stopped);
+}
+
+#[test]
+fn fault_specs_parse_and_bad_ones_say_why() {
+    assert_eq!(
+        Fault::parse("silent:3@2.5"),
+        Ok(Fault::SilentBoard {
+            joint: 3,
+            at_s: 2.5
+        })
+    );
+    assert_eq!(
+        Fault::parse("occlude@1+0.5"),
+        Ok(Fault::Occlusion {
+            feature: None,
+            at_s: 1.0,
+            for_s: 0.5
+        })
+    );
+    assert_eq!(
+        Fault::parse("ber:1e-4@0"),
+        Ok(Fault::BitErrors {
+            ber: 1e-4,
+            at_s: 0.0
+        })
+    );
+    for bad in ["silent:9@1", "ber:2@1", "flood@1", "silent:1", "occlude@-1"] {
+        let e = Fault::parse(bad).unwrap_err();
+        assert!(e.contains(bad), "{e}");
+    }
+}
