@@ -228,7 +228,7 @@ impl FrameOutput {
     fn push(&mut self, _t: f64, img: &crate::vision::GreyImage, f: &[crate::control::Feature]) {
         let i = self.seen;
         self.seen += 1;
-        let want_png = self.every.is_some_and(|n| i % n == 0);
+        let want_png = self.every.is_some_and(|n| i.is_multiple_of(n));
         if !want_png && self.gif.is_none() {
             return;
         }

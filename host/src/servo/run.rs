@@ -556,7 +556,7 @@ pub fn run(
         }
         if let (Some(w), Some(e0)) = (cfg.settle_s, st.initial_error) {
             let band = cfg.settle_px.max(cfg.settle_fraction * e0);
-            if !(e <= band) {
+            if e.is_nan() || e > band {
                 last_out_of_band = t_read;
             } else if t_read - last_out_of_band > w {
                 return report(EndReason::Settled, backend, done, timings, &st);

@@ -190,7 +190,7 @@ impl Evaluator {
                 && pose_cm > WRONG_POSE_CM.max(0.02 * s.desired_depth_cm),
             max_torque_nm: self.max_tau,
             sim_time_s: sim_time,
-            wall_time_s: wall_time_s,
+            wall_time_s,
         }
     }
 }
