@@ -184,7 +184,7 @@ pub enum ChainError {
     Scene(#[from] render::TargetError),
     /// The tracker cannot start on the first frame.
     #[error("the tracker cannot start on the first rendered frame: {0}")]
-    Tracker(#[from] crate::vision::VisionError),
+    Tracker(crate::vision::VisionError),
     /// Bad option.
     #[error("{0}")]
     Option(String),
@@ -478,7 +478,8 @@ fn teach(
         .iter()
         .map(|p| p.map_or((f32::NAN, f32::NAN), |p| (p.x as f32, p.y as f32)))
         .collect();
-    let tracker = Tracker::new(&first, &seeds, opts.tracker.clone())?;
+    let tracker =
+        Tracker::new(&first, &seeds, opts.tracker.clone()).map_err(ChainError::Tracker)?;
     let goal = world.camera.pose(&fkine(robot, &world.q_desired));
     let desired_img = render::render(scene, &goal, &k, &opts.render, rng);
     let hints: Vec<Option<(f32, f32)>> = world
@@ -486,7 +487,10 @@ fn teach(
         .iter()
         .map(|p| Some((p.x as f32, p.y as f32)))
         .collect();
-    let taught = tracker.clone().update_with_hints(&desired_img, &hints)?;
+    let taught = tracker
+        .clone()
+        .update_with_hints(&desired_img, &hints)
+        .map_err(ChainError::Tracker)?;
     let desired = taught
         .iter()
         .zip(&world.desired_px)
