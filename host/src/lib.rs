@@ -13,10 +13,11 @@
 
 pub mod bus;
 pub mod camera;
-pub mod config;
 pub mod cli;
+pub mod config;
 pub mod control;
 pub mod render;
 pub mod robot;
+pub mod servo;
 pub mod sim;
 pub mod vision;
