@@ -5,6 +5,7 @@
 //! through a bounded queue, so a source may block in [`CameraSource::grab`] until its next frame.
 
 pub mod open;
+pub mod render;
 pub mod replay;
 #[cfg(target_os = "linux")]
 pub mod v4l2;

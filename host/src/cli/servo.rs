@@ -1,10 +1,552 @@
 //! `vservo servo`: the live servo loop on a real arm and camera (teach, run, jog, play).
+//!
+//! Every subcommand runs the servo loop the simulator runs ([`crate::servo::run`]), with the
+//! live backend: the wall clock, the joints on the configured bus, and the camera and tracker in
+//! their own threads. Ctrl-C (or Enter on a terminal) stops every joint.
+
+use crate::camera::render::{RenderCamera, SharedJoints};
+use crate::camera::{open_configured, CameraSource};
+use crate::config::arm::{CameraKind, Protocol};
+use crate::config::goal::{utc_datetime, TrackerSettings};
+use crate::config::{ArmConfig, Goal, JointPath};
+use crate::control::depth::DepthSource;
+use crate::control::joint_move::JointMove;
+use crate::control::{proportional, quasi_newton, robust, Controller, Kind, VisualModel};
+use crate::robot::camera::Camera;
+use crate::robot::{Drives, Robot};
+use crate::servo::live::{LiveBackend, StopFlag};
+use crate::servo::{self, JointBus, JointScale, LegacyJoints, LoopConfig, LoopReport, V2Joints};
+use crate::vision::{GreyImage, Tracker, TrackerConfig};
+use anyhow::{bail, Context};
+use nalgebra::{Vector2, Vector6};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 
 /// Arguments of `vservo servo`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// `vservo servo` subcommands.
+#[derive(Debug, clap::Subcommand)]
+pub enum Command {
+    /// Record the desired image and pick the features at the current pose.
+    Teach {
+        /// The arm configuration.
+        #[arg(long)]
+        config: PathBuf,
+        /// Where to write the goal (the desired image goes beside it, as a PNG).
+        #[arg(long)]
+        out: PathBuf,
+        /// A feature to track, U,V in pixels (repeatable; default: the strongest corners).
+        #[arg(long = "feature", value_parser = parse_uv)]
+        features: Vec<(f64, f64)>,
+        /// How many corners to pick when no --feature is given.
+        #[arg(long, default_value_t = 4)]
+        corners: usize,
+    },
+    /// Servo back to a taught goal.
+    Run {
+        /// The arm configuration.
+        #[arg(long)]
+        config: PathBuf,
+        /// The goal written by `teach`.
+        #[arg(long)]
+        goal: PathBuf,
+        /// Longest run (s).
+        #[arg(long, default_value_t = 60.0)]
+        duration: f64,
+        /// The run log (CSV, flushed line by line).
+        #[arg(long, default_value = "servo-run.csv")]
+        log: PathBuf,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Move one joint to an angle (deg), or by an angle with --by.
+    Jog {
+        /// The arm configuration.
+        #[arg(long)]
+        config: PathBuf,
+        /// Joint number (1-based).
+        #[arg(long)]
+        joint: usize,
+        /// Target angle (deg), or the step with --by.
+        #[arg(long, allow_hyphen_values = true)]
+        value: f64,
+        /// Move by --value instead of to it.
+        #[arg(long)]
+        by: bool,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Follow a joint path file (one pose per line: t_s q1 .. q6 in degrees).
+    Play {
+        /// The arm configuration.
+        #[arg(long)]
+        config: PathBuf,
+        /// The path file.
+        path: PathBuf,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn parse_uv(s: &str) -> Result<(f64, f64), String> {
+    let (u, v) = s
+        .split_once(',')
+        .ok_or_else(|| format!("bad feature {s:?}: expected U,V"))?;
+    let p = |x: &str| {
+        x.trim()
+            .parse::<f64>()
+            .map_err(|_| format!("bad feature {s:?}"))
+    };
+    Ok((p(u)?, p(v)?))
+}
 
 /// Runs `vservo servo`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    Err(super::not_yet("servo", 9))
+pub fn run(args: Args) -> anyhow::Result<()> {
+    match args.command {
+        Command::Teach {
+            config,
+            out,
+            features,
+            corners,
+        } => teach(&load(&config)?, &out, &features, corners),
+        Command::Run {
+            config,
+            goal,
+            duration,
+            log,
+            json,
+        } => servo_run(&load(&config)?, &goal, duration, &log, json),
+        Command::Jog {
+            config,
+            joint,
+            value,
+            by,
+            json,
+        } => jog(&load(&config)?, joint, value, by, json),
+        Command::Play { config, path, json } => play(&load(&config)?, &path, json),
+    }
+}
+
+fn load(path: &Path) -> anyhow::Result<ArmConfig> {
+    Ok(ArmConfig::load(path)?)
+}
+
+/// The per-joint scales of the configuration, padded to six joints.
+pub fn scales(cfg: &ArmConfig) -> Vec<JointScale> {
+    let full = cfg.bus.protocol.duty_full_scale() as f64;
+    cfg.joints
+        .iter()
+        .map(|j| {
+            let (lo, hi) = j.limits_rad();
+            JointScale {
+                counts_per_rad: j.sign as f64 * j.counts_per_rev as f64 * j.gear_ratio
+                    / std::f64::consts::TAU,
+                offset_rad: j.home_offset_deg.to_radians(),
+                volts_full_scale: j.volts_per_duty * full,
+                limits_rad: (lo, hi),
+            }
+        })
+        .collect()
+}
+
+/// Opens the configured bus and its joints.
+pub fn open_joints(cfg: &ArmConfig) -> anyhow::Result<Box<dyn JointBus>> {
+    let opts = crate::bus::OpenOptions {
+        baud: cfg.bus.baud,
+        protocol: cfg.bus.protocol.mock(),
+        mock_boards: cfg.joints.len() as u8,
+    };
+    let t = crate::bus::open_port(&cfg.bus.port, &opts)?;
+    let s = scales(cfg);
+    Ok(match cfg.bus.protocol {
+        Protocol::V2 => Box::new(V2Joints::new(crate::bus::v2::V2Client::new(t), &s)),
+        Protocol::Legacy => Box::new(LegacyJoints::new(
+            crate::bus::legacy::LegacyClient::new(t),
+            &s,
+            joint_fw::board::LEGACY_PWM_FULL as f64,
+        )),
+    })
+}
+
+fn loop_config(cfg: &ArmConfig, duration: f64) -> LoopConfig {
+    let mut limits = [(-f64::INFINITY, f64::INFINITY); 6];
+    let mut vmax = Vector6::repeat(f64::INFINITY);
+    for (i, j) in cfg.joints.iter().enumerate().take(6) {
+        limits[i] = j.limits_rad();
+        vmax[i] = j.max_velocity_deg_s.to_radians() * 1.5;
+    }
+    LoopConfig {
+        rate_hz: cfg.controller.rate_hz,
+        duration_s: duration,
+        watchdog_ms: cfg.safety.watchdog_ms.clamp(1, 10_000) as u16,
+        max_missed_in_row: cfg.safety.max_missed_deadlines,
+        max_bus_errors_per_s: cfg.safety.max_bus_errors as f64,
+        limits,
+        limit_margin_rad: 0.0,
+        velocity_limit: vmax,
+        settle_s: Some(1.0),
+        ..LoopConfig::default()
+    }
+}
+
+/// Ctrl-C, and Enter on a terminal, set the stop flag.
+fn stop_flag() -> StopFlag {
+    let stop: StopFlag = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    // A second handler cannot be installed in one process; then Ctrl-C keeps its default
+    // (killing the host, which the boards' watchdogs turn into a stop).
+    let _ = ctrlc::set_handler(move || s.store(true, Ordering::Relaxed));
+    if std::io::IsTerminal::is_terminal(&std::io::stdin()) {
+        let s = stop.clone();
+        std::thread::spawn(move || {
+            let mut line = String::new();
+            if std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
+                s.store(true, Ordering::Relaxed);
+            }
+        });
+    }
+    stop
+}
+
+/// The robot model of the arm (the PUMA 560; a bench of fewer joints uses its first joints).
+fn robot() -> Robot {
+    Robot::puma560()
+}
+
+/// The camera on the tool, from the configuration.
+fn camera(cfg: &ArmConfig) -> anyhow::Result<Camera> {
+    let k = cfg.camera.intrinsics()?;
+    let mut intrinsics = k.intrinsics;
+    intrinsics.width = cfg.camera.width;
+    intrinsics.height = cfg.camera.height;
+    Ok(Camera {
+        intrinsics,
+        tool_to_camera: cfg.tool_to_camera.isometry(),
+    })
+}
+
+/// Opens the configured camera; a `render` camera renders the configured scene from `joints`.
+fn open_camera(cfg: &ArmConfig, joints: &SharedJoints) -> anyhow::Result<Box<dyn CameraSource>> {
+    if cfg.camera.source != CameraKind::Render {
+        return Ok(open_configured(&cfg.camera)?);
+    }
+    let name = cfg.camera.scene.as_deref().unwrap_or("planar-translation");
+    let s = crate::sim::Scenario::load(name)?;
+    let robot = robot();
+    let world = crate::sim::world::World::new(&s, &robot)?;
+    let scene = crate::render::scenario_scene(s.target, &world, s.seed)?;
+    Ok(Box::new(RenderCamera::new(
+        scene,
+        robot,
+        camera(cfg)?,
+        joints.clone(),
+        cfg.camera.rate_hz,
+        s.seed,
+    )?))
+}
+
+/// Starts the joints (watchdogs, limits), reads the pose, stops them again.
+fn read_pose(cfg: &ArmConfig) -> anyhow::Result<Vector6<f64>> {
+    let mut j = open_joints(cfg)?;
+    let r = j
+        .start(cfg.safety.watchdog_ms.clamp(1, 10_000) as u16, None)
+        .with_context(|| format!("starting the joints on {}", j.describe()))?;
+    j.stop(false)?;
+    Ok(r.q)
+}
+
+fn teach(cfg: &ArmConfig, out: &Path, given: &[(f64, f64)], corners: usize) -> anyhow::Result<()> {
+    let q = read_pose(cfg)?;
+    let shared: SharedJoints = Arc::new(Mutex::new(q));
+    let mut cam = open_camera(cfg, &shared)?;
+    let frame = cam.grab()?;
+    let tracker_cfg = TrackerConfig::default();
+    let picked: Vec<(f64, f64)> = if given.is_empty() {
+        let margin = tracker_cfg.size as f32;
+        crate::vision::features::harris_corners(&frame.image, 1.5, 60, 0.05, 64)
+            .into_iter()
+            .filter(|c| {
+                c.u > margin
+                    && c.v > margin
+                    && c.u < frame.image.width() as f32 - margin
+                    && c.v < frame.image.height() as f32 - margin
+            })
+            .take(corners)
+            .map(|c| (c.u as f64, c.v as f64))
+            .collect()
+    } else {
+        given.to_vec()
+    };
+    if picked.len() < 3 {
+        bail!(
+            "only {} usable features in the image (need at least 3): point the camera at a \
+             textured target or give --feature U,V",
+            picked.len()
+        );
+    }
+    // The tracker must be able to start on them (windows inside the frame).
+    let seeds: Vec<(f32, f32)> = picked.iter().map(|&(u, v)| (u as f32, v as f32)).collect();
+    Tracker::new(&frame.image, &seeds, tracker_cfg.clone())?;
+    let image_name = format!(
+        "{}.png",
+        out.file_stem().and_then(|s| s.to_str()).unwrap_or("goal")
+    );
+    let dir = out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    frame.image.save(&dir.join(&image_name))?;
+    let goal = Goal {
+        taught_at: utc_datetime(std::time::SystemTime::now()),
+        image: image_name,
+        joints_deg: q
+            .iter()
+            .take(cfg.joints.len())
+            .map(|x| x.to_degrees())
+            .collect(),
+        features_px: picked.iter().map(|&(u, v)| [u, v]).collect(),
+        tracker: TrackerSettings::of(&tracker_cfg),
+    };
+    goal.save(out)?;
+    println!(
+        "taught {} features at joints {:?} deg; wrote {}",
+        goal.features_px.len(),
+        goal.joints_deg
+            .iter()
+            .map(|x| (x * 100.0).round() / 100.0)
+            .collect::<Vec<_>>(),
+        out.display()
+    );
+    Ok(())
+}
+
+fn controller(cfg: &ArmConfig, model: VisualModel) -> Box<dyn Controller> {
+    let g = &cfg.controller.gains;
+    match cfg.controller.kind {
+        Kind::Robust => Box::new(robust::Robust::new(model, g.robust())),
+        Kind::Proportional => Box::new(proportional::Proportional::new(model, g.proportional())),
+        Kind::QuasiNewton => Box::new(quasi_newton::QuasiNewton::new(model, g.quasi_newton())),
+    }
+}
+
+fn servo_run(
+    cfg: &ArmConfig,
+    goal_path: &Path,
+    duration: f64,
+    log: &Path,
+    json: bool,
+) -> anyhow::Result<()> {
+    let goal = Goal::load(goal_path)?;
+    let img_path = goal.image_path(goal_path);
+    let goal_img = GreyImage::load(&img_path)?;
+    let desired: Vec<Vector2<f64>> = goal
+        .features_px
+        .iter()
+        .map(|p| Vector2::new(p[0], p[1]))
+        .collect();
+    let seeds: Vec<(f32, f32)> = desired.iter().map(|p| (p.x as f32, p.y as f32)).collect();
+    let tracker = Tracker::new(&goal_img, &seeds, goal.tracker.config())
+        .with_context(|| format!("the goal's features in {}", img_path.display()))?;
+    let robot = robot();
+    let cam = camera(cfg)?;
+    let z = cfg.controller.desired_depth_cm / 100.0;
+    let model = VisualModel::new(
+        robot.clone(),
+        cam,
+        vec![z; desired.len()],
+        DepthSource::Desired,
+    );
+    let mut ctrl = controller(cfg, model.clone());
+    let joints = open_joints(cfg)?;
+    let shared: SharedJoints = Arc::new(Mutex::new(Vector6::zeros()));
+    // The render camera needs the pose before the loop's first tick.
+    *shared.lock().unwrap_or_else(|e| e.into_inner()) = read_pose(cfg)?;
+    let camera = open_camera(cfg, &shared)?;
+    let mut backend = LiveBackend::new(joints, stop_flag())
+        .publish_joints(shared)
+        .with_vision(camera, tracker);
+    let mut runlog = servo::log::RunLog::create(log, desired.len())?;
+    let report = servo::run(
+        &mut backend,
+        ctrl.as_mut(),
+        &model,
+        &model.drives,
+        &desired,
+        &loop_config(cfg, duration),
+        Some(&mut runlog),
+    );
+    let log_path = runlog.finish()?;
+    print_report(&report, &backend, json)?;
+    println!("run log {}", log_path.display());
+    if report.end.is_fault() {
+        bail!("the run ended on {:?}; every joint was stopped", report.end);
+    }
+    Ok(())
+}
+
+fn print_report(r: &LoopReport, b: &LiveBackend, json: bool) -> anyhow::Result<()> {
+    let p = b.pipeline();
+    let dropped = p.dropped.load(Ordering::Relaxed);
+    if json {
+        let mut v = serde_json::to_value(r)?;
+        v["frames_dropped"] = dropped.into();
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    let t = &r.timings;
+    println!("ended          {}", serde_json::to_string(&r.end)?);
+    println!(
+        "control        {} ticks in {:.2} s ({:.0} Hz; asked {:.0} Hz)",
+        r.ticks,
+        r.t_end,
+        r.ticks as f64 / r.t_end.max(1e-9),
+        1.0 / t.period_s
+    );
+    println!(
+        "jitter         tick start late by mean {:.3} ms, p99 {:.3} ms, max {:.3} ms; {} missed deadlines",
+        t.lateness.mean_s * 1e3,
+        t.lateness.p99_s * 1e3,
+        t.lateness.max_s * 1e3,
+        t.missed_deadlines
+    );
+    if r.frames > 0 {
+        println!(
+            "camera         {} frames used, {} dropped; exposure to control: mean {:.1} ms, p99 {:.1} ms",
+            r.frames,
+            dropped,
+            t.latency.mean_s * 1e3,
+            t.latency.p99_s * 1e3
+        );
+        println!(
+            "features       error {:.2} px at the end (initial {:.1} px)",
+            r.final_error_px, r.initial_error_px
+        );
+    }
+    println!(
+        "joints         stopped at the end: {}; {} bus errors",
+        r.joints_stopped, r.bus_errors
+    );
+    Ok(())
+}
+
+/// Runs a joint move through the loop; ends when the joints have followed it to its end.
+fn run_move(
+    cfg: &ArmConfig,
+    mv: JointMove,
+    end_target: Vector6<f64>,
+    duration: f64,
+    json: bool,
+) -> anyhow::Result<()> {
+    let robot = robot();
+    let drives = Drives::puma(&robot);
+    let model = VisualModel::new(robot, camera(cfg)?, vec![], DepthSource::Desired);
+    let n = cfg.joints.len();
+    let tol = 0.3f64.to_radians();
+    let mut settled_since: Option<f64> = None;
+    let move_time = duration;
+    let backend_end = move |tick: &servo::Tick| {
+        let close = (0..n).all(|i| (tick.q[i] - end_target[i]).abs() < tol);
+        let slow = (0..n).all(|i| tick.qd[i].abs() < 0.02);
+        if close && slow {
+            let s = *settled_since.get_or_insert(tick.t);
+            tick.t - s > 0.3
+        } else {
+            settled_since = None;
+            false
+        }
+    };
+    let mut backend = LiveBackend::new(open_joints(cfg)?, stop_flag()).end_when(backend_end);
+    let mut mv = mv;
+    let lc = LoopConfig {
+        vision: false,
+        settle_s: None,
+        ..loop_config(cfg, move_time)
+    };
+    let report = servo::run(&mut backend, &mut mv, &model, &drives, &[], &lc, None);
+    print_report(&report, &backend, json)?;
+    if report.end.is_fault() {
+        bail!(
+            "the move ended on {:?}; every joint was stopped",
+            report.end
+        );
+    }
+    if report.end != servo::EndReason::Finished {
+        bail!("the joints did not reach the target within {duration:.1} s");
+    }
+    Ok(())
+}
+
+fn jog(cfg: &ArmConfig, joint: usize, value: f64, by: bool, json: bool) -> anyhow::Result<()> {
+    let n = cfg.joints.len();
+    if joint == 0 || joint > n {
+        bail!("--joint must be 1..={n} (the configuration has {n} joints), got {joint}");
+    }
+    let from = read_pose(cfg)?;
+    let j = &cfg.joints[joint - 1];
+    let target_deg = if by {
+        from[joint - 1].to_degrees() + value
+    } else {
+        value
+    };
+    let (lo, hi) = (j.limits_deg[0], j.limits_deg[1]);
+    if !(lo..=hi).contains(&target_deg) {
+        bail!(
+            "joint {joint} ({}): {target_deg:.2} deg is outside its limits [{lo}, {hi}] deg",
+            j.name
+        );
+    }
+    let mut to = from;
+    to[joint - 1] = target_deg.to_radians();
+    let speed = j.max_velocity_deg_s.to_radians() * 0.5;
+    let drives = Drives::puma(&robot());
+    let mv = JointMove::straight(from, to, speed, &drives);
+    let duration = (to - from).amax() / speed + 10.0;
+    run_move(cfg, mv, to, duration, json)
+}
+
+fn play(cfg: &ArmConfig, path: &Path, json: bool) -> anyhow::Result<()> {
+    let p = JointPath::load(path)?;
+    p.check(path, cfg)?;
+    let from = read_pose(cfg)?;
+    let n = cfg.joints.len();
+    let start: Vec<f64> = p.at_rad(p.start());
+    let far = (0..n).any(|i| (start[i] - from[i]).abs() > 2f64.to_radians());
+    if far {
+        bail!(
+            "{}: the path starts {:.1} deg away from where the arm is; jog there first",
+            path.display(),
+            (0..n)
+                .map(|i| (start[i] - from[i]).abs().to_degrees())
+                .fold(0.0, f64::max)
+        );
+    }
+    let (t0, t1) = (p.start(), p.end());
+    let end: Vec<f64> = p.at_rad(t1);
+    let mut end_v = from;
+    for i in 0..n {
+        end_v[i] = end[i];
+    }
+    let drives = Drives::puma(&robot());
+    let mv = JointMove::new(
+        Box::new(move |t| {
+            let q = p.at_rad(t0 + t);
+            let mut v = from;
+            for i in 0..n {
+                v[i] = q[i];
+            }
+            v
+        }),
+        &drives,
+    );
+    run_move(cfg, mv, end_v, t1 - t0 + 10.0, json)
 }

@@ -202,6 +202,10 @@ pub struct CameraConfig {
     /// Replay: start over after the last frame.
     #[serde(default, rename = "loop")]
     pub loop_frames: bool,
+    /// Render: the built-in scenario whose target the rendered camera sees (placed as in that
+    /// scenario, in front of the PUMA), default `planar-translation`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene: Option<String>,
     /// Focal length along u (px).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fx: Option<f64>,
@@ -327,6 +331,14 @@ pub struct ControllerConfig {
     /// Gains that differ from the controller's reference gains.
     #[serde(default)]
     pub gains: GainOverrides,
+    /// Depth of the features at the taught pose (cm), for the image Jacobian (the camera cannot
+    /// measure it; the robust controller tolerates +-50 % error in it).
+    #[serde(default = "default_depth_cm")]
+    pub desired_depth_cm: f64,
+}
+
+fn default_depth_cm() -> f64 {
+    80.0
 }
 
 fn default_kind() -> Kind {
@@ -343,6 +355,7 @@ impl Default for ControllerConfig {
             kind: default_kind(),
             rate_hz: default_rate(),
             gains: GainOverrides::default(),
+            desired_depth_cm: default_depth_cm(),
         }
     }
 }
@@ -790,6 +803,7 @@ impl ArmConfig {
                 device: None,
                 frames: Some("frames".into()),
                 loop_frames: true,
+                scene: None,
                 ..reference_camera()
             },
             tool_to_camera: ToolToCamera::default(),
@@ -813,6 +827,7 @@ fn reference_camera() -> CameraConfig {
         rate_hz: 30.0,
         frames: None,
         loop_frames: false,
+        scene: None,
         fx: Some(k.fx),
         fy: Some(k.fy),
         u0: Some(k.u0),

@@ -12,6 +12,7 @@
 pub mod depth;
 pub mod gain;
 pub mod hold;
+pub mod joint_move;
 pub mod model;
 pub mod pid;
 pub mod proportional;

@@ -169,6 +169,11 @@ impl<T: Transport> JointBus for V2Joints<T> {
                 ..self.client.config(addr)?
             };
             self.client.configure(addr, config)?;
+        }
+        // Clear stale faults (a watchdog that expired while no host was connected) in one quick
+        // pass at the end, so that no board's watchdog runs out before the first sync cycle.
+        for (i, s) in self.scale.clone().iter().enumerate() {
+            let addr = i as u8 + 1;
             self.client.clear_faults(addr)?;
             let st = self.client.state(addr)?;
             self.last_q[i] = s.angle(st.position as i64);

@@ -4,6 +4,7 @@
 //! under QEMU, a serial port), so the bus code on the arm is the bus code in the simulator.
 
 pub mod joints;
+pub mod live;
 pub mod log;
 pub mod run;
 pub mod stats;

@@ -91,6 +91,9 @@ pub struct LoopConfig {
     pub settle_fraction: f64,
     /// Time constant of the velocity estimate from successive positions (s).
     pub velocity_filter_s: f64,
+    /// Whether the controller needs features (false for joint moves: it runs from the first
+    /// tick with no image).
+    pub vision: bool,
 }
 
 impl Default for LoopConfig {
@@ -111,6 +114,7 @@ impl Default for LoopConfig {
             settle_px: 2.0,
             settle_fraction: 0.02,
             velocity_filter_s: 0.01,
+            vision: true,
         }
     }
 }
@@ -475,10 +479,22 @@ pub fn run(
             }
             None => predicted.unwrap_or_default(),
         };
-        if features.is_empty() {
+        if features.is_empty() && cfg.vision {
             // No frame yet: hold still under gravity compensation.
             let g = crate::robot::gravload(&model.robot, &q);
             volts = drives.torque_to_volts(&qd, &g);
+            backend.observe(&Tick {
+                t: t_k,
+                q,
+                qd,
+                features: &features,
+                desired,
+                new_frame: false,
+                tau: g,
+                volts,
+                holding: false,
+                error_px: f64::NAN,
+            });
             k += 1;
             st.ticks += 1;
             continue;

@@ -1,0 +1,108 @@
+//! Joint-space moves for `vservo servo jog` and `play`: a joint path q_d(t) tracked by the joint
+//! PID of the P control [5.2] (no image), through the same servo loop and safety checks as the
+//! visual controllers.
+
+use super::pid::{JointPid, PidGains};
+use super::{ControlInput, ControlOutput, Controller};
+use crate::robot::Drives;
+use nalgebra::Vector6;
+
+/// A joint path: the desired joint angles at time t (s) from the start of the move.
+pub type JointPathFn = Box<dyn Fn(f64) -> Vector6<f64> + Send>;
+
+/// Tracks a joint path with the joint PID.
+pub struct JointMove {
+    path: JointPathFn,
+    pid: JointPid,
+    t: f64,
+    dt_diff: f64,
+}
+
+impl JointMove {
+    /// Follows `path` with the reference's PID gains on `drives`.
+    pub fn new(path: JointPathFn, drives: &Drives) -> JointMove {
+        JointMove {
+            path,
+            pid: JointPid::new(PidGains::default(), drives.gear, drives.stall_torque()),
+            t: 0.0,
+            dt_diff: 1e-3,
+        }
+    }
+
+    /// A straight move from `from` to `to` with every joint at most `speed` rad/s (all joints
+    /// arrive together).
+    pub fn straight(
+        from: Vector6<f64>,
+        to: Vector6<f64>,
+        speed: f64,
+        drives: &Drives,
+    ) -> JointMove {
+        let d = to - from;
+        let duration = (d.amax() / speed.max(1e-6)).max(1e-3);
+        JointMove::new(
+            Box::new(move |t| from + d * (t / duration).clamp(0.0, 1.0)),
+            drives,
+        )
+    }
+
+    /// Desired angles now.
+    pub fn target(&self) -> Vector6<f64> {
+        (self.path)(self.t)
+    }
+}
+
+impl Controller for JointMove {
+    fn name(&self) -> &'static str {
+        "joint-move"
+    }
+
+    fn reset(&mut self, _q: &Vector6<f64>) {
+        self.t = 0.0;
+        self.pid.reset();
+    }
+
+    fn step(&mut self, inp: &ControlInput) -> ControlOutput {
+        self.t += inp.dt;
+        let qd_des = (self.path)(self.t);
+        let qd_rate = ((self.path)(self.t + self.dt_diff) - qd_des) / self.dt_diff;
+        let e = qd_des - inp.q;
+        let ed = qd_rate - inp.qd;
+        ControlOutput {
+            tau: self.pid.torque(&e, &ed, inp.dt),
+            stopped: false,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::{Arm, Drive, Robot};
+
+    #[test]
+    fn a_straight_move_reaches_its_target_on_the_simulated_arm() {
+        let robot = Robot::puma560();
+        let drives = Drives::puma(&robot);
+        let q0 = Vector6::new(0.0, 0.5, -1.6, 0.0, -1.0, 0.0);
+        let q1 = q0 + Vector6::new(0.2, -0.1, 0.1, 0.3, 0.2, -0.3);
+        let mut arm = Arm::new(robot, q0);
+        let mut c = JointMove::straight(q0, q1, 0.5, &drives);
+        c.reset(&q0);
+        let dt = 1e-3;
+        for _ in 0..4000 {
+            let out = c.step(&ControlInput {
+                features: &[],
+                new_frame: false,
+                desired: &[],
+                q: arm.state.q,
+                qd: arm.state.qd,
+                dt,
+            });
+            let v = drives.torque_to_volts(&arm.state.qd, &out.tau);
+            arm.step(dt, &Drive::Duty(drives.duty(&v)));
+        }
+        let err = (arm.state.q - q1).amax();
+        assert!(err < 0.01, "joint error {err} rad after 4 s");
+        assert!(arm.state.qd.amax() < 0.05, "still moving: {}", arm.state.qd);
+    }
+}

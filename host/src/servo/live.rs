@@ -1,0 +1,251 @@
+//! The live backend of the servo loop: the wall clock, the joints on a real transport, and a
+//! vision pipeline of two threads joined by bounded queues (capture -> tracker -> loop).
+//!
+//! The capture thread grabs frames and hands each to the tracker through a queue of one: when
+//! the tracker is still busy the older frame is dropped (and counted), so the loop always works
+//! on the newest view rather than on a backlog. The tracker thread takes the loop's latest
+//! feature predictions as search centres, and posts measurements through a queue of two.
+
+use super::joints::JointBus;
+use super::run::{Backend, Measurement, Tick};
+use super::stats::Stage;
+use crate::camera::{render::SharedJoints, CameraSource, Frame};
+use crate::control::Feature;
+use crate::vision::Tracker;
+use nalgebra::Vector2;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, TryRecvError, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Set to request a stop from anywhere (Ctrl-C handler, key press, a test).
+pub type StopFlag = Arc<AtomicBool>;
+
+/// The loop's latest feature predictions, shared with the tracker thread as search centres.
+type SharedHints = Arc<Mutex<Vec<Option<(f32, f32)>>>>;
+/// A caller's end condition.
+type EndWhen = Box<dyn FnMut(&Tick) -> bool>;
+
+/// Counters of the vision pipeline.
+#[derive(Debug, Default)]
+pub struct PipelineStats {
+    /// Frames captured.
+    pub captured: AtomicU64,
+    /// Frames dropped because the tracker was busy.
+    pub dropped: AtomicU64,
+    /// Capture (grab) time, µs.
+    pub capture_us: AtomicU64,
+    /// Tracking time, µs.
+    pub track_us: AtomicU64,
+}
+
+/// The live backend.
+pub struct LiveBackend {
+    start: Instant,
+    joints: Box<dyn JointBus>,
+    measurements: Option<Receiver<Result<Measurement, String>>>,
+    hints: SharedHints,
+    shared_q: Option<SharedJoints>,
+    stop: StopFlag,
+    halt_vision: Arc<AtomicBool>,
+    stats: Arc<PipelineStats>,
+    vision_error: Option<String>,
+    end_when: Option<EndWhen>,
+}
+
+impl LiveBackend {
+    /// A backend on `joints`; without a camera (`jog`, `play`) the loop runs on joints alone.
+    pub fn new(joints: Box<dyn JointBus>, stop: StopFlag) -> LiveBackend {
+        LiveBackend {
+            start: Instant::now(),
+            joints,
+            measurements: None,
+            hints: Arc::new(Mutex::new(Vec::new())),
+            shared_q: None,
+            stop,
+            halt_vision: Arc::new(AtomicBool::new(false)),
+            stats: Arc::new(PipelineStats::default()),
+            vision_error: None,
+            end_when: None,
+        }
+    }
+
+    /// Where the loop publishes the measured joint angles (for a rendered camera).
+    pub fn publish_joints(mut self, q: SharedJoints) -> Self {
+        self.shared_q = Some(q);
+        self
+    }
+
+    /// Ends the run (as finished) when `f` says so.
+    pub fn end_when(mut self, f: impl FnMut(&Tick) -> bool + 'static) -> Self {
+        self.end_when = Some(Box::new(f));
+        self
+    }
+
+    /// Starts the capture and tracking threads.
+    pub fn with_vision(mut self, mut camera: Box<dyn CameraSource>, mut tracker: Tracker) -> Self {
+        let (frame_tx, frame_rx) = sync_channel::<Frame>(1);
+        let (meas_tx, meas_rx) = sync_channel::<Result<Measurement, String>>(2);
+        let halt = self.halt_vision.clone();
+        let stats = self.stats.clone();
+        let err_tx = meas_tx.clone();
+        std::thread::Builder::new()
+            .name("capture".into())
+            .spawn(move || {
+                while !halt.load(Ordering::Relaxed) {
+                    let t0 = Instant::now();
+                    match camera.grab() {
+                        Ok(f) => {
+                            stats.captured.fetch_add(1, Ordering::Relaxed);
+                            stats
+                                .capture_us
+                                .fetch_add(t0.elapsed().as_micros() as u64, Ordering::Relaxed);
+                            match frame_tx.try_send(f) {
+                                Ok(()) => {}
+                                Err(TrySendError::Full(_)) => {
+                                    stats.dropped.fetch_add(1, Ordering::Relaxed);
+                                }
+                                Err(TrySendError::Disconnected(_)) => break,
+                            }
+                        }
+                        Err(e) => {
+                            let _ = err_tx.send(Err(e.to_string()));
+                            break;
+                        }
+                    }
+                }
+            })
+            .expect("spawn the capture thread");
+        let halt = self.halt_vision.clone();
+        let stats = self.stats.clone();
+        let hints = self.hints.clone();
+        let start = self.start;
+        std::thread::Builder::new()
+            .name("tracker".into())
+            .spawn(move || {
+                while !halt.load(Ordering::Relaxed) {
+                    let frame = match frame_rx.recv_timeout(Duration::from_millis(200)) {
+                        Ok(f) => f,
+                        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => continue,
+                        Err(_) => break,
+                    };
+                    let h = hints.lock().map(|h| h.clone()).unwrap_or_default();
+                    let t0 = Instant::now();
+                    let r = tracker.update_with_hints(&frame.image, &h);
+                    stats
+                        .track_us
+                        .fetch_add(t0.elapsed().as_micros() as u64, Ordering::Relaxed);
+                    let m = r
+                        .map(|states| Measurement {
+                            features: states
+                                .iter()
+                                .map(|s| Feature {
+                                    px: Vector2::new(s.u as f64, s.v as f64),
+                                    lost: s.lost,
+                                })
+                                .collect(),
+                            exposure_t: frame
+                                .captured
+                                .saturating_duration_since(start)
+                                .as_secs_f64(),
+                        })
+                        .map_err(|e| format!("tracker: {e}"));
+                    if meas_tx.send(m).is_err() {
+                        break;
+                    }
+                }
+            })
+            .expect("spawn the tracker thread");
+        self.measurements = Some(meas_rx);
+        self
+    }
+
+    /// Counters of the vision pipeline.
+    pub fn pipeline(&self) -> &PipelineStats {
+        &self.stats
+    }
+
+    /// A camera or tracker failure that ended the vision pipeline.
+    pub fn vision_error(&self) -> Option<&str> {
+        self.vision_error.as_deref()
+    }
+}
+
+impl Drop for LiveBackend {
+    fn drop(&mut self) {
+        self.halt_vision.store(true, Ordering::Relaxed);
+    }
+}
+
+impl Backend for LiveBackend {
+    fn now(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+
+    fn wait_until(&mut self, t: f64) {
+        let now = self.now();
+        if t > now {
+            std::thread::sleep(Duration::from_secs_f64(t - now));
+        }
+    }
+
+    fn joints(&mut self) -> &mut dyn JointBus {
+        self.joints.as_mut()
+    }
+
+    fn poll_features(&mut self, _t: f64, hints: &[Option<(f32, f32)>]) -> Option<Measurement> {
+        if let Ok(mut h) = self.hints.lock() {
+            h.clear();
+            h.extend_from_slice(hints);
+        }
+        let rx = self.measurements.as_ref()?;
+        let mut latest = None;
+        loop {
+            match rx.try_recv() {
+                Ok(Ok(m)) => latest = Some(m),
+                Ok(Err(e)) => {
+                    self.vision_error = Some(e);
+                    break;
+                }
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => {
+                    self.vision_error
+                        .get_or_insert_with(|| "the vision pipeline stopped".into());
+                    break;
+                }
+            }
+        }
+        latest
+    }
+
+    fn stop_requested(&mut self) -> Option<String> {
+        if self.stop.load(Ordering::Relaxed) {
+            return Some("operator stop (Ctrl-C)".into());
+        }
+        self.vision_error
+            .as_ref()
+            .map(|e| format!("vision pipeline failed: {e}"))
+    }
+
+    fn observe(&mut self, tick: &Tick) -> bool {
+        if let Some(q) = &self.shared_q {
+            if let Ok(mut s) = q.lock() {
+                *s = tick.q;
+            }
+        }
+        self.end_when.as_mut().is_some_and(|f| f(tick))
+    }
+
+    fn stage_times(&self) -> Vec<(Stage, f64)> {
+        vec![
+            (
+                Stage::Render,
+                self.stats.capture_us.load(Ordering::Relaxed) as f64 * 1e-6,
+            ),
+            (
+                Stage::Track,
+                self.stats.track_us.load(Ordering::Relaxed) as f64 * 1e-6,
+            ),
+        ]
+    }
+}
