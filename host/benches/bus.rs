@@ -85,5 +85,11 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
+// No criterion plots: the workspace's plotters has `ab_glyph` text (for `vservo sim`'s figures),
+// which needs a registered font that criterion does not register; the numbers are what count.
+criterion_group! {
+    name = benches;
+    config = Criterion::default().without_plots();
+    targets = bench
+}
 criterion_main!(benches);

@@ -62,5 +62,11 @@ fn closed_loop(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, control_step, closed_loop);
+// No criterion plots: the workspace's plotters has `ab_glyph` text (for `vservo sim`'s figures),
+// which needs a registered font that criterion does not register; the numbers are what count.
+criterion_group! {
+    name = benches;
+    config = Criterion::default().without_plots();
+    targets = control_step, closed_loop
+}
 criterion_main!(benches);

@@ -44,5 +44,11 @@ fn frames(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, frames);
+// No criterion plots: the workspace's plotters has `ab_glyph` text (for `vservo sim`'s figures),
+// which needs a registered font that criterion does not register; the numbers are what count.
+criterion_group! {
+    name = benches;
+    config = Criterion::default().without_plots();
+    targets = frames
+}
 criterion_main!(benches);

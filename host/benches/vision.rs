@@ -101,5 +101,11 @@ fn vision(c: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, vision);
+// No criterion plots: the workspace's plotters has `ab_glyph` text (for `vservo sim`'s figures),
+// which needs a registered font that criterion does not register; the numbers are what count.
+criterion_group! {
+    name = benches;
+    config = Criterion::default().without_plots();
+    targets = vision
+}
 criterion_main!(benches);
