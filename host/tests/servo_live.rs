@@ -17,6 +17,13 @@ use vservo::robot::Robot;
 use vservo::sim::world::{default_tool_to_camera, World};
 use vservo::sim::Scenario;
 
+/// The tests here run in real time; one at a time, so they do not starve each other's loops.
+static REAL_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    REAL_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// A mock bus served on a local TCP port until dropped.
 struct Served {
     bus: MockBus,
@@ -112,7 +119,7 @@ fn write_config(dir: &Path, port: &str, world: &World, s: &Scenario) -> std::pat
     );
     t += &format!(
         "[controller]\nkind = \"proportional\"\nrate_hz = 100.0\ndesired_depth_cm = {}\n\n\
-         [safety]\nwatchdog_ms = 100\n",
+         [controller.gains]\n{BENCH_PID}\n\n[safety]\nwatchdog_ms = 100\nmax_missed_deadlines = 200\n",
         s.desired_depth_cm
     );
     let path = dir.join("arm.toml");
@@ -122,6 +129,14 @@ fn write_config(dir: &Path, port: &str, world: &World, s: &Scenario) -> std::pat
         .unwrap();
     path
 }
+
+/// Joint PID for the boards' bare motors: stiffer than the PUMA's [5.2] (their Coulomb friction
+/// is a larger share of what the gains must overcome) and with more integral action. The six
+/// motors are alike, but [5.3] turns torque into volts with the PUMA's wrist constants on
+/// joints 4-6 (about six times the volts per N m), so their gains are six times smaller.
+const BENCH_PID: &str = "pid_kp = [100.0, 100.0, 100.0, 17.0, 17.0, 17.0]\n\
+                         pid_kd = [2.0, 2.0, 2.0, 0.35, 0.35, 0.35]\n\
+                         pid_ki = [40.0, 40.0, 40.0, 7.0, 7.0, 7.0]";
 
 fn vservo(args: &[&str]) -> (bool, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_vservo"))
@@ -138,6 +153,7 @@ fn vservo(args: &[&str]) -> (bool, String) {
 
 #[test]
 fn teach_records_the_goal_over_the_bus_and_bad_requests_move_nothing() {
+    let _one_at_a_time = serial();
     let s = Scenario::load("planar-translation").unwrap();
     let robot = Robot::puma560();
     let world = World::new(&s, &robot).unwrap();
@@ -192,6 +208,194 @@ fn teach_records_the_goal_over_the_bus_and_bad_requests_move_nothing() {
         "/nonexistent/goal.toml",
     ]);
     assert!(!ok && text.contains("/nonexistent/goal.toml"), "{text}");
+    assert!(
+        served.duties().iter().all(|d| *d == 0),
+        "{:?}",
+        served.duties()
+    );
+}
+
+#[test]
+fn teach_jog_away_and_servo_back_over_the_bus() {
+    let _one_at_a_time = serial();
+    let s = Scenario::load("planar-translation").unwrap();
+    let robot = Robot::puma560();
+    let world = World::new(&s, &robot).unwrap();
+    let served = Served::start();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write_config(dir.path(), &served.addr, &world, &s);
+    let cfg = cfg.to_str().unwrap();
+    let goal = dir.path().join("goal.toml");
+    let goal = goal.to_str().unwrap();
+    let mut args = vec!["servo", "teach", "--config", cfg, "--out", goal];
+    let feats: Vec<String> = world
+        .desired_px
+        .iter()
+        .take(4)
+        .map(|p| format!("{:.2},{:.2}", p.x, p.y))
+        .collect();
+    for f in &feats {
+        args.extend(["--feature", f.as_str()]);
+    }
+    let (ok, text) = vservo(&args);
+    assert!(ok, "teach failed:\n{text}");
+    for (j, by) in [("1", "2.0"), ("5", "-2.0")] {
+        let (ok, text) = vservo(&[
+            "servo", "jog", "--config", cfg, "--joint", j, "--value", by, "--by",
+        ]);
+        assert!(ok, "jog {j} failed:\n{text}");
+        assert!(
+            served.duties().iter().all(|d| *d == 0),
+            "{:?}",
+            served.duties()
+        );
+    }
+    let log = dir.path().join("run.csv");
+    let (ok, text) = vservo(&[
+        "servo",
+        "run",
+        "--config",
+        cfg,
+        "--goal",
+        goal,
+        "--duration",
+        "40",
+        "--log",
+        log.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(ok, "run failed:\n{text}");
+    // The loop's figures (rate, jitter, latency), for `-- --nocapture`.
+    println!("{text}");
+    let json = &text[text.find('{').unwrap()..=text.rfind('}').unwrap()];
+    let r: serde_json::Value = serde_json::from_str(json).unwrap();
+    assert_eq!(r["end"]["kind"], "settled", "{text}");
+    assert!(r["initial_error_px"].as_f64().unwrap() > 20.0, "{text}");
+    assert!(r["final_error_px"].as_f64().unwrap() < 2.0, "{text}");
+    assert_eq!(r["joints_stopped"], true);
+    assert!(
+        served.duties().iter().all(|d| *d == 0),
+        "{:?}",
+        served.duties()
+    );
+    let lines = std::fs::read_to_string(&log).unwrap().lines().count() as u64;
+    assert!(
+        lines > r["ticks"].as_u64().unwrap() / 2,
+        "{lines} log lines"
+    );
+}
+
+/// Teaches at home and jogs joint 1 away, so a run has somewhere to go; returns (config, goal).
+fn taught_and_offset(served: &Served, dir: &Path) -> (String, String) {
+    let s = Scenario::load("planar-translation").unwrap();
+    let world = World::new(&s, &Robot::puma560()).unwrap();
+    let cfg = write_config(dir, &served.addr, &world, &s);
+    let cfg = cfg.to_str().unwrap().to_string();
+    let goal = dir.join("goal.toml").to_str().unwrap().to_string();
+    let mut args = vec!["servo", "teach", "--config", &cfg, "--out", &goal];
+    let feats: Vec<String> = world
+        .desired_px
+        .iter()
+        .take(4)
+        .map(|p| format!("{:.2},{:.2}", p.x, p.y))
+        .collect();
+    for f in &feats {
+        args.extend(["--feature", f.as_str()]);
+    }
+    assert!(vservo(&args).0);
+    let (ok, text) = vservo(&[
+        "servo", "jog", "--config", &cfg, "--joint", "1", "--value", "3", "--by",
+    ]);
+    assert!(ok, "{text}");
+    (cfg, goal)
+}
+
+/// Starts `vservo servo run` and waits until it is servoing (a board's duty is non-zero).
+fn start_run(served: &Served, cfg: &str, goal: &str, log: &Path) -> std::process::Child {
+    let child = Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .args([
+            "servo",
+            "run",
+            "--config",
+            cfg,
+            "--goal",
+            goal,
+            "--duration",
+            "30",
+        ])
+        .args(["--log", log.to_str().unwrap()])
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while served.duties().iter().all(|d| *d == 0) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the run never drove a joint"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child
+}
+
+fn finish(child: std::process::Child) -> (bool, String) {
+    let out = child.wait_with_output().unwrap();
+    (
+        out.status.success(),
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        ),
+    )
+}
+
+#[test]
+fn ctrl_c_a_killed_host_and_a_silent_board_each_stop_every_joint() {
+    let _one_at_a_time = serial();
+    let served = Served::start();
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, goal) = taught_and_offset(&served, dir.path());
+    let log = dir.path().join("run.csv");
+
+    // Ctrl-C: an operator stop, every joint commanded to 0, the log kept.
+    let child = start_run(&served, &cfg, &goal, &log);
+    std::thread::sleep(Duration::from_millis(200));
+    let killed = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let (ok, text) = finish(child);
+    assert!(!ok && text.contains("operator"), "{text}");
+    assert!(
+        served.duties().iter().all(|d| *d == 0),
+        "{:?}",
+        served.duties()
+    );
+    assert!(std::fs::read_to_string(&log).unwrap().lines().count() > 5);
+
+    // A killed host: the boards' watchdogs (100 ms) stop the joints.
+    let mut child = start_run(&served, &cfg, &goal, &log);
+    std::thread::sleep(Duration::from_millis(200));
+    child.kill().unwrap();
+    let _ = child.wait();
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(
+        served.duties().iter().all(|d| *d == 0),
+        "{:?}",
+        served.duties()
+    );
+
+    // A board falling silent: the loop stops every joint.
+    let child = start_run(&served, &cfg, &goal, &log);
+    std::thread::sleep(Duration::from_millis(200));
+    served.bus.set_silent(3, true);
+    let (ok, text) = finish(child);
+    assert!(!ok && text.contains("board-silent"), "{text}");
+    served.bus.set_silent(3, false);
     assert!(
         served.duties().iter().all(|d| *d == 0),
         "{:?}",

@@ -195,6 +195,9 @@ fn loop_config(cfg: &ArmConfig, duration: f64) -> LoopConfig {
         limit_margin_rad: 0.0,
         velocity_limit: vmax,
         settle_s: Some(1.0),
+        // Silent for as long as the boards' own watchdog: by then an unheard board has stopped
+        // its joint by itself, and the host stops the rest.
+        max_silent_s: cfg.safety.watchdog_ms.clamp(1, 10_000) as f64 / 1000.0,
         ..LoopConfig::default()
     }
 }
@@ -354,8 +357,10 @@ fn servo_run(
         .iter()
         .map(|p| Vector2::new(p[0], p[1]))
         .collect();
+    let tcfg = goal.tracker.config();
+    // The goal's windows must fit its image (a goal file edited by hand may not).
     let seeds: Vec<(f32, f32)> = desired.iter().map(|p| (p.x as f32, p.y as f32)).collect();
-    let tracker = Tracker::new(&goal_img, &seeds, goal.tracker.config())
+    Tracker::new(&goal_img, &seeds, tcfg.clone())
         .with_context(|| format!("the goal's features in {}", img_path.display()))?;
     let robot = robot();
     let cam = camera(cfg)?;
@@ -367,11 +372,13 @@ fn servo_run(
         DepthSource::Desired,
     );
     let mut ctrl = controller(cfg, model.clone());
+    // The render camera needs the pose before the loop's first tick (read on a connection of
+    // its own, closed before the loop's: a bus has one host).
+    let shared: SharedJoints = Arc::new(Mutex::new(read_pose(cfg)?));
     let joints = open_joints(cfg)?;
-    let shared: SharedJoints = Arc::new(Mutex::new(Vector6::zeros()));
-    // The render camera needs the pose before the loop's first tick.
-    *shared.lock().unwrap_or_else(|e| e.into_inner()) = read_pose(cfg)?;
-    let camera = open_camera(cfg, &shared)?;
+    let mut camera = open_camera(cfg, &shared)?;
+    let first = camera.grab()?;
+    let tracker = acquire(&goal_img, &desired, &first.image, tcfg)?;
     let mut backend = LiveBackend::new(joints, stop_flag())
         .publish_joints(shared)
         .with_vision(camera, tracker);
@@ -392,6 +399,42 @@ fn servo_run(
         bail!("the run ended on {:?}; every joint was stopped", report.end);
     }
     Ok(())
+}
+
+/// Finds the goal's features in the first live frame: each taught window is searched for by
+/// exhaustive zero-mean NCC within ±ACQUIRE_RADIUS px of where it was taught, and the tracker
+/// starts there with templates from the live frame (its appearance now, not at the goal).
+fn acquire(
+    goal: &GreyImage,
+    desired: &[Vector2<f64>],
+    frame: &GreyImage,
+    cfg: TrackerConfig,
+) -> anyhow::Result<Tracker> {
+    const ACQUIRE_RADIUS: usize = 120;
+    const MIN_NCC: f32 = 0.6;
+    let size = cfg.size;
+    let half = size as isize / 2;
+    let mut found = Vec::with_capacity(desired.len());
+    for (i, d) in desired.iter().enumerate() {
+        let (u, v) = (d.x.round() as isize, d.y.round() as isize);
+        let patch = goal.crop(u - half, v - half, size, size);
+        let t = crate::vision::similarity::NccTemplate::new(patch.data(), size);
+        let roi = 2 * ACQUIRE_RADIUS + size;
+        let clamp =
+            |c: isize, n: usize| (c - (roi / 2) as isize).clamp(0, (n - roi.min(n)) as isize);
+        let (u0, v0) = (clamp(u, frame.width()), clamp(v, frame.height()));
+        let m = crate::vision::similarity::ncc_search(frame, &t, u0 as usize, v0 as usize, roi);
+        match m {
+            Some(m) if m.ncc >= MIN_NCC => found.push((m.u as f32, m.v as f32)),
+            other => bail!(
+                "feature {i} (taught at {:.0},{:.0}) is not in the first frame within {ACQUIRE_RADIUS}                  px (best NCC {:.2}, need {MIN_NCC}): move the arm closer to the taught pose",
+                d.x,
+                d.y,
+                other.map_or(f32::NAN, |m| m.ncc)
+            ),
+        }
+    }
+    Ok(Tracker::new(frame, &found, cfg)?)
 }
 
 fn print_report(r: &LoopReport, b: &LiveBackend, json: bool) -> anyhow::Result<()> {
@@ -509,7 +552,8 @@ fn jog(cfg: &ArmConfig, joint: usize, value: f64, by: bool, json: bool) -> anyho
     to[joint - 1] = target_deg.to_radians();
     let speed = j.max_velocity_deg_s.to_radians() * 0.5;
     let drives = Drives::puma(&robot());
-    let mv = JointMove::straight(from, to, speed, &drives);
+    let gains = cfg.controller.gains.proportional().pid;
+    let mv = JointMove::straight(from, to, speed, gains, &drives);
     let duration = (to - from).amax() / speed + 10.0;
     run_move(cfg, mv, to, duration, json)
 }
@@ -537,7 +581,8 @@ fn play(cfg: &ArmConfig, path: &Path, json: bool) -> anyhow::Result<()> {
         end_v[i] = end[i];
     }
     let drives = Drives::puma(&robot());
-    let mv = JointMove::new(
+    let gains = cfg.controller.gains.proportional().pid;
+    let mv = JointMove::with_gains(
         Box::new(move |t| {
             let q = p.at_rad(t0 + t);
             let mut v = from;
@@ -546,6 +591,7 @@ fn play(cfg: &ArmConfig, path: &Path, json: bool) -> anyhow::Result<()> {
             }
             v
         }),
+        gains,
         &drives,
     );
     run_move(cfg, mv, end_v, t1 - t0 + 10.0, json)

@@ -382,9 +382,36 @@ pub struct GainOverrides {
     /// Joint speed cap of the control law (deg/s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_joint_speed_deg_s: Option<f64>,
+    /// Joint PID [5.2] of the proportional and quasi-Newton laws and of `jog`/`play`: KP per
+    /// joint (motor-side N m per rad of joint error).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pid_kp: Option<Vec<f64>>,
+    /// Joint PID: KD per joint (N m s/rad).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pid_kd: Option<Vec<f64>>,
+    /// Joint PID: KI per joint (N m per rad s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pid_ki: Option<Vec<f64>>,
 }
 
 impl GainOverrides {
+    /// The joint PID [5.2]: the reference's gains with these overrides (joints 1..n).
+    pub fn pid(&self) -> crate::control::pid::PidGains {
+        let mut g = crate::control::pid::PidGains::default();
+        for (dst, src) in [
+            (&mut g.kp, &self.pid_kp),
+            (&mut g.kd, &self.pid_kd),
+            (&mut g.ki, &self.pid_ki),
+        ] {
+            if let Some(v) = src {
+                for (d, s) in dst.iter_mut().zip(v) {
+                    *d = *s;
+                }
+            }
+        }
+        g
+    }
+
     /// The robust controller's reference gains with these overrides (`kp`/`kd` fill joints
     /// 1..n of a bench with fewer than six).
     pub fn robust(&self) -> crate::control::robust::Gains {
@@ -413,7 +440,10 @@ impl GainOverrides {
 
     /// The proportional controller's reference gains with these overrides.
     pub fn proportional(&self) -> crate::control::proportional::Gains {
-        let mut g = crate::control::proportional::Gains::default();
+        let mut g = crate::control::proportional::Gains {
+            pid: self.pid(),
+            ..Default::default()
+        };
         if let Some(k) = self.visual {
             g.kp = crate::control::gain::AdaptiveGain::constant(k);
         }
@@ -425,7 +455,10 @@ impl GainOverrides {
 
     /// The quasi-Newton controller's reference gains with these overrides.
     pub fn quasi_newton(&self) -> crate::control::quasi_newton::Gains {
-        let mut g = crate::control::quasi_newton::Gains::default();
+        let mut g = crate::control::quasi_newton::Gains {
+            pid: self.pid(),
+            ..Default::default()
+        };
         if let Some(k) = self.visual {
             g.kp = crate::control::gain::AdaptiveGain::constant(k);
         }

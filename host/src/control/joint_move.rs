@@ -21,9 +21,14 @@ pub struct JointMove {
 impl JointMove {
     /// Follows `path` with the reference's PID gains on `drives`.
     pub fn new(path: JointPathFn, drives: &Drives) -> JointMove {
+        JointMove::with_gains(path, PidGains::default(), drives)
+    }
+
+    /// Follows `path` with PID `gains` (a bench's motors want other gains than the PUMA's).
+    pub fn with_gains(path: JointPathFn, gains: PidGains, drives: &Drives) -> JointMove {
         JointMove {
             path,
-            pid: JointPid::new(PidGains::default(), drives.gear, drives.stall_torque()),
+            pid: JointPid::new(gains, drives.gear, drives.stall_torque()),
             t: 0.0,
             dt_diff: 1e-3,
         }
@@ -35,12 +40,14 @@ impl JointMove {
         from: Vector6<f64>,
         to: Vector6<f64>,
         speed: f64,
+        gains: PidGains,
         drives: &Drives,
     ) -> JointMove {
         let d = to - from;
         let duration = (d.amax() / speed.max(1e-6)).max(1e-3);
-        JointMove::new(
+        JointMove::with_gains(
             Box::new(move |t| from + d * (t / duration).clamp(0.0, 1.0)),
+            gains,
             drives,
         )
     }
@@ -86,7 +93,7 @@ mod tests {
         let q0 = Vector6::new(0.0, 0.5, -1.6, 0.0, -1.0, 0.0);
         let q1 = q0 + Vector6::new(0.2, -0.1, 0.1, 0.3, 0.2, -0.3);
         let mut arm = Arm::new(robot, q0);
-        let mut c = JointMove::straight(q0, q1, 0.5, &drives);
+        let mut c = JointMove::straight(q0, q1, 0.5, PidGains::default(), &drives);
         c.reset(&q0);
         let dt = 1e-3;
         for _ in 0..4000 {

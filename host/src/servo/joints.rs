@@ -172,11 +172,18 @@ impl<T: Transport> JointBus for V2Joints<T> {
         }
         // Clear stale faults (a watchdog that expired while no host was connected) in one quick
         // pass at the end, so that no board's watchdog runs out before the first sync cycle.
+        for i in 0..self.scale.len() {
+            self.client.clear_faults(i as u8 + 1)?;
+        }
+        // One zero-duty sync reads every position and feeds every watchdog at once.
+        let zeros = vec![0i16; self.scale.len()];
+        let report = self.client.sync(&zeros)?;
         for (i, s) in self.scale.clone().iter().enumerate() {
-            let addr = i as u8 + 1;
-            self.client.clear_faults(addr)?;
-            let st = self.client.state(addr)?;
-            self.last_q[i] = s.angle(st.position as i64);
+            let position = match report.replies.get(i).copied().flatten() {
+                Some(st) => st.position,
+                None => self.client.state(i as u8 + 1)?.position,
+            };
+            self.last_q[i] = s.angle(position as i64);
         }
         Ok(JointReading {
             q: self.last_q,

@@ -18,8 +18,9 @@ pub struct TcpTransport {
 }
 
 impl TcpTransport {
-    /// Default latency allowance: loopback plus a busy emulator's scheduling.
-    pub const DEFAULT_LATENCY: Duration = Duration::from_millis(20);
+    /// Default latency allowance: loopback plus a busy emulator's or simulator's scheduling on
+    /// a loaded machine (20 ms proved too tight for a real-time mock bus sharing two cores).
+    pub const DEFAULT_LATENCY: Duration = Duration::from_millis(50);
 
     /// Connects to `addr` (`HOST:PORT`) within 2 s.
     pub fn connect(addr: &str, baud: u32) -> BusResult<Self> {
