@@ -14,7 +14,7 @@ use std::time::Duration;
 use vservo::bus::mock::serve_stream;
 use vservo::bus::MockBus;
 use vservo::robot::Robot;
-use vservo::sim::world::{default_tool_to_camera, World};
+use vservo::sim::world::World;
 use vservo::sim::Scenario;
 
 /// The tests here run in real time; one at a time, so they do not starve each other's loops.
@@ -77,66 +77,18 @@ impl Drop for Served {
     }
 }
 
-/// The arm configuration of the six simulated boards: the PUMA's gears, the boards' motors
-/// (4096-count encoders, 40 V bridges: `joint_fw::MotorParams::default()`), the home pose at
-/// the scenario's taught pose, the rendered camera looking at the scenario's target.
+/// The arm configuration of the six simulated boards (`servo::hil::simulated_arm`), written
+/// into `dir`.
 fn write_config(dir: &Path, port: &str, world: &World, s: &Scenario) -> std::path::PathBuf {
-    let robot = Robot::puma560();
-    let gears = robot.gears();
-    let limits = robot.joint_limits();
-    let mut t = format!("[bus]\nport = \"{port}\"\nbaud = 1000000\nprotocol = \"v2\"\n\n");
-    for i in 0..6 {
-        t += &format!(
-            "[[joint]]\nname = \"j{}\"\naddress = {}\ncounts_per_rev = 4096\ngear_ratio = {}\n\
-             sign = {}\nlimits_deg = [{}, {}]\nmax_velocity_deg_s = 60.0\n\
-             volts_per_duty = 0.040\nhome_offset_deg = {}\n\n",
-            i + 1,
-            i + 1,
-            gears[i].abs(),
-            if gears[i] < 0.0 { -1 } else { 1 },
-            limits[i].0.to_degrees(),
-            limits[i].1.to_degrees(),
-            world.q_desired[i].to_degrees(),
-        );
-    }
-    let k = world.camera.intrinsics;
-    t += &format!(
-        "[camera]\nsource = \"render\"\nscene = \"{}\"\nwidth = {}\nheight = {}\nrate_hz = 30.0\n\
-         fx = {}\nfy = {}\nu0 = {}\nv0 = {}\n\n",
-        s.name, k.width, k.height, k.fx, k.fy, k.u0, k.v0
-    );
-    let tc = default_tool_to_camera();
-    let (r, p, y) = tc.rotation.euler_angles();
-    let tr = tc.translation.vector * 100.0;
-    t += &format!(
-        "[tool_to_camera]\ntranslation_cm = [{}, {}, {}]\nrotation_deg = [{}, {}, {}]\n\n",
-        tr.x,
-        tr.y,
-        tr.z,
-        r.to_degrees(),
-        p.to_degrees(),
-        y.to_degrees()
-    );
-    t += &format!(
-        "[controller]\nkind = \"proportional\"\nrate_hz = 100.0\ndesired_depth_cm = {}\n\n\
-         [controller.gains]\n{BENCH_PID}\n\n[safety]\nwatchdog_ms = 100\nmax_missed_deadlines = 200\n",
-        s.desired_depth_cm
-    );
+    let (cfg, w) = vservo::servo::hil::simulated_arm(port, 1_000_000, &s.name).unwrap();
+    assert_eq!(w.q_desired, world.q_desired);
     let path = dir.join("arm.toml");
     std::fs::File::create(&path)
         .unwrap()
-        .write_all(t.as_bytes())
+        .write_all(toml::to_string(&cfg).unwrap().as_bytes())
         .unwrap();
     path
 }
-
-/// Joint PID for the boards' bare motors: stiffer than the PUMA's [5.2] (their Coulomb friction
-/// is a larger share of what the gains must overcome) and with more integral action. The six
-/// motors are alike, but [5.3] turns torque into volts with the PUMA's wrist constants on
-/// joints 4-6 (about six times the volts per N m), so their gains are six times smaller.
-const BENCH_PID: &str = "pid_kp = [100.0, 100.0, 100.0, 17.0, 17.0, 17.0]\n\
-                         pid_kd = [2.0, 2.0, 2.0, 0.35, 0.35, 0.35]\n\
-                         pid_ki = [40.0, 40.0, 40.0, 7.0, 7.0, 7.0]";
 
 fn vservo(args: &[&str]) -> (bool, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_vservo"))

@@ -169,7 +169,13 @@ pub fn open_joints(cfg: &ArmConfig) -> anyhow::Result<Box<dyn JointBus>> {
     let t = crate::bus::open_port(&cfg.bus.port, &opts)?;
     let s = scales(cfg);
     Ok(match cfg.bus.protocol {
-        Protocol::V2 => Box::new(V2Joints::new(crate::bus::v2::V2Client::new(t), &s)),
+        Protocol::V2 => {
+            let j = V2Joints::new(crate::bus::v2::V2Client::new(t), &s);
+            match cfg.bus.sync_slot_us {
+                Some(us) => Box::new(j.with_sync_slot(us)),
+                None => Box::new(j),
+            }
+        }
         Protocol::Legacy => Box::new(LegacyJoints::new(
             crate::bus::legacy::LegacyClient::new(t),
             &s,

@@ -56,6 +56,11 @@ pub struct BusConfig {
     pub baud: u32,
     /// What the boards speak.
     pub protocol: Protocol,
+    /// v2: the sync reply slot the boards use (µs; default: derived from the baud rate). Boards
+    /// behind an emulator or a USB bridge need a long one (QEMU: 65000), so that a board never
+    /// answers in its slot before the previous board's reply has reached it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sync_slot_us: Option<u16>,
 }
 
 /// The joint boards' protocol.
@@ -791,6 +796,7 @@ impl ArmConfig {
                 port: "/dev/ttyUSB0".into(),
                 baud: 1_000_000,
                 protocol: Protocol::V2,
+                sync_slot_us: None,
             },
             joints: puma_joints(Protocol::V2),
             camera: reference_camera(),
@@ -808,6 +814,7 @@ impl ArmConfig {
                 port: "/dev/ttyUSB0".into(),
                 baud: 115_200,
                 protocol: Protocol::Legacy,
+                sync_slot_us: None,
             },
             joints: puma_joints(Protocol::Legacy),
             controller: ControllerConfig {
@@ -829,6 +836,7 @@ impl ArmConfig {
                 port: "mock".into(),
                 baud: 1_000_000,
                 protocol: Protocol::V2,
+                sync_slot_us: None,
             },
             joints: vec![joint],
             camera: CameraConfig {

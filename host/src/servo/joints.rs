@@ -105,6 +105,7 @@ pub struct V2Joints<T: Transport> {
     client: V2Client<T>,
     scale: Vec<JointScale>,
     last_q: Vector6<f64>,
+    sync_slot_us: Option<u16>,
 }
 
 impl<T: Transport> V2Joints<T> {
@@ -114,7 +115,18 @@ impl<T: Transport> V2Joints<T> {
             client,
             scale: scale.iter().take(6).copied().collect(),
             last_q: Vector6::zeros(),
+            sync_slot_us: None,
         }
+    }
+
+    /// Configures every board's sync reply slot (µs) at start, and the client's deadlines to
+    /// match (boards behind an emulator or a USB bridge need a long slot).
+    pub fn with_sync_slot(mut self, us: u16) -> Self {
+        self.sync_slot_us = Some(us);
+        self.client = self
+            .client
+            .with_sync_slot(std::time::Duration::from_micros(us as u64));
+        self
     }
 
     /// The client (for tests and diagnostics).
@@ -161,12 +173,14 @@ impl<T: Transport> JointBus for V2Joints<T> {
                 self.client.set_position(addr, s.counts(q[i]) as i32)?;
             }
             let (lo, hi) = (s.counts(s.limits_rad.0), s.counts(s.limits_rad.1));
+            let old = self.client.config(addr)?;
             let config = Config {
                 watchdog_ms,
+                sync_slot_us: self.sync_slot_us.unwrap_or(old.sync_slot_us),
                 position_min: lo.min(hi).clamp(i32::MIN as i64, i32::MAX as i64) as i32,
                 position_max: lo.max(hi).clamp(i32::MIN as i64, i32::MAX as i64) as i32,
                 limits_enabled: true,
-                ..self.client.config(addr)?
+                ..old
             };
             self.client.configure(addr, config)?;
         }

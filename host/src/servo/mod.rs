@@ -3,6 +3,7 @@
 //! [`joints::JointBus`] (v2 or legacy boards, over any transport: the mock bus, the firmware
 //! under QEMU, a serial port), so the bus code on the arm is the bus code in the simulator.
 
+pub mod hil;
 pub mod joints;
 pub mod live;
 pub mod log;

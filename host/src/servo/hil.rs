@@ -1,0 +1,70 @@
+//! Hardware-in-the-loop set-ups: the arm configuration for six joint boards whose motors are
+//! the firmware's own simulated motors (the mock bus's boards, or the firmware under QEMU),
+//! seen through the rendered camera. The PUMA's kinematics and gears, the boards' motors
+//! (`joint_fw::MotorParams::default()`: 4096-count encoders, 40 V bridges), the home pose at a
+//! scenario's taught pose, and the camera looking at that scenario's target.
+
+use crate::config::arm::{CameraKind, ControllerConfig, GainOverrides, Protocol, SafetyConfig};
+use crate::config::ArmConfig;
+use crate::control::Kind;
+use crate::robot::Robot;
+use crate::sim::world::World;
+use crate::sim::Scenario;
+
+/// Gains for the boards' bare motors. Joint PID: stiffer than the PUMA's [5.2] (their Coulomb friction
+/// is a larger share of what the gains must overcome) and with more integral action. The six
+/// motors are alike, but [5.3] turns torque into volts with the PUMA's wrist constants on
+/// joints 4-6 (about six times the volts per N m), so their gains are six times smaller.
+pub fn bench_pid() -> GainOverrides {
+    GainOverrides {
+        pid_kp: Some(vec![100.0, 100.0, 100.0, 17.0, 17.0, 17.0]),
+        pid_kd: Some(vec![2.0, 2.0, 2.0, 0.35, 0.35, 0.35]),
+        pid_ki: Some(vec![40.0, 40.0, 40.0, 7.0, 7.0, 7.0]),
+        // Slow enough that the rendered camera (tens of ms behind on a loaded machine) keeps
+        // the features within the tracker's search region.
+        max_joint_speed_deg_s: Some(10.0),
+        ..GainOverrides::default()
+    }
+}
+
+/// The configuration of six simulated-motor boards on `port` for scenario `scenario`, and the
+/// scenario's world (its taught pose and features).
+pub fn simulated_arm(port: &str, baud: u32, scenario: &str) -> anyhow::Result<(ArmConfig, World)> {
+    let s = Scenario::load(scenario)?;
+    let robot = Robot::puma560();
+    let world = World::new(&s, &robot)?;
+    let mut cfg = ArmConfig::puma_default();
+    cfg.bus.port = port.to_string();
+    cfg.bus.baud = baud;
+    cfg.bus.protocol = Protocol::V2;
+    let motor = joint_fw::MotorParams::default();
+    for (i, j) in cfg.joints.iter_mut().enumerate() {
+        j.counts_per_rev = motor.counts_per_rev;
+        j.volts_per_duty = motor.supply_v as f64 / protocol::v2::DUTY_FULL_SCALE as f64;
+        j.home_offset_deg = world.q_desired[i].to_degrees();
+    }
+    let k = world.camera.intrinsics;
+    cfg.camera.source = CameraKind::Render;
+    cfg.camera.scene = Some(s.name.clone());
+    cfg.camera.width = k.width;
+    cfg.camera.height = k.height;
+    cfg.camera.rate_hz = 30.0;
+    cfg.camera.fx = Some(k.fx);
+    cfg.camera.fy = Some(k.fy);
+    cfg.camera.u0 = Some(k.u0);
+    cfg.camera.v0 = Some(k.v0);
+    cfg.camera.skew = Some(0.0);
+    cfg.camera.intrinsics_file = None;
+    cfg.controller = ControllerConfig {
+        kind: Kind::Proportional,
+        rate_hz: 100.0,
+        gains: bench_pid(),
+        desired_depth_cm: s.desired_depth_cm,
+    };
+    cfg.safety = SafetyConfig {
+        // Real time on a shared machine: lateness is reported, not a reason to stop here.
+        max_missed_deadlines: 200,
+        ..SafetyConfig::default()
+    };
+    Ok((cfg, world))
+}
