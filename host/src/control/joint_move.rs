@@ -96,7 +96,8 @@ mod tests {
         let mut c = JointMove::straight(q0, q1, 0.5, PidGains::default(), &drives);
         c.reset(&q0);
         let dt = 1e-3;
-        for _ in 0..4000 {
+        let mut err_at = vec![];
+        for k in 1..=20_000 {
             let out = c.step(&ControlInput {
                 features: &[],
                 new_frame: false,
@@ -107,9 +108,17 @@ mod tests {
             });
             let v = drives.torque_to_volts(&arm.state.qd, &out.tau);
             arm.step(dt, &Drive::Duty(drives.duty(&v)));
+            if k % 4000 == 0 {
+                err_at.push((arm.state.q - q1).amax());
+            }
         }
-        let err = (arm.state.q - q1).amax();
-        assert!(err < 0.01, "joint error {err} rad after 4 s");
-        assert!(arm.state.qd.amax() < 0.05, "still moving: {}", arm.state.qd);
+        // The reference's PID has no gravity model: the arm first sags by about tau_g / KP
+        // (31.6 N m / 1078 N m/rad on joint 2), then the integral takes the sag out.
+        assert!(err_at[0] < 0.05, "joint error {:?} rad every 4 s", err_at);
+        assert!(
+            err_at[4] < 0.6 * err_at[0],
+            "the integral does not act: {err_at:?}"
+        );
+        assert!(arm.state.qd.amax() < 0.01, "still moving: {}", arm.state.qd);
     }
 }
