@@ -188,6 +188,11 @@ enum Cells {
     Template {
         raw: Vec<Vec<f32>>,
         prepared: Vec<NccTemplate>,
+        /// Indices of the distinct prepared cells (each differs from the one before it; with a
+        /// fixed mutation rate all adapted cells stay identical, so each is scored once).
+        distinct: Vec<usize>,
+        /// `source[i]`: index in `distinct` of cell i.
+        source: Vec<usize>,
     },
     Histogram(Vec<Histogram>),
     Contour(Vec<ContourVector>),
@@ -205,6 +210,20 @@ struct BCell {
     /// Cell 1 prepared for drift correction (template only), and the target's rotation.
     aligner: Option<Aligner>,
     theta: f32,
+    /// Buffers reused from frame to frame, so that a step allocates (almost) nothing.
+    scratch: Scratch,
+}
+
+/// Per-frame working memory of a B-cell, kept between frames for its capacity only.
+#[derive(Debug, Clone, Default)]
+struct Scratch {
+    ii: Integral,
+    /// [`ScoreCache`] storage.
+    slot: Vec<u32>,
+    f: Vec<f32>,
+    counts: Vec<u32>,
+    top: Vec<(isize, isize, f32)>,
+    starts: Vec<(isize, isize, f32)>,
 }
 
 /// Distinct template cells scored without a heap allocation per position.
@@ -214,12 +233,12 @@ const MAX_INLINE: usize = 8;
 enum Scorer<'a> {
     Template {
         img: &'a GreyImage,
-        ii: Integral,
-        /// The distinct cells (with a fixed mutation rate all adapted cells stay identical, so
-        /// each is scored once), scored together at each position ([`ncc_many`]).
+        ii: &'a Integral,
+        /// The distinct cells (see [`Cells::Template`]), scored together at each position
+        /// ([`ncc_many`]).
         distinct: Vec<&'a NccTemplate>,
         /// `source[i]`: index in `distinct` of cell i.
-        source: Vec<usize>,
+        source: &'a [usize],
         half: isize,
         size: usize,
     },
@@ -259,7 +278,7 @@ impl Scorer<'_> {
                     &mut heap[..]
                 };
                 ncc_many(distinct, img, u, v, inv, ncc);
-                for (o, &k) in out.iter_mut().zip(source) {
+                for (o, &k) in out.iter_mut().zip(source.iter()) {
                     *o = ncc_affinity(ncc[k]);
                 }
             }
@@ -286,30 +305,39 @@ impl Scorer<'_> {
 
 /// f(x_i, Y) of every cell at the integer positions of a feature's search box, each computed
 /// once per frame (the scores are deterministic, so a repeated position needs no new look).
-struct ScoreCache {
+struct ScoreCache<'s> {
     x0: isize,
     y0: isize,
     x1: isize,
     y1: isize,
     cells: usize,
     /// Per position of the box, row-major: 1 + its entry in `f`, or 0 if not yet evaluated.
-    slot: Vec<u32>,
+    slot: &'s mut Vec<u32>,
     /// `cells` values per evaluated position.
-    f: Vec<f32>,
+    f: &'s mut Vec<f32>,
 }
 
-impl ScoreCache {
-    fn new(x0: isize, y0: isize, x1: isize, y1: isize, cells: usize) -> Self {
+impl<'s> ScoreCache<'s> {
+    /// An empty cache over the box, in the given (reused) storage.
+    fn new(
+        (x0, y0, x1, y1): (isize, isize, isize, isize),
+        cells: usize,
+        slot: &'s mut Vec<u32>,
+        f: &'s mut Vec<f32>,
+    ) -> Self {
         let w = (x1 - x0 + 1).max(0) as usize;
         let h = (y1 - y0 + 1).max(0) as usize;
+        slot.clear();
+        slot.resize(w * h, 0);
+        f.clear();
         Self {
             x0,
             y0,
             x1,
             y1,
             cells,
-            slot: vec![0; w * h],
-            f: Vec::with_capacity(512 * cells),
+            slot,
+            f,
         }
     }
 
@@ -369,6 +397,8 @@ impl BCell {
                 Cells::Template {
                     raw: vec![patch; n],
                     prepared: vec![t; n],
+                    distinct: vec![0],
+                    source: vec![0; n],
                 }
             }
             Representation::Histogram => {
@@ -408,6 +438,7 @@ impl BCell {
             rng,
             aligner,
             theta: 0.0,
+            scratch: Scratch::default(),
         }
     }
 
@@ -443,30 +474,27 @@ impl BCell {
         let bx1 = (cx + radius + CLIMB).min(vx1);
         let by1 = (cy + radius + CLIMB).min(vy1);
         let half = (config.size / 2) as isize;
+        let mut scratch = std::mem::take(&mut self.scratch);
         let scorer = match &self.cells {
-            Cells::Template { prepared, .. } => Scorer::Template {
+            Cells::Template {
+                prepared,
+                distinct,
+                source,
+                ..
+            } => Scorer::Template {
                 img: frame,
-                ii: Integral::over_region(
-                    frame,
-                    bx0 - half,
-                    by0 - half,
-                    (bx1 - bx0) as usize + config.size,
-                    (by1 - by0) as usize + config.size,
-                ),
-                distinct: prepared
-                    .iter()
-                    .enumerate()
-                    .filter(|&(i, c)| i == 0 || *c != prepared[i - 1])
-                    .map(|(_, c)| c)
-                    .collect(),
-                source: (0..prepared.len())
-                    .scan(0usize, |k, i| {
-                        if i > 0 && prepared[i] != prepared[i - 1] {
-                            *k += 1;
-                        }
-                        Some(*k)
-                    })
-                    .collect(),
+                ii: {
+                    scratch.ii.rebuild(
+                        frame,
+                        bx0 - half,
+                        by0 - half,
+                        (bx1 - bx0) as usize + config.size,
+                        (by1 - by0) as usize + config.size,
+                    );
+                    &scratch.ii
+                },
+                distinct: distinct.iter().map(|&i| &prepared[i]).collect(),
+                source,
                 half,
                 size: config.size,
             },
@@ -492,11 +520,14 @@ impl BCell {
         // Clones [3.22] and the counts of [3.29].
         // f of every cell at each evaluated position of the box: clones often land on the
         // same pixel, and the climbs below revisit clone positions and each other's
-        let mut cache = ScoreCache::new(bx0, by0, bx1, by1, n);
-        let mut counts = vec![0u32; n];
+        let mut cache = ScoreCache::new((bx0, by0, bx1, by1), n, &mut scratch.slot, &mut scratch.f);
+        let counts = &mut scratch.counts;
+        counts.clear();
+        counts.resize(n, 0);
         // the best clones, best first; refinement climbs from each of them
         const STARTS: usize = 3;
-        let mut top: Vec<(isize, isize, f32)> = Vec::with_capacity(STARTS + 1);
+        let top = &mut scratch.top;
+        top.clear();
         let r32 = radius as i32;
         for _ in 0..config.clones {
             let x = (cx + self.rng.random_range(-r32..=r32) as isize).clamp(bx0, bx1);
@@ -533,10 +564,11 @@ impl BCell {
             // Random clones rarely land on a sharp peak, so a clone on a broad false match can
             // beat every clone near the true one. Climbing from the few best clones and from
             // the prediction itself, then comparing the peaks, avoids that.
-            let mut starts = top.clone();
+            let starts = &mut scratch.starts;
+            starts.clone_from(top);
             starts.push((cx, cy, affinity_at(cx, cy)));
             best = (cx, cy, f32::NEG_INFINITY);
-            for &(sx, sy, sa) in &starts {
+            for &(sx, sy, sa) in starts.iter() {
                 let (mut x, mut y, mut a) = (sx, sy, sa);
                 for _ in 0..8 {
                     let mut next = (x, y, a);
@@ -622,7 +654,7 @@ impl BCell {
             self.mutate(frame, (bu, bv), (best.0, best.1), config);
             let sum: u32 = counts.iter().sum();
             if sum > 0 {
-                for (w, &c) in self.weights.iter_mut().zip(&counts) {
+                for (w, &c) in self.weights.iter_mut().zip(counts.iter()) {
                     *w = c as f32 / sum as f32;
                 }
             }
@@ -632,6 +664,7 @@ impl BCell {
             // Freeze: stay at the last confident position, no velocity.
             self.prev = self.pos;
         }
+        self.scratch = scratch;
         self.state = FeatureState {
             u: bu,
             v: bv,
@@ -660,18 +693,31 @@ impl BCell {
             })
             .collect();
         match &mut self.cells {
-            Cells::Template { raw, prepared } => {
+            Cells::Template {
+                raw,
+                prepared,
+                distinct,
+                source,
+            } => {
                 let y = sample_patch(frame, sub.0, sub.1, config.size);
+                distinct.clear();
+                distinct.push(0);
+                source[0] = 0;
                 for (i, &a) in (1..n).zip(&rates) {
                     for (x, &yb) in raw[i].iter_mut().zip(&y) {
                         *x = a * *x + (1.0 - a) * yb;
                     }
                     // with a fixed rate the adapted cells stay identical: prepare once
-                    prepared[i] = if i > 1 && raw[i] == raw[i - 1] {
+                    let same_raw = i > 1 && raw[i] == raw[i - 1];
+                    prepared[i] = if same_raw {
                         prepared[i - 1].clone()
                     } else {
                         NccTemplate::new(&raw[i], config.size)
                     };
+                    if !same_raw && prepared[i] != prepared[i - 1] {
+                        distinct.push(i);
+                    }
+                    source[i] = distinct.len() - 1;
                 }
             }
             Cells::Histogram(cells) => {

@@ -9,8 +9,11 @@
 
 use super::image::GreyImage;
 
+/// Rows summed together by [`Integral::rebuild`].
+const ROWS: usize = 4;
+
 /// Summed-area tables of the pixels and of their squares over a rectangle of an image.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct Integral {
     u0: isize,
     v0: isize,
@@ -29,6 +32,21 @@ impl Integral {
 
     /// Tables over the `width x height` rectangle with top-left (u0, v0), clipped to the image.
     pub fn over_region(img: &GreyImage, u0: isize, v0: isize, width: usize, height: usize) -> Self {
+        let mut ii = Self {
+            u0: 0,
+            v0: 0,
+            width: 0,
+            height: 0,
+            sum: Vec::new(),
+            sum_sq: Vec::new(),
+        };
+        ii.rebuild(img, u0, v0, width, height);
+        ii
+    }
+
+    /// [`Integral::over_region`] into these tables, reusing their memory (the tracker rebuilds
+    /// a feature's tables every frame; this way it allocates nothing once they are big enough).
+    pub fn rebuild(&mut self, img: &GreyImage, u0: isize, v0: isize, width: usize, height: usize) {
         let ua = u0.max(0);
         let va = v0.max(0);
         let ub = (u0 + width as isize).min(img.width() as isize);
@@ -37,10 +55,41 @@ impl Integral {
         let h = (vb - va).max(0) as usize;
         let stride = w + 1;
         prefetch_rows(img, ua as usize, va as usize, w, h);
-        let mut sum = vec![0.0f64; stride * (h + 1)];
-        let mut sum_sq = vec![0.0f64; stride * (h + 1)];
-        for y in 0..h {
-            let row = &img.row(va as usize + y)[ua as usize..ua as usize + w];
+        let len = stride * (h + 1);
+        // every entry but the first row and column (zero) is written below
+        for t in [&mut self.sum, &mut self.sum_sq] {
+            t.resize(len, 0.0);
+            t[..stride].fill(0.0);
+            for z in t.iter_mut().step_by(stride) {
+                *z = 0.0;
+            }
+        }
+        let (sum, sum_sq) = (&mut self.sum[..], &mut self.sum_sq[..]);
+        let (ua, va) = (ua as usize, va as usize);
+        // Each row's running sum is a chain of dependent additions; four rows at a time give
+        // the processor four independent chains to overlap. Each entry is still
+        // `ii(x, y - 1) + row sum`, with the same operands as one row at a time.
+        let mut y = 0;
+        while y + ROWS <= h {
+            let rows: [&[f32]; ROWS] = std::array::from_fn(|r| &img.row(va + y + r)[ua..ua + w]);
+            let (mut rs, mut rq) = ([0.0f64; ROWS], [0.0f64; ROWS]);
+            #[allow(clippy::needless_range_loop)] // x indexes all four rows
+            for x in 0..w {
+                let mut above = y * stride + x + 1;
+                for r in 0..ROWS {
+                    let p = f64::from(rows[r][x]);
+                    rs[r] += p;
+                    rq[r] += p * p;
+                    let i = above + stride;
+                    sum[i] = sum[above] + rs[r];
+                    sum_sq[i] = sum_sq[above] + rq[r];
+                    above = i;
+                }
+            }
+            y += ROWS;
+        }
+        for y in y..h {
+            let row = &img.row(va + y)[ua..ua + w];
             let (mut rs, mut rq) = (0.0f64, 0.0f64);
             for (x, &p) in row.iter().enumerate() {
                 let p = f64::from(p);
@@ -51,14 +100,7 @@ impl Integral {
                 sum_sq[i] = sum_sq[i - stride] + rq;
             }
         }
-        Self {
-            u0: ua,
-            v0: va,
-            width: w,
-            height: h,
-            sum,
-            sum_sq,
-        }
+        (self.u0, self.v0, self.width, self.height) = (ua as isize, va as isize, w, h);
     }
 
     /// Whether the `w x h` window with top-left (u, v) lies inside the tables.
