@@ -529,19 +529,7 @@ pub fn run_chain<'h>(
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(s.seed.wrapping_add(11));
     let mut desired = world.desired_px.clone();
     let vision = match opts.features {
-        FeatureMode::Exact => {
-            let mut src = ExactProjection::new(
-                world.camera,
-                s.camera_fps,
-                1.0 / s.camera_fps,
-                s.pixel_noise_px,
-                s.seed.wrapping_add(7),
-            );
-            if !s.view_limits {
-                src.margin_px = -1e9;
-            }
-            Vision::Exact(src)
-        }
+        FeatureMode::Exact => Vision::Exact(ExactProjection::for_scenario(s, &world)),
         FeatureMode::Tracked => {
             let mut scene = render::scenario_scene(s.target, &world, s.seed)?;
             let (tracker, taught) = teach(&world, &mut scene, opts, &robot, &mut rng)?;

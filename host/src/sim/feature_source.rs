@@ -64,6 +64,22 @@ impl ExactProjection {
         }
     }
 
+    /// The camera of scenario `s` in `world`: its frame rate, one frame of latency, its pixel
+    /// noise, and no view margin when the scenario has no view limits.
+    pub fn for_scenario(s: &super::Scenario, world: &super::world::World) -> ExactProjection {
+        let mut src = ExactProjection::new(
+            world.camera,
+            s.camera_fps,
+            1.0 / s.camera_fps,
+            s.pixel_noise_px,
+            s.seed.wrapping_add(7),
+        );
+        if !s.view_limits {
+            src.margin_px = -1e9;
+        }
+        src
+    }
+
     fn expose(&mut self, view: &SceneView) -> Vec<Feature> {
         let px = self.camera.project_world(view.camera_pose, view.points);
         px.into_iter()

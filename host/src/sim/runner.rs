@@ -188,16 +188,7 @@ pub fn run(s: &Scenario, kind: Kind, opts: &RunOptions) -> Result<SimResult, Run
     let robot = plant_robot(s);
     let world = World::new(s, &robot)?;
     let mut ctrl = build_controller(kind, s, &world);
-    let mut source = ExactProjection::new(
-        world.camera,
-        s.camera_fps,
-        1.0 / s.camera_fps,
-        s.pixel_noise_px,
-        s.seed.wrapping_add(7),
-    );
-    if !s.view_limits {
-        source.margin_px = -1e9;
-    }
+    let mut source = ExactProjection::for_scenario(s, &world);
     Ok(run_with(
         s,
         &world,
