@@ -9,9 +9,3 @@ pub mod servo;
 pub mod sim;
 pub mod sweep;
 pub mod track;
-
-/// The error a subcommand returns while the issue that implements it has not landed. It is an
-/// error (non-zero exit), never made-up output.
-pub fn not_yet(what: &str, issue: u32) -> anyhow::Error {
-    anyhow::anyhow!("`vservo {what}` is not implemented yet (issue #{issue}); nothing was done")
-}
