@@ -106,28 +106,10 @@ fn vservo(args: &[&str]) -> (bool, String) {
 #[test]
 fn teach_records_the_goal_over_the_bus_and_bad_requests_move_nothing() {
     let _one_at_a_time = serial();
-    let s = Scenario::load("planar-translation").unwrap();
-    let robot = Robot::puma560();
-    let world = World::new(&s, &robot).unwrap();
     let served = Served::start();
     let dir = tempfile::tempdir().unwrap();
-    let cfg = write_config(dir.path(), &served.addr, &world, &s);
-    let cfg = cfg.to_str().unwrap();
-    let goal = dir.path().join("goal.toml");
-    let goal = goal.to_str().unwrap();
-    // Teach at the home pose (read back from the boards), with the target points as features.
-    let mut args = vec!["servo", "teach", "--config", cfg, "--out", goal];
-    let feats: Vec<String> = world
-        .desired_px
-        .iter()
-        .take(4)
-        .map(|p| format!("{:.2},{:.2}", p.x, p.y))
-        .collect();
-    for f in &feats {
-        args.extend(["--feature", f.as_str()]);
-    }
-    let (ok, text) = vservo(&args);
-    assert!(ok, "teach failed:\n{text}");
+    let (cfg, goal, world) = teach(&served, dir.path());
+    let (cfg, goal) = (cfg.as_str(), goal.as_str());
     let g = vservo::config::Goal::load(Path::new(goal)).unwrap();
     assert_eq!(g.features_px.len(), 4);
     for (got, want) in g.joints_deg.iter().zip(world.q_desired.iter()) {
@@ -170,27 +152,10 @@ fn teach_records_the_goal_over_the_bus_and_bad_requests_move_nothing() {
 #[test]
 fn teach_jog_away_and_servo_back_over_the_bus() {
     let _one_at_a_time = serial();
-    let s = Scenario::load("planar-translation").unwrap();
-    let robot = Robot::puma560();
-    let world = World::new(&s, &robot).unwrap();
     let served = Served::start();
     let dir = tempfile::tempdir().unwrap();
-    let cfg = write_config(dir.path(), &served.addr, &world, &s);
-    let cfg = cfg.to_str().unwrap();
-    let goal = dir.path().join("goal.toml");
-    let goal = goal.to_str().unwrap();
-    let mut args = vec!["servo", "teach", "--config", cfg, "--out", goal];
-    let feats: Vec<String> = world
-        .desired_px
-        .iter()
-        .take(4)
-        .map(|p| format!("{:.2},{:.2}", p.x, p.y))
-        .collect();
-    for f in &feats {
-        args.extend(["--feature", f.as_str()]);
-    }
-    let (ok, text) = vservo(&args);
-    assert!(ok, "teach failed:\n{text}");
+    let (cfg, goal, _) = teach(&served, dir.path());
+    let (cfg, goal) = (cfg.as_str(), goal.as_str());
     for (j, by) in [("1", "2.0"), ("5", "-2.0")] {
         let (ok, text) = vservo(&[
             "servo", "jog", "--config", cfg, "--joint", j, "--value", by, "--by",
@@ -240,8 +205,9 @@ fn teach_jog_away_and_servo_back_over_the_bus() {
     );
 }
 
-/// Teaches at home and jogs joint 1 away, so a run has somewhere to go; returns (config, goal).
-fn taught_and_offset(served: &Served, dir: &Path) -> (String, String) {
+/// Teaches at the home pose (read back from the boards), with the scenario's target points as
+/// the features; returns (config, goal, world).
+fn teach(served: &Served, dir: &Path) -> (String, String, World) {
     let s = Scenario::load("planar-translation").unwrap();
     let world = World::new(&s, &Robot::puma560()).unwrap();
     let cfg = write_config(dir, &served.addr, &world, &s);
@@ -257,7 +223,14 @@ fn taught_and_offset(served: &Served, dir: &Path) -> (String, String) {
     for f in &feats {
         args.extend(["--feature", f.as_str()]);
     }
-    assert!(vservo(&args).0);
+    let (ok, text) = vservo(&args);
+    assert!(ok, "teach failed:\n{text}");
+    (cfg, goal, world)
+}
+
+/// Teaches at home and jogs joint 1 away, so a run has somewhere to go; returns (config, goal).
+fn taught_and_offset(served: &Served, dir: &Path) -> (String, String) {
+    let (cfg, goal, _) = teach(served, dir);
     let (ok, text) = vservo(&[
         "servo", "jog", "--config", &cfg, "--joint", "1", "--value", "3", "--by",
     ]);
