@@ -1,7 +1,7 @@
-//! `vservo servo` end to end against six simulated v2 boards (the firmware's board core) served
-//! over TCP in real time, with the rendered camera driven by the joint angles read back from
-//! the boards: teach at the home pose, jog away, servo back. The boards' state is checked from
-//! the bus side: every joint stopped at the end.
+//! `vservo servo` end to end against six simulated boards (the firmware's board core, v2 or in
+//! legacy mode) served over TCP in real time, with the rendered camera driven by the joint
+//! angles read back from the boards: teach at the home pose, jog away, servo back. The boards'
+//! state is checked from the bus side: every joint stopped at the end.
 
 use std::io::Write;
 use std::net::TcpListener;
@@ -13,6 +13,7 @@ use std::time::Duration;
 
 use vservo::bus::mock::serve_stream;
 use vservo::bus::MockBus;
+use vservo::config::Protocol;
 use vservo::robot::Robot;
 use vservo::sim::world::World;
 use vservo::sim::Scenario;
@@ -27,14 +28,24 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 /// A mock bus served on a local TCP port until dropped.
 struct Served {
     bus: MockBus,
+    protocol: Protocol,
     addr: String,
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
 impl Served {
+    /// Six v2 boards at 1 Mbaud.
     fn start() -> Served {
-        let bus = MockBus::v2(6, 1_000_000);
+        Served::serve(MockBus::v2(6, 1_000_000), Protocol::V2)
+    }
+
+    /// Six boards in legacy mode (the PIC byte protocol) at the PIC boards' 115200 baud.
+    fn start_legacy() -> Served {
+        Served::serve(MockBus::legacy(6, 115_200), Protocol::Legacy)
+    }
+
+    fn serve(bus: MockBus, protocol: Protocol) -> Served {
         let listener = TcpListener::bind("127.0.0.1:0").unwrap();
         listener.set_nonblocking(true).unwrap();
         let addr = format!("tcp://{}", listener.local_addr().unwrap());
@@ -57,6 +68,7 @@ impl Served {
         });
         Served {
             bus,
+            protocol,
             addr,
             stop,
             thread: Some(thread),
@@ -79,8 +91,16 @@ impl Drop for Served {
 
 /// The arm configuration of the six simulated boards (`servo::hil::simulated_arm`), written
 /// into `dir`.
-fn write_config(dir: &Path, port: &str, world: &World, s: &Scenario) -> std::path::PathBuf {
-    let (cfg, w) = vservo::servo::hil::simulated_arm(port, 1_000_000, &s.name).unwrap();
+fn write_config(dir: &Path, served: &Served, world: &World, s: &Scenario) -> std::path::PathBuf {
+    let baud = served.bus.baud();
+    let (mut cfg, w) =
+        vservo::servo::hil::simulated_arm(&served.addr, baud, &s.name, served.protocol).unwrap();
+    cfg.controller.rate_hz = match served.protocol {
+        // 200 Hz: a v2 sync cycle at 1 Mbaud is 0.8 ms.
+        Protocol::V2 => 200.0,
+        // The reference's rate: a legacy cycle is 42 bytes, 3.6 ms at 115200 baud.
+        Protocol::Legacy => 100.0,
+    };
     assert_eq!(w.q_desired, world.q_desired);
     let path = dir.join("arm.toml");
     std::fs::File::create(&path)
@@ -152,9 +172,18 @@ fn teach_records_the_goal_over_the_bus_and_bad_requests_move_nothing() {
 #[test]
 fn teach_jog_away_and_servo_back_over_the_bus() {
     let _one_at_a_time = serial();
-    let served = Served::start();
+    teach_jog_and_servo_back(&Served::start());
+}
+
+#[test]
+fn the_same_loop_servos_back_on_legacy_boards() {
+    let _one_at_a_time = serial();
+    teach_jog_and_servo_back(&Served::start_legacy());
+}
+
+fn teach_jog_and_servo_back(served: &Served) {
     let dir = tempfile::tempdir().unwrap();
-    let (cfg, goal, _) = teach(&served, dir.path());
+    let (cfg, goal, _) = teach(served, dir.path());
     let (cfg, goal) = (cfg.as_str(), goal.as_str());
     for (j, by) in [("1", "2.0"), ("5", "-2.0")] {
         let (ok, text) = vservo(&[
@@ -210,7 +239,7 @@ fn teach_jog_away_and_servo_back_over_the_bus() {
 fn teach(served: &Served, dir: &Path) -> (String, String, World) {
     let s = Scenario::load("planar-translation").unwrap();
     let world = World::new(&s, &Robot::puma560()).unwrap();
-    let cfg = write_config(dir, &served.addr, &world, &s);
+    let cfg = write_config(dir, served, &world, &s);
     let cfg = cfg.to_str().unwrap().to_string();
     let goal = dir.join("goal.toml").to_str().unwrap().to_string();
     let mut args = vec!["servo", "teach", "--config", &cfg, "--out", &goal];
@@ -328,5 +357,63 @@ fn ctrl_c_a_killed_host_and_a_silent_board_each_stop_every_joint() {
         served.duties().iter().all(|d| *d == 0),
         "{:?}",
         served.duties()
+    );
+}
+
+#[test]
+fn a_covered_lens_ends_the_run_in_a_hold_and_then_every_joint_stopped() {
+    let _one_at_a_time = serial();
+    let served = Served::start();
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, goal) = taught_and_offset(&served, dir.path());
+    let log = dir.path().join("run.csv");
+    // Covered 0.5 s into the run, while the arm is still moving back.
+    let (ok, text) = vservo(&[
+        "servo",
+        "run",
+        "--config",
+        &cfg,
+        "--goal",
+        &goal,
+        "--duration",
+        "30",
+        "--log",
+        log.to_str().unwrap(),
+        "--occlude",
+        "0.5",
+        "--json",
+    ]);
+    assert!(!ok, "a run that lost its view must fail:\n{text}");
+    let json = &text[text.find('{').unwrap()..=text.rfind('}').unwrap()];
+    let r: serde_json::Value = serde_json::from_str(json).unwrap();
+    assert_eq!(r["end"]["kind"], "features-lost", "{text}");
+    assert_eq!(r["joints_stopped"], true);
+    // Lost after the cover went on, and the run ended soon after (the hold, then the stop).
+    let lost = r["lost_at_s"].as_f64().expect("lost_at_s");
+    let end = r["t_end"].as_f64().unwrap();
+    println!("covered at 0.5 s: lost at {lost:.3} s, every joint stopped at {end:.3} s");
+    assert!(
+        lost > 0.4 && end - lost < 2.0,
+        "lost at {lost} s, ended at {end} s"
+    );
+    assert!(
+        served.duties().iter().all(|d| *d == 0),
+        "{:?}",
+        served.duties()
+    );
+    // The run log keeps the ticks up to the stop, the lost features among them.
+    let text = std::fs::read_to_string(&log).unwrap();
+    let header = text.lines().next().unwrap();
+    assert!(
+        text.lines().count() > 50,
+        "{} log lines",
+        text.lines().count()
+    );
+    let c = header.split(',').position(|c| c == "lost0").expect(header);
+    assert!(
+        text.lines()
+            .skip(1)
+            .any(|l| l.split(',').nth(c) == Some("1")),
+        "no tick logged with feature 0 lost"
     );
 }

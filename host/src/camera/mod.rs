@@ -1,9 +1,11 @@
 //! Camera sources behind one trait (issue #9): a V4L2 camera, a directory of frames replayed at
-//! a rate, and the simulator's renderer driven by the arm's measured joint positions.
+//! a rate, and the simulator's renderer driven by the arm's measured joint positions; and a
+//! covered lens over any of them ([`cover`]), to rehearse losing the view.
 //!
 //! The servo loop runs the source in its own capture thread and hands frames to the tracker
 //! through a bounded queue, so a source may block in [`CameraSource::grab`] until its next frame.
 
+pub mod cover;
 pub mod open;
 pub mod render;
 pub mod replay;

@@ -121,6 +121,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         baud: args.baud,
         protocol: args.protocol.into(),
         mock_boards: 6,
+        latency: None,
     };
     let t = open_port(&args.port, &opts)?;
     let timeout = args

@@ -66,6 +66,11 @@ pub enum Command {
         /// Print the report as JSON.
         #[arg(long)]
         json: bool,
+        /// Rehearse losing the view: from T s after the first frame (for D s; default to the
+        /// end) the frames are black, as if a hand covered the lens. The loop must hold, then
+        /// stop every joint.
+        #[arg(long, value_name = "T[+D]")]
+        occlude: Option<crate::camera::cover::CoverWindow>,
     },
     /// Move one joint to an angle (deg), or by an angle with --by.
     Jog {
@@ -125,7 +130,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             duration,
             log,
             json,
-        } => servo_run(&load(&config)?, &goal, duration, &log, json),
+            occlude,
+        } => servo_run(&load(&config)?, &goal, duration, &log, json, occlude),
         Command::Jog {
             config,
             joint,
@@ -165,6 +171,10 @@ pub fn open_joints(cfg: &ArmConfig) -> anyhow::Result<Box<dyn JointBus>> {
         baud: cfg.bus.baud,
         protocol: cfg.bus.protocol.mock(),
         mock_boards: cfg.joints.len() as u8,
+        latency: cfg
+            .bus
+            .latency_ms
+            .map(|ms| std::time::Duration::from_secs_f64(ms / 1000.0)),
     };
     let t = crate::bus::open_port(&cfg.bus.port, &opts)?;
     let s = scales(cfg);
@@ -354,6 +364,7 @@ fn servo_run(
     duration: f64,
     log: &Path,
     json: bool,
+    occlude: Option<crate::camera::cover::CoverWindow>,
 ) -> anyhow::Result<()> {
     let goal = Goal::load(goal_path)?;
     let img_path = goal.image_path(goal_path);
@@ -383,6 +394,9 @@ fn servo_run(
     let shared: SharedJoints = Arc::new(Mutex::new(read_pose(cfg)?));
     let joints = open_joints(cfg)?;
     let mut camera = open_camera(cfg, &shared)?;
+    if let Some(w) = occlude {
+        camera = Box::new(crate::camera::cover::Covered::new(camera, w));
+    }
     let first = camera.grab()?;
     let tracker = acquire(&goal_img, &desired, &first.image, tcfg)?;
     let mut backend = LiveBackend::new(joints, stop_flag())
@@ -433,7 +447,8 @@ fn acquire(
         match m {
             Some(m) if m.ncc >= MIN_NCC => found.push((m.u as f32, m.v as f32)),
             other => bail!(
-                "feature {i} (taught at {:.0},{:.0}) is not in the first frame within {ACQUIRE_RADIUS}                  px (best NCC {:.2}, need {MIN_NCC}): move the arm closer to the taught pose",
+                "feature {i} (taught at {:.0},{:.0}) is not in the first frame within {ACQUIRE_RADIUS} \
+                 px (best NCC {:.2}, need {MIN_NCC}): move the arm closer to the taught pose",
                 d.x,
                 d.y,
                 other.map_or(f32::NAN, |m| m.ncc)

@@ -61,6 +61,11 @@ pub struct BusConfig {
     /// answers in its slot before the previous board's reply has reached it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sync_slot_us: Option<u16>,
+    /// Latency the port adds to each exchange (ms), on top of the wire time, before a reply
+    /// counts as missing (default: 20 ms for a serial port, 50 ms for TCP). A USB adapter with a
+    /// long latency timer, or emulated boards on a loaded machine, need more.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latency_ms: Option<f64>,
 }
 
 /// The joint boards' protocol.
@@ -785,6 +790,11 @@ impl ArmConfig {
                 format!("{} is outside 1..=60000", self.safety.watchdog_ms),
             );
         }
+        if let Some(l) = self.bus.latency_ms {
+            if !(l > 0.0 && l <= 10_000.0) {
+                return err("bus.latency_ms", format!("{l} is outside (0, 10000] ms"));
+            }
+        }
         Ok(())
     }
 
@@ -797,6 +807,7 @@ impl ArmConfig {
                 baud: 1_000_000,
                 protocol: Protocol::V2,
                 sync_slot_us: None,
+                latency_ms: None,
             },
             joints: puma_joints(Protocol::V2),
             camera: reference_camera(),
@@ -815,6 +826,7 @@ impl ArmConfig {
                 baud: 115_200,
                 protocol: Protocol::Legacy,
                 sync_slot_us: None,
+                latency_ms: None,
             },
             joints: puma_joints(Protocol::Legacy),
             controller: ControllerConfig {
@@ -837,6 +849,7 @@ impl ArmConfig {
                 baud: 1_000_000,
                 protocol: Protocol::V2,
                 sync_slot_us: None,
+                latency_ms: None,
             },
             joints: vec![joint],
             camera: CameraConfig {

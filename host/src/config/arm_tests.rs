@@ -188,6 +188,12 @@ fn out_of_range_values_name_key_and_line() {
         "port =",
     );
     assert_error(&e, line, "bus.port", "tcp://HOST:PORT");
+    let (e, line) = broken(
+        "protocol = \"v2\"",
+        "protocol = \"v2\"\nlatency_ms = -5",
+        "latency_ms",
+    );
+    assert_error(&e, line, "bus.latency_ms", "outside");
     let (e, line) = broken("fx = 1300.23\n", "", "[camera]");
     assert_error(&e, line, "camera.fx", "missing fx");
 }

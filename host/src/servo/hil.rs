@@ -27,20 +27,28 @@ pub fn bench_pid() -> GainOverrides {
     }
 }
 
-/// The configuration of six simulated-motor boards on `port` for scenario `scenario`, and the
-/// scenario's world (its taught pose and features).
-pub fn simulated_arm(port: &str, baud: u32, scenario: &str) -> anyhow::Result<(ArmConfig, World)> {
+/// The configuration of six simulated-motor boards speaking `protocol` on `port` for scenario
+/// `scenario`, and the scenario's world (its taught pose and features). The board core counts
+/// the simulated encoder the same way in both protocols; only the duty scale differs.
+pub fn simulated_arm(
+    port: &str,
+    baud: u32,
+    scenario: &str,
+    protocol: Protocol,
+) -> anyhow::Result<(ArmConfig, World)> {
     let s = Scenario::load(scenario)?;
     let robot = Robot::puma560();
     let world = World::new(&s, &robot)?;
-    let mut cfg = ArmConfig::puma_default();
+    let mut cfg = match protocol {
+        Protocol::V2 => ArmConfig::puma_default(),
+        Protocol::Legacy => ArmConfig::puma_legacy_default(),
+    };
     cfg.bus.port = port.to_string();
     cfg.bus.baud = baud;
-    cfg.bus.protocol = Protocol::V2;
     let motor = joint_fw::MotorParams::default();
     for (i, j) in cfg.joints.iter_mut().enumerate() {
         j.counts_per_rev = motor.counts_per_rev;
-        j.volts_per_duty = motor.supply_v as f64 / protocol::v2::DUTY_FULL_SCALE as f64;
+        j.volts_per_duty = motor.supply_v as f64 / protocol.duty_full_scale() as f64;
         j.home_offset_deg = world.q_desired[i].to_degrees();
     }
     let k = world.camera.intrinsics;

@@ -344,10 +344,11 @@ impl<T: Transport> JointBus for LegacyJoints<T> {
         let links = self.links();
         self.client.stop(&links)?;
         // The stop is unanswered: return once its bytes have left the wire (two rounds of a
-        // 3-byte resync and a 3-byte PWM command per link).
+        // 3-byte resync and a 3-byte PWM command per link), after the transport's latency (a
+        // USB adapter's buffer, a TCP hop), so that a host exiting next has really stopped the arm.
         let t = self.client.transport_mut();
         let bytes = 2 * (3 + 3 * links.len());
-        let done = t.now() + crate::bus::timing::wire_time(bytes, t.baud());
+        let done = t.now() + crate::bus::timing::wire_time(bytes, t.baud()) + t.latency();
         t.wait_until(done);
         Ok(())
     }

@@ -3,16 +3,19 @@
 //!
 //! The capture thread grabs frames and hands each to the tracker through a queue of one: when
 //! the tracker is still busy the older frame is dropped (and counted), so the loop always works
-//! on the newest view rather than on a backlog. The tracker thread takes the loop's latest
-//! feature predictions as search centres, and posts measurements through a queue of two.
+//! on the newest view rather than on a backlog. The tracker thread searches each frame around
+//! the loop's feature prediction evaluated at the joints of that frame's exposure (interpolated
+//! from the loop's joint readings), not at the joints of now: a frame that waited 100 ms for the
+//! tracker shows the arm where it was then. Measurements go back through a queue of two.
 
 use super::joints::JointBus;
-use super::run::{Backend, Measurement, Tick};
+use super::run::{Backend, Measurement, Prediction, Tick};
 use super::stats::Stage;
 use crate::camera::{render::SharedJoints, CameraSource, Frame};
 use crate::control::Feature;
 use crate::vision::Tracker;
-use nalgebra::Vector2;
+use nalgebra::{Vector2, Vector6};
+use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, TryRecvError, TrySendError};
 use std::sync::{Arc, Mutex};
@@ -21,8 +24,41 @@ use std::time::{Duration, Instant};
 /// Set to request a stop from anywhere (Ctrl-C handler, key press, a test).
 pub type StopFlag = Arc<AtomicBool>;
 
-/// The loop's latest feature predictions, shared with the tracker thread as search centres.
-type SharedHints = Arc<Mutex<Vec<Option<(f32, f32)>>>>;
+/// What the tracker thread needs to place its search centres: the loop's latest prediction and
+/// its recent joint readings (backend seconds, q).
+#[derive(Default)]
+struct Hints {
+    prediction: Prediction,
+    q_history: VecDeque<(f64, Vector6<f64>)>,
+}
+
+/// Joint readings kept for the exposure lookup: 2 s at 1 kHz.
+const Q_HISTORY: usize = 2000;
+
+impl Hints {
+    /// The joints at time `t`, linearly interpolated between readings (the nearest at the ends).
+    fn q_at(&self, t: f64) -> Option<Vector6<f64>> {
+        let h = &self.q_history;
+        let after = h.partition_point(|(ti, _)| *ti < t);
+        match (after.checked_sub(1).and_then(|i| h.get(i)), h.get(after)) {
+            (Some((t0, q0)), Some((t1, q1))) if t1 > t0 => {
+                Some(q0 + (q1 - q0) * ((t - t0) / (t1 - t0)))
+            }
+            (_, Some((_, q))) | (Some((_, q)), None) => Some(*q),
+            (None, None) => None,
+        }
+    }
+
+    /// Search centres for a frame exposed at `t`.
+    fn for_exposure(&self, t: f64) -> Vec<Option<(f32, f32)>> {
+        match self.q_at(t) {
+            Some(q) if !self.prediction.is_empty() => self.prediction.hints_at(&q),
+            _ => Vec::new(),
+        }
+    }
+}
+
+type SharedHints = Arc<Mutex<Hints>>;
 /// A caller's end condition.
 type EndWhen = Box<dyn FnMut(&Tick) -> bool>;
 
@@ -60,7 +96,7 @@ impl LiveBackend {
             start: Instant::now(),
             joints,
             measurements: None,
-            hints: Arc::new(Mutex::new(Vec::new())),
+            hints: Arc::new(Mutex::new(Hints::default())),
             shared_q: None,
             stop,
             halt_vision: Arc::new(AtomicBool::new(false)),
@@ -129,7 +165,14 @@ impl LiveBackend {
                         Err(std::sync::mpsc::RecvTimeoutError::Timeout) => continue,
                         Err(_) => break,
                     };
-                    let h = hints.lock().map(|h| h.clone()).unwrap_or_default();
+                    let exposure_t = frame
+                        .captured
+                        .saturating_duration_since(start)
+                        .as_secs_f64();
+                    let h = hints
+                        .lock()
+                        .map(|h| h.for_exposure(exposure_t))
+                        .unwrap_or_default();
                     let t0 = Instant::now();
                     let r = tracker.update_with_hints(&frame.image, &h);
                     stats
@@ -144,10 +187,7 @@ impl LiveBackend {
                                     lost: s.lost,
                                 })
                                 .collect(),
-                            exposure_t: frame
-                                .captured
-                                .saturating_duration_since(start)
-                                .as_secs_f64(),
+                            exposure_t,
                         })
                         .map_err(|e| format!("tracker: {e}"));
                     if meas_tx.send(m).is_err() {
@@ -193,10 +233,18 @@ impl Backend for LiveBackend {
         self.joints.as_mut()
     }
 
-    fn poll_features(&mut self, _t: f64, hints: &[Option<(f32, f32)>]) -> Option<Measurement> {
+    fn poll_features(
+        &mut self,
+        t: f64,
+        q: &Vector6<f64>,
+        prediction: &Prediction,
+    ) -> Option<Measurement> {
         if let Ok(mut h) = self.hints.lock() {
-            h.clear();
-            h.extend_from_slice(hints);
+            h.prediction = prediction.clone();
+            if h.q_history.len() == Q_HISTORY {
+                h.q_history.pop_front();
+            }
+            h.q_history.push_back((t, *q));
         }
         let rx = self.measurements.as_ref()?;
         let mut latest = None;
@@ -247,5 +295,24 @@ impl Backend for LiveBackend {
                 self.stats.track_us.load(Ordering::Relaxed) as f64 * 1e-6,
             ),
         ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn joints_at_an_exposure_are_interpolated_between_readings() {
+        let mut h = Hints::default();
+        assert_eq!(h.q_at(0.5), None);
+        h.q_history.push_back((1.0, Vector6::repeat(1.0)));
+        h.q_history.push_back((2.0, Vector6::repeat(3.0)));
+        assert_eq!(h.q_at(1.25), Some(Vector6::repeat(1.5)));
+        // Before the first reading and after the last: the nearest reading.
+        assert_eq!(h.q_at(0.0), Some(Vector6::repeat(1.0)));
+        assert_eq!(h.q_at(5.0), Some(Vector6::repeat(3.0)));
+        // Without a prediction there is nothing to search around.
+        assert!(h.for_exposure(1.5).is_empty());
     }
 }

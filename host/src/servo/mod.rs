@@ -11,5 +11,5 @@ pub mod run;
 pub mod stats;
 
 pub use joints::{JointBus, JointReading, JointScale, LegacyJoints, V2Joints};
-pub use run::{run, Backend, EndReason, LoopConfig, LoopReport, Measurement, Tick};
+pub use run::{run, Backend, EndReason, LoopConfig, LoopReport, Measurement, Prediction, Tick};
 pub use stats::{Stage, Timings};

@@ -38,9 +38,15 @@ pub trait Backend {
     fn wait_until(&mut self, t: f64);
     /// The joints.
     fn joints(&mut self) -> &mut dyn JointBus;
-    /// A new measurement, if one arrived since the last poll. `hints` are the loop's
-    /// predictions of the features now (search centres for the tracker).
-    fn poll_features(&mut self, t: f64, hints: &[Option<(f32, f32)>]) -> Option<Measurement>;
+    /// A new measurement, if one arrived since the last poll. `q` is the joint position the
+    /// loop read at `t`; `prediction` gives the features at any joint position (the tracker's
+    /// search centres: a backend evaluates it at the frame's exposure, not at `t`).
+    fn poll_features(
+        &mut self,
+        t: f64,
+        q: &Vector6<f64>,
+        prediction: &Prediction,
+    ) -> Option<Measurement>;
     /// An operator stop (Ctrl-C, key press, a killed pipeline), with its reason.
     fn stop_requested(&mut self) -> Option<String> {
         None
@@ -254,28 +260,60 @@ fn mean_error(features: &[Feature], desired: &[Vector2<f64>]) -> f64 {
     }
 }
 
-/// Predicts features at q from a measurement taken at q_e: s + J(q) (q - q_e) [4.20].
-fn predict(
-    model: &VisualModel,
-    m: &[Feature],
-    q_e: &Vector6<f64>,
-    q: &Vector6<f64>,
-) -> Vec<Feature> {
-    if m.iter().any(|f| f.lost) || m.len() != model.n_features() {
-        return m.to_vec();
+/// The features as a function of the joints, linearised about the latest measurement [4.20]:
+/// s(q) = s(q_e) + J (q - q_e), with the system Jacobian J of §6 evaluated at the joints of the
+/// tick that built it. Empty before the first measurement; when a feature of the measurement is
+/// lost the prediction keeps the measurement as it is (nothing to extrapolate from).
+#[derive(Debug, Clone, Default)]
+pub struct Prediction {
+    base: Vec<Feature>,
+    q_e: Vector6<f64>,
+    j: Option<nalgebra::DMatrix<f64>>,
+}
+
+impl Prediction {
+    /// Linearises about the measurement `m` taken at `q_e`, with J evaluated at `q`.
+    pub fn new(model: &VisualModel, m: &[Feature], q_e: &Vector6<f64>, q: &Vector6<f64>) -> Self {
+        let j = (!m.iter().any(|f| f.lost) && m.len() == model.n_features()).then(|| {
+            let px: Vec<Vector2<f64>> = m.iter().map(|f| f.px).collect();
+            let l = model.image_jacobian(&px, &model.depth.depths());
+            model.system_jacobian(&l, q)
+        });
+        Prediction {
+            base: m.to_vec(),
+            q_e: *q_e,
+            j,
+        }
     }
-    let px: Vec<Vector2<f64>> = m.iter().map(|f| f.px).collect();
-    let l = model.image_jacobian(&px, &model.depth.depths());
-    let j = model.system_jacobian(&l, q);
-    let dq = nalgebra::DVector::from_iterator(6, (q - q_e).iter().copied());
-    let ds = j * dq;
-    m.iter()
-        .enumerate()
-        .map(|(k, f)| Feature {
-            px: f.px + Vector2::new(ds[2 * k], ds[2 * k + 1]),
-            lost: f.lost,
-        })
-        .collect()
+
+    /// The predicted features at joint position `q`.
+    pub fn at(&self, q: &Vector6<f64>) -> Vec<Feature> {
+        let Some(j) = &self.j else {
+            return self.base.clone();
+        };
+        let ds = j * nalgebra::DVector::from_iterator(6, (q - self.q_e).iter().copied());
+        self.base
+            .iter()
+            .enumerate()
+            .map(|(k, f)| Feature {
+                px: f.px + Vector2::new(ds[2 * k], ds[2 * k + 1]),
+                lost: f.lost,
+            })
+            .collect()
+    }
+
+    /// [`Prediction::at`] as tracker search centres (none for a lost feature).
+    pub fn hints_at(&self, q: &Vector6<f64>) -> Vec<Option<(f32, f32)>> {
+        self.at(q)
+            .iter()
+            .map(|f| (!f.lost).then_some((f.px.x as f32, f.px.y as f32)))
+            .collect()
+    }
+
+    /// True before the first measurement.
+    pub fn is_empty(&self) -> bool {
+        self.base.is_empty()
+    }
 }
 
 /// Runs the loop until it ends; every ending stops the joints.
@@ -449,19 +487,12 @@ pub fn run(
             }
         }
         // 3. Features: measured, or predicted from the joint motion since the exposure.
-        let predicted = latest
+        let prediction = latest
             .as_ref()
-            .map(|(f, q_e, _)| predict(model, f, q_e, &q));
-        let hints: Vec<Option<(f32, f32)>> = predicted
-            .as_ref()
-            .map(|p| {
-                p.iter()
-                    .map(|f| (!f.lost).then_some((f.px.x as f32, f.px.y as f32)))
-                    .collect()
-            })
+            .map(|(f, q_e, _)| Prediction::new(model, f, q_e, &q))
             .unwrap_or_default();
         let wall = Instant::now();
-        let m = backend.poll_features(t_read, &hints);
+        let m = backend.poll_features(t_read, &q, &prediction);
         timings.add(Stage::Vision, wall.elapsed().as_secs_f64());
         let new_frame = m.is_some();
         let features = match m {
@@ -475,9 +506,9 @@ pub fn run(
                     .map_or(q, |(_, q)| *q);
                 timings.latency(t_read - m.exposure_t);
                 latest = Some((m.features.clone(), q_e, m.exposure_t));
-                predict(model, &m.features, &q_e, &q)
+                Prediction::new(model, &m.features, &q_e, &q).at(&q)
             }
-            None => predicted.unwrap_or_default(),
+            None => prediction.at(&q),
         };
         if features.is_empty() && cfg.vision {
             // No frame yet: hold still under gravity compensation.

@@ -21,7 +21,7 @@ use crate::control::{Feature, Kind};
 use crate::render::{self, RenderOptions, Scene};
 use crate::robot::{fkine, Arm, Drive};
 use crate::servo::{self, Backend, EndReason, JointBus, JointScale, LoopConfig, Measurement};
-use crate::servo::{LoopReport, Stage, Tick};
+use crate::servo::{LoopReport, Prediction, Stage, Tick};
 use crate::vision::{GreyImage, Tracker, TrackerConfig};
 use nalgebra::Vector6;
 use rand::SeedableRng;
@@ -343,7 +343,12 @@ impl Backend for SimChain<'_, '_> {
         self.joints.as_mut()
     }
 
-    fn poll_features(&mut self, t: f64, hints: &[Option<(f32, f32)>]) -> Option<Measurement> {
+    fn poll_features(
+        &mut self,
+        t: f64,
+        q: &Vector6<f64>,
+        prediction: &Prediction,
+    ) -> Option<Measurement> {
         let cam = self.camera_pose();
         let pts = self.world.points_at(t);
         let occluded = self.occlusions(t);
@@ -392,7 +397,8 @@ impl Backend for SimChain<'_, '_> {
                     }
                     self.render_s += wall.elapsed().as_secs_f64();
                     let wall = Instant::now();
-                    let states = tracker.update_with_hints(&img, hints);
+                    // The loop's clock is the exposure time here: predict at the joints it read.
+                    let states = tracker.update_with_hints(&img, &prediction.hints_at(q));
                     self.track_s += wall.elapsed().as_secs_f64();
                     let features: Vec<Feature> = match states {
                         Ok(st) => st

@@ -34,7 +34,11 @@ fn timeout_ok(r: std::io::Result<usize>) -> std::io::Result<usize> {
 
 impl TimedStream for TcpStream {
     fn read_for(&mut self, buf: &mut [u8], timeout: Duration) -> std::io::Result<usize> {
-        self.set_read_timeout(Some(timeout.max(Duration::from_micros(1))))?;
+        // Not `set_read_timeout`: Linux rounds a socket timeout up to a scheduler tick, which
+        // made every sync cycle through this server cost 5 ms and more at any baud rate.
+        if !crate::bus::transport::tcp::wait_readable(self, timeout)? {
+            return Ok(0);
+        }
         match self.read(buf) {
             Ok(0) => Err(std::io::Error::new(
                 ErrorKind::UnexpectedEof,

@@ -7,7 +7,7 @@
 
 mod mock;
 mod serial;
-mod tcp;
+pub(crate) mod tcp;
 
 pub use mock::MockPort;
 pub use serial::SerialTransport;

@@ -134,8 +134,9 @@ impl Transport for TcpTransport {
 ///
 /// `ppoll` rather than `SO_RCVTIMEO`: Linux rounds a socket timeout up to a scheduler tick
 /// (4 ms and more here), which made every quiet wait after a reply cost 4-16 ms; `ppoll`
-/// sleeps on a high-resolution timer.
-fn wait_readable(stream: &TcpStream, wait: Duration) -> std::io::Result<bool> {
+/// sleeps on a high-resolution timer. The mock bus's TCP server (`bus::mock::serve`) waits the
+/// same way, for the same reason.
+pub(crate) fn wait_readable(stream: &TcpStream, wait: Duration) -> std::io::Result<bool> {
     use std::os::fd::AsRawFd;
     let mut fd = libc::pollfd {
         fd: stream.as_raw_fd(),
