@@ -23,6 +23,31 @@ fn every_builtin_scenario_sets_up_in_the_workspace_and_in_view() {
     }
 }
 
+#[test]
+fn every_target_and_error_mode_is_spelled_as_documented() {
+    use vservo::control::model::ErrorMode;
+    use vservo::sim::scenario::TargetKind;
+    for (name, kind) in [
+        ("planar-square", TargetKind::PlanarSquare),
+        ("planar-texture", TargetKind::PlanarTexture),
+        ("scene-3d", TargetKind::Scene3d),
+    ] {
+        let s = Scenario::from_toml(
+            &format!("target = \"{name}\"\ndesired_depth_cm = 100\n"),
+            "t.toml",
+        )
+        .unwrap();
+        assert_eq!(s.target, kind);
+        assert_eq!(s.jacobian_error_mode, ErrorMode::PerFrame);
+    }
+    let s = Scenario::from_toml(
+        "target = \"planar-square\"\ndesired_depth_cm = 100\njacobian_error_mode = \"fixed\"\n",
+        "t.toml",
+    )
+    .unwrap();
+    assert_eq!(s.jacobian_error_mode, ErrorMode::Fixed);
+}
+
 fn err(text: &str) -> String {
     Scenario::from_toml(text, "bad.toml")
         .unwrap_err()

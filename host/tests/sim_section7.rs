@@ -61,12 +61,26 @@ fn planar_translation_and_rotation_quasi_newton_and_robust_converge() {
 }
 
 #[test]
-fn scene_3d_proportional_loses_the_features_and_stops() {
+fn table_4_1_with_25_percent_error_in_every_entry_of_j_converges_within_30_s() {
+    // The error is drawn anew at every frame (the scenario's default reading).
+    let s = named("table-4-1");
+    for k in Kind::ALL {
+        let m = go(&s, k);
+        assert!(m.converged && !m.features_lost, "{k}: {m:?}");
+        assert!(m.settling_time_s.unwrap() < 30.0, "{k}: {m:?}");
+        assert!(m.final_feature_error_px < 3.0, "{k}: {m:?}");
+    }
+}
+
+#[test]
+fn scene_3d_proportional_loses_the_features_and_robust_converges() {
     let s = named("scene-3d");
     let p = go(&s, Kind::Proportional);
     assert!(!p.converged && p.features_lost, "{p:?}");
     // The controlled stop: bounded torque (the drives' stall torque is at most 224 N m).
     assert!(p.max_torque_nm <= 225.0);
+    let r = go(&s, Kind::Robust);
+    assert!(r.converged && r.final_pose_error_cm < 1.0, "{r:?}");
 }
 
 #[test]

@@ -19,6 +19,19 @@ pub enum JacobianAt {
     Desired,
 }
 
+/// How the injected Jacobian error behaves over time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ErrorMode {
+    /// Drawn anew at every camera frame: a noisy model whose mean is right. The reading of the
+    /// reference's "random error in every entry of J" under which its Table 4.1 run converges in
+    /// about 30 s (a kinematic IBVS with a fixed 25 % error diverges for most seeds).
+    #[default]
+    PerFrame,
+    /// Drawn once: a consistently wrong model (harder; beyond the reference).
+    Fixed,
+}
+
 /// The controller's model of the system.
 #[derive(Debug, Clone)]
 pub struct VisualModel {
@@ -33,7 +46,10 @@ pub struct VisualModel {
     /// Where the depths in the Jacobian come from.
     pub depth: DepthEstimator,
     /// Multiplicative error of each image-Jacobian entry: L_used = L o (1 + E); zero for none.
+    /// Redrawn by [`VisualModel::next_frame`] in [`ErrorMode::PerFrame`].
     pub jacobian_error: DMatrix<f64>,
+    /// Largest injected error, its mode and the generator that draws it.
+    error: (f64, ErrorMode, rand_chacha::ChaCha8Rng),
 }
 
 impl VisualModel {
@@ -52,22 +68,40 @@ impl VisualModel {
             camera,
             desired_depths,
             jacobian_error: DMatrix::zeros(2 * n, 6),
+            error: (
+                0.0,
+                ErrorMode::Fixed,
+                rand_chacha::ChaCha8Rng::seed_from_u64(0),
+            ),
         }
     }
 
     /// Injects a uniform random error in [-max, max] into every image-Jacobian entry (as the
-    /// reference did), reproducibly from `seed`.
-    pub fn with_jacobian_error(mut self, max: f64, seed: u64) -> VisualModel {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    /// reference did), reproducibly from `seed`, drawn once or at every frame (`mode`).
+    pub fn with_jacobian_error(mut self, max: f64, seed: u64, mode: ErrorMode) -> VisualModel {
+        self.error = (max, mode, rand_chacha::ChaCha8Rng::seed_from_u64(seed));
+        self.draw_error();
+        self
+    }
+
+    fn draw_error(&mut self) {
+        let (max, _, rng) = &mut self.error;
         let n = self.desired_depths.len();
         self.jacobian_error = DMatrix::from_fn(2 * n, 6, |_, _| {
-            if max > 0.0 {
-                rng.random_range(-max..=max)
+            if *max > 0.0 {
+                rng.random_range(-*max..=*max)
             } else {
                 0.0
             }
         });
-        self
+    }
+
+    /// A new camera frame: controllers call this before using the Jacobian of a frame, so an
+    /// [`ErrorMode::PerFrame`] error is drawn anew.
+    pub fn next_frame(&mut self) {
+        if self.error.1 == ErrorMode::PerFrame && self.error.0 > 0.0 {
+            self.draw_error();
+        }
     }
 
     /// Number of features.
@@ -148,4 +182,38 @@ pub fn pinv_solve(a: &DMatrix<f64>, b: &nalgebra::DVector<f64>) -> nalgebra::DVe
 /// The first six entries of a dynamic vector as a Vector6.
 pub fn to_v6(x: &nalgebra::DVector<f64>) -> Vector6<f64> {
     Vector6::from_fn(|i, _| x[i])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::camera::{Camera, Intrinsics};
+
+    fn model(mode: ErrorMode) -> VisualModel {
+        let camera = Camera {
+            intrinsics: Intrinsics::reference_camera(),
+            tool_to_camera: nalgebra::Isometry3::identity(),
+        };
+        VisualModel::new(Robot::puma560(), camera, vec![1.0; 4], DepthSource::Desired)
+            .with_jacobian_error(0.25, 3, mode)
+    }
+
+    #[test]
+    fn a_per_frame_error_is_redrawn_each_frame_and_a_fixed_one_is_not() {
+        let mut m = model(ErrorMode::PerFrame);
+        let e0 = m.jacobian_error.clone();
+        assert!(e0.amax() > 0.0 && e0.amax() <= 0.25);
+        m.next_frame();
+        assert_ne!(m.jacobian_error, e0);
+        assert!(m.jacobian_error.amax() <= 0.25);
+        let mut f = model(ErrorMode::Fixed);
+        let e0 = f.jacobian_error.clone();
+        f.next_frame();
+        assert_eq!(f.jacobian_error, e0);
+        // Reproducible from the seed.
+        assert_eq!(
+            model(ErrorMode::PerFrame).jacobian_error,
+            model(ErrorMode::Fixed).jacobian_error
+        );
+    }
 }

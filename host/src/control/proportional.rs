@@ -93,6 +93,7 @@ impl Controller for Proportional {
             return stop;
         }
         if inp.new_frame {
+            self.model.next_frame();
             let e = feature_error(inp.features, inp.desired);
             let px: Vec<_> = inp.features.iter().map(|f| f.px).collect();
             let l = self

@@ -102,6 +102,7 @@ impl Controller for QuasiNewton {
             return stop;
         }
         if inp.new_frame {
+            self.model.next_frame();
             let px: Vec<_> = inp.features.iter().map(|f| f.px).collect();
             let j = self.j_hat.get_or_insert_with(|| {
                 self.model

@@ -168,6 +168,7 @@ impl Controller for Robust {
             *t += inp.dt;
         }
         if inp.new_frame {
+            self.model.next_frame();
             let px: Vec<_> = inp.features.iter().map(|f| f.px).collect();
             let s = self.model.centred(&px);
             if let Some((s0, dr)) = self.motion.observe(&s, &self.model.camera_pose(&inp.q)) {

@@ -145,7 +145,7 @@ pub fn controller_model(s: &Scenario, world: &World, robot: &Robot) -> VisualMod
         (None, DepthChoice::Online) => DepthSource::Online,
     };
     VisualModel::new(robot.clone(), camera, world.desired_depths.clone(), depth)
-        .with_jacobian_error(s.jacobian_error, s.seed)
+        .with_jacobian_error(s.jacobian_error, s.seed, s.jacobian_error_mode)
 }
 
 /// The plant for a scenario (rigid-body arm if the scenario asks for the reference's model).

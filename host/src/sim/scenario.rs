@@ -2,6 +2,7 @@
 //! They are TOML files (documented in `host/scenarios/example.toml`) or built-ins named after
 //! the rows of thesis-facts §7. Unknown keys and bad values are errors that name the key.
 
+use crate::control::model::ErrorMode;
 use serde::{Deserialize, Serialize};
 
 /// The target in front of the camera.
@@ -13,6 +14,7 @@ pub enum TargetKind {
     /// Eight features spread over a textured plane.
     PlanarTexture,
     /// Five features at different heights (box, ball, mask).
+    #[serde(rename = "scene-3d")]
     Scene3d,
 }
 
@@ -126,6 +128,10 @@ pub struct Scenario {
     /// Largest relative error injected into each image-Jacobian entry (0.25 = 25 %).
     #[serde(default)]
     pub jacobian_error: f64,
+    /// Whether that error is drawn anew at every frame (`per-frame`, the default: the
+    /// reference's reading) or once (`fixed`).
+    #[serde(default)]
+    pub jacobian_error_mode: ErrorMode,
     /// Relative error of the controller's focal lengths (its principal point is off by the same
     /// fraction of a tenth of the image size).
     #[serde(default)]
@@ -232,6 +238,7 @@ impl Scenario {
             jacobian_depth_cm: None,
             depth_source: default_depth_source(),
             jacobian_error: 0.0,
+            jacobian_error_mode: ErrorMode::default(),
             intrinsics_error: 0.0,
             pixel_noise_px: 0.0,
             duration_s: default_duration(),
@@ -553,7 +560,11 @@ pub fn builtin(name: &str) -> Option<Scenario> {
                 [10.0, -5.0, -20.0],
                 [-10.0, 0.0, -5.0],
             );
-            s.depth_source = DepthChoice::Average;
+            // Each point's own desired depth Z*, not their average (which the reference used):
+            // with this scene's 20 cm of relief at 1 m, IBVS on one average depth has a
+            // spurious equilibrium 70 cm from the goal, whatever the controller's dynamics
+            // (a kinematic IBVS run ends there too); with the points' own depths it has none.
+            s.depth_source = DepthChoice::Desired;
             s
         }
         "moving-rectangle" | "moving-ellipse" => {
