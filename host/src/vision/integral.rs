@@ -68,22 +68,26 @@ impl Integral {
         let (ua, va) = (ua as usize, va as usize);
         // Each row's running sum is a chain of dependent additions; four rows at a time give
         // the processor four independent chains to overlap. Each entry is still
-        // `ii(x, y - 1) + row sum`, with the same operands as one row at a time.
+        // `ii(x, y - 1) + row sum`, with the same operands as one row at a time. The column
+        // value goes down the four rows in a register (`col`, `col_sq`), not through the table:
+        // a store followed by a load of the same entry made every entry wait for the one above.
         let mut y = 0;
         while y + ROWS <= h {
             let rows: [&[f32]; ROWS] = std::array::from_fn(|r| &img.row(va + y + r)[ua..ua + w]);
             let (mut rs, mut rq) = ([0.0f64; ROWS], [0.0f64; ROWS]);
             #[allow(clippy::needless_range_loop)] // x indexes all four rows
             for x in 0..w {
-                let mut above = y * stride + x + 1;
+                let top = y * stride + x + 1;
+                let (mut col, mut col_sq) = (sum[top], sum_sq[top]);
                 for r in 0..ROWS {
                     let p = f64::from(rows[r][x]);
                     rs[r] += p;
                     rq[r] += p * p;
-                    let i = above + stride;
-                    sum[i] = sum[above] + rs[r];
-                    sum_sq[i] = sum_sq[above] + rq[r];
-                    above = i;
+                    col += rs[r];
+                    col_sq += rq[r];
+                    let i = top + (r + 1) * stride;
+                    sum[i] = col;
+                    sum_sq[i] = col_sq;
                 }
             }
             y += ROWS;
