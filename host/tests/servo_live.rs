@@ -78,6 +78,12 @@ impl Served {
     fn duties(&self) -> Vec<i16> {
         (1..=6).map(|a| self.bus.joint(a).unwrap().duty()).collect()
     }
+
+    /// Every board's applied duty is 0 (read on the boards, not from the host's report).
+    fn assert_stopped(&self) {
+        let d = self.duties();
+        assert!(d.iter().all(|d| *d == 0), "duties {d:?}");
+    }
 }
 
 impl Drop for Served {
@@ -162,11 +168,7 @@ fn teach_records_the_goal_over_the_bus_and_bad_requests_move_nothing() {
         "/nonexistent/goal.toml",
     ]);
     assert!(!ok && text.contains("/nonexistent/goal.toml"), "{text}");
-    assert!(
-        served.duties().iter().all(|d| *d == 0),
-        "{:?}",
-        served.duties()
-    );
+    served.assert_stopped();
 }
 
 #[test]
@@ -190,11 +192,7 @@ fn teach_jog_and_servo_back(served: &Served) {
             "servo", "jog", "--config", cfg, "--joint", j, "--value", by, "--by",
         ]);
         assert!(ok, "jog {j} failed:\n{text}");
-        assert!(
-            served.duties().iter().all(|d| *d == 0),
-            "{:?}",
-            served.duties()
-        );
+        served.assert_stopped();
     }
     let log = dir.path().join("run.csv");
     let (ok, text) = vservo(&[
@@ -213,8 +211,7 @@ fn teach_jog_and_servo_back(served: &Served) {
     assert!(ok, "run failed:\n{text}");
     // The loop's figures (rate, jitter, latency), for `-- --nocapture`.
     println!("{text}");
-    let json = &text[text.find('{').unwrap()..=text.rfind('}').unwrap()];
-    let r: serde_json::Value = serde_json::from_str(json).unwrap();
+    let r = report(&text);
     // Settled, or (on a loaded machine, where a real-time loop misses deadlines and the error
     // keeps crossing the 2 px band now and then) at the goal when the duration ran out.
     let end = r["end"]["kind"].as_str().unwrap();
@@ -222,11 +219,7 @@ fn teach_jog_and_servo_back(served: &Served) {
     assert!(r["initial_error_px"].as_f64().unwrap() > 20.0, "{text}");
     assert!(r["final_error_px"].as_f64().unwrap() < 2.0, "{text}");
     assert_eq!(r["joints_stopped"], true);
-    assert!(
-        served.duties().iter().all(|d| *d == 0),
-        "{:?}",
-        served.duties()
-    );
+    served.assert_stopped();
     let lines = std::fs::read_to_string(&log).unwrap().lines().count() as u64;
     assert!(
         lines > r["ticks"].as_u64().unwrap() / 2,
@@ -297,6 +290,13 @@ fn start_run(served: &Served, cfg: &str, goal: &str, log: &Path) -> std::process
     child
 }
 
+/// The `--json` report in a run's output.
+fn report(text: &str) -> serde_json::Value {
+    let (a, b) = (text.find('{'), text.rfind('}'));
+    let json = a.zip(b).map(|(a, b)| &text[a..=b]);
+    serde_json::from_str(json.unwrap_or_else(|| panic!("no JSON report in:\n{text}"))).unwrap()
+}
+
 fn finish(child: std::process::Child) -> (bool, String) {
     let out = child.wait_with_output().unwrap();
     (
@@ -327,11 +327,7 @@ fn ctrl_c_a_killed_host_and_a_silent_board_each_stop_every_joint() {
     assert!(killed.success());
     let (ok, text) = finish(child);
     assert!(!ok && text.contains("operator"), "{text}");
-    assert!(
-        served.duties().iter().all(|d| *d == 0),
-        "{:?}",
-        served.duties()
-    );
+    served.assert_stopped();
     assert!(std::fs::read_to_string(&log).unwrap().lines().count() > 5);
 
     // A killed host: the boards' watchdogs (100 ms) stop the joints.
@@ -340,11 +336,7 @@ fn ctrl_c_a_killed_host_and_a_silent_board_each_stop_every_joint() {
     child.kill().unwrap();
     let _ = child.wait();
     std::thread::sleep(Duration::from_millis(300));
-    assert!(
-        served.duties().iter().all(|d| *d == 0),
-        "{:?}",
-        served.duties()
-    );
+    served.assert_stopped();
 
     // A board falling silent: the loop stops every joint.
     let child = start_run(&served, &cfg, &goal, &log);
@@ -353,11 +345,7 @@ fn ctrl_c_a_killed_host_and_a_silent_board_each_stop_every_joint() {
     let (ok, text) = finish(child);
     assert!(!ok && text.contains("board-silent"), "{text}");
     served.bus.set_silent(3, false);
-    assert!(
-        served.duties().iter().all(|d| *d == 0),
-        "{:?}",
-        served.duties()
-    );
+    served.assert_stopped();
 }
 
 #[test]
@@ -384,8 +372,7 @@ fn a_covered_lens_ends_the_run_in_a_hold_and_then_every_joint_stopped() {
         "--json",
     ]);
     assert!(!ok, "a run that lost its view must fail:\n{text}");
-    let json = &text[text.find('{').unwrap()..=text.rfind('}').unwrap()];
-    let r: serde_json::Value = serde_json::from_str(json).unwrap();
+    let r = report(&text);
     assert_eq!(r["end"]["kind"], "features-lost", "{text}");
     assert_eq!(r["joints_stopped"], true);
     // Lost after the cover went on, and the run ended soon after (the hold, then the stop).
@@ -396,11 +383,7 @@ fn a_covered_lens_ends_the_run_in_a_hold_and_then_every_joint_stopped() {
         lost > 0.4 && end - lost < 2.0,
         "lost at {lost} s, ended at {end} s"
     );
-    assert!(
-        served.duties().iter().all(|d| *d == 0),
-        "{:?}",
-        served.duties()
-    );
+    served.assert_stopped();
     // The run log keeps the ticks up to the stop, the lost features among them.
     let text = std::fs::read_to_string(&log).unwrap();
     let header = text.lines().next().unwrap();

@@ -90,7 +90,6 @@ fn servo_back_to_a_taught_pose_on_six_qemu_boards() {
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = listener.local_addr().unwrap().to_string();
     let port = format!("tcp://{addr}");
-    let stop = AtomicBool::new(false);
     let dir = tempfile::tempdir().unwrap();
     let (mut cfg, world) =
         vservo::servo::hil::simulated_arm(&port, 115_200, "planar-translation", Protocol::V2)
@@ -157,7 +156,6 @@ fn servo_back_to_a_taught_pose_on_six_qemu_boards() {
         bridge(&bus.hub, &listener, &done);
         seq.join().unwrap()
     });
-    let _ = &stop;
     if let Err(e) = result {
         std::panic::resume_unwind(e);
     }
