@@ -288,8 +288,7 @@ impl<J: JointHardware> Board<J> {
             Protocol::Legacy {
                 parser, last_rx_us, ..
             } => {
-                if !parser.at_command() && now_us.saturating_sub(*last_rx_us) > LEGACY_RESYNC_GAP_US
-                {
+                if !parser.at_command() && now_us.saturating_sub(*last_rx_us) > self.rx_gap_us {
                     parser.resync();
                 }
                 *last_rx_us = now_us;

@@ -681,6 +681,22 @@ fn legacy_resyncs_after_a_gap_mid_transaction() {
 }
 
 #[test]
+fn legacy_shared_pair_waits_the_set_gap_for_a_slow_reply() {
+    // Under QEMU (gap 200 ms) another board's reply may come 10 ms after the read. The board
+    // must still skip it: taken for a command, the reply 0x21 ("link 2, op 1") would put the
+    // parser out of step and a later data byte 0x64 would be answered as "link 6, op 4".
+    let mut b6 = legacy_board(6, true);
+    b6.set_rx_resync_gap_us(200_000);
+    send(&mut b6, &[legacy::encode_read_adc(1)], 0);
+    send(&mut b6, &[0x21], 10_000);
+    send(&mut b6, &legacy::encode_pwm(2, 400), 10_100);
+    assert!(drain(&mut b6, 10_200).is_empty());
+    // And the board is in step: its own read is answered.
+    send(&mut b6, &[legacy::encode_read_adc(6)], 10_300);
+    assert_eq!(drain(&mut b6, 10_300).len(), 1);
+}
+
+#[test]
 fn a_truncated_frame_is_dropped_after_a_pause_and_the_next_frame_answered() {
     let mut b = board(2);
     let good = wire(Address::Board(2), Request::Identify);
