@@ -69,9 +69,52 @@ fn unknown_keys_and_bad_values_name_the_key() {
         "{base}[target_motion]\nkind = \"ellipse\"\nperiod_s = 0\n"
     ))
     .contains("target_motion.period_s"));
+    let e = err(&format!("{base}max_joint_speed_rad_s = 0\n"));
+    assert!(e.contains("max_joint_speed_rad_s"), "{e}");
     assert!(err("desired_depth_cm = 100\n").contains("target"));
     assert!(matches!(
         Scenario::load("no-such-scenario"),
         Err(ScenarioError::Unknown(_))
     ));
+}
+
+#[test]
+fn bad_sim_and_sweep_flags_are_errors_that_name_the_flag() {
+    use std::process::Command;
+    let run = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_vservo"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{args:?} succeeded");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let dir = std::env::temp_dir().join(format!("vservo-bad-flags-{}", std::process::id()));
+    let out = dir.to_str().unwrap();
+    let e = run(&[
+        "sim",
+        "--max-joint-speed",
+        "0",
+        "--bus",
+        "direct",
+        "--out",
+        out,
+    ]);
+    assert!(
+        e.contains("--max-joint-speed") && e.contains("(0, 10]"),
+        "{e}"
+    );
+    let e = run(&["sim", "--duration=-1", "--out", out]);
+    assert!(e.contains("--duration"), "{e}");
+    let plot = dir.join("s.svg");
+    let e = run(&[
+        "sweep",
+        "initial-depth",
+        "--max-joint-speed",
+        "nan",
+        "--plot",
+        plot.to_str().unwrap(),
+    ]);
+    assert!(e.contains("--max-joint-speed"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -103,6 +103,22 @@ fn initial_rotation_robust_converges_from_65_degrees_where_the_others_lose_the_v
     }
 }
 
+/// The P law's outcome on the initial-depth row hinges on the cap on joint reference speeds,
+/// which the reference does not give: capped at 1 rad/s (the default) P converges from 52.5 cm;
+/// uncapped it loses the features there, as on the reference's arm. The robust controller
+/// converges either way.
+#[test]
+fn initial_depth_52_5_proportional_loses_the_view_without_the_joint_speed_cap() {
+    let mut s = named("initial-depth-52.5");
+    let capped = go(&s, Kind::Proportional);
+    assert!(capped.converged, "{capped:?}");
+    s.max_joint_speed_rad_s = Some(10.0);
+    let p = go(&s, Kind::Proportional);
+    assert!(!p.converged && p.features_lost, "{p:?}");
+    let r = go(&s, Kind::Robust);
+    assert!(r.converged, "{r:?}");
+}
+
 #[test]
 fn target_positions_robust_settles_before_quasi_newton_everywhere() {
     for k in 1..=6 {

@@ -40,6 +40,11 @@ pub struct Args {
     /// Simulated seconds (overrides the scenario's duration_s).
     #[arg(long)]
     pub duration: Option<f64>,
+
+    /// Cap on the controllers' joint reference speeds, rad/s (overrides the scenario's
+    /// max_joint_speed_rad_s; default 1)
+    #[arg(long, value_name = "RAD_S")]
+    pub max_joint_speed: Option<f64>,
     /// Features from rendered frames tracked by the AIS tracker, or the exact projections.
     #[arg(long, value_enum, default_value_t = FeatureMode::Tracked)]
     pub features: FeatureMode,
@@ -102,6 +107,15 @@ struct ChainSummary<'a> {
     output_dir: String,
 }
 
+/// Applies `--max-joint-speed` to a scenario (checked as its `max_joint_speed_rad_s` key).
+pub(crate) fn cap_joint_speed(s: &mut Scenario, cap: Option<f64>) -> anyhow::Result<()> {
+    if let Some(w) = cap {
+        s.max_joint_speed_rad_s = Some(w);
+        s.validate().context("--max-joint-speed")?;
+    }
+    Ok(())
+}
+
 /// Runs `vservo sim`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     if args.list {
@@ -117,7 +131,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "--duration must be in (0, 600] s, got {d}"
         );
     }
-    let s = Scenario::load(&args.scenario)?;
+    let mut s = Scenario::load(&args.scenario)?;
+    cap_joint_speed(&mut s, args.max_joint_speed)?;
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("sim-out").join(format!("{}-{}", s.name, args.controller.name()))
     });

@@ -59,6 +59,10 @@ pub struct Args {
     /// Simulated seconds per run (default: each scenario's duration).
     #[arg(long)]
     pub duration: Option<f64>,
+    /// Cap on the controllers' joint reference speeds, rad/s (default 1; the reference names
+    /// none, and the P and quasi-Newton outcomes depend on it).
+    #[arg(long, value_name = "RAD_S")]
+    pub max_joint_speed: Option<f64>,
 }
 
 /// One point of a sweep.
@@ -89,14 +93,19 @@ pub fn scenarios(sweep: Sweep) -> Vec<(f64, Scenario)> {
     }
 }
 
-/// Runs a sweep (in parallel), calling `tick` after each run.
+/// Runs a sweep (in parallel) with an optional joint-speed cap, calling `tick` after each run.
 pub fn run_sweep(
     sweep: Sweep,
     kinds: &[Kind],
+    max_joint_speed: Option<f64>,
     opts: &RunOptions,
     tick: &(dyn Fn() + Sync),
 ) -> anyhow::Result<Vec<Point>> {
-    let jobs: Vec<(f64, Scenario, Kind)> = scenarios(sweep)
+    let mut points = scenarios(sweep);
+    for (_, s) in &mut points {
+        super::sim::cap_joint_speed(s, max_joint_speed)?;
+    }
+    let jobs: Vec<(f64, Scenario, Kind)> = points
         .into_iter()
         .flat_map(|(v, s)| kinds.iter().map(move |k| (v, s.clone(), *k)))
         .collect();
@@ -133,7 +142,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         trace_every_frames: 0,
         ..Default::default()
     };
-    let points = run_sweep(args.sweep, &kinds, &opts, &|| bar.inc(1))?;
+    let points = run_sweep(args.sweep, &kinds, args.max_joint_speed, &opts, &|| {
+        bar.inc(1)
+    })?;
     bar.finish_and_clear();
     let json = serde_json::to_string_pretty(
         &serde_json::json!({ "sweep": args.sweep, "points": points }),

@@ -11,7 +11,9 @@ use super::feature_source::{ExactProjection, FeatureSource, SceneView};
 use super::scenario::{DepthChoice, Scenario};
 use super::world::World;
 use crate::control::depth::DepthSource;
-use crate::control::{robust, ControlInput, Controller, Feature, Kind, VisualModel};
+use crate::control::{
+    proportional, quasi_newton, robust, ControlInput, Controller, Feature, Kind, VisualModel,
+};
 use crate::robot::camera::Camera;
 use crate::robot::{fkine, Arm, Robot};
 use nalgebra::Vector2;
@@ -159,11 +161,11 @@ pub fn plant_robot(s: &Scenario) -> Robot {
 }
 
 /// Builds the default controller of `kind` for scenario `s` (the robust controller gets the
-/// reference's simulation gains on the rigid-body arm).
+/// reference's simulation gains on the rigid-body arm), with the scenario's joint-speed cap.
 pub fn build_controller(kind: Kind, s: &Scenario, world: &World) -> Box<dyn Controller> {
     let robot = plant_robot(s);
     let model = controller_model(s, world, &robot);
-    let tv = s.target_velocity_estimate;
+    let cap = |default: f64| s.max_joint_speed_rad_s.unwrap_or(default);
     match kind {
         Kind::Robust => {
             let base = if s.rigid_body_arm {
@@ -174,12 +176,32 @@ pub fn build_controller(kind: Kind, s: &Scenario, world: &World) -> Box<dyn Cont
             Box::new(robust::Robust::new(
                 model,
                 robust::Gains {
-                    target_velocity: tv,
+                    target_velocity: s.target_velocity_estimate,
+                    max_joint_speed: cap(base.max_joint_speed),
                     ..base
                 },
             ))
         }
-        _ => kind.build(model),
+        Kind::Proportional => {
+            let base = proportional::Gains::default();
+            Box::new(proportional::Proportional::new(
+                model,
+                proportional::Gains {
+                    max_joint_speed: cap(base.max_joint_speed),
+                    ..base
+                },
+            ))
+        }
+        Kind::QuasiNewton => {
+            let base = quasi_newton::Gains::default();
+            Box::new(quasi_newton::QuasiNewton::new(
+                model,
+                quasi_newton::Gains {
+                    max_joint_speed: cap(base.max_joint_speed),
+                    ..base
+                },
+            ))
+        }
     }
 }
 

@@ -171,6 +171,11 @@ pub struct Scenario {
     /// reference).
     #[serde(default)]
     pub target_velocity_estimate: bool,
+    /// Cap on the joint speeds the controller's joint reference may ask for (rad/s); unset:
+    /// the controllers' default of 1 rad/s. The reference names no cap; the P and quasi-Newton
+    /// outcomes of §7 depend on it (README, "§7 in simulation").
+    #[serde(default)]
+    pub max_joint_speed_rad_s: Option<f64>,
 }
 
 fn default_depth_source() -> DepthChoice {
@@ -251,6 +256,7 @@ impl Scenario {
             rigid_body_arm: false,
             seed: default_seed(),
             target_velocity_estimate: false,
+            max_joint_speed_rad_s: None,
         }
     }
 
@@ -375,6 +381,14 @@ impl Scenario {
                 "camera_fps",
                 format!("must be in 1..1000, got {}", self.camera_fps),
             );
+        }
+        if let Some(w) = self.max_joint_speed_rad_s {
+            if !(w.is_finite() && w > 0.0 && w <= 10.0) {
+                return bad(
+                    "max_joint_speed_rad_s",
+                    format!("must be in (0, 10] rad/s, got {w}"),
+                );
+            }
         }
         if !finite(&self.target_place_cm) || self.target_place_cm.iter().any(|x| x.abs() > 40.0) {
             return bad(
