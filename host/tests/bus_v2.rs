@@ -275,3 +275,31 @@ fn lost_bytes_cost_replies_not_the_loop() {
         assert_eq!(bus.joint(a).unwrap().duty(), 100);
     }
 }
+
+/// `--port mock` (the paced mock) keeps the boards on the wall clock: a sync takes its wire
+/// time even after the host was busy elsewhere, and a host that stalls past the watchdog
+/// period finds its boards stopped, as real boards would be.
+#[test]
+fn the_paced_mock_keeps_the_boards_on_the_wall_clock() {
+    use std::time::Instant;
+    let bus = MockBus::v2(6, 1_000_000);
+    let mut c = V2Client::new(bus.paced_port());
+    for a in 1..=6 {
+        c.arm_watchdog(a, 50).unwrap();
+    }
+    c.sync(&[300; 6]).unwrap();
+    std::thread::sleep(Duration::from_millis(20));
+    let t0 = Instant::now();
+    c.sync(&[300; 6]).unwrap();
+    // six requests and replies at 1 Mbaud: about 0.8 ms on the wire
+    let took = t0.elapsed();
+    assert!(took >= Duration::from_micros(500), "sync took {took:?}");
+    let st = c.state(1).unwrap();
+    assert_eq!(st.duty, 300);
+    assert!(!st.faults.contains(protocol::v2::Faults::WATCHDOG));
+    std::thread::sleep(Duration::from_millis(120));
+    let st = c.state(1).unwrap();
+    assert!(st.faults.contains(protocol::v2::Faults::WATCHDOG), "{st:?}");
+    assert_eq!(st.duty, 0);
+    assert_eq!(bus.joint(6).unwrap().duty(), 0);
+}

@@ -6,8 +6,11 @@ use super::Transport;
 use crate::bus::mock::MockBus;
 use crate::bus::BusResult;
 
-/// A [`Transport`] onto a [`MockBus`]. Its clock is the bus's virtual time; a paced port also
-/// sleeps so that virtual time never runs ahead of the wall clock (for people watching).
+/// A [`Transport`] onto a [`MockBus`]. Its clock is the bus's virtual time. A paced port keeps
+/// that clock on the wall clock both ways: it sleeps so that virtual time never runs ahead
+/// (a reply takes its wire time), and before each use it runs the bus up to the wall clock,
+/// so the time the host spent elsewhere passes for the boards too (their motors keep turning,
+/// their watchdogs run out), as it would on real boards.
 pub struct MockPort {
     bus: MockBus,
     paced: Option<(Instant, Duration)>,
@@ -27,6 +30,16 @@ impl MockPort {
     /// The bus this port is on.
     pub fn bus(&self) -> &MockBus {
         &self.bus
+    }
+
+    /// Runs the bus up to the wall clock (paced ports only).
+    fn catch_up(&self) {
+        if let Some((wall0, virt0)) = self.paced {
+            let wall_now = virt0 + wall0.elapsed();
+            if wall_now > self.bus.now() {
+                self.bus.advance_to(wall_now);
+            }
+        }
     }
 
     fn pace(&self, virtual_now: Duration) {
@@ -51,13 +64,16 @@ impl Transport for MockPort {
         Duration::ZERO
     }
     fn now(&self) -> Duration {
+        self.catch_up();
         self.bus.now()
     }
     fn send(&mut self, bytes: &[u8]) -> BusResult<()> {
+        self.catch_up();
         self.bus.lock().host_send(bytes);
         Ok(())
     }
     fn recv(&mut self, buf: &mut [u8], deadline: Duration) -> BusResult<usize> {
+        self.catch_up();
         let (n, now) = {
             let mut w = self.bus.lock();
             w.advance_until_rx(deadline.as_nanos() as u64);
@@ -82,6 +98,7 @@ impl Transport for MockPort {
         self.pace(t);
     }
     fn discard_input(&mut self) -> BusResult<()> {
+        self.catch_up();
         self.bus.lock().host_discard();
         Ok(())
     }
