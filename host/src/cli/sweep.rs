@@ -146,9 +146,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         bar.inc(1)
     })?;
     bar.finish_and_clear();
-    let json = serde_json::to_string_pretty(
-        &serde_json::json!({ "sweep": args.sweep, "points": points }),
-    )?;
+    let json = serde_json::to_string_pretty(&serde_json::json!({
+        "sweep": args.sweep,
+        "max_joint_speed_rad_s": args.max_joint_speed,
+        "points": points,
+    }))?;
     if let Some(p) = &args.out {
         std::fs::write(p, &json).with_context(|| format!("cannot write {}", p.display()))?;
     }
