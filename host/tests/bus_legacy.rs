@@ -177,3 +177,47 @@ fn lost_bytes_desynchronise_pics_and_the_loop_recovers() {
         clean.readings
     );
 }
+
+#[test]
+fn a_silent_board_core_on_a_shared_pair_is_reported_and_stopped() {
+    silent_board_is_reported_within_one_timeout_and_stopped(MockBus::legacy_shared_pair(
+        6, 115_200,
+    ));
+}
+
+/// A stop reaches every link on either wiring, from a bus at rest and from one left
+/// mid-command (half a PWM command on the wire).
+#[test]
+fn stop_stops_every_link_on_either_wiring() {
+    let links: Vec<(u8, i32)> = (1..=6).map(|l| (l, 400)).collect();
+    let all: Vec<u8> = (1..=6).collect();
+    for half in [&[][..], &[0x32, 0x10][..]] {
+        for (wiring, bus) in [
+            ("reference", MockBus::legacy(6, 115_200)),
+            ("shared pair", MockBus::legacy_shared_pair(6, 115_200)),
+            ("PIC", MockBus::pic(6, 115_200)),
+        ] {
+            let mut c = LegacyClient::new(bus.port());
+            c.cycle(&links).unwrap();
+            assert_eq!(bus.joint(1).unwrap().duty(), 500);
+            c.transport_mut().send(half).unwrap();
+            c.stop(&all).unwrap();
+            // 45 bytes at 115200 baud reach the boards in 3.9 ms
+            settle(&mut c, 5);
+            for l in 1..=6 {
+                assert_eq!(
+                    bus.joint(l).unwrap().duty(),
+                    0,
+                    "{wiring}: link {l} after {half:02x?}"
+                );
+            }
+            // and the bus is in step: every link answers the next cycle
+            let next = c.cycle(&links).unwrap();
+            assert!(
+                next.readings.iter().all(|(_, r)| r.is_ok()),
+                "{wiring}: {:?}",
+                next.readings
+            );
+        }
+    }
+}

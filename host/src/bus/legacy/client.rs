@@ -16,11 +16,14 @@ use crate::bus::timing::{wire_time, Timing};
 use crate::bus::transport::{RxBuffer, Transport};
 use crate::bus::{BusError, BusResult, BusStats};
 
-/// Three zero bytes bring any board's parser (reference wiring) back to "command": one
-/// waiting for its first data byte completes a command with data `00 00` (PWM 0 or preset
-/// 0x0000), one waiting for its second completes it, and a parser at "command" reads them as
-/// encoder reads of link 0, where no board lives.
-const RESYNC: [u8; 3] = [0, 0, 0];
+/// Brings every board's parser back to "command", on either wiring (`legacy::BoardParser`):
+/// two zeros complete a half-received PWM or preset (with data `00 00`: PWM 0, or preset
+/// 0x0000) or read as encoder reads of link 0, where no board lives; the last byte, op 5 of
+/// link 0, is ignored by a parser at "command" and skipped by one that, on a shared pair,
+/// waits for the reply to such a read. (Three zeros, the obvious choice, leave a shared-pair
+/// parser that started at "command" waiting for a reply: it then took the first byte of the
+/// next command for that reply, so a stop missed its first link.)
+const RESYNC: [u8; 3] = [0, 0, 0x05];
 
 /// One position read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]

@@ -78,11 +78,20 @@ impl MockBus {
     /// `n` legacy boards at links 1..=n: the firmware's board core in legacy mode on the
     /// reference wiring (boards hear only the host), default motors.
     pub fn legacy(n: u8, baud: u32) -> Self {
+        Self::legacy_wired(n, baud, false)
+    }
+
+    /// The same on one shared half-duplex pair: every board also hears the others' replies.
+    pub fn legacy_shared_pair(n: u8, baud: u32) -> Self {
+        Self::legacy_wired(n, baud, true)
+    }
+
+    fn legacy_wired(n: u8, baud: u32, shared_pair: bool) -> Self {
         let boards = (1..=n)
             .map(|l| {
                 let settings = joint_fw::Settings {
                     baud,
-                    ..joint_fw::Settings::legacy(l, false)
+                    ..joint_fw::Settings::legacy(l, shared_pair)
                 };
                 Box::new(FwBoard::new(settings, Self::joint_for(l), 0)) as _
             })
