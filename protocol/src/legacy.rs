@@ -27,6 +27,15 @@ pub const MAX_LINK: u8 = 15;
 /// Bytes on the wire per joint per read+write cycle: 2 read commands, 2 replies, 3 PWM bytes.
 pub const CYCLE_BYTES_PER_JOINT: usize = 7;
 
+/// What a host sends to bring every board's parser back to a command boundary, on either
+/// wiring (PROTOCOL.md, "Legacy"): two zeros complete a half-received PWM or preset with data
+/// `00 00` (PWM 0, preset 0x0000) or read as reads of link 0, where no board lives; the last
+/// byte, op 5 of link 0, is ignored at a command boundary and skipped as the reply that a
+/// shared-pair parser ([`BoardParser::hearing_replies`]) may still wait for after such a read.
+/// Three zeros would leave that parser waiting for a reply, and it would take the first byte
+/// of the next command for it.
+pub const RESYNC: [u8; 3] = [0x00, 0x00, 0x05];
+
 /// The operation in the low nibble of a command byte.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u8)]

@@ -102,6 +102,32 @@ proptest! {
         prop_assert_eq!(p.feed(hi), None);
         prop_assert_eq!(p.feed(lo), Some(BoardEvent::SetPwm(-321)));
     }
+
+    /// Whatever the bus carried before, `RESYNC` leaves a board's parser at a command boundary
+    /// on either wiring, with no gap needed, and asks for no reply (it may complete a half-received
+    /// PWM or preset with data `00 00`).
+    #[test]
+    fn the_resync_bytes_reach_a_command_boundary_on_either_wiring(
+        garbage in prop::collection::vec(any::<u8>(), 0..200),
+        link in 1u8..=15,
+        shared in any::<bool>(),
+    ) {
+        let p0 = BoardParser::new(link);
+        let mut p = if shared { p0.hearing_replies() } else { p0 };
+        for &b in &garbage { let _ = p.feed(b); }
+        for b in RESYNC {
+            let ev = p.feed(b);
+            prop_assert!(
+                !matches!(
+                    ev,
+                    Some(BoardEvent::ReadEncoderHigh | BoardEvent::ReadEncoderLow | BoardEvent::ReadAdc)
+                ),
+                "{:?}",
+                ev
+            );
+        }
+        prop_assert!(p.at_command());
+    }
 }
 
 #[test]

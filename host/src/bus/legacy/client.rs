@@ -16,15 +16,6 @@ use crate::bus::timing::{wire_time, Timing};
 use crate::bus::transport::{RxBuffer, Transport};
 use crate::bus::{BusError, BusResult, BusStats};
 
-/// Brings every board's parser back to "command", on either wiring (`legacy::BoardParser`):
-/// two zeros complete a half-received PWM or preset (with data `00 00`: PWM 0, or preset
-/// 0x0000) or read as encoder reads of link 0, where no board lives; the last byte, op 5 of
-/// link 0, is ignored by a parser at "command" and skipped by one that, on a shared pair,
-/// waits for the reply to such a read. (Three zeros, the obvious choice, leave a shared-pair
-/// parser that started at "command" waiting for a reply: it then took the first byte of the
-/// next command for that reply, so a stop missed its first link.)
-const RESYNC: [u8; 3] = [0, 0, 0x05];
-
 /// One position read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct LinkReading {
@@ -214,16 +205,16 @@ impl<T: Transport> LegacyClient<T> {
     }
 
     /// Recovers `link` after a timeout or garbage: brings every parser back to "command"
-    /// ([`RESYNC`]), sets the link's PWM to 0, lets the line go quiet and drops what arrived,
+    /// ([`codec::RESYNC`]), sets the link's PWM to 0, lets the line go quiet and drops what arrived,
     /// and rebases the link's unwrapper (the counter may have been preset by data taken for a
     /// command, so the next read continues from the last known position).
     pub fn recover(&mut self, link: u8) -> BusResult<()> {
         self.check_link(link)?;
         self.stats.resyncs += 1;
-        self.send(&RESYNC)?;
+        self.send(&codec::RESYNC)?;
         self.send(&codec::encode_pwm(link, 0))?;
         let quiet =
-            self.t.now() + wire_time(RESYNC.len() + 3, self.timing.baud) + self.read_timeout;
+            self.t.now() + wire_time(codec::RESYNC.len() + 3, self.timing.baud) + self.read_timeout;
         self.t.wait_until(quiet);
         self.rx.clear(&mut self.t)?;
         self.t.take_line_errors();
@@ -272,7 +263,7 @@ impl<T: Transport> LegacyClient<T> {
     /// stops the joint), each time after a resynchronisation so no parser is mid-command.
     pub fn stop(&mut self, links: &[u8]) -> BusResult<()> {
         for _ in 0..2 {
-            self.send(&RESYNC)?;
+            self.send(&codec::RESYNC)?;
             for &l in links {
                 self.write_pwm(l, 0)?;
             }
