@@ -400,3 +400,24 @@ fn a_covered_lens_ends_the_run_in_a_hold_and_then_every_joint_stopped() {
         "no tick logged with feature 0 lost"
     );
 }
+
+/// The bench configuration runs as shipped on its in-process mock board (`port = "mock"`,
+/// counting as the configured encoder, on the wall clock): a jog reaches its target and ends
+/// with the joint stopped.
+#[test]
+fn the_bench_configuration_jogs_its_mock_board_to_the_target() {
+    let _rt = serial();
+    let cfg = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../configs/bench-one-motor.toml"
+    );
+    for value in ["-10", "3"] {
+        let (ok, out) = vservo(&[
+            "servo", "jog", "--config", cfg, "--joint", "1", "--value", value, "--by", "--json",
+        ]);
+        assert!(ok, "jog by {value}:\n{out}");
+        let r = report(&out);
+        assert_eq!(r["end"]["kind"], "finished", "{r}");
+        assert_eq!(r["joints_stopped"], true, "{r}");
+    }
+}

@@ -176,7 +176,28 @@ pub fn open_joints(cfg: &ArmConfig) -> anyhow::Result<Box<dyn JointBus>> {
             .latency_ms
             .map(|ms| std::time::Duration::from_secs_f64(ms / 1000.0)),
     };
-    let t = crate::bus::open_port(&cfg.bus.port, &opts)?;
+    let ids: Vec<u8> = cfg
+        .joints
+        .iter()
+        .map(|j| {
+            j.address
+                .or(j.link)
+                .expect("checked when the config was read")
+        })
+        .collect();
+    let t = match crate::bus::PortSpec::parse(&cfg.bus.port)? {
+        // simulated boards at the configured addresses, counting as the configured encoders
+        crate::bus::PortSpec::Mock => {
+            let joints: Vec<(u8, u32)> = ids
+                .iter()
+                .zip(&cfg.joints)
+                .map(|(&a, j)| (a, j.counts_per_rev))
+                .collect();
+            let bus = crate::bus::MockBus::for_joints(opts.protocol, opts.baud, &joints);
+            Box::new(bus.paced_port()) as Box<dyn crate::bus::Transport>
+        }
+        _ => crate::bus::open_port(&cfg.bus.port, &opts)?,
+    };
     let s = scales(cfg);
     Ok(match cfg.bus.protocol {
         Protocol::V2 => {
@@ -186,11 +207,14 @@ pub fn open_joints(cfg: &ArmConfig) -> anyhow::Result<Box<dyn JointBus>> {
                 None => Box::new(j),
             }
         }
-        Protocol::Legacy => Box::new(LegacyJoints::new(
-            crate::bus::legacy::LegacyClient::new(t),
-            &s,
-            joint_fw::board::LEGACY_PWM_FULL as f64,
-        )),
+        Protocol::Legacy => Box::new(
+            LegacyJoints::new(
+                crate::bus::legacy::LegacyClient::new(t),
+                &s,
+                joint_fw::board::LEGACY_PWM_FULL as f64,
+            )
+            .with_links(&ids),
+        ),
     })
 }
 

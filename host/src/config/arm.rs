@@ -654,6 +654,17 @@ impl ArmConfig {
                 Some(a) if ids.contains(&a) => {
                     return err(&key(id_key), format!("{a} is used by another joint"))
                 }
+                // The sync cycle gives the board at address k the k-th duty and reply slot.
+                Some(a) if self.bus.protocol == Protocol::V2 && usize::from(a) != i + 1 => {
+                    return err(
+                        &key(id_key),
+                        format!(
+                            "{a} must be {}: v2 joints are listed in address order, joint k at \
+                             address k (the sync cycle's k-th slot)",
+                            i + 1
+                        ),
+                    )
+                }
                 Some(a) => ids.push(a),
             }
             if j.counts_per_rev == 0 {
@@ -863,6 +874,13 @@ impl ArmConfig {
             tool_to_camera: ToolToCamera::default(),
             controller: ControllerConfig {
                 kind: Kind::Proportional,
+                // a motor on a bench moves no arm: joint 1 of `servo::hil::bench_pid`
+                gains: GainOverrides {
+                    pid_kp: Some(vec![100.0]),
+                    pid_kd: Some(vec![2.0]),
+                    pid_ki: Some(vec![40.0]),
+                    ..GainOverrides::default()
+                },
                 ..ControllerConfig::default()
             },
             safety: SafetyConfig::default(),

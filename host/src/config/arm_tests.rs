@@ -178,6 +178,9 @@ fn out_of_range_values_name_key_and_line() {
     // A duplicate address: reported at the second use (the fifth joint, wrist-bend).
     let (e, line) = broken("address = 5", "address = 2", "name = \"wrist-bend\"");
     assert_error(&e, line + 1, "joint[4].address", "used by another joint");
+    // v2 joints out of address order: the sync cycle's slots would drive the wrong motor.
+    let (e, line) = broken("address = 5", "address = 6", "address = 6");
+    assert_error(&e, line, "joint[4].address", "6 must be 5");
     let (e, line) = broken("rate_hz = 200.0", "rate_hz = 0.0", "rate_hz = 0.0");
     assert_error(&e, line, "controller.rate_hz", "outside");
     let (e, line) = broken("[-110.0, 170.0]", "[170.0, -110.0]", "[170.0, -110.0]");
@@ -246,8 +249,10 @@ fn relative_frames_are_taken_from_the_config_directory() {
 #[test]
 fn gain_overrides_change_only_what_they_name() {
     use crate::control::{proportional, robust};
+    // the bench's own PID overrides out, these in
     let text = std::fs::read_to_string(example("bench-one-motor.toml"))
         .unwrap()
+        .replace("gains = { pid_kp = [100.0], pid_kd = [2.0], pid_ki = [40.0] }\n", "")
         .replace("rate_hz = 200.0\n", "rate_hz = 200.0\ngains = { visual = 2.5, kp = [7.0], rho = 0.5, max_joint_speed_deg_s = 90.0 }\n");
     let cfg = ArmConfig::from_toml(Path::new("arm.toml"), &text).unwrap();
     let g = cfg.controller.gains.robust();

@@ -241,11 +241,12 @@ impl<T: Transport> JointBus for V2Joints<T> {
     }
 }
 
-/// Joints on legacy (PIC-protocol) boards at links 1..=n, driven by the reference's
-/// read-then-write cycle.
+/// Joints on legacy (PIC-protocol) boards, joint i at link `links[i]` (1..=n unless told),
+/// driven by the reference's read-then-write cycle.
 pub struct LegacyJoints<T: Transport> {
     client: LegacyClient<T>,
     scale: Vec<JointScale>,
+    links: Vec<u8>,
     /// PWM value for full duty (the PIC's Timer2 period).
     pwm_full_scale: f64,
     /// Position (counts) at which each joint was homed: the PIC boards count from 0x8000 at
@@ -257,17 +258,22 @@ pub struct LegacyJoints<T: Transport> {
 impl<T: Transport> LegacyJoints<T> {
     /// Joints `scale[i]` at link `i + 1`; PWM `pwm_full_scale` is full duty.
     pub fn new(client: LegacyClient<T>, scale: &[JointScale], pwm_full_scale: f64) -> Self {
+        let scale: Vec<JointScale> = scale.iter().take(6).copied().collect();
         LegacyJoints {
             client,
-            scale: scale.iter().take(6).copied().collect(),
+            links: (1..=scale.len() as u8).collect(),
+            scale,
             pwm_full_scale,
             zero: [0; 6],
             last_q: Vector6::zeros(),
         }
     }
 
-    fn links(&self) -> Vec<u8> {
-        (1..=self.scale.len() as u8).collect()
+    /// Joint i at link `links[i]` instead (the links of the arm configuration).
+    pub fn with_links(mut self, links: &[u8]) -> Self {
+        assert_eq!(links.len(), self.scale.len(), "one link per joint");
+        self.links = links.to_vec();
+        self
     }
 }
 
@@ -291,7 +297,7 @@ impl<T: Transport> JointBus for LegacyJoints<T> {
     ) -> Result<JointReading, JointError> {
         // The PIC boards have no watchdog to configure; the host's own deadline checks stand in.
         for i in 0..self.scale.len() {
-            let r = self.client.read_encoder(i as u8 + 1)?;
+            let r = self.client.read_encoder(self.links[i])?;
             let s = self.scale[i];
             self.zero[i] = match home {
                 Some(q) => r.position - s.counts(q[i]),
@@ -311,10 +317,11 @@ impl<T: Transport> JointBus for LegacyJoints<T> {
         let commands: Vec<(u8, i32)> = self
             .scale
             .iter()
+            .zip(&self.links)
             .enumerate()
-            .map(|(i, s)| {
+            .map(|(i, (s, &link))| {
                 (
-                    i as u8 + 1,
+                    link,
                     (s.duty(volts[i]) * self.pwm_full_scale).round() as i32,
                 )
             })
@@ -322,8 +329,8 @@ impl<T: Transport> JointBus for LegacyJoints<T> {
         let cycle = self.client.cycle(&commands)?;
         let mut answered = [false; 6];
         let mut errors = 0;
-        for (link, r) in cycle.readings {
-            let i = link as usize - 1;
+        // the cycle reports the links in the order asked: joint i is reading i
+        for (i, (_, r)) in cycle.readings.into_iter().enumerate() {
             match r {
                 Ok(r) => {
                     answered[i] = true;
@@ -341,7 +348,7 @@ impl<T: Transport> JointBus for LegacyJoints<T> {
     }
 
     fn stop(&mut self, _hard: bool) -> Result<(), JointError> {
-        let links = self.links();
+        let links = self.links.clone();
         self.client.stop(&links)?;
         // The stop is unanswered: return once its bytes have left the wire (two rounds of a
         // 3-byte resync and a 3-byte PWM command per link), after the transport's latency (a
@@ -355,5 +362,36 @@ impl<T: Transport> JointBus for LegacyJoints<T> {
 
     fn stats(&self) -> BusStats {
         self.client.stats().clone()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bus::MockBus;
+
+    /// Joint i is driven and read at its configured link, whatever the order: a config that
+    /// lists link 3 first drives board 3 with joint 1's command.
+    #[test]
+    fn legacy_joints_use_their_configured_links() {
+        let bus = MockBus::legacy(3, 115_200);
+        let scale = JointScale {
+            counts_per_rad: 4096.0 * 62.6 / std::f64::consts::TAU,
+            offset_rad: 0.0,
+            volts_full_scale: 24.0,
+            limits_rad: (-1.0, 1.0),
+        };
+        let mut j = LegacyJoints::new(LegacyClient::new(bus.port()), &[scale; 2], 800.0)
+            .with_links(&[3, 1]);
+        j.start(100, None).unwrap();
+        let mut v = Vector6::zeros();
+        v[0] = 12.0;
+        let r = j.exchange(&v).unwrap();
+        assert!(r.answered[0] && r.answered[1], "{r:?}");
+        assert_eq!(bus.joint(3).unwrap().duty(), 500);
+        assert_eq!(bus.joint(1).unwrap().duty(), 0);
+        assert_eq!(bus.joint(2).unwrap().duty(), 0);
+        j.stop(false).unwrap();
+        assert_eq!(bus.joint(3).unwrap().duty(), 0);
     }
 }

@@ -99,6 +99,30 @@ impl MockBus {
         MockBus::new(MockProtocol::Legacy, baud, boards, 1)
     }
 
+    /// One board of the firmware's board core per `(address, counts_per_rev)` (v2, or legacy on
+    /// the reference wiring), each with a default motor whose encoder counts `counts_per_rev` per
+    /// motor turn: what `port = "mock"` simulates for an arm configuration, so that the host's
+    /// scaling of counts to joint angles holds for the simulated boards too.
+    pub fn for_joints(protocol: MockProtocol, baud: u32, joints: &[(u8, u32)]) -> Self {
+        let boards = joints
+            .iter()
+            .map(|&(a, counts_per_rev)| {
+                let mode = match protocol {
+                    MockProtocol::V2 => joint_fw::Settings::v2(a),
+                    MockProtocol::Legacy => joint_fw::Settings::legacy(a, false),
+                };
+                let settings = joint_fw::Settings { baud, ..mode };
+                let motor = joint_fw::MotorParams {
+                    counts_per_rev,
+                    ..joint_fw::MotorParams::default()
+                };
+                let joint = JointHandle::new(motor, (a as u16).wrapping_mul(0x2F1B));
+                Box::new(FwBoard::new(settings, joint, 0)) as _
+            })
+            .collect();
+        MockBus::new(protocol, baud, boards, 1)
+    }
+
     /// `n` models of the original PIC board at links 1..=n (no watchdog, no resync on a
     /// gap: a lost byte leaves a board out of step until the host recovers it).
     pub fn pic(n: u8, baud: u32) -> Self {
