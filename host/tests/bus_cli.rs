@@ -275,3 +275,30 @@ fn a_killed_or_interrupted_host_never_leaves_a_joint_driven() {
     let s = &states(&addr, &[1])[0];
     assert_eq!(s.duty, 0, "{s:?}");
 }
+
+/// `bus watch` on idle boards (the paced in-process mock, on the wall clock like real boards)
+/// reads them often enough that no watchdog trips between two reads, and Ctrl-C ends it with
+/// every joint at duty 0.
+#[test]
+fn watching_idle_boards_trips_no_watchdog() {
+    let host = Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .args(["bus", "--port", "mock", "watch", "--hz", "5"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1200));
+    let pid = host.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-INT", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let out = host.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stdout.lines().count() >= 4, "{stdout}");
+    assert!(!stdout.contains("watchdog"), "{stdout}");
+    assert!(stderr.contains("stopped: duty 0"), "{stderr}");
+}

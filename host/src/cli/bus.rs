@@ -280,10 +280,15 @@ fn v2<T: Transport>(c: &mut V2Client<T>, cmd: Command) -> anyhow::Result<()> {
         Command::Watch { links, hz } => {
             let links = default_links(links);
             let stop = ctrl_c_flag()?;
-            for &l in &links {
-                c.arm_watchdog(l, DEFAULT_WATCHDOG_MS)?;
-            }
             let period = Duration::from_secs_f64(1.0 / hz.clamp(0.1, 1000.0));
+            // Each read feeds the watchdog: at three periods (at least the default) it trips
+            // only if the host really stops, not between two reads of an idle bus.
+            let watchdog_ms = (3.0 * period.as_secs_f64() * 1000.0)
+                .clamp(f64::from(DEFAULT_WATCHDOG_MS), 10_000.0)
+                as u16;
+            for &l in &links {
+                c.arm_watchdog(l, watchdog_ms)?;
+            }
             let t0 = c.transport().now();
             while !stop.load(Ordering::SeqCst) {
                 let mut line = format!("{:8.2} s ", (c.transport().now() - t0).as_secs_f64());
