@@ -179,12 +179,13 @@ pub fn open_joints(cfg: &ArmConfig) -> anyhow::Result<Box<dyn JointBus>> {
     let ids: Vec<u8> = cfg
         .joints
         .iter()
-        .map(|j| {
+        .enumerate()
+        .map(|(i, j)| {
             j.address
                 .or(j.link)
-                .expect("checked when the config was read")
+                .ok_or_else(|| anyhow::anyhow!("joint[{i}] has neither an address nor a link"))
         })
-        .collect();
+        .collect::<anyhow::Result<_>>()?;
     let t = match crate::bus::PortSpec::parse(&cfg.bus.port)? {
         // simulated boards at the configured addresses, counting as the configured encoders
         crate::bus::PortSpec::Mock => {
