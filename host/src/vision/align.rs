@@ -98,7 +98,6 @@ impl Aligner {
         let mut warped = vec![0.0f32; n];
         let margin = c * std::f32::consts::SQRT_2 + 2.0;
         let mut ncc = -1.0;
-        let mut converged = false;
         for it in 0..=iterations {
             if tu < margin
                 || tv < margin
@@ -123,7 +122,7 @@ impl Aligner {
             let dot = gain * sums[1];
             let b = Vector3::new(sums[2], sums[3], sums[4]) * gain - self.sd_t;
             ncc = dot / (self.t_norm * self.t_norm);
-            if converged || it == iterations {
+            if it == iterations {
                 break;
             }
             let dp = self.h_inv * b;
@@ -135,8 +134,12 @@ impl Aligner {
             if !(tu.is_finite() && tv.is_finite() && th.is_finite()) {
                 return None;
             }
-            // converged: one more pass only to score the final warp
-            converged = dp[1].hypot(dp[2]) < 0.01 && dp[0].abs() < 1e-3;
+            // Converged: the pose includes this last, tiny step, the NCC is that of the warp
+            // before it (at most 0.01 px and 1 mrad away, a change of ~1e-4). One more warp
+            // only to score the final pose cost a quarter of the alignment.
+            if dp[1].hypot(dp[2]) < 0.01 && dp[0].abs() < 1e-3 {
+                break;
+            }
         }
         Some(Alignment {
             u: tu,
@@ -148,10 +151,64 @@ impl Aligner {
 }
 
 impl Aligner {
-    /// With d = w - mean: `[sum d^2, sum d t, sum d sd_theta, sum d sd_x, sum d sd_y]`, in
-    /// eight lanes (vectorisable).
+    /// With d = w - mean: `[sum d^2, sum d t, sum d sd_theta, sum d sd_x, sum d sd_y]`, with
+    /// AVX2 + FMA when the CPU has them (the compiler does not vectorise the portable loop
+    /// well: it was a tenth of the tracker's time).
     #[inline]
     fn centred_sums(&self, warped: &[f32], mean: f32) -> [f32; 5] {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports the features the function is compiled for.
+            return unsafe { self.centred_sums_avx2(warped, mean) };
+        }
+        self.centred_sums_portable(warped, mean)
+    }
+
+    /// AVX2 + FMA [`Aligner::centred_sums`]: eight pixels at a time, the five sums in five
+    /// registers; the last `len % 8` pixels as in the portable code.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn centred_sums_avx2(&self, warped: &[f32], mean: f32) -> [f32; 5] {
+        use std::arch::x86_64::*;
+        let [s0, s1, s2] = &self.sd;
+        let planes = [&self.t[..], &s0[..], &s1[..], &s2[..]];
+        let n = warped.len();
+        // every load below stays inside these bounds
+        assert!(planes.iter().all(|p| p.len() >= n));
+        let full = n / 8 * 8;
+        let m = _mm256_set1_ps(mean);
+        let mut acc = [_mm256_setzero_ps(); 5];
+        let pp = planes.map(|p| p.as_ptr());
+        for base in (0..full).step_by(8) {
+            // SAFETY: base + 8 <= full <= n <= the length of `warped` and of every plane.
+            unsafe {
+                let d = _mm256_sub_ps(_mm256_loadu_ps(warped.as_ptr().add(base)), m);
+                acc[0] = _mm256_fmadd_ps(d, d, acc[0]);
+                for k in 0..4 {
+                    acc[k + 1] = _mm256_fmadd_ps(d, _mm256_loadu_ps(pp[k].add(base)), acc[k + 1]);
+                }
+            }
+        }
+        let mut out = acc.map(|a| {
+            let mut lanes = [0.0f32; 8];
+            // SAFETY: lanes holds 8 floats.
+            unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), a) };
+            lanes.iter().sum::<f32>()
+        });
+        for (i, &w) in warped.iter().enumerate().skip(full) {
+            let d = w - mean;
+            out[0] += d * d;
+            for k in 0..4 {
+                out[k + 1] += d * planes[k][i];
+            }
+        }
+        out
+    }
+
+    /// [`Aligner::centred_sums`] for any CPU.
+    #[inline(always)]
+    fn centred_sums_portable(&self, warped: &[f32], mean: f32) -> [f32; 5] {
         let [s0, s1, s2] = &self.sd;
         let planes = [&self.t[..], &s0[..], &s1[..], &s2[..]];
         let mut acc = [[0.0f32; 8]; 5];
@@ -316,6 +373,24 @@ mod tests {
         let (cs, sn) = (th.cos(), th.sin());
         let corner = img.sample(45.3 - c * cs + c * sn, 39.8 - c * sn - c * cs);
         assert!((fast[0] - corner).abs() < 1e-3);
+    }
+
+    #[test]
+    fn vector_sums_equal_portable_sums() {
+        let img = value_noise(90, 80, 3);
+        let a = Aligner::new(img.crop(30, 20, 25, 25).data(), 25).unwrap();
+        let w = img.crop(33, 21, 25, 25);
+        let mean = lane_sum(w.data()) / 625.0;
+        let (fast, slow) = (
+            a.centred_sums(w.data(), mean),
+            a.centred_sums_portable(w.data(), mean),
+        );
+        for (f, s) in fast.iter().zip(&slow) {
+            assert!(
+                (f - s).abs() <= 1e-4 * s.abs().max(1.0),
+                "{fast:?} vs {slow:?}"
+            );
+        }
     }
 
     #[test]
