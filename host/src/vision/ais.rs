@@ -43,8 +43,7 @@ use super::align::Aligner;
 use super::contour::ContourVector;
 use super::features::Gradients;
 use super::image::GreyImage;
-use super::integral::Integral;
-use super::similarity::{ncc_affinity, ncc_many, window_inv_norm, Histogram, NccTemplate};
+use super::similarity::{ncc_affinity, ncc_many_direct, Histogram, NccTemplate};
 use super::VisionError;
 
 /// What a memory cell holds and how it is compared with an antigen.
@@ -217,7 +216,6 @@ struct BCell {
 /// Per-frame working memory of a B-cell, kept between frames for its capacity only.
 #[derive(Debug, Clone, Default)]
 struct Scratch {
-    ii: Integral,
     /// [`ScoreCache`] storage.
     slot: Vec<u32>,
     f: Vec<f32>,
@@ -231,16 +229,16 @@ const MAX_INLINE: usize = 8;
 
 /// Per-frame, per-feature evaluator of f(x_i, Y) at integer centres.
 enum Scorer<'a> {
+    /// Scores with [`ncc_many_direct`], which sums each window's statistics while it loads the
+    /// window for the dot products: the tracker scores ~250 scattered positions of the ~2400
+    /// in its box, too few to pay for integral images over the box every frame.
     Template {
         img: &'a GreyImage,
-        ii: &'a Integral,
-        /// The distinct cells (see [`Cells::Template`]), scored together at each position
-        /// ([`ncc_many`]).
+        /// The distinct cells (see [`Cells::Template`]), scored together at each position.
         distinct: Vec<&'a NccTemplate>,
         /// `source[i]`: index in `distinct` of cell i.
         source: &'a [usize],
         half: isize,
-        size: usize,
     },
     Histogram {
         img: &'a GreyImage,
@@ -261,14 +259,11 @@ impl Scorer<'_> {
         match self {
             Scorer::Template {
                 img,
-                ii,
                 distinct,
                 source,
                 half,
-                size,
             } => {
                 let (u, v) = (x - half, y - half);
-                let inv = window_inv_norm(ii, u, v, *size);
                 let mut ncc = [0.0f32; MAX_INLINE];
                 let mut heap;
                 let ncc = if distinct.len() <= MAX_INLINE {
@@ -277,7 +272,7 @@ impl Scorer<'_> {
                     heap = vec![0.0f32; distinct.len()];
                     &mut heap[..]
                 };
-                ncc_many(distinct, img, u, v, inv, ncc);
+                ncc_many_direct(distinct, img, u, v, ncc);
                 for (o, &k) in out.iter_mut().zip(source.iter()) {
                     *o = ncc_affinity(ncc[k]);
                 }
@@ -482,21 +477,19 @@ impl BCell {
                 source,
                 ..
             } => Scorer::Template {
-                img: frame,
-                ii: {
-                    scratch.ii.rebuild(
-                        frame,
-                        bx0 - half,
-                        by0 - half,
+                img: {
+                    // the windows of the whole box, before the clones ask for them one by one
+                    frame.prefetch(
+                        (bx0 - half) as usize,
+                        (by0 - half) as usize,
                         (bx1 - bx0) as usize + config.size,
                         (by1 - by0) as usize + config.size,
                     );
-                    &scratch.ii
+                    frame
                 },
                 distinct: distinct.iter().map(|&i| &prepared[i]).collect(),
                 source,
                 half,
-                size: config.size,
             },
             Cells::Histogram(cells) => Scorer::Histogram {
                 img: frame,

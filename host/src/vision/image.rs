@@ -137,6 +137,32 @@ impl GreyImage {
         &self.data[v * self.width..(v + 1) * self.width]
     }
 
+    /// Asks for every cache line of the `w x h` block at (u0, v0) up front (clipped to the
+    /// image). A new frame is not in the cache, and a consumer that walks the block in a long
+    /// dependency chain (a running sum) or in scattered windows (the tracker's clones) would
+    /// discover the misses one at a time and wait for each; requested together they are
+    /// fetched in parallel. Only a hint: it changes no result.
+    #[inline]
+    pub fn prefetch(&self, u0: usize, v0: usize, w: usize, h: usize) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+            const LINE: usize = 16; // f32 per 64-byte line
+            let u1 = (u0 + w).min(self.width);
+            for y in v0..(v0 + h).min(self.height) {
+                let Some(row) = self.row(y).get(u0..u1) else {
+                    return;
+                };
+                for chunk in row.chunks(LINE).chain(row.last().map(std::slice::from_ref)) {
+                    // SAFETY: prefetching is a hint; the address is inside `row`.
+                    unsafe { _mm_prefetch::<_MM_HINT_T0>(chunk.as_ptr().cast()) };
+                }
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = (u0, v0, w, h);
+    }
+
     /// Pixel with coordinates clamped to the image (replicated border).
     #[inline]
     pub fn get_clamped(&self, u: isize, v: isize) -> f32 {

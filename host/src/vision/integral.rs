@@ -54,7 +54,8 @@ impl Integral {
         let w = (ub - ua).max(0) as usize;
         let h = (vb - va).max(0) as usize;
         let stride = w + 1;
-        prefetch_rows(img, ua as usize, va as usize, w, h);
+        // the row sums below are one long dependency chain: let the misses overlap
+        img.prefetch(ua as usize, va as usize, w, h);
         let len = stride * (h + 1);
         // every entry but the first row and column (zero) is written below
         for t in [&mut self.sum, &mut self.sum_sq] {
@@ -145,28 +146,6 @@ impl Integral {
         let mean = s / n;
         (mean, (q / n - mean * mean).max(0.0))
     }
-}
-
-/// Asks for every cache line of the `w x h` block at (u0, v0) up front. A new frame is not in
-/// the cache, and the row sums above are one long dependency chain, so without this the
-/// processor would discover each row's misses only when it reached that row and wait for
-/// them one row at a time; requested together they are fetched in parallel.
-#[inline]
-fn prefetch_rows(img: &GreyImage, u0: usize, v0: usize, w: usize, h: usize) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-        const LINE: usize = 16; // f32 per 64-byte line
-        for y in 0..h {
-            let row = &img.row(v0 + y)[u0..u0 + w];
-            for chunk in row.chunks(LINE).chain(row.last().map(std::slice::from_ref)) {
-                // SAFETY: prefetching is a hint; the address is inside `row`.
-                unsafe { _mm_prefetch::<_MM_HINT_T0>(chunk.as_ptr().cast()) };
-            }
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = (img, u0, v0, w, h);
 }
 
 #[cfg(test)]
