@@ -220,6 +220,7 @@ struct Scratch {
     slot: Vec<u32>,
     f: Vec<f32>,
     counts: Vec<u32>,
+    clones: Vec<(isize, isize)>,
     top: Vec<(isize, isize, f32)>,
     starts: Vec<(isize, isize, f32)>,
 }
@@ -522,17 +523,28 @@ impl BCell {
         let top = &mut scratch.top;
         top.clear();
         let r32 = radius as i32;
+        // Three passes, with the same results as one: draw the positions, score them, then
+        // count and rank. The scores do not depend on each other, so in a loop of their own
+        // the processor overlaps one's latency (its sums, square root and division) with the
+        // next one's loads; interleaved with the bookkeeping below it could not.
+        let clones = &mut scratch.clones;
+        clones.clear();
         for _ in 0..config.clones {
             let x = (cx + self.rng.random_range(-r32..=r32) as isize).clamp(bx0, bx1);
             let y = (cy + self.rng.random_range(-r32..=r32) as isize).clamp(by0, by1);
+            clones.push((x, y));
+        }
+        for &(x, y) in clones.iter() {
+            cache.get(&scorer, x, y);
+        }
+        for &(x, y) in clones.iter() {
             let f = cache
                 .get(&scorer, x, y)
                 .expect("clones are clamped to the box");
             let d = dyn_factor(x, y);
+            // without a branch: whether a clone passes is close to a coin toss
             for (c, &fi) in counts.iter_mut().zip(f) {
-                if fi * d > config.weight_threshold {
-                    *c += 1;
-                }
+                *c += u32::from(fi * d > config.weight_threshold);
             }
             let a = total(f) * d;
             if top.len() < STARTS || a > top[top.len() - 1].2 {

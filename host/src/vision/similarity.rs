@@ -280,33 +280,34 @@ fn ncc_many_direct_with(
     let start = v * w + u;
     let c = img.data()[start + (size / 2) * w + size / 2];
     let window = &img.data()[start..start + (size - 1) * w + size];
-    let mut inv_norm = 0.0;
+    let mut norm = 0.0;
     for (i, (group, out)) in templates.chunks(4).zip(out.chunks_mut(4)).enumerate() {
         let (dots, s, q) = window_dots(group, size, stride, window, w, c, simd);
         if i == 0 {
-            inv_norm = inv_norm_of_sums(s, q, size * size);
+            norm = norm_of_sums(s, q, size * size);
         }
         for ((o, t), d) in out.iter_mut().zip(group.iter()).zip(dots) {
-            *o = if !t.textured || inv_norm == 0.0 {
+            *o = if !t.textured || norm == 0.0 {
                 0.0
             } else {
-                (d * inv_norm).clamp(-1.0, 1.0)
+                (d / norm).clamp(-1.0, 1.0)
             };
         }
     }
 }
 
-/// `1 / ||I_w - mean||` from the sum and sum of squares of a window's `n` pixels taken
-/// relative to a pixel of the window; 0 for a flat window. `f32` suffices: relative to a pixel
-/// of the window the two terms are of the size of the variance itself, not of the mean.
+/// `||I_w - mean||` from the sum and sum of squares of a window's `n` pixels taken relative
+/// to a pixel of the window; 0 for a flat window. `f32` suffices: relative to a pixel of the
+/// window the two terms are of the size of the variance itself, not of the mean.
 #[inline]
-fn inv_norm_of_sums(s: f32, q: f32, n: usize) -> f32 {
+fn norm_of_sums(s: f32, q: f32, n: usize) -> f32 {
     let n = n as f32;
-    let var_n = q - s * (s / n);
+    // 1 / n does not wait for the sums: only multiplications and the root are left after them
+    let var_n = q - s * (s * n.recip());
     if var_n <= 1e-6 * n {
         0.0
     } else {
-        var_n.sqrt().recip()
+        var_n.sqrt()
     }
 }
 
