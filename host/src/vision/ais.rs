@@ -29,8 +29,8 @@
 //! threshold and 1).
 //! The reference had no occlusion handling.
 //!
-//! Representations: 25x25 template with zero-mean NCC [3.16] (via integral images, see
-//! [`super::similarity`]); 15-bin histogram of the same window with the Hellinger affinity
+//! Representations: 25x25 template with zero-mean NCC [3.16] (on the frame rounded to whole
+//! grey levels, exact in integers: [`super::similarity::ncc_many_int`]); 15-bin histogram of the same window with the Hellinger affinity
 //! [3.13]; contour of 12 control points (see [`super::contour`]). Features are independent and
 //! run in parallel (rayon); each has its own ChaCha8 stream derived from the seed and its
 //! index, so results do not depend on the thread count.
@@ -43,7 +43,10 @@ use super::align::Aligner;
 use super::contour::ContourVector;
 use super::features::Gradients;
 use super::image::GreyImage;
-use super::similarity::{ncc_affinity, ncc_many_direct, Histogram, NccTemplate};
+use super::similarity::{
+    ncc_affinity, ncc_many_direct, ncc_many_int, Histogram, NccTemplate, NccTemplateInt,
+    QuantRegion,
+};
 use super::VisionError;
 
 /// What a memory cell holds and how it is compared with an antigen.
@@ -187,6 +190,8 @@ enum Cells {
     Template {
         raw: Vec<Vec<f32>>,
         prepared: Vec<NccTemplate>,
+        /// `prepared` in integers, for [`ncc_many_int`] (empty for templates over 32 px).
+        quantised: Vec<NccTemplateInt>,
         /// Indices of the distinct prepared cells (each differs from the one before it; with a
         /// fixed mutation rate all adapted cells stay identical, so each is scored once).
         distinct: Vec<usize>,
@@ -216,6 +221,7 @@ struct BCell {
 /// Per-frame working memory of a B-cell, kept between frames for its capacity only.
 #[derive(Debug, Clone, Default)]
 struct Scratch {
+    quant: QuantRegion,
     /// [`ScoreCache`] storage.
     slot: Vec<u32>,
     f: Vec<f32>,
@@ -230,11 +236,14 @@ const MAX_INLINE: usize = 8;
 
 /// Per-frame, per-feature evaluator of f(x_i, Y) at integer centres.
 enum Scorer<'a> {
-    /// Scores with [`ncc_many_direct`], which sums each window's statistics while it loads the
-    /// window for the dot products: the tracker scores ~250 scattered positions of the ~2400
-    /// in its box, too few to pay for integral images over the box every frame.
+    /// Scores with [`ncc_many_int`] (templates up to 32 px, up to four distinct cells), else
+    /// with [`ncc_many_direct`]: both sum each window's statistics while they load the window
+    /// for the dot products. The tracker scores ~250 scattered positions of the ~2400 in its
+    /// box, too few to pay for integral images over the box every frame.
     Template {
         img: &'a GreyImage,
+        /// The box rounded to whole grey levels and the distinct cells in integers.
+        quantised: Option<(&'a QuantRegion, Vec<&'a NccTemplateInt>)>,
         /// The distinct cells (see [`Cells::Template`]), scored together at each position.
         distinct: Vec<&'a NccTemplate>,
         /// `source[i]`: index in `distinct` of cell i.
@@ -260,6 +269,7 @@ impl Scorer<'_> {
         match self {
             Scorer::Template {
                 img,
+                quantised,
                 distinct,
                 source,
                 half,
@@ -273,7 +283,10 @@ impl Scorer<'_> {
                     heap = vec![0.0f32; distinct.len()];
                     &mut heap[..]
                 };
-                ncc_many_direct(distinct, img, u, v, ncc);
+                match quantised {
+                    Some((region, cells)) => ncc_many_int(cells, region, u, v, ncc),
+                    None => ncc_many_direct(distinct, img, u, v, ncc),
+                }
                 for (o, &k) in out.iter_mut().zip(source.iter()) {
                     *o = ncc_affinity(ncc[k]);
                 }
@@ -390,9 +403,11 @@ impl BCell {
                     aligner = Aligner::new(&patch, config.size);
                 }
                 let t = NccTemplate::new(&patch, config.size);
+                let q = NccTemplateInt::new(&t);
                 Cells::Template {
                     raw: vec![patch; n],
                     prepared: vec![t; n],
+                    quantised: q.map(|q| vec![q; n]).unwrap_or_default(),
                     distinct: vec![0],
                     source: vec![0; n],
                 }
@@ -474,20 +489,25 @@ impl BCell {
         let scorer = match &self.cells {
             Cells::Template {
                 prepared,
+                quantised,
                 distinct,
                 source,
                 ..
             } => Scorer::Template {
-                img: {
-                    // the windows of the whole box, before the clones ask for them one by one
-                    frame.prefetch(
-                        (bx0 - half) as usize,
-                        (by0 - half) as usize,
+                img: frame,
+                quantised: (!quantised.is_empty() && distinct.len() <= 4).then(|| {
+                    // (prefetches the box's windows, before the clones ask for them one by one)
+                    scratch.quant.rebuild(
+                        frame,
+                        ((bx0 - half) as usize, (by0 - half) as usize),
                         (bx1 - bx0) as usize + config.size,
                         (by1 - by0) as usize + config.size,
                     );
-                    frame
-                },
+                    (
+                        &scratch.quant,
+                        distinct.iter().map(|&i| &quantised[i]).collect(),
+                    )
+                }),
                 distinct: distinct.iter().map(|&i| &prepared[i]).collect(),
                 source,
                 half,
@@ -701,6 +721,7 @@ impl BCell {
             Cells::Template {
                 raw,
                 prepared,
+                quantised,
                 distinct,
                 source,
             } => {
@@ -719,6 +740,13 @@ impl BCell {
                     } else {
                         NccTemplate::new(&raw[i], config.size)
                     };
+                    if !quantised.is_empty() {
+                        quantised[i] = if same_raw {
+                            quantised[i - 1].clone()
+                        } else {
+                            NccTemplateInt::new(&prepared[i]).expect("32 px or less")
+                        };
+                    }
                     if !same_raw && prepared[i] != prepared[i - 1] {
                         distinct.push(i);
                     }

@@ -10,6 +10,11 @@
 //! the CPU has it, chosen at run time), or, for all of a feature's distinct memory cells at
 //! once, [`ncc_many`], which loads each window row once for all of them (AVX-512 for rows of
 //! 32 floats, i.e. the 25x25 template, when the CPU has it).
+//!
+//! The tracker, which scores a few hundred scattered windows per frame rather than all of
+//! them, does without the integral images: [`ncc_many_direct`] (`f32`) and [`ncc_many_int`]
+//! (whole grey levels and 14-bit templates, exact in integers, AVX-512 VNNI) sum the window's
+//! statistics in the pass that loads it for the dot products.
 
 use super::image::GreyImage;
 use super::integral::Integral;
@@ -309,6 +314,329 @@ fn norm_of_sums(s: f32, q: f32, n: usize) -> f32 {
     } else {
         var_n.sqrt()
     }
+}
+
+/// A grey-level window region quantised to whole grey levels (`u8`), for [`ncc_many_int`].
+/// Rows are padded by 32 bytes so that a 32-byte load at any column stays inside the buffer.
+#[derive(Debug, Clone, Default)]
+pub struct QuantRegion {
+    u0: isize,
+    v0: isize,
+    width: usize,
+    height: usize,
+    stride: usize,
+    data: Vec<u8>,
+}
+
+impl QuantRegion {
+    /// The `width x height` block at (u0, v0), which must lie in the image, rounded to whole
+    /// grey levels, reusing this memory.
+    pub fn rebuild(
+        &mut self,
+        img: &GreyImage,
+        (u0, v0): (usize, usize),
+        width: usize,
+        height: usize,
+    ) {
+        assert!(u0 + width <= img.width() && v0 + height <= img.height());
+        img.prefetch(u0, v0, width, height);
+        let stride = width + 32;
+        self.data.clear();
+        self.data.resize(stride * height, 0);
+        for (y, out) in self.data.chunks_exact_mut(stride).enumerate() {
+            quantise_row(&img.row(v0 + y)[u0..u0 + width], &mut out[..width]);
+        }
+        (self.u0, self.v0) = (u0 as isize, v0 as isize);
+        (self.width, self.height, self.stride) = (width, height, stride);
+    }
+
+    /// The region's bytes from the window whose top-left is (u, v) in image coordinates.
+    fn window(&self, u: isize, v: isize, size: usize) -> &[u8] {
+        assert!(
+            u >= self.u0
+                && v >= self.v0
+                && (u - self.u0) as usize + size <= self.width
+                && (v - self.v0) as usize + size <= self.height,
+            "window inside the quantised region"
+        );
+        &self.data[(v - self.v0) as usize * self.stride + (u - self.u0) as usize..]
+    }
+}
+
+/// `out[i]` = `row[i]` rounded half up to a whole grey level in [0, 255] (AVX-512 when the
+/// CPU has it: the scalar loop was a tenth of the tracker's time).
+pub fn quantise_row(row: &[f32], out: &mut [u8]) {
+    assert_eq!(row.len(), out.len());
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports the feature the function is compiled for.
+        done = unsafe { quantise_avx512(row, out) };
+    }
+    quantise_portable(&row[done..], &mut out[done..]);
+}
+
+/// Portable [`quantise_row`].
+fn quantise_portable(row: &[f32], out: &mut [u8]) {
+    for (o, &p) in out.iter_mut().zip(row) {
+        // the float-to-int cast saturates to [0, 255] (and takes NaN to 0)
+        *o = (p + 0.5) as u8;
+    }
+}
+
+/// [`quantise_row`] 16 pixels at a time; returns how many it did (a multiple of 16).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn quantise_avx512(row: &[f32], out: &mut [u8]) -> usize {
+    use std::arch::x86_64::*;
+    let n = row.len().min(out.len()) / 16 * 16;
+    let (half, zero) = (_mm512_set1_ps(0.5), _mm512_setzero_ps());
+    for i in (0..n).step_by(16) {
+        // SAFETY: i + 16 <= n <= the length of both slices.
+        unsafe {
+            // max(NaN, 0) is 0, like the scalar cast; truncating a non-negative value is floor
+            let p = _mm512_max_ps(
+                _mm512_add_ps(_mm512_loadu_ps(row.as_ptr().add(i)), half),
+                zero,
+            );
+            // values past i32 saturate to i32::MIN, which the unsigned pack would take to 0:
+            // clamp to 255 first
+            let p = _mm512_min_ps(p, _mm512_set1_ps(255.0));
+            let q = _mm512_cvtusepi32_epi8(_mm512_cvttps_epi32(p));
+            _mm_storeu_si128(out.as_mut_ptr().add(i).cast(), q);
+        }
+    }
+    n
+}
+
+/// An [`NccTemplate`] of at most 32 px quantised to 14-bit integers for [`ncc_many_int`], one
+/// 64-byte line per row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NccTemplateInt {
+    size: usize,
+    rows: Vec<IntRow>,
+    /// Sum of the quantised values (rounding leaves them not quite zero-mean).
+    sum: i64,
+    /// `1 / (||t - mean t|| sqrt(n))` of the quantised values.
+    inv_norm: f32,
+    textured: bool,
+}
+
+/// One template row of 32 `i16`, on a cache line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(64))]
+struct IntRow([i16; 32]);
+
+impl NccTemplateInt {
+    /// Largest quantised magnitude: 625 products of it with 255 stay inside `i32`.
+    const SCALE: f32 = 8191.0;
+
+    /// `None` for a template wider than 32 px.
+    pub fn new(t: &NccTemplate) -> Option<Self> {
+        let size = t.size;
+        if size > 32 {
+            return None;
+        }
+        let max = t.data.iter().fold(0.0f32, |m, &x| m.max(x.abs()));
+        let scale = if max > 0.0 { Self::SCALE / max } else { 0.0 };
+        let mut rows = vec![IntRow([0; 32]); size];
+        for (r, row) in rows.iter_mut().enumerate() {
+            for (c, q) in row.0[..size].iter_mut().enumerate() {
+                *q = (t.data[r * t.stride + c] * scale).round() as i16;
+            }
+        }
+        let vals = rows.iter().flat_map(|r| r.0.iter().map(|&q| i64::from(q)));
+        let (sum, sq) = vals.fold((0i64, 0i64), |(s, q), x| (s + x, q + x * x));
+        let n = (size * size) as i64;
+        // n^2 times the variance of the quantised values, exact
+        let var_nn = n * sq - sum * sum;
+        Some(Self {
+            size,
+            rows,
+            sum,
+            inv_norm: if var_nn > 0 {
+                (1.0 / (var_nn as f64).sqrt()) as f32
+            } else {
+                0.0
+            },
+            textured: t.textured && var_nn > 0,
+        })
+    }
+
+    fn values(&self) -> &[i16] {
+        // SAFETY: `IntRow` is `repr(C)` around `[i16; 32]`, 64 bytes without padding, so the
+        // rows are 32 * rows.len() contiguous, initialised `i16`.
+        unsafe {
+            std::slice::from_raw_parts(self.rows.as_ptr().cast::<i16>(), 32 * self.rows.len())
+        }
+    }
+}
+
+/// Zero-mean NCC of up to four same-size integer templates with the window of `region`
+/// whose top-left is (u, v) (the tracker's scoring).
+///
+/// Why integers: the products and sums of whole grey levels with 14-bit template values are
+/// exact in `i32`, so the window's sum and sum of squares come out of the same pass exactly
+/// (no cancellation in `q - s^2 / n`, no integral images to build), and the AVX-512 VNNI
+/// instruction `vpdpwssd` does 32 multiply-adds in one, half the instructions of the `f32`
+/// kernel. The price is rounding the frame to whole grey levels (a camera's frames are whole
+/// grey levels already; the renderer's noise is 2 grey levels against the rounding's 0.3) and
+/// the template to 14 bits (NCC changes by ~1e-4). Results are exact, so the SIMD and the
+/// portable path agree to the bit.
+pub fn ncc_many_int(
+    templates: &[&NccTemplateInt],
+    region: &QuantRegion,
+    u: isize,
+    v: isize,
+    out: &mut [f32],
+) {
+    assert!(templates.len() <= 4 && out.len() >= templates.len());
+    let Some(first) = templates.first() else {
+        return;
+    };
+    let size = first.size;
+    assert!(
+        templates.iter().all(|t| t.size == size),
+        "templates of one size"
+    );
+    let window = region.window(u, v, size);
+    let (dots, s, q) = int_dots(templates, size, window, region.stride);
+    let n = (size * size) as i64;
+    let (s, q) = (i64::from(s), i64::from(q));
+    // n^2 times the variance, exact
+    let var_nn = n * q - s * s;
+    if var_nn <= 0 {
+        out[..templates.len()].fill(0.0);
+        return;
+    }
+    let window_norm = (var_nn as f32).sqrt();
+    for ((o, t), &d) in out.iter_mut().zip(templates).zip(&dots) {
+        // n sum (t - mean t) p = n sum t p - sum t sum p, exact; over both norms times n
+        let num = (n * i64::from(d) - t.sum * s) as f32;
+        *o = if t.textured {
+            (num * t.inv_norm / window_norm).clamp(-1.0, 1.0)
+        } else {
+            0.0
+        };
+    }
+}
+
+/// [`ncc_many_int`]'s dot products and window sums, with AVX-512 VNNI when the CPU has it.
+fn int_dots(
+    templates: &[&NccTemplateInt],
+    size: usize,
+    window: &[u8],
+    stride: usize,
+) -> ([i32; 4], i32, i32) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512bw")
+        && std::arch::is_x86_feature_detected!("avx512vnni")
+    {
+        let t = |k: usize| templates[k.min(templates.len() - 1)].values();
+        let mut dots = [0i32; 4];
+        // SAFETY: the CPU supports the features; the bounds are asserted inside.
+        let (s, q) = unsafe {
+            match templates.len() {
+                1 => widen_int(&mut dots, int_dots_avx512([t(0)], size, window, stride)),
+                2 => widen_int(
+                    &mut dots,
+                    int_dots_avx512([t(0), t(1)], size, window, stride),
+                ),
+                3 => widen_int(
+                    &mut dots,
+                    int_dots_avx512([t(0), t(1), t(2)], size, window, stride),
+                ),
+                _ => widen_int(
+                    &mut dots,
+                    int_dots_avx512([t(0), t(1), t(2), t(3)], size, window, stride),
+                ),
+            }
+        };
+        return (dots, s, q);
+    }
+    int_dots_portable(templates, size, window, stride)
+}
+
+fn widen_int<const K: usize>(dots: &mut [i32; 4], (d, s, q): ([i32; K], i32, i32)) -> (i32, i32) {
+    dots[..K].copy_from_slice(&d);
+    (s, q)
+}
+
+/// Portable [`int_dots`].
+fn int_dots_portable(
+    templates: &[&NccTemplateInt],
+    size: usize,
+    window: &[u8],
+    stride: usize,
+) -> ([i32; 4], i32, i32) {
+    let (mut dots, mut s, mut q) = ([0i32; 4], 0i32, 0i32);
+    for r in 0..size {
+        let row = &window[r * stride..r * stride + size];
+        for &p in row {
+            let p = i32::from(p);
+            s += p;
+            q += p * p;
+        }
+        for (d, t) in dots.iter_mut().zip(templates) {
+            let tr = &t.values()[r * 32..r * 32 + size];
+            *d += tr
+                .iter()
+                .zip(row)
+                .map(|(&a, &p)| i32::from(a) * i32::from(p))
+                .sum::<i32>();
+        }
+    }
+    (dots, s, q)
+}
+
+/// AVX-512 kernel of [`int_dots`]: per window row, 32 grey levels widened to `i16` (masked
+/// to the window's width) and `vpdpwssd` into two accumulators per quantity (row parity).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+unsafe fn int_dots_avx512<const K: usize>(
+    t: [&[i16]; K],
+    size: usize,
+    img: &[u8],
+    stride: usize,
+) -> ([i32; K], i32, i32) {
+    use std::arch::x86_64::*;
+    // every load below stays inside these bounds
+    assert!((1..=32).contains(&size));
+    assert!(t.iter().all(|t| t.len() >= size * 32));
+    assert!(img.len() >= (size - 1) * stride + 32);
+    let mask: __mmask32 = (u64::MAX >> (64 - size)) as u32;
+    let ones = _mm512_set1_epi16(1);
+    let zero = _mm512_setzero_si512();
+    let (mut acc, mut sum, mut sq) = ([[zero; 2]; K], [zero; 2], [zero; 2]);
+    let ip = img.as_ptr();
+    let tp = t.map(|t| t.as_ptr());
+    macro_rules! row {
+        ($r:expr, $p:literal) => {
+            // SAFETY: r * stride + 32 <= img.len() and r * 32 + 32 <= t.len(), asserted above.
+            unsafe {
+                let p8 = _mm256_loadu_si256(ip.add($r * stride).cast());
+                let p = _mm512_maskz_cvtepu8_epi16(mask, p8);
+                sum[$p] = _mm512_dpwssd_epi32(sum[$p], p, ones);
+                sq[$p] = _mm512_dpwssd_epi32(sq[$p], p, p);
+                for k in 0..K {
+                    let tr = _mm512_loadu_si512(tp[k].add($r * 32).cast());
+                    acc[k][$p] = _mm512_dpwssd_epi32(acc[k][$p], p, tr);
+                }
+            }
+        };
+    }
+    let mut r = 0;
+    while r + 1 < size {
+        row!(r, 0);
+        row!(r + 1, 1);
+        r += 2;
+    }
+    if r < size {
+        row!(r, 0);
+    }
+    let reduce = |a: [__m512i; 2]| _mm512_reduce_add_epi32(_mm512_add_epi32(a[0], a[1]));
+    (acc.map(reduce), reduce(sum), reduce(sq))
 }
 
 /// For up to four templates: the dot products with the window minus `c`, and that window's
@@ -944,6 +1272,66 @@ mod tests {
         let mut out = [9.0f32];
         ncc_many_direct(&[&t], &flat, 3, 4, &mut out);
         assert_eq!(out[0], 0.0);
+    }
+
+    #[test]
+    fn integer_ncc_is_exact_on_both_paths_and_close_to_float_ncc() {
+        let img = texture(90, 60);
+        let ii = Integral::new(&img);
+        let mut region = QuantRegion::default();
+        region.rebuild(&img, (0, 0), 90, 60);
+        for size in [7usize, 25, 32] {
+            let ts: Vec<NccTemplate> = (0..4)
+                .map(|k| NccTemplate::new(img.crop(3 * k, 2 * k, size, size).data(), size))
+                .collect();
+            let qs: Vec<NccTemplateInt> =
+                ts.iter().map(|t| NccTemplateInt::new(t).unwrap()).collect();
+            let refs: Vec<&NccTemplateInt> = qs.iter().collect();
+            for (u, v) in [(11isize, 9isize), (90 - size as isize, 60 - size as isize)] {
+                let window = region.window(u, v, size);
+                for k in 1..=refs.len() {
+                    assert_eq!(
+                        int_dots(&refs[..k], size, window, region.stride),
+                        int_dots_portable(&refs[..k], size, window, region.stride),
+                        "size {size} k {k}"
+                    );
+                    let mut out = vec![9.0f32; k];
+                    ncc_many_int(&refs[..k], &region, u, v, &mut out);
+                    for (t, &got) in ts.iter().zip(&out) {
+                        // the frame rounded to whole grey levels, the template to 14 bits
+                        let want = t.ncc(&img, &ii, u, v);
+                        assert!((got - want).abs() < 2e-3, "size {size}: {got} vs {want}");
+                    }
+                }
+            }
+        }
+        assert!(NccTemplateInt::new(&NccTemplate::new(&[1.0; 33 * 33], 33)).is_none());
+        // a flat window scores 0
+        let flat = GreyImage::new(40, 40, 250.3);
+        region.rebuild(&flat, (0, 0), 40, 40);
+        let t = NccTemplateInt::new(&NccTemplate::new(img.crop(5, 5, 25, 25).data(), 25)).unwrap();
+        let mut out = [9.0f32];
+        ncc_many_int(&[&t], &region, 3, 4, &mut out);
+        assert_eq!(out[0], 0.0);
+    }
+
+    #[test]
+    fn vector_quantisation_equals_the_scalar_cast() {
+        let row: Vec<f32> = (0..53)
+            .map(|i| match i {
+                0 => f32::NAN,
+                1 => -3.0,
+                2 => 254.5,
+                3 => 1e10,
+                4 => -0.4,
+                _ => i as f32 * 4.87 + 0.5,
+            })
+            .collect();
+        let (mut fast, mut slow) = (vec![0u8; 53], vec![0u8; 53]);
+        quantise_row(&row, &mut fast);
+        quantise_portable(&row, &mut slow);
+        assert_eq!(fast, slow);
+        assert_eq!(&slow[..6], &[0, 0, 255, 255, 0, 25]);
     }
 
     #[test]
