@@ -43,9 +43,10 @@ use super::align::Aligner;
 use super::contour::ContourVector;
 use super::features::Gradients;
 use super::image::GreyImage;
+use super::integral::Integral;
 use super::similarity::{
-    ncc_affinity, ncc_many_direct, ncc_many_int, Histogram, NccTemplate, NccTemplateInt,
-    QuantRegion,
+    int_kernel_available, ncc_affinity, ncc_many, ncc_many_int, window_inv_norm, Histogram,
+    NccTemplate, NccTemplateInt, QuantRegion,
 };
 use super::VisionError;
 
@@ -222,6 +223,7 @@ struct BCell {
 #[derive(Debug, Clone, Default)]
 struct Scratch {
     quant: QuantRegion,
+    ii: Integral,
     /// [`ScoreCache`] storage.
     slot: Vec<u32>,
     f: Vec<f32>,
@@ -234,16 +236,24 @@ struct Scratch {
 /// Distinct template cells scored without a heap allocation per position.
 const MAX_INLINE: usize = 8;
 
+/// How the template scorer reads the search box's windows (see [`Scorer::Template`]).
+enum TemplateWindows<'a> {
+    Quantised(&'a QuantRegion, Vec<&'a NccTemplateInt>),
+    Integral(&'a Integral),
+}
+
 /// Per-frame, per-feature evaluator of f(x_i, Y) at integer centres.
 enum Scorer<'a> {
-    /// Scores with [`ncc_many_int`] (templates up to 32 px, up to four distinct cells), else
-    /// with [`ncc_many_direct`]: both sum each window's statistics while they load the window
-    /// for the dot products. The tracker scores ~250 scattered positions of the ~2400 in its
-    /// box, too few to pay for integral images over the box every frame.
+    /// Scores with [`ncc_many_int`] where the CPU has its kernel (templates up to 32 px, up
+    /// to four distinct cells): it sums each window's statistics while it loads the window
+    /// for the dot products, and the tracker scores ~250 scattered positions of the ~2400 in
+    /// its box, too few to pay for integral images over the box every frame. Elsewhere with
+    /// integral images and [`ncc_many`].
     Template {
         img: &'a GreyImage,
-        /// The box rounded to whole grey levels and the distinct cells in integers.
-        quantised: Option<(&'a QuantRegion, Vec<&'a NccTemplateInt>)>,
+        /// The box rounded to whole grey levels and the distinct cells in integers, or the
+        /// integral images over the box.
+        windows: TemplateWindows<'a>,
         /// The distinct cells (see [`Cells::Template`]), scored together at each position.
         distinct: Vec<&'a NccTemplate>,
         /// `source[i]`: index in `distinct` of cell i.
@@ -269,7 +279,7 @@ impl Scorer<'_> {
         match self {
             Scorer::Template {
                 img,
-                quantised,
+                windows,
                 distinct,
                 source,
                 half,
@@ -283,9 +293,14 @@ impl Scorer<'_> {
                     heap = vec![0.0f32; distinct.len()];
                     &mut heap[..]
                 };
-                match quantised {
-                    Some((region, cells)) => ncc_many_int(cells, region, u, v, ncc),
-                    None => ncc_many_direct(distinct, img, u, v, ncc),
+                match windows {
+                    TemplateWindows::Quantised(region, cells) => {
+                        ncc_many_int(cells, region, u, v, ncc)
+                    }
+                    TemplateWindows::Integral(ii) => {
+                        let inv = window_inv_norm(ii, u, v, distinct[0].size());
+                        ncc_many(distinct, img, u, v, inv, ncc);
+                    }
                 }
                 for (o, &k) in out.iter_mut().zip(source.iter()) {
                     *o = ncc_affinity(ncc[k]);
@@ -495,19 +510,26 @@ impl BCell {
                 ..
             } => Scorer::Template {
                 img: frame,
-                quantised: (!quantised.is_empty() && distinct.len() <= 4).then(|| {
-                    // (prefetches the box's windows, before the clones ask for them one by one)
-                    scratch.quant.rebuild(
-                        frame,
-                        ((bx0 - half) as usize, (by0 - half) as usize),
+                windows: {
+                    let (u0, v0) = (bx0 - half, by0 - half);
+                    let (w, h) = (
                         (bx1 - bx0) as usize + config.size,
                         (by1 - by0) as usize + config.size,
                     );
-                    (
-                        &scratch.quant,
-                        distinct.iter().map(|&i| &quantised[i]).collect(),
-                    )
-                }),
+                    if !quantised.is_empty() && distinct.len() <= 4 && int_kernel_available() {
+                        // (prefetches the box, before the clones ask for its windows)
+                        scratch
+                            .quant
+                            .rebuild(frame, (u0 as usize, v0 as usize), w, h);
+                        TemplateWindows::Quantised(
+                            &scratch.quant,
+                            distinct.iter().map(|&i| &quantised[i]).collect(),
+                        )
+                    } else {
+                        scratch.ii.rebuild(frame, u0, v0, w, h);
+                        TemplateWindows::Integral(&scratch.ii)
+                    }
+                },
                 distinct: distinct.iter().map(|&i| &prepared[i]).collect(),
                 source,
                 half,
@@ -948,5 +970,46 @@ impl Tracker {
     /// Whether no feature is tracked.
     pub fn is_empty(&self) -> bool {
         self.features.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vision::synth::value_noise;
+
+    #[test]
+    fn both_template_scorers_agree() {
+        // the integer scorer where the CPU has its kernel, the integral images elsewhere
+        let img = value_noise(120, 90, 4);
+        let cells = [
+            NccTemplate::new(img.crop(40, 30, 25, 25).data(), 25),
+            NccTemplate::new(img.crop(43, 28, 25, 25).data(), 25),
+        ];
+        let ints: Vec<NccTemplateInt> = cells
+            .iter()
+            .map(|t| NccTemplateInt::new(t).unwrap())
+            .collect();
+        let mut quant = QuantRegion::default();
+        quant.rebuild(&img, (20, 10), 80, 70);
+        let ii = Integral::over_region(&img, 20, 10, 80, 70);
+        let scorer = |windows| Scorer::Template {
+            img: &img,
+            windows,
+            distinct: cells.iter().collect(),
+            source: &[0, 1, 1],
+            half: 12,
+        };
+        let q = scorer(TemplateWindows::Quantised(&quant, ints.iter().collect()));
+        let f = scorer(TemplateWindows::Integral(&ii));
+        for (x, y) in [(52isize, 42isize), (40, 30), (70, 60), (33, 23)] {
+            let (mut a, mut b) = ([0.0f32; 3], [0.0f32; 3]);
+            q.eval(x, y, &mut a);
+            f.eval(x, y, &mut b);
+            for (a, b) in a.iter().zip(&b) {
+                assert!((a - b).abs() < 1e-3, "({x}, {y}): {a} vs {b}");
+            }
+            assert_eq!(a[1], a[2]);
+        }
     }
 }

@@ -12,9 +12,9 @@
 //! 32 floats, i.e. the 25x25 template, when the CPU has it).
 //!
 //! The tracker, which scores a few hundred scattered windows per frame rather than all of
-//! them, does without the integral images: [`ncc_many_direct`] (`f32`) and [`ncc_many_int`]
-//! (whole grey levels and 14-bit templates, exact in integers, AVX-512 VNNI) sum the window's
-//! statistics in the pass that loads it for the dot products.
+//! them, does without the integral images where the CPU has AVX-512 VNNI: [`ncc_many_int`]
+//! (whole grey levels and 14-bit templates, exact in integers) sums the window's statistics
+//! in the pass that loads it for the dot products ([`int_kernel_available`]).
 
 use super::image::GreyImage;
 use super::integral::Integral;
@@ -225,97 +225,6 @@ pub fn ncc_many(
     }
 }
 
-/// Zero-mean NCC of several templates of one size with the window whose top-left is (u, v),
-/// like [`ncc_many`], but with the window statistics summed in the same pass over the window's
-/// pixels instead of read from integral images.
-///
-/// Why both: the integral images give the statistics of *every* placement for a fixed cost,
-/// which pays when most placements are scored ([`ncc_search`]). The tracker scores about 250
-/// scattered placements of the ~2400 in its search box, and its kernel loads every window row
-/// for the dot products anyway: adding the row to a sum and a sum of squares there costs less
-/// than building the tables over the box each frame (and than the table look-ups).
-///
-/// The pixels are taken relative to the window's centre pixel `c`: variance and (because every
-/// prepared template sums to zero) the dot products do not change, but the sums stay small, so
-/// the `f32` accumulation does not cancel away the variance of a bright, low-contrast window.
-pub fn ncc_many_direct(
-    templates: &[&NccTemplate],
-    img: &GreyImage,
-    u: isize,
-    v: isize,
-    out: &mut [f32],
-) {
-    ncc_many_direct_with(templates, img, u, v, out, true);
-}
-
-/// [`ncc_many_direct`] without the AVX-512 kernel (for testing the portable path).
-pub fn ncc_many_direct_portable(
-    templates: &[&NccTemplate],
-    img: &GreyImage,
-    u: isize,
-    v: isize,
-    out: &mut [f32],
-) {
-    ncc_many_direct_with(templates, img, u, v, out, false);
-}
-
-fn ncc_many_direct_with(
-    templates: &[&NccTemplate],
-    img: &GreyImage,
-    u: isize,
-    v: isize,
-    out: &mut [f32],
-    simd: bool,
-) {
-    assert!(out.len() >= templates.len());
-    let Some(first) = templates.first() else {
-        return;
-    };
-    let (size, stride) = (first.size, first.stride);
-    assert!(
-        templates.iter().all(|t| t.size == size),
-        "templates of one size"
-    );
-    let (u, v) = (u as usize, v as usize);
-    let w = img.width();
-    assert!(
-        u + size <= w && v + size <= img.height(),
-        "window inside the image"
-    );
-    let start = v * w + u;
-    let c = img.data()[start + (size / 2) * w + size / 2];
-    let window = &img.data()[start..start + (size - 1) * w + size];
-    let mut norm = 0.0;
-    for (i, (group, out)) in templates.chunks(4).zip(out.chunks_mut(4)).enumerate() {
-        let (dots, s, q) = window_dots(group, size, stride, window, w, c, simd);
-        if i == 0 {
-            norm = norm_of_sums(s, q, size * size);
-        }
-        for ((o, t), d) in out.iter_mut().zip(group.iter()).zip(dots) {
-            *o = if !t.textured || norm == 0.0 {
-                0.0
-            } else {
-                (d / norm).clamp(-1.0, 1.0)
-            };
-        }
-    }
-}
-
-/// `||I_w - mean||` from the sum and sum of squares of a window's `n` pixels taken relative
-/// to a pixel of the window; 0 for a flat window. `f32` suffices: relative to a pixel of the
-/// window the two terms are of the size of the variance itself, not of the mean.
-#[inline]
-fn norm_of_sums(s: f32, q: f32, n: usize) -> f32 {
-    let n = n as f32;
-    // 1 / n does not wait for the sums: only multiplications and the root are left after them
-    let var_n = q - s * (s * n.recip());
-    if var_n <= 1e-6 * n {
-        0.0
-    } else {
-        var_n.sqrt()
-    }
-}
-
 /// A grey-level window region quantised to whole grey levels (`u8`), for [`ncc_many_int`].
 /// Rows are padded by 32 bytes so that a 32-byte load at any column stays inside the buffer.
 #[derive(Debug, Clone, Default)]
@@ -478,11 +387,11 @@ impl NccTemplateInt {
 /// Why integers: the products and sums of whole grey levels with 14-bit template values are
 /// exact in `i32`, so the window's sum and sum of squares come out of the same pass exactly
 /// (no cancellation in `q - s^2 / n`, no integral images to build), and the AVX-512 VNNI
-/// instruction `vpdpwssd` does 32 multiply-adds in one, half the instructions of the `f32`
-/// kernel. The price is rounding the frame to whole grey levels (a camera's frames are whole
-/// grey levels already; the renderer's noise is 2 grey levels against the rounding's 0.3) and
-/// the template to 14 bits (NCC changes by ~1e-4). Results are exact, so the SIMD and the
-/// portable path agree to the bit.
+/// instruction `vpdpwssd` does 32 multiply-adds in one, half the instructions of an `f32`
+/// kernel that sums the statistics too. The price is rounding the frame to whole grey levels
+/// (a camera's frames are whole grey levels already; the renderer's noise is 2 grey levels
+/// against the rounding's 0.3) and the template to 14 bits (NCC within 2e-3 of the `f32` NCC,
+/// tested). Results are exact, so the SIMD and the portable path agree to the bit.
 pub fn ncc_many_int(
     templates: &[&NccTemplateInt],
     region: &QuantRegion,
@@ -521,6 +430,20 @@ pub fn ncc_many_int(
     }
 }
 
+/// Whether [`ncc_many_int`] has its AVX-512 VNNI kernel on this CPU. Without it the portable
+/// integer loop is slower than the integral images with [`ncc_many`] (AVX2), which the
+/// tracker then uses.
+pub fn int_kernel_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("avx512vnni")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
 /// [`ncc_many_int`]'s dot products and window sums, with AVX-512 VNNI when the CPU has it.
 fn int_dots(
     templates: &[&NccTemplateInt],
@@ -529,10 +452,7 @@ fn int_dots(
     stride: usize,
 ) -> ([i32; 4], i32, i32) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f")
-        && std::arch::is_x86_feature_detected!("avx512bw")
-        && std::arch::is_x86_feature_detected!("avx512vnni")
-    {
+    if int_kernel_available() {
         let t = |k: usize| templates[k.min(templates.len() - 1)].values();
         let mut dots = [0i32; 4];
         // SAFETY: the CPU supports the features; the bounds are asserted inside.
@@ -636,150 +556,6 @@ unsafe fn int_dots_avx512<const K: usize>(
         row!(r, 0);
     }
     let reduce = |a: [__m512i; 2]| _mm512_reduce_add_epi32(_mm512_add_epi32(a[0], a[1]));
-    (acc.map(reduce), reduce(sum), reduce(sq))
-}
-
-/// For up to four templates: the dot products with the window minus `c`, and that window's
-/// sum and sum of squares. `window` starts at the window's top-left pixel and rows are
-/// `img_stride` apart. The AVX-512 kernel serves rows of 32 floats (templates of 25 to 32 px).
-fn window_dots(
-    group: &[&NccTemplate],
-    size: usize,
-    stride: usize,
-    window: &[f32],
-    img_stride: usize,
-    c: f32,
-    simd: bool,
-) -> ([f32; 4], f32, f32) {
-    debug_assert!((1..=4).contains(&group.len()));
-    #[cfg(target_arch = "x86_64")]
-    if simd && stride == 32 && std::arch::is_x86_feature_detected!("avx512f") {
-        let t = |k: usize| group[k.min(group.len() - 1)].data.as_slice();
-        let mut dots = [0.0f32; 4];
-        // SAFETY: the CPU supports AVX-512F; the bounds are asserted inside.
-        let (s, q) = unsafe {
-            match group.len() {
-                1 => widen(
-                    &mut dots,
-                    stats32_avx512([t(0)], size, window, img_stride, c),
-                ),
-                2 => widen(
-                    &mut dots,
-                    stats32_avx512([t(0), t(1)], size, window, img_stride, c),
-                ),
-                3 => widen(
-                    &mut dots,
-                    stats32_avx512([t(0), t(1), t(2)], size, window, img_stride, c),
-                ),
-                _ => widen(
-                    &mut dots,
-                    stats32_avx512([t(0), t(1), t(2), t(3)], size, window, img_stride, c),
-                ),
-            }
-        };
-        return (dots, s, q);
-    }
-    let _ = simd;
-    window_dots_portable(group, size, stride, window, img_stride, c)
-}
-
-/// Copies a kernel's K dot products into the first K of `dots`, passing the sums through.
-fn widen<const K: usize>(dots: &mut [f32; 4], (d, s, q): ([f32; K], f32, f32)) -> (f32, f32) {
-    dots[..K].copy_from_slice(&d);
-    (s, q)
-}
-
-/// Portable [`window_dots`]: one pass over the window's exact width.
-fn window_dots_portable(
-    group: &[&NccTemplate],
-    size: usize,
-    stride: usize,
-    window: &[f32],
-    img_stride: usize,
-    c: f32,
-) -> ([f32; 4], f32, f32) {
-    let (mut dots, mut s, mut q) = ([0.0f32; 4], 0.0f32, 0.0f32);
-    for r in 0..size {
-        let row = &window[r * img_stride..r * img_stride + size];
-        let (mut rs, mut rq) = (0.0f32, 0.0f32);
-        for &p in row {
-            let d = p - c;
-            rs += d;
-            rq += d * d;
-        }
-        s += rs;
-        q += rq;
-        for (dot, t) in dots.iter_mut().zip(group) {
-            let tr = &t.data[r * stride..r * stride + size];
-            *dot += tr.iter().zip(row).map(|(&a, &p)| a * (p - c)).sum::<f32>();
-        }
-    }
-    (dots, s, q)
-}
-
-/// AVX-512F kernel of [`ncc_many_direct`] for rows of 32 floats: like [`dots32_avx512`], plus
-/// the sum and sum of squares of the window minus `c`. The row's second 16 floats are loaded
-/// under a mask of its `rows - 16` real pixels, so nothing beyond the window is read and the
-/// padding adds nothing to the sums.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn stats32_avx512<const K: usize>(
-    t: [&[f32]; K],
-    rows: usize,
-    img: &[f32],
-    img_stride: usize,
-    c: f32,
-) -> ([f32; K], f32, f32) {
-    use std::arch::x86_64::*;
-    const STRIDE: usize = 32;
-    // every load below stays inside these bounds
-    assert!((17..=STRIDE).contains(&rows));
-    assert!(t.iter().all(|t| t.len() >= rows * STRIDE));
-    assert!(img.len() >= (rows - 1) * img_stride + rows);
-    let mask: __mmask16 = (1u32 << (rows - 16)) as u16 - 1;
-    let cv = _mm512_set1_ps(c);
-    let ip = img.as_ptr();
-    let tp = t.map(|t| t.as_ptr());
-    let zero = _mm512_setzero_ps();
-    let mut acc = [[zero; 4]; K];
-    let (mut sum, mut sq) = ([zero; 4], [zero; 4]);
-    // One row into the accumulators of parity P (constant indices keep them in registers).
-    macro_rules! row {
-        ($r:expr, $p:literal) => {
-            // SAFETY: r * img_stride + 16 + (rows - 16) <= img.len() for the masked load, and
-            // r * STRIDE + 32 <= rows * STRIDE <= t.len(), by the assertions.
-            unsafe {
-                let row = ip.add($r * img_stride);
-                let d0 = _mm512_sub_ps(_mm512_loadu_ps(row), cv);
-                let d1 = _mm512_maskz_sub_ps(mask, _mm512_maskz_loadu_ps(mask, row.add(16)), cv);
-                sum[2 * $p] = _mm512_add_ps(sum[2 * $p], d0);
-                sum[2 * $p + 1] = _mm512_add_ps(sum[2 * $p + 1], d1);
-                sq[2 * $p] = _mm512_fmadd_ps(d0, d0, sq[2 * $p]);
-                sq[2 * $p + 1] = _mm512_fmadd_ps(d1, d1, sq[2 * $p + 1]);
-                for k in 0..K {
-                    let tr = tp[k].add($r * STRIDE);
-                    acc[k][2 * $p] = _mm512_fmadd_ps(_mm512_loadu_ps(tr), d0, acc[k][2 * $p]);
-                    acc[k][2 * $p + 1] =
-                        _mm512_fmadd_ps(_mm512_loadu_ps(tr.add(16)), d1, acc[k][2 * $p + 1]);
-                }
-            }
-        };
-    }
-    let mut r = 0;
-    while r + 1 < rows {
-        row!(r, 0);
-        row!(r + 1, 1);
-        r += 2;
-    }
-    if r < rows {
-        row!(r, 0);
-    }
-    let reduce = |a: [__m512; 4]| {
-        _mm512_reduce_add_ps(_mm512_add_ps(
-            _mm512_add_ps(a[0], a[1]),
-            _mm512_add_ps(a[2], a[3]),
-        ))
-    };
     (acc.map(reduce), reduce(sum), reduce(sq))
 }
 
@@ -1239,39 +1015,6 @@ mod tests {
                 }
             }
         }
-    }
-
-    #[test]
-    fn direct_window_statistics_equal_the_integral_images_on_both_paths() {
-        let img = texture(90, 60);
-        let ii = Integral::new(&img);
-        for size in [7usize, 25, 30] {
-            let ts: Vec<NccTemplate> = (0..5)
-                .map(|k| NccTemplate::new(img.crop(3 * k, 2 * k, size, size).data(), size))
-                .collect();
-            let refs: Vec<&NccTemplate> = ts.iter().collect();
-            // interior, and the bottom-right corner (the masked loads read nothing beyond it)
-            for (u, v) in [(11isize, 9isize), (90 - size as isize, 60 - size as isize)] {
-                for k in 1..=refs.len() {
-                    let (mut fast, mut slow) = (vec![9.0f32; k], vec![9.0f32; k]);
-                    ncc_many_direct(&refs[..k], &img, u, v, &mut fast);
-                    ncc_many_direct_portable(&refs[..k], &img, u, v, &mut slow);
-                    for ((t, &f), &s) in refs[..k].iter().zip(&fast).zip(&slow) {
-                        let want = t.ncc(&img, &ii, u, v);
-                        assert!(
-                            (f - want).abs() < 1e-4 && (s - want).abs() < 1e-4,
-                            "size {size} k {k}: {f} / {s} vs {want}"
-                        );
-                    }
-                }
-            }
-        }
-        // a flat window scores 0, also when bright (no cancellation left over)
-        let flat = GreyImage::new(40, 40, 250.0);
-        let t = NccTemplate::new(img.crop(5, 5, 25, 25).data(), 25);
-        let mut out = [9.0f32];
-        ncc_many_direct(&[&t], &flat, 3, 4, &mut out);
-        assert_eq!(out[0], 0.0);
     }
 
     #[test]
