@@ -189,10 +189,7 @@ pub fn ncc_many(
         let mut dots = [0.0f32; 4];
         let mut done = false;
         #[cfg(target_arch = "x86_64")]
-        if padded_fits
-            && stride.is_multiple_of(16)
-            && std::arch::is_x86_feature_detected!("avx512f")
-        {
+        if padded_fits && stride == 32 && std::arch::is_x86_feature_detected!("avx512f") {
             let img = &data[start..];
             let t = |k: usize| group[k.min(group.len() - 1)].data.as_slice();
             // SAFETY: the CPU supports AVX-512F; the bounds are asserted inside.
@@ -994,7 +991,7 @@ mod tests {
     fn scoring_several_templates_at_once_equals_scoring_each() {
         let img = texture(90, 60);
         let ii = Integral::new(&img);
-        for size in [7usize, 25] {
+        for size in [7usize, 13, 25] {
             let ts: Vec<NccTemplate> = (0..5)
                 .map(|k| NccTemplate::new(img.crop(3 * k, 2 * k, size, size).data(), size))
                 .collect();
