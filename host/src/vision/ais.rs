@@ -29,8 +29,8 @@
 //! threshold and 1).
 //! The reference had no occlusion handling.
 //!
-//! Representations: 25x25 template with zero-mean NCC [3.16] (via integral images, see
-//! [`super::similarity`]); 15-bin histogram of the same window with the Hellinger affinity
+//! Representations: 25x25 template with zero-mean NCC [3.16] (on the frame rounded to whole
+//! grey levels, exact in integers: [`super::similarity::ncc_many_int`]); 15-bin histogram of the same window with the Hellinger affinity
 //! [3.13]; contour of 12 control points (see [`super::contour`]). Features are independent and
 //! run in parallel (rayon); each has its own ChaCha8 stream derived from the seed and its
 //! index, so results do not depend on the thread count.
@@ -44,7 +44,10 @@ use super::contour::ContourVector;
 use super::features::Gradients;
 use super::image::GreyImage;
 use super::integral::Integral;
-use super::similarity::{ncc_affinity, ncc_many, window_inv_norm, Histogram, NccTemplate};
+use super::similarity::{
+    int_kernel_available, ncc_affinity, ncc_many, ncc_many_int, window_inv_norm, Histogram,
+    NccTemplate, NccTemplateInt, QuantRegion,
+};
 use super::VisionError;
 
 /// What a memory cell holds and how it is compared with an antigen.
@@ -188,6 +191,8 @@ enum Cells {
     Template {
         raw: Vec<Vec<f32>>,
         prepared: Vec<NccTemplate>,
+        /// `prepared` in integers, for [`ncc_many_int`] (empty for templates over 32 px).
+        quantised: Vec<NccTemplateInt>,
         /// Indices of the distinct prepared cells (each differs from the one before it; with a
         /// fixed mutation rate all adapted cells stay identical, so each is scored once).
         distinct: Vec<usize>,
@@ -217,11 +222,13 @@ struct BCell {
 /// Per-frame working memory of a B-cell, kept between frames for its capacity only.
 #[derive(Debug, Clone, Default)]
 struct Scratch {
+    quant: QuantRegion,
     ii: Integral,
     /// [`ScoreCache`] storage.
     slot: Vec<u32>,
     f: Vec<f32>,
     counts: Vec<u32>,
+    clones: Vec<(isize, isize)>,
     top: Vec<(isize, isize, f32)>,
     starts: Vec<(isize, isize, f32)>,
 }
@@ -229,18 +236,29 @@ struct Scratch {
 /// Distinct template cells scored without a heap allocation per position.
 const MAX_INLINE: usize = 8;
 
+/// How the template scorer reads the search box's windows (see [`Scorer::Template`]).
+enum TemplateWindows<'a> {
+    Quantised(&'a QuantRegion, Vec<&'a NccTemplateInt>),
+    Integral(&'a Integral),
+}
+
 /// Per-frame, per-feature evaluator of f(x_i, Y) at integer centres.
 enum Scorer<'a> {
+    /// Scores with [`ncc_many_int`] where the CPU has its kernel (templates up to 32 px, up
+    /// to four distinct cells): it sums each window's statistics while it loads the window
+    /// for the dot products, and the tracker scores ~250 scattered positions of the ~2400 in
+    /// its box, too few to pay for integral images over the box every frame. Elsewhere with
+    /// integral images and [`ncc_many`].
     Template {
         img: &'a GreyImage,
-        ii: &'a Integral,
-        /// The distinct cells (see [`Cells::Template`]), scored together at each position
-        /// ([`ncc_many`]).
+        /// The box rounded to whole grey levels and the distinct cells in integers, or the
+        /// integral images over the box.
+        windows: TemplateWindows<'a>,
+        /// The distinct cells (see [`Cells::Template`]), scored together at each position.
         distinct: Vec<&'a NccTemplate>,
         /// `source[i]`: index in `distinct` of cell i.
         source: &'a [usize],
         half: isize,
-        size: usize,
     },
     Histogram {
         img: &'a GreyImage,
@@ -261,14 +279,12 @@ impl Scorer<'_> {
         match self {
             Scorer::Template {
                 img,
-                ii,
+                windows,
                 distinct,
                 source,
                 half,
-                size,
             } => {
                 let (u, v) = (x - half, y - half);
-                let inv = window_inv_norm(ii, u, v, *size);
                 let mut ncc = [0.0f32; MAX_INLINE];
                 let mut heap;
                 let ncc = if distinct.len() <= MAX_INLINE {
@@ -277,7 +293,15 @@ impl Scorer<'_> {
                     heap = vec![0.0f32; distinct.len()];
                     &mut heap[..]
                 };
-                ncc_many(distinct, img, u, v, inv, ncc);
+                match windows {
+                    TemplateWindows::Quantised(region, cells) => {
+                        ncc_many_int(cells, region, u, v, ncc)
+                    }
+                    TemplateWindows::Integral(ii) => {
+                        let inv = window_inv_norm(ii, u, v, distinct[0].size());
+                        ncc_many(distinct, img, u, v, inv, ncc);
+                    }
+                }
                 for (o, &k) in out.iter_mut().zip(source.iter()) {
                     *o = ncc_affinity(ncc[k]);
                 }
@@ -394,9 +418,11 @@ impl BCell {
                     aligner = Aligner::new(&patch, config.size);
                 }
                 let t = NccTemplate::new(&patch, config.size);
+                let q = NccTemplateInt::new(&t);
                 Cells::Template {
                     raw: vec![patch; n],
                     prepared: vec![t; n],
+                    quantised: q.map(|q| vec![q; n]).unwrap_or_default(),
                     distinct: vec![0],
                     source: vec![0; n],
                 }
@@ -478,25 +504,35 @@ impl BCell {
         let scorer = match &self.cells {
             Cells::Template {
                 prepared,
+                quantised,
                 distinct,
                 source,
                 ..
             } => Scorer::Template {
                 img: frame,
-                ii: {
-                    scratch.ii.rebuild(
-                        frame,
-                        bx0 - half,
-                        by0 - half,
+                windows: {
+                    let (u0, v0) = (bx0 - half, by0 - half);
+                    let (w, h) = (
                         (bx1 - bx0) as usize + config.size,
                         (by1 - by0) as usize + config.size,
                     );
-                    &scratch.ii
+                    if !quantised.is_empty() && distinct.len() <= 4 && int_kernel_available() {
+                        // (prefetches the box, before the clones ask for its windows)
+                        scratch
+                            .quant
+                            .rebuild(frame, (u0 as usize, v0 as usize), w, h);
+                        TemplateWindows::Quantised(
+                            &scratch.quant,
+                            distinct.iter().map(|&i| &quantised[i]).collect(),
+                        )
+                    } else {
+                        scratch.ii.rebuild(frame, u0, v0, w, h);
+                        TemplateWindows::Integral(&scratch.ii)
+                    }
                 },
                 distinct: distinct.iter().map(|&i| &prepared[i]).collect(),
                 source,
                 half,
-                size: config.size,
             },
             Cells::Histogram(cells) => Scorer::Histogram {
                 img: frame,
@@ -529,17 +565,28 @@ impl BCell {
         let top = &mut scratch.top;
         top.clear();
         let r32 = radius as i32;
+        // Three passes, with the same results as one: draw the positions, score them, then
+        // count and rank. The scores do not depend on each other, so in a loop of their own
+        // the processor overlaps one's latency (its sums, square root and division) with the
+        // next one's loads; interleaved with the bookkeeping below it could not.
+        let clones = &mut scratch.clones;
+        clones.clear();
         for _ in 0..config.clones {
             let x = (cx + self.rng.random_range(-r32..=r32) as isize).clamp(bx0, bx1);
             let y = (cy + self.rng.random_range(-r32..=r32) as isize).clamp(by0, by1);
+            clones.push((x, y));
+        }
+        for &(x, y) in clones.iter() {
+            cache.get(&scorer, x, y);
+        }
+        for &(x, y) in clones.iter() {
             let f = cache
                 .get(&scorer, x, y)
                 .expect("clones are clamped to the box");
             let d = dyn_factor(x, y);
+            // without a branch: whether a clone passes is close to a coin toss
             for (c, &fi) in counts.iter_mut().zip(f) {
-                if fi * d > config.weight_threshold {
-                    *c += 1;
-                }
+                *c += u32::from(fi * d > config.weight_threshold);
             }
             let a = total(f) * d;
             if top.len() < STARTS || a > top[top.len() - 1].2 {
@@ -696,6 +743,7 @@ impl BCell {
             Cells::Template {
                 raw,
                 prepared,
+                quantised,
                 distinct,
                 source,
             } => {
@@ -714,6 +762,13 @@ impl BCell {
                     } else {
                         NccTemplate::new(&raw[i], config.size)
                     };
+                    if !quantised.is_empty() {
+                        quantised[i] = if same_raw {
+                            quantised[i - 1].clone()
+                        } else {
+                            NccTemplateInt::new(&prepared[i]).expect("32 px or less")
+                        };
+                    }
                     if !same_raw && prepared[i] != prepared[i - 1] {
                         distinct.push(i);
                     }
@@ -915,5 +970,46 @@ impl Tracker {
     /// Whether no feature is tracked.
     pub fn is_empty(&self) -> bool {
         self.features.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vision::synth::value_noise;
+
+    #[test]
+    fn both_template_scorers_agree() {
+        // the integer scorer where the CPU has its kernel, the integral images elsewhere
+        let img = value_noise(120, 90, 4);
+        let cells = [
+            NccTemplate::new(img.crop(40, 30, 25, 25).data(), 25),
+            NccTemplate::new(img.crop(43, 28, 25, 25).data(), 25),
+        ];
+        let ints: Vec<NccTemplateInt> = cells
+            .iter()
+            .map(|t| NccTemplateInt::new(t).unwrap())
+            .collect();
+        let mut quant = QuantRegion::default();
+        quant.rebuild(&img, (20, 10), 80, 70);
+        let ii = Integral::over_region(&img, 20, 10, 80, 70);
+        let scorer = |windows| Scorer::Template {
+            img: &img,
+            windows,
+            distinct: cells.iter().collect(),
+            source: &[0, 1, 1],
+            half: 12,
+        };
+        let q = scorer(TemplateWindows::Quantised(&quant, ints.iter().collect()));
+        let f = scorer(TemplateWindows::Integral(&ii));
+        for (x, y) in [(52isize, 42isize), (40, 30), (70, 60), (33, 23)] {
+            let (mut a, mut b) = ([0.0f32; 3], [0.0f32; 3]);
+            q.eval(x, y, &mut a);
+            f.eval(x, y, &mut b);
+            for (a, b) in a.iter().zip(&b) {
+                assert!((a - b).abs() < 1e-3, "({x}, {y}): {a} vs {b}");
+            }
+            assert_eq!(a[1], a[2]);
+        }
     }
 }
