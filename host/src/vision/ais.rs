@@ -30,8 +30,9 @@
 //! The reference had no occlusion handling.
 //!
 //! Representations: 25x25 template with zero-mean NCC [3.16] (on the frame rounded to whole
-//! grey levels, exact in integers: [`super::similarity::ncc_many_int`]); 15-bin histogram of the same window with the Hellinger affinity
-//! [3.13]; contour of 12 control points (see [`super::contour`]). Features are independent and
+//! grey levels, exact in integers: [`super::similarity::ncc_many_int`]); 15-bin histogram of
+//! the same window with the Hellinger affinity [3.13]; contour of 12 control points (see
+//! [`super::contour`]). Features are independent and
 //! run in parallel (rayon); each has its own ChaCha8 stream derived from the seed and its
 //! index, so results do not depend on the thread count.
 
