@@ -63,6 +63,18 @@ fn exact_features_through_the_bus_behave_like_the_direct_model() {
     assert!(b.final_pose_error_cm < 0.5, "{b:?}");
 }
 
+/// The tracker follows markers that grow 1.5x as the camera comes 52.5 cm closer, and reaches
+/// the goal without flagging any of them lost (a looser drift-correction fit once lost one
+/// there, at 1.9 px from the goal).
+#[test]
+fn tracked_markers_growing_by_half_are_followed_to_the_goal() {
+    let r = chain("initial-depth-52.5", ChainOptions::default());
+    let m = &r.sim.summary;
+    assert!(m.converged && !m.features_lost, "{m:?}");
+    assert!(m.final_feature_error_px < 2.0, "{m:?}");
+    assert!(r.boards_stopped);
+}
+
 #[test]
 fn the_legacy_boards_run_the_same_loop() {
     let r = chain(

@@ -134,12 +134,14 @@ impl Aligner {
             if !(tu.is_finite() && tv.is_finite() && th.is_finite()) {
                 return None;
             }
-            // Converged: the pose includes this last, small step, the NCC is that of the warp
-            // before it (at most 0.03 px and 3 mrad away: a change of ~1e-4 for a texture
-            // like the tests'). One more warp only to score the final pose cost a quarter of
-            // the alignment. Stopping at 0.03 px rather than 0.01 px saves another 0.8 warps a
-            // frame on the Table 3.1 path for 0.003 px more error (0.021 -> 0.024 px there).
-            if dp[1].hypot(dp[2]) < 0.03 && dp[0].abs() < 3e-3 {
+            // Converged: the pose includes this last, tiny step, the NCC is that of the warp
+            // before it (at most 0.01 px and 1 mrad away, a change of ~1e-4). One more warp
+            // only to score the final pose cost a quarter of the alignment. (Stopping at
+            // 0.03 px and 3 mrad saved 0.8 warps a frame, but the whole chain's
+            // initial-depth-52.5 run then lost a feature at the goal, where the markers have
+            // grown 1.5x since the templates were taken: the looser fit scored below the
+            // lost threshold.)
+            if dp[1].hypot(dp[2]) < 0.01 && dp[0].abs() < 1e-3 {
                 break;
             }
         }
