@@ -259,12 +259,7 @@ fn a_killed_or_interrupted_host_never_leaves_a_joint_driven() {
 
     let host = spawn_duty(&url);
     std::thread::sleep(Duration::from_millis(400));
-    let pid = host.id().to_string();
-    assert!(Command::new("kill")
-        .args(["-INT", &pid])
-        .status()
-        .unwrap()
-        .success());
+    ctrl_c(&host);
     let out = host.wait_with_output().unwrap();
     assert!(
         out.status.success(),
@@ -288,12 +283,7 @@ fn watching_idle_boards_trips_no_watchdog() {
         .spawn()
         .unwrap();
     std::thread::sleep(Duration::from_millis(1200));
-    let pid = host.id().to_string();
-    assert!(Command::new("kill")
-        .args(["-INT", &pid])
-        .status()
-        .unwrap()
-        .success());
+    ctrl_c(&host);
     let out = host.wait_with_output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -301,4 +291,14 @@ fn watching_idle_boards_trips_no_watchdog() {
     assert!(stdout.lines().count() >= 4, "{stdout}");
     assert!(!stdout.contains("watchdog"), "{stdout}");
     assert!(stderr.contains("stopped: duty 0"), "{stderr}");
+}
+
+/// Sends Ctrl-C (SIGINT) to `child`.
+fn ctrl_c(child: &std::process::Child) {
+    let pid = child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-INT", &pid])
+        .status()
+        .unwrap()
+        .success());
 }

@@ -200,13 +200,7 @@ impl Aligner {
             unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), a) };
             lanes.iter().sum::<f32>()
         });
-        for (i, &w) in warped.iter().enumerate().skip(full) {
-            let d = w - mean;
-            out[0] += d * d;
-            for k in 0..4 {
-                out[k + 1] += d * planes[k][i];
-            }
-        }
+        add_tail(&mut out, warped, mean, &planes, full);
         out
     }
 
@@ -229,14 +223,21 @@ impl Aligner {
             }
         }
         let mut out = acc.map(|a| a.iter().sum::<f32>());
-        for (i, &w) in warped.iter().enumerate().skip(full) {
-            let d = w - mean;
-            out[0] += d * d;
-            for k in 0..4 {
-                out[k + 1] += d * planes[k][i];
-            }
-        }
+        add_tail(&mut out, warped, mean, &planes, full);
         out
+    }
+}
+
+/// Adds the pixels from `full` on (fewer than 8) to the five centred sums, one at a time: the
+/// tail of both [`Aligner::centred_sums`] kernels.
+#[inline(always)]
+fn add_tail(out: &mut [f32; 5], warped: &[f32], mean: f32, planes: &[&[f32]; 4], full: usize) {
+    for (i, &w) in warped.iter().enumerate().skip(full) {
+        let d = w - mean;
+        out[0] += d * d;
+        for k in 0..4 {
+            out[k + 1] += d * planes[k][i];
+        }
     }
 }
 
