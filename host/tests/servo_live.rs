@@ -99,14 +99,15 @@ impl Drop for Served {
 /// into `dir`.
 fn write_config(dir: &Path, served: &Served, world: &World, s: &Scenario) -> std::path::PathBuf {
     let baud = served.bus.baud();
-    let (mut cfg, w) =
-        vservo::servo::hil::simulated_arm(&served.addr, baud, &s.name, served.protocol).unwrap();
-    cfg.controller.rate_hz = match served.protocol {
+    let rate_hz = match served.protocol {
         // 200 Hz: a v2 sync cycle at 1 Mbaud is 0.8 ms.
         Protocol::V2 => 200.0,
         // The reference's rate: a legacy cycle is 42 bytes, 3.6 ms at 115200 baud.
         Protocol::Legacy => 100.0,
     };
+    let (cfg, w) =
+        vservo::servo::hil::simulated_arm(&served.addr, baud, &s.name, served.protocol, rate_hz)
+            .unwrap();
     assert_eq!(w.q_desired, world.q_desired);
     let path = dir.join("arm.toml");
     std::fs::File::create(&path)

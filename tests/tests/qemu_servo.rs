@@ -91,13 +91,12 @@ fn servo_back_to_a_taught_pose_on_six_qemu_boards() {
     let addr = listener.local_addr().unwrap().to_string();
     let port = format!("tcp://{addr}");
     let dir = tempfile::tempdir().unwrap();
-    let (mut cfg, world) =
-        vservo::servo::hil::simulated_arm(&port, 115_200, "planar-translation", Protocol::V2)
-            .unwrap();
-    cfg.bus.sync_slot_us = Some(QEMU_SLOT_US);
     // A v2 sync cycle at 115200 baud is 6-7 ms on the wire, plus the emulators' forwarding:
     // 100 Hz does not fit; 50 Hz does.
-    cfg.controller.rate_hz = 50.0;
+    let (mut cfg, world) =
+        vservo::servo::hil::simulated_arm(&port, 115_200, "planar-translation", Protocol::V2, 50.0)
+            .unwrap();
+    cfg.bus.sync_slot_us = Some(QEMU_SLOT_US);
     // Six emulators share two cores with the host: one can be starved for a good part of 100 ms
     // on a loaded machine. A longer watchdog (boards and host alike) and reply allowance keep
     // that from ending the run.
@@ -124,10 +123,16 @@ fn servo_back_to_a_taught_pose_on_six_qemu_boards() {
                 }
                 vservo(&args).expect("teach");
                 for (j, by) in [("1", "2.0"), ("5", "-2.0")] {
+                    let jog_log = dir.path().join(format!("jog{j}.csv"));
+                    let jog_log = jog_log.to_str().unwrap();
                     vservo(&[
                         "servo", "jog", "--config", &cfg_s, "--joint", j, "--value", by, "--by",
+                        "--log", jog_log,
                     ])
                     .unwrap_or_else(|e| panic!("jog {j}: {e:#}"));
+                    // The jog wrote its ticks to the log.
+                    let text = std::fs::read_to_string(jog_log).unwrap();
+                    assert!(text.lines().count() > 10, "jog {j} log:\n{text}");
                 }
                 vservo(&[
                     "servo",

@@ -89,6 +89,9 @@ pub enum Command {
         /// Print the report as JSON.
         #[arg(long)]
         json: bool,
+        /// Also write the run log (CSV, one line per tick), as `run` does.
+        #[arg(long)]
+        log: Option<PathBuf>,
     },
     /// Follow a joint path file (one pose per line: t_s q1 .. q6 in degrees).
     Play {
@@ -100,6 +103,9 @@ pub enum Command {
         /// Print the report as JSON.
         #[arg(long)]
         json: bool,
+        /// Also write the run log (CSV, one line per tick), as `run` does.
+        #[arg(long)]
+        log: Option<PathBuf>,
     },
 }
 
@@ -138,8 +144,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             value,
             by,
             json,
-        } => jog(&load(&config)?, joint, value, by, json),
-        Command::Play { config, path, json } => play(&load(&config)?, &path, json),
+            log,
+        } => jog(&load(&config)?, joint, value, by, json, log.as_deref()),
+        Command::Play {
+            config,
+            path,
+            json,
+            log,
+        } => play(&load(&config)?, &path, json, log.as_deref()),
     }
 }
 
@@ -535,6 +547,7 @@ fn run_move(
     end_target: Vector6<f64>,
     duration: f64,
     json: bool,
+    log: Option<&Path>,
 ) -> anyhow::Result<()> {
     let robot = robot();
     let drives = Drives::puma(&robot);
@@ -561,8 +574,21 @@ fn run_move(
         settle_s: None,
         ..loop_config(cfg, move_time)
     };
-    let report = servo::run(&mut backend, &mut mv, &model, &drives, &[], &lc, None);
+    let mut runlog = log.map(|p| servo::log::RunLog::create(p, 0)).transpose()?;
+    let report = servo::run(
+        &mut backend,
+        &mut mv,
+        &model,
+        &drives,
+        &[],
+        &lc,
+        runlog.as_mut(),
+    );
+    let log_path = runlog.map(|l| l.finish()).transpose()?;
     print_report(&report, &backend, json)?;
+    if let Some(p) = log_path {
+        println!("run log {}", p.display());
+    }
     if report.end.is_fault() {
         bail!(
             "the move ended on {:?}; every joint was stopped",
@@ -575,7 +601,14 @@ fn run_move(
     Ok(())
 }
 
-fn jog(cfg: &ArmConfig, joint: usize, value: f64, by: bool, json: bool) -> anyhow::Result<()> {
+fn jog(
+    cfg: &ArmConfig,
+    joint: usize,
+    value: f64,
+    by: bool,
+    json: bool,
+    log: Option<&Path>,
+) -> anyhow::Result<()> {
     let n = cfg.joints.len();
     if joint == 0 || joint > n {
         bail!("--joint must be 1..={n} (the configuration has {n} joints), got {joint}");
@@ -601,10 +634,10 @@ fn jog(cfg: &ArmConfig, joint: usize, value: f64, by: bool, json: bool) -> anyho
     let gains = cfg.controller.gains.proportional().pid;
     let mv = JointMove::straight(from, to, speed, gains, &drives);
     let duration = (to - from).amax() / speed + 10.0;
-    run_move(cfg, mv, to, duration, json)
+    run_move(cfg, mv, to, duration, json, log)
 }
 
-fn play(cfg: &ArmConfig, path: &Path, json: bool) -> anyhow::Result<()> {
+fn play(cfg: &ArmConfig, path: &Path, json: bool, log: Option<&Path>) -> anyhow::Result<()> {
     let p = JointPath::load(path)?;
     p.check(path, cfg)?;
     let from = read_pose(cfg)?;
@@ -640,5 +673,5 @@ fn play(cfg: &ArmConfig, path: &Path, json: bool) -> anyhow::Result<()> {
         gains,
         &drives,
     );
-    run_move(cfg, mv, end_v, t1 - t0 + 10.0, json)
+    run_move(cfg, mv, end_v, t1 - t0 + 10.0, json, log)
 }

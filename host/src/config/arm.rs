@@ -402,6 +402,11 @@ pub struct GainOverrides {
     /// Joint PID: KI per joint (N m per rad s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pid_ki: Option<Vec<f64>>,
+    /// Joint PID: Coulomb-friction feed-forward per joint (volts, in the direction of the joint
+    /// error; `control::pid`). Set it a little below the volts that break the joint free at
+    /// rest; unset: 0, as in the reference.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pid_friction_v: Option<Vec<f64>>,
 }
 
 impl GainOverrides {
@@ -412,6 +417,7 @@ impl GainOverrides {
             (&mut g.kp, &self.pid_kp),
             (&mut g.kd, &self.pid_kd),
             (&mut g.ki, &self.pid_ki),
+            (&mut g.friction_v, &self.pid_friction_v),
         ] {
             if let Some(v) = src {
                 for (d, s) in dst.iter_mut().zip(v) {
@@ -780,17 +786,39 @@ impl ArmConfig {
                 format!("{} is outside 1..=10000 Hz", ctl.rate_hz),
             );
         }
-        for k in ["kp", "kd"] {
-            let v = if k == "kp" {
-                &ctl.gains.kp
-            } else {
-                &ctl.gains.kd
-            };
-            if let Some(v) = v {
-                if v.len() != self.joints.len() {
+        let g = &ctl.gains;
+        for (k, v) in [
+            ("kp", &g.kp),
+            ("kd", &g.kd),
+            ("pid_kp", &g.pid_kp),
+            ("pid_kd", &g.pid_kd),
+            ("pid_ki", &g.pid_ki),
+            ("pid_friction_v", &g.pid_friction_v),
+        ] {
+            let Some(v) = v else { continue };
+            let key = format!("controller.gains.{k}");
+            if v.len() != self.joints.len() {
+                return err(
+                    &key,
+                    format!("{} values for {} joints", v.len(), self.joints.len()),
+                );
+            }
+            if let Some(x) = v.iter().find(|x| !(x.is_finite() && **x >= 0.0)) {
+                return err(&key, format!("{x} is not a finite gain >= 0"));
+            }
+        }
+        if let Some(v) = &g.pid_friction_v {
+            // A feed-forward at the bridge's supply would drive the joint on its own.
+            let full = self.bus.protocol.duty_full_scale() as f64;
+            for (i, (fv, j)) in v.iter().zip(&self.joints).enumerate() {
+                let supply = j.volts_per_duty * full;
+                if *fv >= supply {
                     return err(
-                        &format!("controller.gains.{k}"),
-                        format!("{} values for {} joints", v.len(), self.joints.len()),
+                        "controller.gains.pid_friction_v",
+                        format!(
+                            "{fv} V for joint {} is not below its {supply} V supply",
+                            i + 1
+                        ),
                     );
                 }
             }
@@ -874,11 +902,13 @@ impl ArmConfig {
             tool_to_camera: ToolToCamera::default(),
             controller: ControllerConfig {
                 kind: Kind::Proportional,
-                // a motor on a bench moves no arm: joint 1 of `servo::hil::bench_pid`
+                // a motor on a bench moves no arm: joint 1 of `servo::hil::bench_pid`, the
+                // friction feed-forward on this file's 24 V duty scale
                 gains: GainOverrides {
                     pid_kp: Some(vec![100.0]),
                     pid_kd: Some(vec![2.0]),
-                    pid_ki: Some(vec![40.0]),
+                    pid_ki: Some(vec![10.0]),
+                    pid_friction_v: Some(vec![2.2]),
                     ..GainOverrides::default()
                 },
                 ..ControllerConfig::default()

@@ -252,7 +252,7 @@ fn gain_overrides_change_only_what_they_name() {
     // the bench's own PID overrides out, these in
     let text = std::fs::read_to_string(example("bench-one-motor.toml"))
         .unwrap()
-        .replace("gains = { pid_kp = [100.0], pid_kd = [2.0], pid_ki = [40.0] }\n", "")
+        .replace("gains = { pid_kp = [100.0], pid_kd = [2.0], pid_ki = [10.0], pid_friction_v = [2.2] }\n", "")
         .replace("rate_hz = 200.0\n", "rate_hz = 200.0\ngains = { visual = 2.5, kp = [7.0], rho = 0.5, max_joint_speed_deg_s = 90.0 }\n");
     let cfg = ArmConfig::from_toml(Path::new("arm.toml"), &text).unwrap();
     let g = cfg.controller.gains.robust();
@@ -273,4 +273,41 @@ fn gain_overrides_change_only_what_they_name() {
         e.contains("`controller.gains.kp`") && e.contains("2 values for 1 joints"),
         "{e}"
     );
+}
+
+#[test]
+fn bad_joint_pid_gains_are_errors_at_their_key() {
+    let text = std::fs::read_to_string(example("bench-one-motor.toml")).unwrap();
+    let shipped = "pid_ki = [10.0], pid_friction_v = [2.2]";
+    assert!(text.contains(shipped));
+    let (ki, friction) = ("pid_ki", "pid_friction_v");
+    for (bad, key, what) in [
+        (
+            "pid_ki = [-1.0], pid_friction_v = [2.2]",
+            ki,
+            "-1 is not a finite gain >= 0",
+        ),
+        (
+            "pid_ki = [10.0, 1.0], pid_friction_v = [2.2]",
+            ki,
+            "2 values for 1 joints",
+        ),
+        (
+            "pid_ki = [10.0], pid_friction_v = [nan]",
+            friction,
+            "NaN is not a finite gain",
+        ),
+        // 24 V is the joint's whole bridge: the feed-forward alone would drive it.
+        (
+            "pid_ki = [10.0], pid_friction_v = [24.0]",
+            friction,
+            "not below its 24 V supply",
+        ),
+    ] {
+        let e = ArmConfig::from_toml(Path::new("arm.toml"), &text.replace(shipped, bad))
+            .unwrap_err()
+            .to_string();
+        let key = format!("`controller.gains.{key}`");
+        assert!(e.contains(&key) && e.contains(what), "{bad}: {e}");
+    }
 }

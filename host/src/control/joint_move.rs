@@ -28,7 +28,7 @@ impl JointMove {
     pub fn with_gains(path: JointPathFn, gains: PidGains, drives: &Drives) -> JointMove {
         JointMove {
             path,
-            pid: JointPid::new(gains, drives.gear, drives.stall_torque()),
+            pid: JointPid::new(gains, drives),
             t: 0.0,
             dt_diff: 1e-3,
         }

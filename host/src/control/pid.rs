@@ -4,8 +4,23 @@
 //! torque; on the joint side the gear multiplies them by |G| (so joint 2's KP = 10 is
 //! 1078 N m/rad), which is what lets this PID hold the arm against gravity without a model.
 //! The integral is clamped (anti-windup) to the torque the drive can give.
+//!
+//! Beyond the reference: an optional Coulomb-friction feed-forward, `friction_v` volts in the
+//! direction of the joint error. On a geared drive whose friction takes a large share of the
+//! torque the PID can give near the goal, KP e alone breaks the joint free only several pixels
+//! away; the integrator then winds up through the friction band while the visual reference keeps
+//! moving, and the joint sticks and slips around the goal (a limit cycle of several pixels, seen
+//! on the simulated bench motors). Fed forward a little below the breakaway volts, the friction
+//! no longer hides small errors, and the feed-forward alone never moves a joint that is at rest.
+//! Within [`FRICTION_BAND_RAD`] of the reference it fades out, so encoder quantisation does not
+//! flip it from tick to tick.
+
+use crate::robot::Drives;
 
 use nalgebra::Vector6;
+
+/// Joint error (rad) under which the friction feed-forward fades linearly to zero.
+pub const FRICTION_BAND_RAD: f64 = 1e-4;
 
 /// PID gains per joint.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -16,6 +31,9 @@ pub struct PidGains {
     pub kd: Vector6<f64>,
     /// Integral (N m per rad s).
     pub ki: Vector6<f64>,
+    /// Coulomb-friction feed-forward (drive volts, applied in the direction of the error);
+    /// 0 in the reference.
+    pub friction_v: Vector6<f64>,
 }
 
 impl Default for PidGains {
@@ -25,6 +43,7 @@ impl Default for PidGains {
             kp: Vector6::new(10.0, 10.0, 10.0, 15.0, 15.0, 15.0),
             kd: Vector6::new(3.0, 3.0, 3.0, 2.0, 2.0, 2.0),
             ki: Vector6::new(0.5, 0.5, 0.5, 0.2, 0.2, 0.2),
+            friction_v: Vector6::zeros(),
         }
     }
 }
@@ -36,16 +55,22 @@ pub struct JointPid {
     pub gains: PidGains,
     gear: Vector6<f64>,
     limit: Vector6<f64>,
+    /// Joint torque per drive volt at standstill, |Km G| / Ra ([5.3] inverted).
+    torque_per_volt: Vector6<f64>,
     integral: Vector6<f64>,
 }
 
 impl JointPid {
-    /// A PID for joints with gear ratios `gear` and drive torque limits `limit` (joint side).
-    pub fn new(gains: PidGains, gear: Vector6<f64>, limit: Vector6<f64>) -> JointPid {
+    /// A PID for the joints of `drives` (their gears, and the torque they can give as the
+    /// integrator's limit).
+    pub fn new(gains: PidGains, drives: &Drives) -> JointPid {
         JointPid {
             gains,
-            gear: gear.abs(),
-            limit,
+            gear: drives.gear.abs(),
+            limit: drives.stall_torque(),
+            torque_per_volt: Vector6::from_fn(|i, _| {
+                (drives.ke[i] * drives.gear[i]).abs() / drives.ra[i]
+            }),
             integral: Vector6::zeros(),
         }
     }
@@ -64,7 +89,49 @@ impl JointPid {
                 let cap = self.limit[i] / ki;
                 self.integral[i] = (self.integral[i] + e[i] * dt).clamp(-cap, cap);
             }
-            g * (self.gains.kp[i] * e[i] + self.gains.kd[i] * e_dot[i]) + ki * self.integral[i]
+            let friction = self.gains.friction_v[i]
+                * self.torque_per_volt[i]
+                * (e[i] / FRICTION_BAND_RAD).clamp(-1.0, 1.0);
+            g * (self.gains.kp[i] * e[i] + self.gains.kd[i] * e_dot[i])
+                + ki * self.integral[i]
+                + friction
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::Robot;
+
+    /// The volts [5.3] asks for, at rest, for the torque of one PID step.
+    fn volts(gains: PidGains, e: f64) -> Vector6<f64> {
+        let drives = Drives::puma(&Robot::puma560());
+        let mut pid = JointPid::new(gains, &drives);
+        let tau = pid.torque(&Vector6::repeat(e), &Vector6::zeros(), 0.0);
+        drives.torque_to_volts(&Vector6::zeros(), &tau)
+    }
+
+    #[test]
+    fn friction_feed_forward_is_its_volts_in_the_direction_of_the_error() {
+        let plain = PidGains::default();
+        let with = PidGains {
+            friction_v: Vector6::new(3.0, 2.0, 2.0, 1.0, 1.0, 0.5),
+            ..plain
+        };
+        for e in [1e-3, -1e-3, 0.02] {
+            let d = volts(with, e) - volts(plain, e);
+            for i in 0..6 {
+                // [5.3] turns the torque back into the configured volts, whatever the gear's
+                // sign; the torque itself pushes towards the reference.
+                let g = Drives::puma(&Robot::puma560()).gear[i];
+                let want = with.friction_v[i] * e.signum() * g.signum();
+                assert!((d[i] - want).abs() < 1e-9, "joint {i}, e {e}: {d}");
+            }
+        }
+        // At the reference and within the band it fades out.
+        assert_eq!(volts(with, 0.0), volts(plain, 0.0));
+        let half = volts(with, FRICTION_BAND_RAD / 2.0) - volts(plain, FRICTION_BAND_RAD / 2.0);
+        assert!((half[0].abs() - 1.5).abs() < 1e-9, "{half}");
     }
 }

@@ -51,7 +51,7 @@ pub struct Proportional {
 impl Proportional {
     /// A P controller on `model`.
     pub fn new(model: VisualModel, gains: Gains) -> Proportional {
-        let pid = JointPid::new(gains.pid, model.drives.gear, model.drives.stall_torque());
+        let pid = JointPid::new(gains.pid, &model.drives);
         Proportional {
             model,
             gains,

@@ -55,7 +55,7 @@ pub struct QuasiNewton {
 impl QuasiNewton {
     /// A quasi-Newton controller on `model`.
     pub fn new(model: VisualModel, gains: Gains) -> QuasiNewton {
-        let pid = JointPid::new(gains.pid, model.drives.gear, model.drives.stall_torque());
+        let pid = JointPid::new(gains.pid, &model.drives);
         QuasiNewton {
             model,
             gains,

@@ -11,15 +11,27 @@ use crate::robot::Robot;
 use crate::sim::world::World;
 use crate::sim::Scenario;
 
-/// Gains for the boards' bare motors. Joint PID: stiffer than the PUMA's [5.2] (their Coulomb friction
-/// is a larger share of what the gains must overcome) and with more integral action. The six
-/// motors are alike, but [5.3] turns torque into volts with the PUMA's wrist constants on
-/// joints 4-6 (about six times the volts per N m), so their gains are six times smaller.
-pub fn bench_pid() -> GainOverrides {
+/// Gains for the boards' bare motors, for a control loop at `rate_hz`. Joint PID: stiffer
+/// than the PUMA's [5.2] (their Coulomb friction is a larger share of what the gains must
+/// overcome) and with more integral action. The six motors are alike, but [5.3] turns torque
+/// into volts with the PUMA's wrist constants on joints 4-6 (about six times the volts per N m),
+/// so their gains are six times smaller.
+///
+/// From 100 Hz up, a friction feed-forward of 90 % of the volts that break a motor free
+/// ([`breakaway_volts`]): without it the joints stick and slip around the goal, several pixels
+/// either way, for as long as the run lasts. Below 100 Hz there is none: one tick of delay is
+/// then too long for these gains on a friction-free motor (KP gives a natural frequency of
+/// about 53 rad/s, so omega dt is 1.1 at 50 Hz), and the friction is what damps them. A jog at
+/// 50 Hz with the feed-forward swings ±30 V and trips the velocity limit; with the gains
+/// scaled down to suit 50 Hz it no longer settles within 120 s.
+pub fn bench_pid(rate_hz: f64) -> GainOverrides {
+    let friction = 0.9 * breakaway_volts(&joint_fw::MotorParams::default());
+    let per_joint = |arm: f64, wrist: f64| Some(vec![arm, arm, arm, wrist, wrist, wrist]);
     GainOverrides {
-        pid_kp: Some(vec![100.0, 100.0, 100.0, 17.0, 17.0, 17.0]),
-        pid_kd: Some(vec![2.0, 2.0, 2.0, 0.35, 0.35, 0.35]),
-        pid_ki: Some(vec![40.0, 40.0, 40.0, 7.0, 7.0, 7.0]),
+        pid_kp: per_joint(100.0, 17.0),
+        pid_kd: per_joint(2.0, 0.35),
+        pid_ki: per_joint(10.0, 1.75),
+        pid_friction_v: (rate_hz >= 100.0).then(|| vec![friction; 6]),
         // Slow enough that the rendered camera (tens of ms behind on a loaded machine) keeps
         // the features within the tracker's search region.
         max_joint_speed_deg_s: Some(10.0),
@@ -27,14 +39,21 @@ pub fn bench_pid() -> GainOverrides {
     }
 }
 
+/// The smaller of the volts at which a simulated motor at rest starts to turn either way:
+/// Coulomb friction x R / Kt.
+pub fn breakaway_volts(m: &joint_fw::MotorParams) -> f64 {
+    f64::from(m.coulomb_pos.min(m.coulomb_neg) * m.resistance_ohm / m.torque_constant)
+}
+
 /// The configuration of six simulated-motor boards speaking `protocol` on `port` for scenario
-/// `scenario`, and the scenario's world (its taught pose and features). The board core counts
+/// `scenario`, controlled at `rate_hz`, and the scenario's world (its taught pose and features). The board core counts
 /// the simulated encoder the same way in both protocols; only the duty scale differs.
 pub fn simulated_arm(
     port: &str,
     baud: u32,
     scenario: &str,
     protocol: Protocol,
+    rate_hz: f64,
 ) -> anyhow::Result<(ArmConfig, World)> {
     let s = Scenario::load(scenario)?;
     let robot = Robot::puma560();
@@ -65,8 +84,8 @@ pub fn simulated_arm(
     cfg.camera.intrinsics_file = None;
     cfg.controller = ControllerConfig {
         kind: Kind::Proportional,
-        rate_hz: 100.0,
-        gains: bench_pid(),
+        rate_hz,
+        gains: bench_pid(rate_hz),
         desired_depth_cm: s.desired_depth_cm,
     };
     cfg.safety = SafetyConfig {

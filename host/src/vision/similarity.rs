@@ -429,16 +429,23 @@ pub fn ncc_many_int(
 
 /// Whether [`ncc_many_int`] has its AVX-512 VNNI kernel on this CPU. Without it the portable
 /// integer loop is slower than the integral images with [`ncc_many`] (AVX2), which the
-/// tracker then uses.
+/// tracker then uses. `VSERVO_NO_VNNI=1` in the environment takes the path of a CPU without
+/// it (to reproduce, on a machine that has it, what another machine runs).
 pub fn int_kernel_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512bw")
-            && std::arch::is_x86_feature_detected!("avx512vnni")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    false
+    static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *AVAILABLE.get_or_init(|| {
+        if std::env::var_os("VSERVO_NO_VNNI").is_some_and(|v| v != "0") {
+            return false;
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512bw")
+                && std::arch::is_x86_feature_detected!("avx512vnni")
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        false
+    })
 }
 
 /// [`ncc_many_int`]'s dot products and window sums, with AVX-512 VNNI when the CPU has it.
