@@ -87,13 +87,35 @@ fn the_legacy_boards_run_the_same_loop() {
         },
     );
     let m = &r.sim.summary;
-    // 200 Hz over the 115200-baud PIC protocol: the reference's bus, slower but it servos.
-    assert!(
-        m.final_feature_error_px < 0.3 * m.initial_feature_error_px,
-        "{m:?}"
-    );
+    // 200 Hz over the 115200-baud PIC protocol, the reference's bus: it settles (with the
+    // reference's damping at 200 Hz it did not, 12 px after 30 s: `Drives::sampled_damping`).
+    assert!(m.converged && m.final_feature_error_px < 2.0, "{m:?}");
     assert_eq!(r.bus.timeouts, 0, "{:?}", r.bus);
     assert!(r.boards_stopped);
+}
+
+/// The shipped v2 configuration's 200 Hz: every controller settles on the PUMA (before the
+/// damping was bounded for the rate, none of them settled on planar-translation and the
+/// robust law's wrists chattered on planar-rotation).
+#[test]
+fn every_controller_settles_at_the_shipped_200_hz() {
+    for (scenario, kind) in [
+        ("planar-rotation", Kind::Robust),
+        ("planar-translation", Kind::Proportional),
+        ("planar-translation", Kind::QuasiNewton),
+    ] {
+        let opts = ChainOptions {
+            rate_hz: 200.0,
+            ..exact()
+        };
+        let r = run_chain(&self::scenario(scenario), kind, &opts, None, None).unwrap();
+        let m = &r.sim.summary;
+        assert!(
+            m.converged && !m.features_lost && m.final_feature_error_px < 2.0,
+            "{scenario} {kind:?}: {m:?}"
+        );
+        assert!(r.boards_stopped);
+    }
 }
 
 #[test]

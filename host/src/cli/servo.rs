@@ -13,7 +13,7 @@ use crate::control::depth::DepthSource;
 use crate::control::joint_move::JointMove;
 use crate::control::{proportional, quasi_newton, robust, Controller, Kind, VisualModel};
 use crate::robot::camera::Camera;
-use crate::robot::{Drives, Robot};
+use crate::robot::Robot;
 use crate::servo::live::{LiveBackend, StopFlag};
 use crate::servo::{self, JointBus, JointScale, LegacyJoints, LoopConfig, LoopReport, V2Joints};
 use crate::vision::{GreyImage, Tracker, TrackerConfig};
@@ -419,12 +419,13 @@ fn servo_run(
     let robot = robot();
     let cam = camera(cfg)?;
     let z = cfg.controller.desired_depth_cm / 100.0;
-    let model = VisualModel::new(
+    let mut model = VisualModel::new(
         robot.clone(),
         cam,
         vec![z; desired.len()],
         DepthSource::Desired,
     );
+    model.drives = cfg.drives(&robot);
     let mut ctrl = controller(cfg, model.clone());
     // The render camera needs the pose before the loop's first tick (read on a connection of
     // its own, closed before the loop's: a bus has one host).
@@ -550,7 +551,7 @@ fn run_move(
     log: Option<&Path>,
 ) -> anyhow::Result<()> {
     let robot = robot();
-    let drives = Drives::puma(&robot);
+    let drives = cfg.drives(&robot);
     let model = VisualModel::new(robot, camera(cfg)?, vec![], DepthSource::Desired);
     let n = cfg.joints.len();
     let tol = 0.3f64.to_radians();
@@ -630,7 +631,7 @@ fn jog(
     let mut to = from;
     to[joint - 1] = target_deg.to_radians();
     let speed = j.max_velocity_deg_s.to_radians() * 0.5;
-    let drives = Drives::puma(&robot());
+    let drives = cfg.drives(&robot());
     let gains = cfg.controller.gains.proportional().pid;
     let mv = JointMove::straight(from, to, speed, gains, &drives);
     let duration = (to - from).amax() / speed + 10.0;
@@ -659,7 +660,7 @@ fn play(cfg: &ArmConfig, path: &Path, json: bool, log: Option<&Path>) -> anyhow:
     for i in 0..n {
         end_v[i] = end[i];
     }
-    let drives = Drives::puma(&robot());
+    let drives = cfg.drives(&robot());
     let gains = cfg.controller.gains.proportional().pid;
     let mv = JointMove::with_gains(
         Box::new(move |t| {

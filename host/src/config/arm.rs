@@ -127,6 +127,11 @@ pub struct JointConfig {
     /// Joint angle (deg) at which the encoder reads 0 (where the count is preset at homing).
     #[serde(default)]
     pub home_offset_deg: f64,
+    /// Rotor inertia of the joint's motor (kg m^2, motor side). It bounds the damping the
+    /// joint controllers apply at the control rate (`Drives::sampled_damping`). Unset: the PUMA
+    /// 560's Jm of that joint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub armature_kg_m2: Option<f64>,
 }
 
 impl JointConfig {
@@ -345,6 +350,15 @@ pub struct ControllerConfig {
     /// measure it; the robust controller tolerates +-50 % error in it).
     #[serde(default = "default_depth_cm")]
     pub desired_depth_cm: f64,
+    /// Lower any joint damping the sampled loop cannot apply at `rate_hz`
+    /// (`Drives::sampled_damping`); false applies the gains as given, for drives whose own
+    /// friction damps them.
+    #[serde(default = "default_damping_bound")]
+    pub damping_bound: bool,
+}
+
+fn default_damping_bound() -> bool {
+    true
 }
 
 fn default_depth_cm() -> f64 {
@@ -366,6 +380,7 @@ impl Default for ControllerConfig {
             rate_hz: default_rate(),
             gains: GainOverrides::default(),
             desired_depth_cm: default_depth_cm(),
+            damping_bound: default_damping_bound(),
         }
     }
 }
@@ -596,6 +611,22 @@ impl ArmConfig {
             .collect()
     }
 
+    /// The drives the joint controllers assume ([5.3] with the PUMA's motor constants), with
+    /// each joint's `armature_kg_m2` where the configuration gives one (and none at all, so
+    /// nothing bounds the damping, with `damping_bound = false`).
+    pub fn drives(&self, robot: &crate::robot::Robot) -> crate::robot::Drives {
+        let mut d = crate::robot::Drives::puma(robot);
+        for (i, j) in self.joints.iter().enumerate().take(6) {
+            if let Some(jm) = j.armature_kg_m2 {
+                d.armature[i] = jm * j.gear_ratio * j.gear_ratio;
+            }
+        }
+        if !self.controller.damping_bound {
+            d.armature = nalgebra::Vector6::zeros();
+        }
+        d
+    }
+
     /// The first joint of `q` (rad) outside its soft limits.
     pub fn check_limits(&self, q: &[f64]) -> Result<(), LimitError> {
         for (i, (j, &q)) in self.joints.iter().zip(q).enumerate() {
@@ -703,6 +734,14 @@ impl ArmConfig {
             }
             if !(j.max_velocity_deg_s.is_finite() && j.max_velocity_deg_s > 0.0) {
                 return err(&key("max_velocity_deg_s"), "must be positive".into());
+            }
+            if let Some(a) = j.armature_kg_m2 {
+                if !(a.is_finite() && a > 0.0 && a < 1.0) {
+                    return err(
+                        &key("armature_kg_m2"),
+                        format!("{a} is not a motor's rotor inertia in kg m^2 (PUMA: 2e-4)"),
+                    );
+                }
             }
             if !(j.volts_per_duty.is_finite() && j.volts_per_duty > 0.0 && j.volts_per_duty < 1.0) {
                 return err(
@@ -969,6 +1008,7 @@ fn puma_joints(protocol: Protocol) -> Vec<JointConfig> {
             max_velocity_deg_s: speed,
             volts_per_duty: 24.0 / full,
             home_offset_deg: 0.0,
+            armature_kg_m2: None,
         })
         .collect()
 }

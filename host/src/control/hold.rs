@@ -50,25 +50,28 @@ impl Hold {
             return None;
         }
         Some(super::ControlOutput {
-            tau: self.torque(robot, drives, &inp.q, &inp.qd),
+            tau: self.torque(robot, drives, &inp.q, &inp.qd, inp.dt),
             stopped: true,
         })
     }
 
-    /// Torques of the stop at (q, qd); the first call latches q as the hold target.
+    /// Torques of the stop at (q, qd) in a loop sampled every `dt` s (the damping through
+    /// [`Drives::sampled_damping`]); the first call latches q as the hold target.
     pub fn torque(
         &mut self,
         robot: &Robot,
         drives: &Drives,
         q: &Vector6<f64>,
         qd: &Vector6<f64>,
+        dt: f64,
     ) -> Vector6<f64> {
         let target = *self.target.get_or_insert(*q);
         let g = gravload(robot, q);
         let lim = drives.stall_torque();
+        let gear = drives.gear.abs();
+        let kd = drives.sampled_damping(&Vector6::from(HOLD_KD).component_mul(&gear), dt);
         Vector6::from_fn(|i, _| {
-            let gr = drives.gear[i].abs();
-            let t = g[i] + gr * (HOLD_KP[i] * (target[i] - q[i]) - HOLD_KD[i] * qd[i]);
+            let t = g[i] + gear[i] * HOLD_KP[i] * (target[i] - q[i]) - kd[i] * qd[i];
             t.clamp(-lim[i], lim[i])
         })
     }

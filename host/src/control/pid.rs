@@ -57,6 +57,8 @@ pub struct JointPid {
     limit: Vector6<f64>,
     /// Joint torque per drive volt at standstill, |Km G| / Ra ([5.3] inverted).
     torque_per_volt: Vector6<f64>,
+    /// The drives (their armature bounds the damping: [`Drives::sampled_damping`]).
+    drives: Drives,
     integral: Vector6<f64>,
 }
 
@@ -71,6 +73,7 @@ impl JointPid {
             torque_per_volt: Vector6::from_fn(|i, _| {
                 (drives.ke[i] * drives.gear[i]).abs() / drives.ra[i]
             }),
+            drives: drives.clone(),
             integral: Vector6::zeros(),
         }
     }
@@ -80,8 +83,12 @@ impl JointPid {
         self.integral = Vector6::zeros();
     }
 
-    /// Joint torques for error e = q_d - q and its rate.
+    /// Joint torques for error e = q_d - q and its rate, the damping as a loop sampled every
+    /// `dt` can apply it ([`Drives::sampled_damping`]).
     pub fn torque(&mut self, e: &Vector6<f64>, e_dot: &Vector6<f64>, dt: f64) -> Vector6<f64> {
+        let kd = self
+            .drives
+            .sampled_damping(&self.gains.kd.component_mul(&self.gear), dt);
         Vector6::from_fn(|i, _| {
             let g = self.gear[i];
             let ki = self.gains.ki[i] * g;
@@ -92,9 +99,7 @@ impl JointPid {
             let friction = self.gains.friction_v[i]
                 * self.torque_per_volt[i]
                 * (e[i] / FRICTION_BAND_RAD).clamp(-1.0, 1.0);
-            g * (self.gains.kp[i] * e[i] + self.gains.kd[i] * e_dot[i])
-                + ki * self.integral[i]
-                + friction
+            g * self.gains.kp[i] * e[i] + kd[i] * e_dot[i] + ki * self.integral[i] + friction
         })
     }
 }

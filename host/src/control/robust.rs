@@ -221,10 +221,14 @@ impl Controller for Robust {
         };
         let n = qtd.norm();
         let qu = if n > 1e-9 { qtd / n } else { Vector6::zeros() };
-        // [4.31]
+        // [4.31], Kd as a loop sampled every dt can apply it (`Drives::sampled_damping`)
+        let kd = self
+            .model
+            .drives
+            .sampled_damping(&self.scaled(&self.gains.kd), inp.dt);
         let tau = yd * self.theta
             - self.scaled(&self.gains.kp).component_mul(&qt)
-            - self.scaled(&self.gains.kd).component_mul(&qtd)
+            - kd.component_mul(&qtd)
             - jts
             - qu * (self.gains.rho * es);
         // [4.32] with the optional sigma-modification.

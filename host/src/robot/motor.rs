@@ -27,6 +27,10 @@ pub struct Drives {
     /// Encoder counts per motor revolution (250-line encoders counted on one edge of channel A,
     /// as the PIC board does).
     pub encoder_counts_per_motor_rev: f64,
+    /// Joint-side armature inertia Jm G^2 (kg m^2; 0 where unknown): the least inertia each
+    /// joint has, whatever the links do, which bounds the damping a sampled loop can apply
+    /// ([`Drives::sampled_damping`]).
+    pub armature: Vector6<f64>,
 }
 
 impl Drives {
@@ -40,7 +44,33 @@ impl Drives {
             current_limit_a: 8.0,
             pwm_full_scale: 800.0,
             encoder_counts_per_motor_rev: 250.0,
+            armature: super::dynamics::armature(robot),
         }
+    }
+
+    /// The joint damping (N m s/rad, joint side) a loop sampled every `dt` s applies for the
+    /// damping `kd` asked for. The loop's torques go out one tick after the reading they come
+    /// from (the bus exchange), so a damping D on an inertia I takes the velocity error as
+    /// v(k+1) = v(k) - a v(k-1), a = D dt / I: its roots have modulus sqrt(a), and it diverges
+    /// from a = 1. A damping at or past that bound is lowered to a = 1/2, which leaves room for
+    /// a slower bus's longer delay; one within it is applied as asked (so the reference's gains
+    /// at 1 kHz, a <= 0.84 on the PUMA, are unchanged). I is the armature inertia Jm G^2,
+    /// which is conservative: the links only add inertia. Where the armature is unknown (0),
+    /// `kd` is applied as asked.
+    ///
+    /// Why it exists: read as motor-side gains times |G|, the reference's wrist damping
+    /// (KD |G| = 150 N m s/rad on Jm G^2 = 0.19 kg m^2) is a = 4 at 200 Hz, and the simulated
+    /// wrists chattered ±0.75 deg from frame to frame; the controllers and the hold pass their
+    /// damping through here.
+    pub fn sampled_damping(&self, kd: &Vector6<f64>, dt: f64) -> Vector6<f64> {
+        Vector6::from_fn(|i, _| {
+            let inertia = self.armature[i];
+            if inertia > 0.0 && dt > 0.0 && kd[i] * dt >= inertia {
+                inertia / (2.0 * dt)
+            } else {
+                kd[i]
+            }
+        })
     }
 
     /// [5.3], joint-side: the voltage that makes joint torques tau at joint velocities qd.
@@ -97,5 +127,40 @@ impl Drives {
     /// Joint angles as the encoders quantise them.
     pub fn quantise(&self, q: &Vector6<f64>) -> Vector6<f64> {
         self.angles_from_counts(&self.encoder_counts(q))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn damping_a_sampled_loop_cannot_apply_is_halved_to_its_bound() {
+        let d = Drives::puma(&Robot::puma560());
+        // The reference's joint damping [5.2], motor-side KD times |G|.
+        let kd = crate::control::pid::PidGains::default()
+            .kd
+            .component_mul(&d.gear.abs());
+        let a = |kd: &Vector6<f64>, dt: f64, i: usize| kd[i] * dt / d.armature[i];
+        // 1 kHz: a <= 0.84 on every joint, within the bound: applied as asked.
+        assert!((0..6).all(|i| a(&kd, 1e-3, i) < 0.85));
+        assert_eq!(d.sampled_damping(&kd, 1e-3), kd);
+        // 200 Hz: a is about 4 on the wrists; those past the bound end at a = 1/2.
+        let dt = 5e-3;
+        let applied = d.sampled_damping(&kd, dt);
+        for i in 0..6 {
+            if a(&kd, dt, i) >= 1.0 {
+                assert!((a(&applied, dt, i) - 0.5).abs() < 1e-12, "joint {}", i + 1);
+            } else {
+                assert_eq!(applied[i], kd[i], "joint {}", i + 1);
+            }
+        }
+        assert!((3..6).all(|i| a(&kd, dt, i) > 3.5 && applied[i] < kd[i] / 7.0));
+        // Without an armature (a rigid-body model) nothing bounds it.
+        let rigid = Drives {
+            armature: Vector6::zeros(),
+            ..d.clone()
+        };
+        assert_eq!(rigid.sampled_damping(&kd, dt), kd);
     }
 }

@@ -69,6 +69,7 @@ pub fn simulated_arm(
         j.counts_per_rev = motor.counts_per_rev;
         j.volts_per_duty = motor.supply_v as f64 / protocol.duty_full_scale() as f64;
         j.home_offset_deg = world.q_desired[i].to_degrees();
+        j.armature_kg_m2 = Some(f64::from(motor.inertia));
     }
     let k = world.camera.intrinsics;
     cfg.camera.source = CameraKind::Render;
@@ -86,6 +87,11 @@ pub fn simulated_arm(
         kind: Kind::Proportional,
         rate_hz,
         gains: bench_pid(rate_hz),
+        // Below 100 Hz the bench gains run past what the sampled loop can damp (a = 1.9 at
+        // 50 Hz, `Drives::sampled_damping`) and the motors' Coulomb friction is what damps
+        // them; bounded, the damping alone drops and KP (KP dt^2 / I = 1.9) makes a jog swing
+        // until the velocity limit trips.
+        damping_bound: rate_hz >= 100.0,
         desired_depth_cm: s.desired_depth_cm,
     };
     cfg.safety = SafetyConfig {

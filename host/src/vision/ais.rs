@@ -680,6 +680,14 @@ impl BCell {
             .get(&scorer, best.0, best.1)
             .expect("the best position is in the box");
         let mut score = total(f).clamp(0.0, 1.0);
+        // The winner counts in [3.29] as one more clone: it is the antigen the cells mutate
+        // towards. Without it a sharp cell that no random clone happened to land on gets weight
+        // 0 although it fits the winner best (250 clones cover 15 % of a 41x41 region), and a
+        // feature whose markers have grown since cell 1 was taken is then scored on cell 1
+        // alone and reported lost next to the goal.
+        for (c, &fi) in counts.iter_mut().zip(f) {
+            *c += u32::from(fi > config.weight_threshold);
+        }
         drop(scorer);
         // a good fit to the unchanging cell 1 is proof of the feature by itself
         if let Some(a) = anchored {
