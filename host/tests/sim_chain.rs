@@ -96,23 +96,24 @@ fn the_legacy_boards_run_the_same_loop() {
 
 /// The shipped v2 configuration's 200 Hz: every controller settles on the PUMA (before the
 /// damping was bounded for the rate, none of them settled on planar-translation and the
-/// robust law's wrists chattered on planar-rotation).
+/// robust law's wrists chattered on planar-rotation); and 100 Hz, where before the stiffness
+/// was bounded none did.
 #[test]
-fn every_controller_settles_at_the_shipped_200_hz() {
-    for (scenario, kind) in [
-        ("planar-rotation", Kind::Robust),
-        ("planar-translation", Kind::Proportional),
-        ("planar-translation", Kind::QuasiNewton),
+fn every_controller_settles_at_the_shipped_200_and_100_hz() {
+    for (scenario, kind, rate_hz) in [
+        ("planar-rotation", Kind::Robust, 200.0),
+        ("planar-translation", Kind::Proportional, 200.0),
+        ("planar-translation", Kind::QuasiNewton, 200.0),
+        // and the legacy configuration's 100 Hz (`Drives::sampled_stiffness`)
+        ("planar-rotation", Kind::Robust, 100.0),
+        ("planar-rotation", Kind::QuasiNewton, 100.0),
     ] {
-        let opts = ChainOptions {
-            rate_hz: 200.0,
-            ..exact()
-        };
+        let opts = ChainOptions { rate_hz, ..exact() };
         let r = run_chain(&self::scenario(scenario), kind, &opts, None, None).unwrap();
         let m = &r.sim.summary;
         assert!(
             m.converged && !m.features_lost && m.final_feature_error_px < 2.0,
-            "{scenario} {kind:?}: {m:?}"
+            "{scenario} {kind:?} {rate_hz} Hz: {m:?}"
         );
         assert!(r.boards_stopped);
     }

@@ -350,14 +350,14 @@ pub struct ControllerConfig {
     /// measure it; the robust controller tolerates +-50 % error in it).
     #[serde(default = "default_depth_cm")]
     pub desired_depth_cm: f64,
-    /// Lower any joint damping the sampled loop cannot apply at `rate_hz`
-    /// (`Drives::sampled_damping`); false applies the gains as given, for drives whose own
-    /// friction damps them.
-    #[serde(default = "default_damping_bound")]
-    pub damping_bound: bool,
+    /// Lower any joint damping or stiffness the sampled loop cannot apply at `rate_hz`
+    /// (`Drives::sampled_damping`, `Drives::sampled_stiffness`); false applies the gains as
+    /// given, for drives whose own friction damps them.
+    #[serde(default = "default_gain_bound")]
+    pub gain_bound: bool,
 }
 
-fn default_damping_bound() -> bool {
+fn default_gain_bound() -> bool {
     true
 }
 
@@ -380,7 +380,7 @@ impl Default for ControllerConfig {
             rate_hz: default_rate(),
             gains: GainOverrides::default(),
             desired_depth_cm: default_depth_cm(),
-            damping_bound: default_damping_bound(),
+            gain_bound: default_gain_bound(),
         }
     }
 }
@@ -613,7 +613,7 @@ impl ArmConfig {
 
     /// The drives the joint controllers assume ([5.3] with the PUMA's motor constants), with
     /// each joint's `armature_kg_m2` where the configuration gives one (and none at all, so
-    /// nothing bounds the damping, with `damping_bound = false`).
+    /// nothing bounds the gains, with `gain_bound = false`).
     pub fn drives(&self, robot: &crate::robot::Robot) -> crate::robot::Drives {
         let mut d = crate::robot::Drives::puma(robot);
         for (i, j) in self.joints.iter().enumerate().take(6) {
@@ -621,7 +621,7 @@ impl ArmConfig {
                 d.armature[i] = jm * j.gear_ratio * j.gear_ratio;
             }
         }
-        if !self.controller.damping_bound {
+        if !self.controller.gain_bound {
             d.armature = nalgebra::Vector6::zeros();
         }
         d

@@ -313,7 +313,7 @@ fn bad_joint_pid_gains_are_errors_at_their_key() {
 }
 
 #[test]
-fn the_drives_take_each_joints_armature_and_the_damping_bound_can_be_lifted() {
+fn the_drives_take_each_joints_armature_and_the_gain_bound_can_be_lifted() {
     let robot = Robot::puma560();
     let text = std::fs::read_to_string(example("bench-one-motor.toml")).unwrap();
     // Shipped: the PUMA waist motor's Jm on the waist gear.
@@ -326,10 +326,7 @@ fn the_drives_take_each_joints_armature_and_the_damping_bound_can_be_lifted() {
     let cfg = ArmConfig::from_toml(Path::new("arm.toml"), &with).unwrap();
     let g = 62.6111f64;
     assert!((cfg.drives(&robot).armature[0] - 3.3e-4 * g * g).abs() < 1e-9);
-    let lifted = with.replace(
-        "rate_hz = 200.0\n",
-        "rate_hz = 200.0\ndamping_bound = false\n",
-    );
+    let lifted = with.replace("rate_hz = 200.0\n", "rate_hz = 200.0\ngain_bound = false\n");
     let cfg = ArmConfig::from_toml(Path::new("arm.toml"), &lifted).unwrap();
     assert_eq!(cfg.drives(&robot).armature, Vector6::zeros());
     let bad = with.replace("armature_kg_m2 = 3.3e-4", "armature_kg_m2 = -1.0");

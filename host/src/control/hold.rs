@@ -70,8 +70,9 @@ impl Hold {
         let lim = drives.stall_torque();
         let gear = drives.gear.abs();
         let kd = drives.sampled_damping(&Vector6::from(HOLD_KD).component_mul(&gear), dt);
+        let kp = drives.sampled_stiffness(&Vector6::from(HOLD_KP).component_mul(&gear), dt);
         Vector6::from_fn(|i, _| {
-            let t = g[i] + gear[i] * HOLD_KP[i] * (target[i] - q[i]) - kd[i] * qd[i];
+            let t = g[i] + kp[i] * (target[i] - q[i]) - kd[i] * qd[i];
             t.clamp(-lim[i], lim[i])
         })
     }

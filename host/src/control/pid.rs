@@ -89,6 +89,9 @@ impl JointPid {
         let kd = self
             .drives
             .sampled_damping(&self.gains.kd.component_mul(&self.gear), dt);
+        let kp = self
+            .drives
+            .sampled_stiffness(&self.gains.kp.component_mul(&self.gear), dt);
         Vector6::from_fn(|i, _| {
             let g = self.gear[i];
             let ki = self.gains.ki[i] * g;
@@ -99,7 +102,7 @@ impl JointPid {
             let friction = self.gains.friction_v[i]
                 * self.torque_per_volt[i]
                 * (e[i] / FRICTION_BAND_RAD).clamp(-1.0, 1.0);
-            g * self.gains.kp[i] * e[i] + kd[i] * e_dot[i] + ki * self.integral[i] + friction
+            kp[i] * e[i] + kd[i] * e_dot[i] + ki * self.integral[i] + friction
         })
     }
 }

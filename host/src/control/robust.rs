@@ -227,7 +227,11 @@ impl Controller for Robust {
             .drives
             .sampled_damping(&self.scaled(&self.gains.kd), inp.dt);
         let tau = yd * self.theta
-            - self.scaled(&self.gains.kp).component_mul(&qt)
+            - self
+                .model
+                .drives
+                .sampled_stiffness(&self.scaled(&self.gains.kp), inp.dt)
+                .component_mul(&qt)
             - kd.component_mul(&qtd)
             - jts
             - qu * (self.gains.rho * es);

@@ -73,6 +73,24 @@ impl Drives {
         })
     }
 
+    /// The joint stiffness (N m/rad, joint side) a loop sampled every `dt` s applies for the
+    /// stiffness `kp` asked for, with its damping at most a = 1/2 ([`Drives::sampled_damping`]):
+    /// with b = KP dt^2 / I the delayed loop x(k+1) = x(k) + dt v(k),
+    /// v(k+1) = v(k) - (b x(k-1) + a dt v(k-1)) / dt has a spectral radius of 0.80 at b = 0.1
+    /// and passes 1 at b = 0.2. A stiffness at or past b = 0.2 is lowered to b = 0.1; one within
+    /// it is applied as asked. The reference's wrist KP (15 |G| on Jm G^2) is b = 0.006 at 1 kHz
+    /// and 0.15 at 200 Hz, unchanged, and 0.59 at 100 Hz, where nothing settled without this.
+    pub fn sampled_stiffness(&self, kp: &Vector6<f64>, dt: f64) -> Vector6<f64> {
+        Vector6::from_fn(|i, _| {
+            let inertia = self.armature[i];
+            if inertia > 0.0 && dt > 0.0 && kp[i] * dt * dt >= 0.2 * inertia {
+                0.1 * inertia / (dt * dt)
+            } else {
+                kp[i]
+            }
+        })
+    }
+
     /// [5.3], joint-side: the voltage that makes joint torques tau at joint velocities qd.
     pub fn torque_to_volts(&self, qd: &Vector6<f64>, tau: &Vector6<f64>) -> Vector6<f64> {
         Vector6::from_fn(|i, _| {
@@ -162,5 +180,24 @@ mod tests {
             ..d.clone()
         };
         assert_eq!(rigid.sampled_damping(&kd, dt), kd);
+    }
+
+    #[test]
+    fn stiffness_a_sampled_loop_cannot_apply_is_lowered_to_b_one_tenth() {
+        let d = Drives::puma(&Robot::puma560());
+        let kp = crate::control::pid::PidGains::default()
+            .kp
+            .component_mul(&d.gear.abs());
+        let b = |kp: &Vector6<f64>, dt: f64, i: usize| kp[i] * dt * dt / d.armature[i];
+        // 1 kHz and 200 Hz: within the bound on every joint, applied as asked.
+        for dt in [1e-3, 5e-3] {
+            assert_eq!(d.sampled_stiffness(&kp, dt), kp, "dt {dt}");
+        }
+        // 100 Hz: the wrists' b is about 0.6; lowered to 0.1.
+        let dt = 1e-2;
+        let applied = d.sampled_stiffness(&kp, dt);
+        for i in 3..6 {
+            assert!(b(&kp, dt, i) > 0.5 && (b(&applied, dt, i) - 0.1).abs() < 1e-12);
+        }
     }
 }

@@ -87,11 +87,12 @@ pub fn simulated_arm(
         kind: Kind::Proportional,
         rate_hz,
         gains: bench_pid(rate_hz),
-        // Below 100 Hz the bench gains run past what the sampled loop can damp (a = 1.9 at
-        // 50 Hz, `Drives::sampled_damping`) and the motors' Coulomb friction is what damps
-        // them; bounded, the damping alone drops and KP (KP dt^2 / I = 1.9) makes a jog swing
-        // until the velocity limit trips.
-        damping_bound: rate_hz >= 100.0,
+        // Below 200 Hz the bench gains run past what the sampled loop can apply (at 100 Hz
+        // the arm joints' KP dt^2 / I is 0.49, at 50 Hz 1.9 and their damping a = 1.9,
+        // `Drives::sampled_damping`) and the motors' Coulomb friction is what damps them.
+        // Bounded, a 50 Hz jog swings until the velocity limit trips, and a 100 Hz servo run
+        // ends 3.7 px from the goal after 40 s.
+        gain_bound: rate_hz >= 200.0,
         desired_depth_cm: s.desired_depth_cm,
     };
     cfg.safety = SafetyConfig {
