@@ -53,26 +53,17 @@ impl Default for PidGains {
 pub struct JointPid {
     /// Gains.
     pub gains: PidGains,
-    gear: Vector6<f64>,
-    limit: Vector6<f64>,
-    /// Joint torque per drive volt at standstill, |Km G| / Ra ([5.3] inverted).
-    torque_per_volt: Vector6<f64>,
-    /// The drives (their armature bounds the damping: [`Drives::sampled_damping`]).
+    /// The drives: their gears scale the gains, their stall torque limits the integrator and
+    /// their armature bounds the gains ([`Drives::sampled_damping`]).
     drives: Drives,
     integral: Vector6<f64>,
 }
 
 impl JointPid {
-    /// A PID for the joints of `drives` (their gears, and the torque they can give as the
-    /// integrator's limit).
+    /// A PID for the joints of `drives`.
     pub fn new(gains: PidGains, drives: &Drives) -> JointPid {
         JointPid {
             gains,
-            gear: drives.gear.abs(),
-            limit: drives.stall_torque(),
-            torque_per_volt: Vector6::from_fn(|i, _| {
-                (drives.ke[i] * drives.gear[i]).abs() / drives.ra[i]
-            }),
             drives: drives.clone(),
             integral: Vector6::zeros(),
         }
@@ -83,24 +74,23 @@ impl JointPid {
         self.integral = Vector6::zeros();
     }
 
-    /// Joint torques for error e = q_d - q and its rate, the damping as a loop sampled every
-    /// `dt` can apply it ([`Drives::sampled_damping`]).
+    /// Joint torques for error e = q_d - q and its rate, the damping and stiffness as a loop
+    /// sampled every `dt` can apply them ([`Drives::sampled_damping`],
+    /// [`Drives::sampled_stiffness`]).
     pub fn torque(&mut self, e: &Vector6<f64>, e_dot: &Vector6<f64>, dt: f64) -> Vector6<f64> {
-        let kd = self
-            .drives
-            .sampled_damping(&self.gains.kd.component_mul(&self.gear), dt);
-        let kp = self
-            .drives
-            .sampled_stiffness(&self.gains.kp.component_mul(&self.gear), dt);
+        let d = &self.drives;
+        let gear = d.gear.abs();
+        let kd = d.sampled_damping(&self.gains.kd.component_mul(&gear), dt);
+        let kp = d.sampled_stiffness(&self.gains.kp.component_mul(&gear), dt);
+        let limit = d.stall_torque();
         Vector6::from_fn(|i, _| {
-            let g = self.gear[i];
-            let ki = self.gains.ki[i] * g;
+            let ki = self.gains.ki[i] * gear[i];
             if ki > 0.0 {
-                let cap = self.limit[i] / ki;
+                let cap = limit[i] / ki;
                 self.integral[i] = (self.integral[i] + e[i] * dt).clamp(-cap, cap);
             }
-            let friction = self.gains.friction_v[i]
-                * self.torque_per_volt[i]
+            // volts to joint torque at standstill, |Km G| / Ra ([5.3] inverted)
+            let friction = self.gains.friction_v[i] * d.ke[i].abs() * gear[i] / d.ra[i]
                 * (e[i] / FRICTION_BAND_RAD).clamp(-1.0, 1.0);
             kp[i] * e[i] + kd[i] * e_dot[i] + ki * self.integral[i] + friction
         })

@@ -63,14 +63,7 @@ impl Drives {
     /// wrists chattered ±0.75 deg from frame to frame; the controllers and the hold pass their
     /// damping through here.
     pub fn sampled_damping(&self, kd: &Vector6<f64>, dt: f64) -> Vector6<f64> {
-        Vector6::from_fn(|i, _| {
-            let inertia = self.armature[i];
-            if inertia > 0.0 && dt > 0.0 && kd[i] * dt >= inertia {
-                inertia / (2.0 * dt)
-            } else {
-                kd[i]
-            }
-        })
+        self.bounded(kd, dt, 1.0, 0.5)
     }
 
     /// The joint stiffness (N m/rad, joint side) a loop sampled every `dt` s applies for the
@@ -81,12 +74,18 @@ impl Drives {
     /// it is applied as asked. The reference's wrist KP (15 |G| on Jm G^2) is b = 0.006 at 1 kHz
     /// and 0.15 at 200 Hz, unchanged, and 0.59 at 100 Hz, where nothing settled without this.
     pub fn sampled_stiffness(&self, kp: &Vector6<f64>, dt: f64) -> Vector6<f64> {
+        self.bounded(kp, dt * dt, 0.2, 0.1)
+    }
+
+    /// The bound of [`Drives::sampled_damping`] (`step` = dt) and [`Drives::sampled_stiffness`]
+    /// (`step` = dt^2): a gain k with k step / I at or past `limit` becomes `to` I / step.
+    fn bounded(&self, k: &Vector6<f64>, step: f64, limit: f64, to: f64) -> Vector6<f64> {
         Vector6::from_fn(|i, _| {
             let inertia = self.armature[i];
-            if inertia > 0.0 && dt > 0.0 && kp[i] * dt * dt >= 0.2 * inertia {
-                0.1 * inertia / (dt * dt)
+            if inertia > 0.0 && step > 0.0 && k[i] * step >= limit * inertia {
+                to * inertia / step
             } else {
-                kp[i]
+                k[i]
             }
         })
     }
