@@ -114,6 +114,33 @@ pub struct BoardPort {
     pub tx: Box<dyn Write + Send>,
 }
 
+/// The host's side of the wire, transmit only (see [`Hub::host_tx`]).
+#[derive(Clone)]
+pub struct HostTx {
+    shared: Arc<Mutex<Shared>>,
+}
+
+impl HostTx {
+    /// The host transmits `bytes`: every board receives them.
+    pub fn send(&self, bytes: &[u8]) -> io::Result<()> {
+        let mut s = self.shared.lock().expect("hub lock");
+        s.log.push(WireEvent {
+            at: Instant::now(),
+            from: Source::Host,
+            bytes: bytes.to_vec(),
+        });
+        for (i, w) in s.writers.iter().enumerate() {
+            w.send(bytes.to_vec()).map_err(|_| {
+                io::Error::new(
+                    io::ErrorKind::BrokenPipe,
+                    format!("hub: board port {i} is closed"),
+                )
+            })?;
+        }
+        Ok(())
+    }
+}
+
 /// The hub. Dropping it stops its threads (readers end at their next poll or at end of file).
 pub struct Hub {
     shared: Arc<Mutex<Shared>>,
@@ -168,21 +195,15 @@ impl Hub {
 
     /// The host transmits `bytes`: every board receives them.
     pub fn send(&self, bytes: &[u8]) -> io::Result<()> {
-        let mut s = self.shared.lock().expect("hub lock");
-        s.log.push(WireEvent {
-            at: Instant::now(),
-            from: Source::Host,
-            bytes: bytes.to_vec(),
-        });
-        for (i, w) in s.writers.iter().enumerate() {
-            w.send(bytes.to_vec()).map_err(|_| {
-                io::Error::new(
-                    io::ErrorKind::BrokenPipe,
-                    format!("hub: board port {i} is closed"),
-                )
-            })?;
+        self.host_tx().send(bytes)
+    }
+
+    /// The host's transmitter alone, to send from another thread than the one receiving
+    /// (the hub's receiver stays on one thread).
+    pub fn host_tx(&self) -> HostTx {
+        HostTx {
+            shared: Arc::clone(&self.shared),
         }
-        Ok(())
     }
 
     /// The next bytes any board sent, waiting at most `timeout`.

@@ -38,42 +38,80 @@ fn vservo(args: &[&str]) -> anyhow::Result<()> {
     }
 }
 
-/// Bridges one TCP client at a time to the hub (the host side of the multi-drop wire), on this
-/// thread (the hub's receiver is not shared), until `stop`.
+/// Bridges one TCP client at a time to the hub (the host side of the multi-drop wire) until
+/// `stop`: the client's bytes go to the boards from a second thread, the boards' bytes go to
+/// the client from this one (the hub's receiver is not shared). Both block with a timeout
+/// rather than poll: six emulators and the host share two cores, and a polling bridge took
+/// most of one.
 fn bridge(hub: &Hub, listener: &TcpListener, stop: &AtomicBool) {
+    const WAIT: Duration = Duration::from_millis(20);
     listener.set_nonblocking(true).unwrap();
     while !stop.load(Ordering::Relaxed) {
         let mut stream = match listener.accept() {
             Ok((s, _)) => s,
             Err(_) => {
                 // No client: drop whatever the boards said to the last one.
-                while hub.recv(Duration::from_millis(2)).is_some() {}
+                while hub.recv(WAIT).is_some() {}
                 continue;
             }
         };
-        stream.set_nonblocking(true).unwrap();
+        stream.set_nonblocking(false).unwrap();
         stream.set_nodelay(true).unwrap();
-        let mut buf = [0u8; 256];
-        'client: while !stop.load(Ordering::Relaxed) {
-            loop {
-                match stream.read(&mut buf) {
-                    Ok(0) => break 'client,
-                    Ok(n) => {
-                        if hub.send(&buf[..n]).is_err() {
-                            break 'client;
+        stream.set_read_timeout(Some(WAIT)).unwrap();
+        let mut from_client = stream.try_clone().unwrap();
+        let to_boards = hub.host_tx();
+        let closed = AtomicBool::new(false);
+        std::thread::scope(|s| {
+            s.spawn(|| {
+                let mut buf = [0u8; 256];
+                while !stop.load(Ordering::Relaxed) && !closed.load(Ordering::Relaxed) {
+                    match from_client.read(&mut buf) {
+                        Ok(0) => break,
+                        Ok(n) => {
+                            if to_boards.send(&buf[..n]).is_err() {
+                                break;
+                            }
                         }
+                        Err(e)
+                            if matches!(
+                                e.kind(),
+                                std::io::ErrorKind::WouldBlock
+                                    | std::io::ErrorKind::TimedOut
+                                    | std::io::ErrorKind::Interrupted
+                            ) => {}
+                        Err(_) => break,
                     }
-                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
-                    Err(_) => break 'client,
+                }
+                closed.store(true, Ordering::Relaxed);
+            });
+            while !stop.load(Ordering::Relaxed) && !closed.load(Ordering::Relaxed) {
+                if let Some(r) = hub.recv(WAIT) {
+                    if stream.write_all(&r.bytes).is_err() {
+                        break;
+                    }
                 }
             }
-            while let Some(r) = hub.recv(Duration::from_micros(200)) {
-                if stream.write_all(&r.bytes).is_err() {
-                    break 'client;
-                }
-            }
+            closed.store(true, Ordering::Relaxed);
+        });
+    }
+}
+
+/// A run log's time and feature error (its first and fourth columns) every 0.5 s, as `t:px`.
+fn trajectory(log: &str) -> String {
+    let mut next = 0.0;
+    let mut out = Vec::new();
+    for line in log.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let (Some(t), Some(e)) = (f.first(), f.get(3)) else {
+            continue;
+        };
+        let Ok(t) = t.parse::<f64>() else { continue };
+        if t >= next {
+            out.push(format!("{t:.1}:{e}"));
+            next = t + 0.5;
         }
     }
+    out.join(" ")
 }
 
 /// Every board's applied duty, read from the boards over the hub with the host's client.
@@ -134,7 +172,7 @@ fn servo_back_to_a_taught_pose_on_six_qemu_boards() {
                     let text = std::fs::read_to_string(jog_log).unwrap();
                     assert!(text.lines().count() > 10, "jog {j} log:\n{text}");
                 }
-                vservo(&[
+                let run = vservo(&[
                     "servo",
                     "run",
                     "--config",
@@ -145,8 +183,12 @@ fn servo_back_to_a_taught_pose_on_six_qemu_boards() {
                     "120",
                     "--log",
                     &log,
-                ])
-                .unwrap_or_else(|e| panic!("run: {e:#}"));
+                ]);
+                println!(
+                    "feature error (px) every 0.5 s: {}",
+                    trajectory(&std::fs::read_to_string(&log).unwrap_or_default())
+                );
+                run.unwrap_or_else(|e| panic!("run: {e:#}"));
                 // Settled: the run's last logged error is under 2 px.
                 let text = std::fs::read_to_string(&log).unwrap();
                 let last = text.lines().last().unwrap();
@@ -162,6 +204,10 @@ fn servo_back_to_a_taught_pose_on_six_qemu_boards() {
         seq.join().unwrap()
     });
     if let Err(e) = result {
+        println!(
+            "kept the configuration and logs in {}",
+            dir.keep().display()
+        );
         std::panic::resume_unwind(e);
     }
     assert_running(&mut bus.boards);
