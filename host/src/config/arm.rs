@@ -407,6 +407,12 @@ pub struct GainOverrides {
     /// Joint speed cap of the control law (deg/s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_joint_speed_deg_s: Option<f64>,
+    /// Proportional and quasi-Newton: damping mu of the least-squares inverse of the image
+    /// Jacobian (px per m/s or rad/s; `control::model::dls_solve`). Unset: 0, the reference's
+    /// pseudo-inverse. Tens of px keep tracker noise from moving the arm along the motions the
+    /// image hardly sees.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pinv_damping: Option<f64>,
     /// Joint PID [5.2] of the proportional and quasi-Newton laws and of `jog`/`play`: KP per
     /// joint (motor-side N m per rad of joint error).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -481,6 +487,9 @@ impl GainOverrides {
         if let Some(v) = self.max_joint_speed_deg_s {
             g.max_joint_speed = v.to_radians();
         }
+        if let Some(m) = self.pinv_damping {
+            g.damping = m;
+        }
         g
     }
 
@@ -495,6 +504,9 @@ impl GainOverrides {
         }
         if let Some(v) = self.max_joint_speed_deg_s {
             g.max_joint_speed = v.to_radians();
+        }
+        if let Some(m) = self.pinv_damping {
+            g.damping = m;
         }
         g
     }
@@ -845,6 +857,12 @@ impl ArmConfig {
             if let Some(x) = v.iter().find(|x| !(x.is_finite() && **x >= 0.0)) {
                 return err(&key, format!("{x} is not a finite gain >= 0"));
             }
+        }
+        if let Some(m) = g.pinv_damping.filter(|m| !(m.is_finite() && *m >= 0.0)) {
+            return err(
+                "controller.gains.pinv_damping",
+                format!("{m} is not a finite damping >= 0"),
+            );
         }
         if let Some(v) = &g.pid_friction_v {
             // A feed-forward at the bridge's supply would drive the joint on its own.

@@ -338,3 +338,32 @@ fn the_drives_take_each_joints_armature_and_the_gain_bound_can_be_lifted() {
         "{e}"
     );
 }
+
+#[test]
+fn the_least_squares_damping_reaches_the_p_and_qn_laws_and_must_be_finite() {
+    let text = std::fs::read_to_string(example("bench-one-motor.toml")).unwrap();
+    let shipped = "pid_friction_v = [2.2]";
+    assert!(text.contains(shipped));
+    // Unset: the reference's pseudo-inverse.
+    let cfg = ArmConfig::from_toml(Path::new("arm.toml"), &text).unwrap();
+    assert_eq!(cfg.controller.gains.proportional().damping, 0.0);
+    let damped = text.replace(shipped, "pid_friction_v = [2.2], pinv_damping = 30.0");
+    let cfg = ArmConfig::from_toml(Path::new("arm.toml"), &damped).unwrap();
+    assert_eq!(cfg.controller.gains.proportional().damping, 30.0);
+    assert_eq!(cfg.controller.gains.quasi_newton().damping, 30.0);
+    for bad in ["-1.0", "nan", "inf"] {
+        let e = ArmConfig::from_toml(
+            Path::new("arm.toml"),
+            &text.replace(
+                shipped,
+                &format!("pid_friction_v = [2.2], pinv_damping = {bad}"),
+            ),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("`controller.gains.pinv_damping`") && e.contains("not a finite damping"),
+            "{bad}: {e}"
+        );
+    }
+}

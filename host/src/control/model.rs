@@ -163,10 +163,25 @@ impl VisualModel {
 /// Damped least-squares pseudo-inverse solve x = A^+ b (Moore-Penrose when well conditioned;
 /// the damping only matters near singularities, where it bounds the answer).
 pub fn pinv_solve(a: &DMatrix<f64>, b: &nalgebra::DVector<f64>) -> nalgebra::DVector<f64> {
+    dls_solve(a, b, 0.0)
+}
+
+/// Damped least squares x = (A^T A + mu^2 I)^-1 A^T b (Nakamura and Hanafusa; Wampler), by
+/// the SVD: each singular direction's gain 1/s becomes s / (s^2 + mu^2), so directions with
+/// s well above mu are solved as by the pseudo-inverse and those well below it are damped.
+/// mu is in the units of A's singular values; at least 1e-4 of the largest is always used.
+///
+/// Why the visual laws want it: four coplanar points that span a small part of the image
+/// leave two nearly unobservable camera motions (a sideways translation with the rotation that
+/// keeps the points in place; for 250 px at 1 m the singular values are 3697, 3695, 354, 354,
+/// 17 and 17 px per m/s or rad/s). At the reference's kp = 3, the pseudo-inverse answers 2 px
+/// of tracker noise or joint slip along the weakest with 30 deg/s of joint motion (along the
+/// strongest, with 0.15 deg/s); damped with mu = 30, with 7 deg/s.
+pub fn dls_solve(a: &DMatrix<f64>, b: &nalgebra::DVector<f64>, mu: f64) -> nalgebra::DVector<f64> {
     let svd = a.clone().svd(true, true);
     let smax = svd.singular_values.max();
     let tol = smax * 1e-9;
-    let lambda2 = (smax * 1e-4).powi(2);
+    let lambda2 = (smax * 1e-4).max(mu).powi(2);
     let u = svd.u.as_ref().unwrap();
     let vt = svd.v_t.as_ref().unwrap();
     let mut x = nalgebra::DVector::zeros(a.ncols());
@@ -215,5 +230,22 @@ mod tests {
             model(ErrorMode::PerFrame).jacobian_error,
             model(ErrorMode::Fixed).jacobian_error
         );
+    }
+
+    #[test]
+    fn damped_least_squares_damps_only_the_weak_directions() {
+        // Singular values 100 and 1 along the axes.
+        let a = DMatrix::from_row_slice(2, 2, &[100.0, 0.0, 0.0, 1.0]);
+        let b = nalgebra::DVector::from_column_slice(&[100.0, 1.0]);
+        // Undamped but for the floor of 1e-4 of the largest singular value.
+        let plain = pinv_solve(&a, &b);
+        assert!(
+            (plain[0] - 1.0).abs() < 1e-6 && (plain[1] - 1.0 / (1.0 + 1e-4)).abs() < 1e-12,
+            "{plain}"
+        );
+        let damped = dls_solve(&a, &b, 10.0);
+        // s^2 / (s^2 + mu^2): 0.99 for s = 100, 1/101 for s = 1.
+        assert!((damped[0] - 1e4 / 10_100.0).abs() < 1e-12, "{damped}");
+        assert!((damped[1] - 1.0 / 101.0).abs() < 1e-12, "{damped}");
     }
 }

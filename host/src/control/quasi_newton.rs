@@ -27,6 +27,8 @@ pub struct Gains {
     pub min_motion: f64,
     /// Joint speed cap (rad/s).
     pub max_joint_speed: f64,
+    /// Damping of the least-squares inverse of the estimated J_img (as the P control's).
+    pub damping: f64,
 }
 
 impl Default for Gains {
@@ -37,6 +39,7 @@ impl Default for Gains {
             alpha: 0.3,
             min_motion: 1e-3,
             max_joint_speed: 1.0,
+            damping: 0.0,
         }
     }
 }
@@ -125,7 +128,7 @@ impl Controller for QuasiNewton {
             }
             let e = feature_error(inp.features, inp.desired);
             let k = self.gains.kp.value(e.norm());
-            let v = joint_velocity_from_twist(&self.model, j, k, &e, &inp.q);
+            let v = joint_velocity_from_twist(&self.model, j, k, &e, &inp.q, self.gains.damping);
             self.reference.set_velocity(&v);
         }
         self.reference.advance(inp.dt);

@@ -35,6 +35,12 @@ pub fn bench_pid(rate_hz: f64) -> GainOverrides {
         // Slow enough that the rendered camera (tens of ms behind on a loaded machine) keeps
         // the features within the tracker's search region.
         max_joint_speed_deg_s: Some(10.0),
+        // The four taught points leave two camera motions the image hardly sees (singular
+        // values 17 px per unit against 354-3697). Undamped, a slip of the motors' friction or
+        // tracker noise along them moved the joints at several deg/s, which slipped again:
+        // six QEMU boards at 50 Hz settled after 6 to 43 s, hunting 1-15 px; with this
+        // damping in 2.0-5.7 s (8 runs).
+        pinv_damping: Some(30.0),
         ..GainOverrides::default()
     }
 }
