@@ -71,6 +71,8 @@ fn unknown_keys_and_bad_values_name_the_key() {
     .contains("target_motion.period_s"));
     let e = err(&format!("{base}max_joint_speed_rad_s = 0\n"));
     assert!(e.contains("max_joint_speed_rad_s"), "{e}");
+    let e = err(&format!("{base}pinv_damping = -1\n"));
+    assert!(e.contains("pinv_damping") && e.contains(">= 0"), "{e}");
     assert!(err("desired_depth_cm = 100\n").contains("target"));
     assert!(matches!(
         Scenario::load("no-such-scenario"),
@@ -104,6 +106,8 @@ fn bad_sim_and_sweep_flags_are_errors_that_name_the_flag() {
         e.contains("--max-joint-speed") && e.contains("(0, 10]"),
         "{e}"
     );
+    let e = run(&["sim", "--pinv-damping=-5", "--bus", "direct", "--out", out]);
+    assert!(e.contains("--pinv-damping") && e.contains(">= 0"), "{e}");
     let e = run(&["sim", "--duration=-1", "--out", out]);
     assert!(e.contains("--duration"), "{e}");
     let plot = dir.join("s.svg");
@@ -117,4 +121,33 @@ fn bad_sim_and_sweep_flags_are_errors_that_name_the_flag() {
     ]);
     assert!(e.contains("--max-joint-speed"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_scenarios_least_squares_damping_reaches_every_controller() {
+    use vservo::control::Kind;
+    use vservo::sim::runner::{run, RunOptions};
+    let opts = RunOptions {
+        duration_s: Some(1.5),
+        ..RunOptions::default()
+    };
+    for kind in [Kind::Proportional, Kind::QuasiNewton, Kind::Robust] {
+        let mut s = Scenario::load("planar-translation").unwrap();
+        let free = run(&s, kind, &opts).unwrap();
+        // Damped far past every singular value, the laws ask for (almost) no motion: the
+        // error hardly comes down (the P law's PID even lets gravity sag the arm a little; the
+        // robust law's rho ||s~|| term still pulls a little).
+        s.pinv_damping = Some(1e6);
+        let stiff = run(&s, kind, &opts).unwrap();
+        let moved = |r: &vservo::sim::runner::SimResult| {
+            r.summary.initial_feature_error_px - r.summary.final_feature_error_px
+        };
+        assert!(moved(&free) > 10.0, "{kind:?}: {}", moved(&free));
+        assert!(
+            moved(&stiff) < moved(&free) / 10.0,
+            "{kind:?}: {} px closer, free {} px",
+            moved(&stiff),
+            moved(&free)
+        );
+    }
 }

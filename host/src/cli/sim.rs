@@ -45,6 +45,10 @@ pub struct Args {
     /// max_joint_speed_rad_s; default 1)
     #[arg(long, value_name = "RAD_S")]
     pub max_joint_speed: Option<f64>,
+    /// Damping of the controllers' least-squares inverse, px per unit of motion (overrides the
+    /// scenario's pinv_damping; default 0, the pseudo-inverse)
+    #[arg(long, value_name = "MU")]
+    pub pinv_damping: Option<f64>,
     /// Features from rendered frames tracked by the AIS tracker, or the exact projections.
     #[arg(long, value_enum, default_value_t = FeatureMode::Tracked)]
     pub features: FeatureMode,
@@ -133,6 +137,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let mut s = Scenario::load(&args.scenario)?;
     cap_joint_speed(&mut s, args.max_joint_speed)?;
+    if let Some(m) = args.pinv_damping {
+        s.pinv_damping = Some(m);
+        s.validate().context("--pinv-damping")?;
+    }
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("sim-out").join(format!("{}-{}", s.name, args.controller.name()))
     });

@@ -407,8 +407,9 @@ pub struct GainOverrides {
     /// Joint speed cap of the control law (deg/s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_joint_speed_deg_s: Option<f64>,
-    /// Proportional and quasi-Newton: damping mu of the least-squares inverse of the image
-    /// Jacobian (px per m/s or rad/s; `control::model::dls_solve`). Unset: 0, the reference's
+    /// Damping mu of every law's least-squares inverse (`control::model::dls_solve`): of the
+    /// image Jacobian in the proportional and quasi-Newton laws (px per m/s or rad/s), of the
+    /// system Jacobian J in the robust law (px per rad). Unset: 0, the reference's
     /// pseudo-inverse. Tens of px keep tracker noise from moving the arm along the motions the
     /// image hardly sees.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -471,6 +472,9 @@ impl GainOverrides {
         }
         if let Some(v) = self.max_joint_speed_deg_s {
             g.max_joint_speed = v.to_radians();
+        }
+        if let Some(m) = self.pinv_damping {
+            g.damping = m;
         }
         g
     }

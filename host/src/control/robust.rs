@@ -19,7 +19,7 @@
 
 use super::gain::AdaptiveGain;
 use super::hold::Hold;
-use super::model::{pinv_solve, to_v6, JacobianAt, VisualModel};
+use super::model::{dls_solve, to_v6, JacobianAt, VisualModel};
 use super::reference::{FrameMotion, JointReference};
 use super::{feature_error, ControlInput, ControlOutput, Controller};
 use crate::robot::{regressor, theta_nominal, Theta};
@@ -46,6 +46,9 @@ pub struct Gains {
     pub jacobian_at: JacobianAt,
     /// Joint speed cap of the reference (rad/s).
     pub max_joint_speed: f64,
+    /// Damping mu of the least-squares inverse of J in [4.23] (px per rad of joint motion;
+    /// [`dls_solve`]); 0 in the reference, which used the pseudo-inverse.
+    pub damping: f64,
     /// Feed the estimated target motion forward (beyond the reference, which names "no
     /// target-velocity estimate" as a limitation): [4.23] becomes q_d_dot = -J^+ (K s~ + s_t),
     /// with s_t the feature velocity the arm's own motion does not explain, (s_k - s_k-1)/T - J q_dot,
@@ -66,6 +69,7 @@ impl Default for Gains {
             sigma: 0.0,
             jacobian_at: JacobianAt::Current,
             max_joint_speed: 1.0,
+            damping: 0.0,
             target_velocity: false,
         }
     }
@@ -200,7 +204,7 @@ impl Controller for Robust {
                 self.prev_frame = Some((s_now, 0.0));
             }
             // [4.23]
-            let v = to_v6(&pinv_solve(&j, &rhs));
+            let v = to_v6(&dls_solve(&j, &rhs, self.gains.damping));
             self.reference.set_velocity(&v);
             let f = self.model.focal();
             self.last = Some((j / f, e / f));

@@ -161,11 +161,13 @@ pub fn plant_robot(s: &Scenario) -> Robot {
 }
 
 /// Builds the default controller of `kind` for scenario `s` (the robust controller gets the
-/// reference's simulation gains on the rigid-body arm), with the scenario's joint-speed cap.
+/// reference's simulation gains on the rigid-body arm), with the scenario's joint-speed cap and
+/// least-squares damping.
 pub fn build_controller(kind: Kind, s: &Scenario, world: &World) -> Box<dyn Controller> {
     let robot = plant_robot(s);
     let model = controller_model(s, world, &robot);
     let cap = |default: f64| s.max_joint_speed_rad_s.unwrap_or(default);
+    let damping = s.pinv_damping.unwrap_or(0.0);
     match kind {
         Kind::Robust => {
             let base = if s.rigid_body_arm {
@@ -178,6 +180,7 @@ pub fn build_controller(kind: Kind, s: &Scenario, world: &World) -> Box<dyn Cont
                 robust::Gains {
                     target_velocity: s.target_velocity_estimate,
                     max_joint_speed: cap(base.max_joint_speed),
+                    damping,
                     ..base
                 },
             ))
@@ -188,6 +191,7 @@ pub fn build_controller(kind: Kind, s: &Scenario, world: &World) -> Box<dyn Cont
                 model,
                 proportional::Gains {
                     max_joint_speed: cap(base.max_joint_speed),
+                    damping,
                     ..base
                 },
             ))
@@ -198,6 +202,7 @@ pub fn build_controller(kind: Kind, s: &Scenario, world: &World) -> Box<dyn Cont
                 model,
                 quasi_newton::Gains {
                     max_joint_speed: cap(base.max_joint_speed),
+                    damping,
                     ..base
                 },
             ))

@@ -176,6 +176,11 @@ pub struct Scenario {
     /// outcomes of §7 depend on it (README, "§7 in simulation").
     #[serde(default)]
     pub max_joint_speed_rad_s: Option<f64>,
+    /// Damping of every law's least-squares inverse of the image or system Jacobian
+    /// (`control::model::dls_solve`; px per unit of motion); unset: 0, the reference's
+    /// pseudo-inverse.
+    #[serde(default)]
+    pub pinv_damping: Option<f64>,
 }
 
 fn default_depth_source() -> DepthChoice {
@@ -257,6 +262,7 @@ impl Scenario {
             seed: default_seed(),
             target_velocity_estimate: false,
             max_joint_speed_rad_s: None,
+            pinv_damping: None,
         }
     }
 
@@ -381,6 +387,11 @@ impl Scenario {
                 "camera_fps",
                 format!("must be in 1..1000, got {}", self.camera_fps),
             );
+        }
+        if let Some(m) = self.pinv_damping {
+            if !(m.is_finite() && m >= 0.0) {
+                return bad("pinv_damping", format!("must be finite and >= 0, got {m}"));
+            }
         }
         if let Some(w) = self.max_joint_speed_rad_s {
             if !(w.is_finite() && w > 0.0 && w <= 10.0) {
