@@ -225,17 +225,13 @@ impl Controller for Robust {
         };
         let n = qtd.norm();
         let qu = if n > 1e-9 { qtd / n } else { Vector6::zeros() };
-        // [4.31], Kd as a loop sampled every dt can apply it (`Drives::sampled_damping`)
-        let kd = self
-            .model
-            .drives
-            .sampled_damping(&self.scaled(&self.gains.kd), inp.dt);
+        // [4.31], Kp and Kd as a loop sampled every dt can apply them
+        // (`Drives::sampled_stiffness`, `Drives::sampled_damping`)
+        let drives = &self.model.drives;
+        let kp = drives.sampled_stiffness(&self.scaled(&self.gains.kp), inp.dt);
+        let kd = drives.sampled_damping(&self.scaled(&self.gains.kd), inp.dt);
         let tau = yd * self.theta
-            - self
-                .model
-                .drives
-                .sampled_stiffness(&self.scaled(&self.gains.kp), inp.dt)
-                .component_mul(&qt)
+            - kp.component_mul(&qt)
             - kd.component_mul(&qtd)
             - jts
             - qu * (self.gains.rho * es);

@@ -38,9 +38,8 @@ pub fn bench_pid(rate_hz: f64) -> GainOverrides {
         // The four taught points leave two camera motions the image hardly sees (singular
         // values 17 px per unit against 354-3697). Undamped, a slip of the motors' friction or
         // tracker noise along them asked for up to 30 deg/s (2 px; capped at 10 above), and
-        // the joints that moved slipped again:
-        // six QEMU boards at 50 Hz settled after 6 to 43 s, hunting 1-15 px; with this
-        // damping in 2.0-5.7 s (8 runs).
+        // the joints that moved slipped again: six QEMU boards at 50 Hz settled after 6 to
+        // 43 s, hunting 1-15 px; with this damping in 2.0-5.7 s (8 runs).
         pinv_damping: Some(30.0),
         ..GainOverrides::default()
     }
