@@ -120,7 +120,40 @@ fn bad_sim_and_sweep_flags_are_errors_that_name_the_flag() {
         plot.to_str().unwrap(),
     ]);
     assert!(e.contains("--max-joint-speed"), "{e}");
+    let sweep = |extra: &[&str]| {
+        let mut a = vec!["sweep", "robot-rows", "--plot", plot.to_str().unwrap()];
+        a.extend_from_slice(extra);
+        run(&a)
+    };
+    let e = sweep(&["--draws", "5"]);
+    assert!(e.contains("--draws needs --model-error"), "{e}");
+    let e = sweep(&["--model-error", "0.25", "--draws", "0"]);
+    assert!(e.contains("--draws") && e.contains("1..=1000"), "{e}");
+    let e = sweep(&["--model-error", "1.5"]);
+    assert!(
+        e.contains("--model-error") && e.contains("jacobian_error"),
+        "{e}"
+    );
+    assert!(!plot.exists(), "a refused sweep wrote its plot");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_model_error_draw_is_a_fixed_error_of_that_size_from_that_seed() {
+    use vservo::control::model::ErrorMode;
+    let s = Scenario::load("planar-rotation").unwrap();
+    let m = s.clone().with_model_error(0.25, 7).unwrap();
+    assert_eq!(m.jacobian_error, 0.25);
+    assert_eq!(m.jacobian_error_mode, ErrorMode::Fixed);
+    assert_eq!(m.seed, 7);
+    // Nothing else of the row changes.
+    assert_eq!(
+        m.camera_offset.translation_cm,
+        s.camera_offset.translation_cm
+    );
+    assert_eq!(m.duration_s, s.duration_s);
+    let e = s.with_model_error(1.0, 1).unwrap_err().to_string();
+    assert!(e.contains("jacobian_error"), "{e}");
 }
 
 #[test]

@@ -145,3 +145,57 @@ fn moving_rectangle_and_ellipse_are_followed_without_losing_features() {
         assert!(r.mean_feature_error_px < 25.0, "{n}: {r:?}");
     }
 }
+
+/// On the reference's arm the model was wrong by some fixed, unknown amount. Over ten arms whose
+/// image Jacobian is off by up to 25 % in every entry (the reference's own error level, drawn
+/// once per arm), the translation + rotation row ranks the laws as the reference found them:
+/// the P law fails on most arms, quasi-Newton and the robust law converge on nearly all.
+/// Measured: P 4/10, quasi-Newton 9/10, robust 10/10.
+#[test]
+fn planar_rotation_on_arms_with_a_25_percent_model_error_p_fails_on_most_qn_and_robust_converge() {
+    use vservo::cli::sweep::{run_sweep, success_rates, ModelError, Sweep};
+    let opts = RunOptions {
+        trace_every_frames: 0,
+        ..Default::default()
+    };
+    let m = ModelError {
+        fraction: 0.25,
+        draws: 10,
+    };
+    let points = run_sweep(Sweep::RobotRows, &Kind::ALL, None, Some(m), &opts, &|| {}).unwrap();
+    let rates = success_rates(&points, &Kind::ALL);
+    let ok = |row: f64, k: Kind| {
+        let r = rates
+            .iter()
+            .find(|r| r.value == row && r.controller == k.name())
+            .unwrap();
+        assert_eq!(r.runs, 10);
+        r.converged
+    };
+    let (p, q, r) = (
+        ok(2.0, Kind::Proportional),
+        ok(2.0, Kind::QuasiNewton),
+        ok(2.0, Kind::Robust),
+    );
+    assert!(
+        p <= 5 && q >= 8 && r == 10,
+        "P {p}/10, QN {q}/10, robust {r}/10"
+    );
+    // The translation row: every law converges on most arms, the robust law on all.
+    let (p, q, r) = (
+        ok(1.0, Kind::Proportional),
+        ok(1.0, Kind::QuasiNewton),
+        ok(1.0, Kind::Robust),
+    );
+    assert!(
+        p >= 6 && q >= 6 && r == 10,
+        "P {p}/10, QN {q}/10, robust {r}/10"
+    );
+    // The 3D scene: the robust law is the one that converges most often.
+    let (p, q, r) = (
+        ok(3.0, Kind::Proportional),
+        ok(3.0, Kind::QuasiNewton),
+        ok(3.0, Kind::Robust),
+    );
+    assert!(r > p && r > q, "P {p}/10, QN {q}/10, robust {r}/10");
+}

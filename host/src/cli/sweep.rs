@@ -4,7 +4,7 @@
 use crate::control::Kind;
 use crate::sim::plot::{plot_err, register_font, COLOURS};
 use crate::sim::scenario::{
-    initial_depth, initial_rotation, jacobian_depth, target_position, Scenario,
+    builtin, initial_depth, initial_rotation, jacobian_depth, target_position, Scenario,
 };
 use crate::sim::{RunOptions, Summary};
 use anyhow::Context;
@@ -23,6 +23,9 @@ pub enum Sweep {
     InitialRotation,
     /// The six target positions of Table 5.3.
     TargetPosition,
+    /// The three single on-robot rows: 1 planar translation, 2 translation + rotation, 3 the 3D
+    /// scene (for `--model-error`).
+    RobotRows,
 }
 
 /// Which controllers.
@@ -63,6 +66,40 @@ pub struct Args {
     /// none, and the P and quasi-Newton outcomes depend on it).
     #[arg(long, value_name = "RAD_S")]
     pub max_joint_speed: Option<f64>,
+    /// Run on arms whose model is wrong: up to this fraction of error in every image-Jacobian
+    /// entry, drawn once per run (the reference's simulation used 0.25).
+    #[arg(long, value_name = "FRACTION")]
+    pub model_error: Option<f64>,
+    /// Number of model-error draws per point (seeds 1..N; needs --model-error) [default: 10]
+    #[arg(long, value_name = "N")]
+    pub draws: Option<u64>,
+}
+
+/// The model-error draws of a sweep: none, or `draws` of up to `fraction` error.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ModelError {
+    /// Largest error of each image-Jacobian entry (fraction).
+    pub fraction: f64,
+    /// Draws per point (seeds 1..=draws).
+    pub draws: u64,
+}
+
+impl ModelError {
+    /// From `--model-error` and `--draws`; `--draws` alone or out of 1..=1000 is an error.
+    pub fn from_flags(fraction: Option<f64>, draws: Option<u64>) -> anyhow::Result<Option<Self>> {
+        match (fraction, draws) {
+            (None, None) => Ok(None),
+            (None, Some(_)) => anyhow::bail!("--draws needs --model-error"),
+            (Some(fraction), draws) => {
+                let draws = draws.unwrap_or(10);
+                anyhow::ensure!(
+                    (1..=1000).contains(&draws),
+                    "--draws must be in 1..=1000, got {draws}"
+                );
+                Ok(Some(ModelError { fraction, draws }))
+            }
+        }
+    }
 }
 
 /// One point of a sweep.
@@ -70,6 +107,8 @@ pub struct Args {
 pub struct Point {
     /// Swept value (cm, deg or position number).
     pub value: f64,
+    /// Model-error draw (its seed); none without `--model-error`.
+    pub draw: Option<u64>,
     /// Run summary.
     pub summary: Summary,
 }
@@ -90,14 +129,26 @@ pub fn scenarios(sweep: Sweep) -> Vec<(f64, Scenario)> {
             .map(|d| (d, initial_rotation(d)))
             .collect(),
         Sweep::TargetPosition => (1..=6).map(|k| (k as f64, target_position(k))).collect(),
+        Sweep::RobotRows => ["planar-translation", "planar-rotation", "scene-3d"]
+            .iter()
+            .enumerate()
+            .map(|(i, n)| {
+                (
+                    (i + 1) as f64,
+                    builtin(n).expect("the robot rows are built in"),
+                )
+            })
+            .collect(),
     }
 }
 
-/// Runs a sweep (in parallel) with an optional joint-speed cap, calling `tick` after each run.
+/// Runs a sweep (in parallel) with an optional joint-speed cap and model error, calling `tick`
+/// after each run.
 pub fn run_sweep(
     sweep: Sweep,
     kinds: &[Kind],
     max_joint_speed: Option<f64>,
+    model_error: Option<ModelError>,
     opts: &RunOptions,
     tick: &(dyn Fn() + Sync),
 ) -> anyhow::Result<Vec<Point>> {
@@ -105,16 +156,29 @@ pub fn run_sweep(
     for (_, s) in &mut points {
         super::sim::cap_joint_speed(s, max_joint_speed)?;
     }
-    let jobs: Vec<(f64, Scenario, Kind)> = points
-        .into_iter()
-        .flat_map(|(v, s)| kinds.iter().map(move |k| (v, s.clone(), *k)))
-        .collect();
+    let mut jobs: Vec<(f64, Option<u64>, Scenario, Kind)> = Vec::new();
+    for (v, s) in points {
+        let draws: Vec<(Option<u64>, Scenario)> = match model_error {
+            None => vec![(None, s)],
+            Some(m) => (1..=m.draws)
+                .map(|d| {
+                    let s = s.clone().with_model_error(m.fraction, d)?;
+                    Ok((Some(d), s))
+                })
+                .collect::<Result<_, crate::sim::scenario::ScenarioError>>()
+                .context("--model-error")?,
+        };
+        for (d, s) in draws {
+            jobs.extend(kinds.iter().map(|k| (v, d, s.clone(), *k)));
+        }
+    }
     jobs.into_par_iter()
-        .map(|(value, s, k)| {
+        .map(|(value, draw, s, k)| {
             let r = crate::sim::run(&s, k, opts).with_context(|| format!("sweep point {value}"));
             tick();
             r.map(|r| Point {
                 value,
+                draw,
                 summary: r.summary,
             })
         })
@@ -129,7 +193,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Controllers::Proportional => vec![Kind::Proportional],
         Controllers::QuasiNewton => vec![Kind::QuasiNewton],
     };
-    let n = scenarios(args.sweep).len() * kinds.len();
+    let model_error = ModelError::from_flags(args.model_error, args.draws)?;
+    let draws = model_error.map_or(1, |m| m.draws) as usize;
+    let n = scenarios(args.sweep).len() * kinds.len() * draws;
     let bar = indicatif::ProgressBar::new(n as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
@@ -142,13 +208,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         trace_every_frames: 0,
         ..Default::default()
     };
-    let points = run_sweep(args.sweep, &kinds, args.max_joint_speed, &opts, &|| {
-        bar.inc(1)
-    })?;
+    let points = run_sweep(
+        args.sweep,
+        &kinds,
+        args.max_joint_speed,
+        model_error,
+        &opts,
+        &|| bar.inc(1),
+    )?;
     bar.finish_and_clear();
     let json = serde_json::to_string_pretty(&serde_json::json!({
         "sweep": args.sweep,
         "max_joint_speed_rad_s": args.max_joint_speed,
+        "model_error": model_error,
+        "success": success_rates(&points, &kinds),
         "points": points,
     }))?;
     if let Some(p) = &args.out {
@@ -166,7 +239,56 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// How often one controller converged at one swept value over the model-error draws.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Success {
+    /// Swept value.
+    pub value: f64,
+    /// Controller.
+    pub controller: &'static str,
+    /// Runs that converged.
+    pub converged: usize,
+    /// Runs.
+    pub runs: usize,
+    /// Median settling time of the runs that converged (s).
+    pub median_settling_time_s: Option<f64>,
+}
+
+/// The success rate of every controller at every swept value, in sweep order.
+pub fn success_rates(points: &[Point], kinds: &[Kind]) -> Vec<Success> {
+    let mut values: Vec<f64> = points.iter().map(|p| p.value).collect();
+    values.sort_by(f64::total_cmp);
+    values.dedup();
+    let mut out = Vec::new();
+    for v in values {
+        for k in kinds {
+            let runs: Vec<&Summary> = points
+                .iter()
+                .filter(|p| p.value == v && p.summary.controller == k.name())
+                .map(|p| &p.summary)
+                .collect();
+            let mut t: Vec<f64> = runs
+                .iter()
+                .filter(|m| m.converged)
+                .filter_map(|m| m.settling_time_s)
+                .collect();
+            t.sort_by(f64::total_cmp);
+            out.push(Success {
+                value: v,
+                controller: k.name(),
+                converged: runs.iter().filter(|m| m.converged).count(),
+                runs: runs.len(),
+                median_settling_time_s: (!t.is_empty()).then(|| t[t.len() / 2]),
+            });
+        }
+    }
+    out
+}
+
 fn print_table(points: &[Point], kinds: &[Kind]) {
+    if points.iter().any(|p| p.draw.is_some()) {
+        return print_success_table(&success_rates(points, kinds), kinds);
+    }
     print!("{:>8}", "value");
     for k in kinds {
         print!(" | {:^30}", k.name());
@@ -199,7 +321,27 @@ fn print_table(points: &[Point], kinds: &[Kind]) {
     }
 }
 
-/// Plot of a sweep: settling time per value and controller; failures drawn on the axis as crosses.
+fn print_success_table(rates: &[Success], kinds: &[Kind]) {
+    print!("{:>8}", "value");
+    for k in kinds {
+        print!(" | {:^30}", k.name());
+    }
+    println!();
+    for row in rates.chunks(kinds.len()) {
+        print!("{:>8.1}", row[0].value);
+        for r in row {
+            let cell = match r.median_settling_time_s {
+                Some(t) => format!("{}/{} ok, median {t:.2} s", r.converged, r.runs),
+                None => format!("{}/{} ok", r.converged, r.runs),
+            };
+            print!(" | {cell:^30}");
+        }
+        println!();
+    }
+}
+
+/// Plot of a sweep: settling time per value and controller, failures drawn on the axis as
+/// crosses; with model-error draws, the share of draws that converged.
 pub fn plot_sweep(
     sweep: Sweep,
     points: &[Point],
@@ -207,6 +349,9 @@ pub fn plot_sweep(
     path: &std::path::Path,
 ) -> anyhow::Result<()> {
     register_font()?;
+    if points.iter().any(|p| p.draw.is_some()) {
+        return plot_success(sweep, &success_rates(points, kinds), kinds, path);
+    }
     let root = SVGBackend::new(path, (800, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_err)?;
     let xmax = points.iter().map(|p| p.value).fold(0.0, f64::max) * 1.05 + 1.0;
@@ -257,6 +402,58 @@ pub fn plot_sweep(
                     c.stroke_width(2),
                 )
             }))
+            .map_err(plot_err)?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(plot_err)?;
+    root.present().map_err(plot_err)?;
+    Ok(())
+}
+
+/// The share of model-error draws that converged, per value and controller.
+fn plot_success(
+    sweep: Sweep,
+    rates: &[Success],
+    kinds: &[Kind],
+    path: &std::path::Path,
+) -> anyhow::Result<()> {
+    let root = SVGBackend::new(path, (800, 500)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_err)?;
+    let xmax = rates.iter().map(|r| r.value).fold(0.0, f64::max) * 1.05 + 1.0;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!("{sweep:?}: share of model-error draws that converged"),
+            ("sans-serif", 20),
+        )
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..xmax, 0.0..1.05)
+        .map_err(plot_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("swept value")
+        .y_desc("converged (share of draws)")
+        .draw()
+        .map_err(plot_err)?;
+    for (i, k) in kinds.iter().enumerate() {
+        let c = COLOURS[i % 3];
+        let pts: Vec<(f64, f64)> = rates
+            .iter()
+            .filter(|r| r.controller == k.name() && r.runs > 0)
+            .map(|r| (r.value, r.converged as f64 / r.runs as f64))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))
+            .map_err(plot_err)?
+            .label(k.name())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
+        chart
+            .draw_series(pts.iter().map(|&(x, y)| Circle::new((x, y), 4, c.filled())))
             .map_err(plot_err)?;
     }
     chart

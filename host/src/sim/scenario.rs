@@ -304,6 +304,19 @@ impl Scenario {
         Err(ScenarioError::Unknown(name_or_path.to_string()))
     }
 
+    /// The scenario on an arm whose model is wrong by a fixed amount: up to `fraction` of error in
+    /// every image-Jacobian entry, drawn once (`jacobian_error_mode = "fixed"`) from draw number
+    /// `draw` (the seed). The reference injected "up to 25 % random error in every entry of J" in
+    /// its simulation; on its arm the model was wrong by an unknown, constant amount, which is
+    /// what a fixed draw stands for. Several draws give each law's success rate over such arms.
+    pub fn with_model_error(mut self, fraction: f64, draw: u64) -> Result<Scenario, ScenarioError> {
+        self.jacobian_error = fraction;
+        self.jacobian_error_mode = ErrorMode::Fixed;
+        self.seed = draw;
+        self.validate()?;
+        Ok(self)
+    }
+
     /// Checks every value's range.
     pub fn validate(&self) -> Result<(), ScenarioError> {
         let bad = |key: &'static str, problem: String| {
