@@ -127,6 +127,11 @@ fn bad_sim_and_sweep_flags_are_errors_that_name_the_flag() {
     };
     let e = sweep(&["--draws", "5"]);
     assert!(e.contains("--draws needs --model-error"), "{e}");
+    let e = sweep(&["--hand-eye-error", "90"]);
+    assert!(
+        e.contains("--hand-eye-error") && e.contains("hand_eye_error_deg"),
+        "{e}"
+    );
     let e = sweep(&["--model-error", "0.25", "--draws", "0"]);
     assert!(e.contains("--draws") && e.contains("1..=1000"), "{e}");
     let e = sweep(&["--model-error", "1.5"]);
@@ -142,8 +147,9 @@ fn bad_sim_and_sweep_flags_are_errors_that_name_the_flag() {
 fn a_model_error_draw_is_a_fixed_error_of_that_size_from_that_seed() {
     use vservo::control::model::ErrorMode;
     let s = Scenario::load("planar-rotation").unwrap();
-    let m = s.clone().with_model_error(0.25, 7).unwrap();
+    let m = s.clone().with_model_error(0.25, 5.0, 7).unwrap();
     assert_eq!(m.jacobian_error, 0.25);
+    assert_eq!(m.hand_eye_error_deg, 5.0);
     assert_eq!(m.jacobian_error_mode, ErrorMode::Fixed);
     assert_eq!(m.seed, 7);
     // Nothing else of the row changes.
@@ -152,8 +158,14 @@ fn a_model_error_draw_is_a_fixed_error_of_that_size_from_that_seed() {
         s.camera_offset.translation_cm
     );
     assert_eq!(m.duration_s, s.duration_s);
-    let e = s.with_model_error(1.0, 1).unwrap_err().to_string();
+    let e = s
+        .clone()
+        .with_model_error(1.0, 0.0, 1)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("jacobian_error"), "{e}");
+    let e = s.with_model_error(0.0, -1.0, 1).unwrap_err().to_string();
+    assert!(e.contains("hand_eye_error_deg"), "{e}");
 }
 
 #[test]
@@ -183,4 +195,33 @@ fn the_scenarios_least_squares_damping_reaches_every_controller() {
             moved(&free)
         );
     }
+}
+
+#[test]
+fn the_hand_eye_error_reaches_the_controllers_camera_and_leaves_the_jacobian_error_alone() {
+    use vservo::sim::runner::{controller_model, plant_robot};
+    let model = |deg: f64| {
+        let s = Scenario::load("planar-rotation")
+            .unwrap()
+            .with_model_error(0.25, deg, 3)
+            .unwrap();
+        let robot = plant_robot(&s);
+        let world = World::new(&s, &robot).unwrap();
+        (controller_model(&s, &world, &robot), world.camera)
+    };
+    let (exact, truth) = model(0.0);
+    assert_eq!(exact.camera.tool_to_camera, truth.tool_to_camera);
+    let (off, _) = model(10.0);
+    let angle = (truth.tool_to_camera.rotation.inverse() * off.camera.tool_to_camera.rotation)
+        .angle()
+        .to_degrees();
+    // Up to 10 deg about each of three axes: somewhere in (0, 10 sqrt 3].
+    assert!(angle > 0.5 && angle <= 10.0 * 3f64.sqrt() + 1e-9, "{angle}");
+    assert_eq!(
+        off.camera.tool_to_camera.translation,
+        truth.tool_to_camera.translation
+    );
+    // The same draw's Jacobian error is the same with or without the mounting error.
+    assert_eq!(off.jacobian_error, exact.jacobian_error);
+    assert!(exact.jacobian_error.amax() > 0.0);
 }

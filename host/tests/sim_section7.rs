@@ -146,56 +146,83 @@ fn moving_rectangle_and_ellipse_are_followed_without_losing_features() {
     }
 }
 
-/// On the reference's arm the model was wrong by some fixed, unknown amount. Over ten arms whose
-/// image Jacobian is off by up to 25 % in every entry (the reference's own error level, drawn
-/// once per arm), the translation + rotation row ranks the laws as the reference found them:
-/// the P law fails on most arms, quasi-Newton and the robust law converge on nearly all.
-/// Measured: P 4/10, quasi-Newton 9/10, robust 10/10.
+/// On the reference's arm the model was wrong by some fixed, unknown amount. Ten arms here: each
+/// has its image Jacobian off by up to 25 % in every entry (the reference's own error level) and
+/// its camera mounting off by up to 10 deg about each axis, drawn once per arm.
+fn arms_with_a_model_error() -> vservo::cli::sweep::ModelError {
+    vservo::cli::sweep::ModelError {
+        jacobian: 0.25,
+        hand_eye_deg: 10.0,
+        draws: 10,
+    }
+}
+
+/// The three on-robot rows on those arms rank the laws as the reference found them: on
+/// translation + rotation the P law fails on most arms while quasi-Newton and the robust law
+/// converge; on the 3D scene the robust law converges most often.
+/// Measured: translation P 7, QN 8, robust 10; translation + rotation P 4, QN 9, robust 10;
+/// 3D scene P 1, QN 3, robust 5 (of 10).
 #[test]
-fn planar_rotation_on_arms_with_a_25_percent_model_error_p_fails_on_most_qn_and_robust_converge() {
-    use vservo::cli::sweep::{run_sweep, success_rates, ModelError, Sweep};
+fn robot_rows_on_arms_with_a_model_error_p_fails_on_translation_and_rotation_qn_and_robust_converge(
+) {
+    use vservo::cli::sweep::{run_sweep, success_rates, Sweep};
     let opts = RunOptions {
         trace_every_frames: 0,
         ..Default::default()
     };
-    let m = ModelError {
-        fraction: 0.25,
-        draws: 10,
-    };
+    let m = arms_with_a_model_error();
     let points = run_sweep(Sweep::RobotRows, &Kind::ALL, None, Some(m), &opts, &|| {}).unwrap();
     let rates = success_rates(&points, &Kind::ALL);
-    let ok = |row: f64, k: Kind| {
-        let r = rates
-            .iter()
-            .find(|r| r.value == row && r.controller == k.name())
-            .unwrap();
-        assert_eq!(r.runs, 10);
-        r.converged
+    let ok = |row: f64| {
+        Kind::ALL.map(|k| {
+            let r = rates
+                .iter()
+                .find(|r| r.value == row && r.controller == k.name())
+                .unwrap();
+            assert_eq!(r.runs, 10);
+            r.converged
+        })
     };
-    let (p, q, r) = (
-        ok(2.0, Kind::Proportional),
-        ok(2.0, Kind::QuasiNewton),
-        ok(2.0, Kind::Robust),
-    );
-    assert!(
-        p <= 5 && q >= 8 && r == 10,
-        "P {p}/10, QN {q}/10, robust {r}/10"
-    );
-    // The translation row: every law converges on most arms, the robust law on all.
-    let (p, q, r) = (
-        ok(1.0, Kind::Proportional),
-        ok(1.0, Kind::QuasiNewton),
-        ok(1.0, Kind::Robust),
-    );
+    let [p, q, r] = ok(1.0);
     assert!(
         p >= 6 && q >= 6 && r == 10,
-        "P {p}/10, QN {q}/10, robust {r}/10"
+        "translation: P {p}, QN {q}, robust {r} of 10"
     );
-    // The 3D scene: the robust law is the one that converges most often.
-    let (p, q, r) = (
-        ok(3.0, Kind::Proportional),
-        ok(3.0, Kind::QuasiNewton),
-        ok(3.0, Kind::Robust),
+    let [p, q, r] = ok(2.0);
+    assert!(
+        p <= 5 && q >= 8 && r == 10,
+        "translation + rotation: P {p}, QN {q}, robust {r}"
     );
-    assert!(r > p && r > q, "P {p}/10, QN {q}/10, robust {r}/10");
+    let [p, q, r] = ok(3.0);
+    assert!(r > p && r > q, "3D scene: P {p}, QN {q}, robust {r} of 10");
+}
+
+/// The initial-rotation row on the same arms: P fails on most arms from 30 deg and
+/// quasi-Newton from 45 deg, as on the reference's arm, while the robust law converges on
+/// every arm at both. Measured: P 4/10 at 30 deg, quasi-Newton 4/10 at 45 deg.
+#[test]
+fn initial_rotation_on_arms_with_a_model_error_p_fails_from_30_deg_and_qn_from_45() {
+    let m = arms_with_a_model_error();
+    let converged = |deg: f64, k: Kind| {
+        (1..=m.draws)
+            .filter(|&d| {
+                let s = initial_rotation(deg)
+                    .with_model_error(m.jacobian, m.hand_eye_deg, d)
+                    .unwrap();
+                go(&s, k).converged
+            })
+            .count()
+    };
+    let (p30, r30, q45, r45) = std::thread::scope(|t| {
+        let p30 = t.spawn(|| converged(30.0, Kind::Proportional));
+        let q45 = t.spawn(|| converged(45.0, Kind::QuasiNewton));
+        let r30 = converged(30.0, Kind::Robust);
+        let r45 = converged(45.0, Kind::Robust);
+        (p30.join().unwrap(), r30, q45.join().unwrap(), r45)
+    });
+    assert!(p30 <= 5 && r30 == 10, "30 deg: P {p30}, robust {r30} of 10");
+    assert!(
+        q45 <= 5 && r45 == 10,
+        "45 deg: QN {q45}, robust {r45} of 10"
+    );
 }

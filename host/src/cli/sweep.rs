@@ -67,38 +67,55 @@ pub struct Args {
     #[arg(long, value_name = "RAD_S")]
     pub max_joint_speed: Option<f64>,
     /// Run on arms whose model is wrong: up to this fraction of error in every image-Jacobian
-    /// entry, drawn once per run (the reference's simulation used 0.25).
+    /// entry, drawn once per arm (the reference's simulation used 0.25).
     #[arg(long, value_name = "FRACTION")]
     pub model_error: Option<f64>,
-    /// Number of model-error draws per point (seeds 1..N; needs --model-error) [default: 10]
+    /// Run on arms whose camera mounting is off by up to this many degrees about each axis,
+    /// drawn once per arm.
+    #[arg(long, value_name = "DEG")]
+    pub hand_eye_error: Option<f64>,
+    /// Number of arms (model-error draws, seeds 1..N) per point; needs --model-error or
+    /// --hand-eye-error [default: 10]
     #[arg(long, value_name = "N")]
     pub draws: Option<u64>,
 }
 
-/// The model-error draws of a sweep: none, or `draws` of up to `fraction` error.
+/// The model-error draws of a sweep: `draws` arms, each with its own fixed errors.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct ModelError {
     /// Largest error of each image-Jacobian entry (fraction).
-    pub fraction: f64,
+    pub jacobian: f64,
+    /// Largest error of the camera mounting about each axis (deg).
+    pub hand_eye_deg: f64,
     /// Draws per point (seeds 1..=draws).
     pub draws: u64,
 }
 
 impl ModelError {
-    /// From `--model-error` and `--draws`; `--draws` alone or out of 1..=1000 is an error.
-    pub fn from_flags(fraction: Option<f64>, draws: Option<u64>) -> anyhow::Result<Option<Self>> {
-        match (fraction, draws) {
-            (None, None) => Ok(None),
-            (None, Some(_)) => anyhow::bail!("--draws needs --model-error"),
-            (Some(fraction), draws) => {
-                let draws = draws.unwrap_or(10);
-                anyhow::ensure!(
-                    (1..=1000).contains(&draws),
-                    "--draws must be in 1..=1000, got {draws}"
-                );
-                Ok(Some(ModelError { fraction, draws }))
-            }
+    /// From `--model-error`, `--hand-eye-error` and `--draws`: none without the first two;
+    /// `--draws` alone or out of 1..=1000 is an error.
+    pub fn from_flags(
+        jacobian: Option<f64>,
+        hand_eye_deg: Option<f64>,
+        draws: Option<u64>,
+    ) -> anyhow::Result<Option<Self>> {
+        if jacobian.is_none() && hand_eye_deg.is_none() {
+            anyhow::ensure!(
+                draws.is_none(),
+                "--draws needs --model-error or --hand-eye-error"
+            );
+            return Ok(None);
         }
+        let draws = draws.unwrap_or(10);
+        anyhow::ensure!(
+            (1..=1000).contains(&draws),
+            "--draws must be in 1..=1000, got {draws}"
+        );
+        Ok(Some(ModelError {
+            jacobian: jacobian.unwrap_or(0.0),
+            hand_eye_deg: hand_eye_deg.unwrap_or(0.0),
+            draws,
+        }))
     }
 }
 
@@ -162,11 +179,11 @@ pub fn run_sweep(
             None => vec![(None, s)],
             Some(m) => (1..=m.draws)
                 .map(|d| {
-                    let s = s.clone().with_model_error(m.fraction, d)?;
+                    let s = s.clone().with_model_error(m.jacobian, m.hand_eye_deg, d)?;
                     Ok((Some(d), s))
                 })
                 .collect::<Result<_, crate::sim::scenario::ScenarioError>>()
-                .context("--model-error")?,
+                .context("--model-error or --hand-eye-error")?,
         };
         for (d, s) in draws {
             jobs.extend(kinds.iter().map(|k| (v, d, s.clone(), *k)));
@@ -193,7 +210,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Controllers::Proportional => vec![Kind::Proportional],
         Controllers::QuasiNewton => vec![Kind::QuasiNewton],
     };
-    let model_error = ModelError::from_flags(args.model_error, args.draws)?;
+    let model_error = ModelError::from_flags(args.model_error, args.hand_eye_error, args.draws)?;
     let draws = model_error.map_or(1, |m| m.draws) as usize;
     let n = scenarios(args.sweep).len() * kinds.len() * draws;
     let bar = indicatif::ProgressBar::new(n as u64);

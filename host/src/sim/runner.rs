@@ -128,7 +128,7 @@ pub struct SimResult {
 pub type RunError = super::world::WorldError;
 
 /// The controller's model for a scenario: nominal robot, estimated camera (with the scenario's
-/// intrinsic error), depth source and Jacobian error.
+/// intrinsic and mounting errors), depth source and Jacobian error.
 pub fn controller_model(s: &Scenario, world: &World, robot: &Robot) -> VisualModel {
     let mut k = world.camera.intrinsics;
     let e = s.intrinsics_error;
@@ -138,7 +138,7 @@ pub fn controller_model(s: &Scenario, world: &World, robot: &Robot) -> VisualMod
     k.v0 += e * 0.1 * k.height as f64;
     let camera = Camera {
         intrinsics: k,
-        ..world.camera
+        tool_to_camera: world.camera.tool_to_camera * hand_eye_error(s),
     };
     let depth = match (s.jacobian_depth_cm, s.depth_source) {
         (Some(z), _) => DepthSource::Fixed(z / 100.0),
@@ -148,6 +148,24 @@ pub fn controller_model(s: &Scenario, world: &World, robot: &Robot) -> VisualMod
     };
     VisualModel::new(robot.clone(), camera, world.desired_depths.clone(), depth)
         .with_jacobian_error(s.jacobian_error, s.seed, s.jacobian_error_mode)
+}
+
+/// The scenario's error of the controller's camera mounting: a rotation by up to
+/// `hand_eye_error_deg` about each camera axis, drawn once from the seed (its own stream, so
+/// the Jacobian error of the same seed is unchanged).
+pub fn hand_eye_error(s: &Scenario) -> nalgebra::Isometry3<f64> {
+    use rand::{Rng, SeedableRng};
+    let max = s.hand_eye_error_deg.to_radians();
+    if max <= 0.0 {
+        return nalgebra::Isometry3::identity();
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(s.seed.wrapping_add(1000));
+    let mut angle = || rng.random_range(-max..=max);
+    let (rx, ry, rz) = (angle(), angle(), angle());
+    nalgebra::Isometry3::from_parts(
+        nalgebra::Translation3::identity(),
+        nalgebra::UnitQuaternion::from_euler_angles(rx, ry, rz),
+    )
 }
 
 /// The plant for a scenario (rigid-body arm if the scenario asks for the reference's model).

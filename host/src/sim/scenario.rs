@@ -136,6 +136,11 @@ pub struct Scenario {
     /// fraction of a tenth of the image size).
     #[serde(default)]
     pub intrinsics_error: f64,
+    /// Error of the controller's camera mounting (tool to camera): up to this many degrees
+    /// about each of the camera's axes, drawn once from `seed`. A camera mount measured by hand
+    /// rather than hand-eye calibrated is off by a few degrees.
+    #[serde(default)]
+    pub hand_eye_error_deg: f64,
     /// Gaussian pixel noise (px, standard deviation).
     #[serde(default)]
     pub pixel_noise_px: f64,
@@ -250,6 +255,7 @@ impl Scenario {
             jacobian_error: 0.0,
             jacobian_error_mode: ErrorMode::default(),
             intrinsics_error: 0.0,
+            hand_eye_error_deg: 0.0,
             pixel_noise_px: 0.0,
             duration_s: default_duration(),
             camera: default_camera(),
@@ -304,14 +310,21 @@ impl Scenario {
         Err(ScenarioError::Unknown(name_or_path.to_string()))
     }
 
-    /// The scenario on an arm whose model is wrong by a fixed amount: up to `fraction` of error in
-    /// every image-Jacobian entry, drawn once (`jacobian_error_mode = "fixed"`) from draw number
-    /// `draw` (the seed). The reference injected "up to 25 % random error in every entry of J" in
-    /// its simulation; on its arm the model was wrong by an unknown, constant amount, which is
-    /// what a fixed draw stands for. Several draws give each law's success rate over such arms.
-    pub fn with_model_error(mut self, fraction: f64, draw: u64) -> Result<Scenario, ScenarioError> {
-        self.jacobian_error = fraction;
+    /// The scenario on an arm whose model is wrong by a fixed amount, drawn once from draw
+    /// number `draw` (the seed): up to `jacobian` of error in every image-Jacobian entry
+    /// (`jacobian_error_mode = "fixed"`) and a camera mounting off by up to `hand_eye_deg` about
+    /// each axis. The reference injected "up to 25 % random error in every entry of J" in its
+    /// simulation; on its arm the model was wrong by an unknown, constant amount, which is what
+    /// a fixed draw stands for. Several draws give each law's success rate over such arms.
+    pub fn with_model_error(
+        mut self,
+        jacobian: f64,
+        hand_eye_deg: f64,
+        draw: u64,
+    ) -> Result<Scenario, ScenarioError> {
+        self.jacobian_error = jacobian;
         self.jacobian_error_mode = ErrorMode::Fixed;
+        self.hand_eye_error_deg = hand_eye_deg;
         self.seed = draw;
         self.validate()?;
         Ok(self)
@@ -399,6 +412,13 @@ impl Scenario {
             return bad(
                 "camera_fps",
                 format!("must be in 1..1000, got {}", self.camera_fps),
+            );
+        }
+        if !(self.hand_eye_error_deg.is_finite() && (0.0..=45.0).contains(&self.hand_eye_error_deg))
+        {
+            return bad(
+                "hand_eye_error_deg",
+                format!("must be in 0..45 deg, got {}", self.hand_eye_error_deg),
             );
         }
         if let Some(m) = self.pinv_damping {
