@@ -124,7 +124,7 @@ impl ModelError {
 pub struct Point {
     /// Swept value (cm, deg or position number).
     pub value: f64,
-    /// Model-error draw (its seed); none without `--model-error`.
+    /// Model-error draw (its seed); none without a model error.
     pub draw: Option<u64>,
     /// Run summary.
     pub summary: Summary,
