@@ -197,8 +197,8 @@ fn robot_rows_on_arms_with_a_model_error_p_fails_on_translation_and_rotation_qn_
     assert!(r > p && r > q, "3D scene: P {p}, QN {q}, robust {r} of 10");
 }
 
-/// The initial-rotation row on the same arms: P fails on most arms from 30 deg and
-/// quasi-Newton from 45 deg, as on the reference's arm, while the robust law converges on
+/// The initial-rotation row on the same arms: P fails on most arms at 30 deg and
+/// quasi-Newton at 45 deg, as on the reference's arm, while the robust law converges on
 /// every arm at both. Measured: P 4/10 at 30 deg, quasi-Newton 4/10 at 45 deg.
 #[test]
 fn initial_rotation_on_arms_with_a_model_error_p_fails_from_30_deg_and_qn_from_45() {
