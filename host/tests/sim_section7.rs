@@ -201,7 +201,7 @@ fn robot_rows_on_arms_with_a_model_error_p_fails_on_translation_and_rotation_qn_
 /// quasi-Newton at 45 deg, as on the reference's arm, while the robust law converges on
 /// every arm at both. Measured: P 4/10 at 30 deg, quasi-Newton 4/10 at 45 deg.
 #[test]
-fn initial_rotation_on_arms_with_a_model_error_p_fails_from_30_deg_and_qn_from_45() {
+fn initial_rotation_on_arms_with_a_model_error_p_fails_at_30_deg_and_qn_at_45() {
     let m = arms_with_a_model_error();
     let converged = |deg: f64, k: Kind| {
         (1..=m.draws)
