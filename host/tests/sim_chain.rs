@@ -5,6 +5,7 @@
 use vservo::control::Kind;
 use vservo::servo::EndReason;
 use vservo::sim::chain::{run_chain, BusKind, ChainOptions, ChainResult, Fault, FeatureMode};
+use vservo::sim::scenario::TargetKind;
 use vservo::sim::{RunOptions, Scenario};
 
 fn scenario(name: &str) -> Scenario {
@@ -63,11 +64,25 @@ fn exact_features_through_the_bus_behave_like_the_direct_model() {
     assert!(b.final_pose_error_cm < 0.5, "{b:?}");
 }
 
-/// The tracker follows markers that grow 1.5x as the camera comes 52.5 cm closer, and reaches
-/// the goal without flagging any of them lost (a looser drift-correction fit once lost one
-/// there, at 1.9 px from the goal).
+/// The tracker follows markers that grow 1.5x as the camera comes 52.5 cm closer (a start
+/// 52.5 cm farther than a 100 cm taught pose), and reaches the goal without flagging any of
+/// them lost (a looser drift-correction fit once lost one there, at 1.9 px from the goal).
 #[test]
 fn tracked_markers_growing_by_half_are_followed_to_the_goal() {
+    let mut s = Scenario::new("farther-52.5", TargetKind::PlanarSquare, 100.0);
+    s.camera_offset.translation_cm = [0.0, 0.0, -52.5];
+    let r = run_chain(&s, Kind::Robust, &ChainOptions::default(), None, None).expect("chain runs");
+    let m = &r.sim.summary;
+    assert!(m.converged && !m.features_lost, "{m:?}");
+    assert!(m.final_feature_error_px < 2.0, "{m:?}");
+    assert!(r.boards_stopped);
+}
+
+/// The initial-depth row's hardest step through the whole chain: the markers start 1.8x their
+/// taught size, 19 px inside the image's edge, and shrink as the robust law backs the camera
+/// away; the tracker follows them to the goal.
+#[test]
+fn tracked_markers_shrinking_from_the_image_edge_are_followed_to_the_goal() {
     let r = chain("initial-depth-52.5", ChainOptions::default());
     let m = &r.sim.summary;
     assert!(m.converged && !m.features_lost, "{m:?}");

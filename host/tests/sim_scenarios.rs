@@ -23,6 +23,28 @@ fn every_builtin_scenario_sets_up_in_the_workspace_and_in_view() {
     }
 }
 
+/// The taught camera goes where a scenario puts it (the target below it, at the desired depth),
+/// and a taught pose out of the arm's reach is an error that says so, not a panic.
+#[test]
+fn the_taught_camera_goes_where_the_scenario_puts_it() {
+    let robot = vservo::robot::Robot::puma560();
+    let text =
+        "target = \"planar-square\"\ndesired_depth_cm = 100\ntaught_camera_cm = [45, -10, 50]\n";
+    let s = Scenario::from_toml(text, "t.toml").unwrap();
+    let w = World::new(&s, &robot).unwrap();
+    let c = w.desired_camera.translation.vector;
+    assert!(
+        (c - nalgebra::Vector3::new(0.45, -0.10, 0.50)).norm() < 1e-9,
+        "{c}"
+    );
+    let centre = w.target_frame.translation.vector;
+    assert!((centre.z - (0.50 - 1.0)).abs() < 1e-9, "{centre}");
+    let far =
+        Scenario::from_toml(&text.replace("[45, -10, 50]", "[95, 90, 90]"), "t.toml").unwrap();
+    let e = World::new(&far, &robot).unwrap_err().to_string();
+    assert!(e.contains("out of the arm's reach"), "{e}");
+}
+
 #[test]
 fn every_target_and_error_mode_is_spelled_as_documented() {
     use vservo::control::model::ErrorMode;
@@ -73,6 +95,12 @@ fn unknown_keys_and_bad_values_name_the_key() {
     assert!(e.contains("max_joint_speed_rad_s"), "{e}");
     let e = err(&format!("{base}pinv_damping = -1\n"));
     assert!(e.contains("pinv_damping") && e.contains(">= 0"), "{e}");
+    let e = err(&format!("{base}taught_camera_cm = [50, -15, 300]\n"));
+    assert!(
+        e.contains("taught_camera_cm") && e.contains("100 cm"),
+        "{e}"
+    );
+    assert!(err(&format!("{base}taught_camera_cm = [50, -15]\n")).contains("taught_camera_cm"));
     assert!(err("desired_depth_cm = 100\n").contains("target"));
     assert!(matches!(
         Scenario::load("no-such-scenario"),

@@ -3,7 +3,7 @@
 //! Each run simulates at most the scenario's duration at 1 kHz and stops 3 s after settling.
 
 use vservo::control::Kind;
-use vservo::sim::scenario::{initial_rotation, jacobian_depth, target_position};
+use vservo::sim::scenario::{initial_depth, initial_rotation, jacobian_depth, target_position};
 use vservo::sim::{run, RunOptions, Scenario, Summary};
 
 fn go(s: &Scenario, k: Kind) -> Summary {
@@ -103,15 +103,46 @@ fn initial_rotation_robust_converges_from_65_degrees_where_the_others_lose_the_v
     }
 }
 
-/// The P law's outcome on the initial-depth row hinges on the cap on joint reference speeds,
-/// which the reference does not give: capped at 1 rad/s (the default) P converges from 52.5 cm;
-/// uncapped it loses the features there, as on the reference's arm. The robust controller
-/// converges either way.
+/// The initial-depth row (the camera starts closer): P loses the view at 52.5 cm, as on the
+/// reference's arm, and converges from 30 cm; the robust law converges from every step and
+/// settles before quasi-Newton above 28 cm. Measured: P lost at 37.5, 45 and 52.5 cm; robust
+/// 1.7-3.4 s at every step; quasi-Newton 6.0 s at 30 cm, lost at 52.5.
 #[test]
-fn initial_depth_52_5_proportional_loses_the_view_without_the_joint_speed_cap() {
-    let mut s = named("initial-depth-52.5");
-    let capped = go(&s, Kind::Proportional);
-    assert!(capped.converged, "{capped:?}");
+fn initial_depth_proportional_loses_the_view_at_52_5_cm_and_robust_converges_from_every_step() {
+    let step = |k: u32| initial_depth(7.5 * k as f64);
+    let p30 = go(&step(4), Kind::Proportional);
+    assert!(p30.converged && !p30.features_lost, "30 cm: {p30:?}");
+    let p = go(&step(7), Kind::Proportional);
+    assert!(!p.converged && p.features_lost, "52.5 cm: {p:?}");
+    // The controlled stop holds with bounded torque (the drives' stall torque is 224 N m).
+    assert!(p.max_torque_nm <= 225.0, "{p:?}");
+    for k in 1..=7 {
+        let r = go(&step(k), Kind::Robust);
+        assert!(
+            r.converged && !r.features_lost,
+            "{} cm: {r:?}",
+            7.5 * k as f64
+        );
+        if k >= 4 {
+            let q = go(&step(k), Kind::QuasiNewton);
+            if let Some(tq) = q.settling_time_s {
+                assert!(
+                    r.settling_time_s.unwrap() < tq,
+                    "{} cm: {r:?}\n{q:?}",
+                    7.5 * k as f64
+                );
+            }
+        }
+    }
+}
+
+/// The P law's failure on the initial-depth row moves with the cap on joint reference speeds,
+/// which the reference does not give: capped at 1 rad/s (the default) P converges from 30 cm;
+/// uncapped it loses the features there. Measured uncapped: P and quasi-Newton lost from
+/// 22.5 cm, robust from 45 cm.
+#[test]
+fn initial_depth_30_proportional_loses_the_view_without_the_joint_speed_cap() {
+    let mut s = initial_depth(30.0);
     s.max_joint_speed_rad_s = Some(10.0);
     let p = go(&s, Kind::Proportional);
     assert!(!p.converged && p.features_lost, "{p:?}");
@@ -225,4 +256,30 @@ fn initial_rotation_on_arms_with_a_model_error_p_fails_at_30_deg_and_qn_at_45() 
         q45 <= 5 && r45 == 10,
         "45 deg: QN {q45}, robust {r45} of 10"
     );
+}
+
+/// The initial-depth row on the same arms: P converges on most arms from a small step and on
+/// almost none from 52.5 cm, while the robust law converges on most arms there.
+/// Measured: P 7/10 at 22.5 cm and 0/10 at 52.5 cm; robust 7/10 at 52.5 cm.
+#[test]
+fn initial_depth_on_arms_with_a_model_error_p_fails_at_52_5_cm_and_robust_converges() {
+    let m = arms_with_a_model_error();
+    let converged = |dz: f64, k: Kind| {
+        (1..=m.draws)
+            .filter(|&d| {
+                let s = initial_depth(dz)
+                    .with_model_error(m.jacobian, m.hand_eye_deg, d)
+                    .unwrap();
+                go(&s, k).converged
+            })
+            .count()
+    };
+    let (p22, p52, r52) = std::thread::scope(|t| {
+        let p22 = t.spawn(|| converged(22.5, Kind::Proportional));
+        let p52 = converged(52.5, Kind::Proportional);
+        let r52 = converged(52.5, Kind::Robust);
+        (p22.join().unwrap(), p52, r52)
+    });
+    assert!(p22 >= 6, "22.5 cm: P {p22} of 10");
+    assert!(p52 <= 1 && r52 >= 6, "52.5 cm: P {p52}, robust {r52} of 10");
 }

@@ -163,6 +163,12 @@ pub struct Scenario {
     /// Yaw of the target (and the taught pose) about the vertical (deg).
     #[serde(default)]
     pub target_yaw_deg: f64,
+    /// Where the taught (desired) camera sits in the arm's base frame before `target_place_cm`
+    /// (cm); unset: `sim::world::DESIRED_CAMERA_XY` and `DESIRED_CAMERA_Z`, 30 cm above the base
+    /// frame. A row whose start is far below the taught pose needs it higher, or the arm cannot
+    /// reach the start.
+    #[serde(default)]
+    pub taught_camera_cm: Option<[f64; 3]>,
     /// Target motion.
     #[serde(default)]
     pub target_motion: TargetMotion,
@@ -263,6 +269,7 @@ impl Scenario {
             view_limits: true,
             target_place_cm: [0.0; 2],
             target_yaw_deg: 0.0,
+            taught_camera_cm: None,
             target_motion: TargetMotion::default(),
             rigid_body_arm: false,
             seed: default_seed(),
@@ -440,6 +447,14 @@ impl Scenario {
                 "must be finite and within +-40 cm".into(),
             );
         }
+        if let Some(c) = self.taught_camera_cm {
+            if !finite(&c) || c.iter().any(|x| x.abs() > 100.0) {
+                return bad(
+                    "taught_camera_cm",
+                    "must be three finite coordinates within +-100 cm".into(),
+                );
+            }
+        }
         if !(self.target_yaw_deg.is_finite() && self.target_yaw_deg.abs() <= 180.0) {
             return bad("target_yaw_deg", "must be within +-180 deg".into());
         }
@@ -527,16 +542,35 @@ fn fmt_step(x: f64) -> String {
     }
 }
 
-/// Initial-depth scenario: the camera starts `dz_cm` farther from the target than taught.
+/// Desired depth of the initial-depth row (cm): the smallest 10 cm step at which the 52.5 cm
+/// start still has every feature in the view with the tracker's 12 px margin (the desired
+/// square spans +-125 px, so the start's spans 125 Z* / (Z* - 52.5) px; 116 cm is the least).
+pub const INITIAL_DEPTH_DESIRED_CM: f64 = 120.0;
+/// Height of the initial-depth row's taught camera above the base frame (cm): the lowest 5 cm
+/// step from which the arm reaches the 52.5 cm start with every joint 10 deg or more inside its
+/// limits (from the default 30 cm it reaches 30 cm down, then joint 2 stops it).
+pub const INITIAL_DEPTH_TAUGHT_Z_CM: f64 = 55.0;
+
+/// Initial-depth scenario: the camera starts `dz_cm` closer to the target than taught, along
+/// its optical axis. *Reading*: the reference does not say which way. Closer is the way that
+/// makes a large step hard (the features spread towards the edges of the image and the P law's
+/// speed, proportional to the error, is largest there); starting farther, the error in pixels
+/// shrinks and every law converges from every step (README, "§7 in simulation").
 pub fn initial_depth(dz_cm: f64) -> Scenario {
-    sc(
+    let mut s = sc(
         &format!("initial-depth-{}", fmt_step(dz_cm)),
-        "§7 initial depth error: the camera starts farther along its optical axis (Z = 100 cm)",
+        "§7 initial depth error: the camera starts closer along its optical axis (Z = 120 cm)",
         TargetKind::PlanarSquare,
-        100.0,
-        [0.0, 0.0, -dz_cm],
+        INITIAL_DEPTH_DESIRED_CM,
+        [0.0, 0.0, dz_cm],
         [0.0; 3],
-    )
+    );
+    s.taught_camera_cm = Some([
+        crate::sim::world::DESIRED_CAMERA_XY[0] * 100.0,
+        crate::sim::world::DESIRED_CAMERA_XY[1] * 100.0,
+        INITIAL_DEPTH_TAUGHT_Z_CM,
+    ]);
+    s
 }
 
 /// Initial-rotation scenario: the camera starts turned `deg` about the vertical (its optical

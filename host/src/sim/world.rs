@@ -140,9 +140,13 @@ impl Default for Rig {
 }
 
 impl World {
-    /// Builds the world of `s` on the default rig.
+    /// Builds the world of `s` on the default rig, with the taught camera where `s` puts it.
     pub fn new(s: &Scenario, robot: &Robot) -> Result<World, WorldError> {
-        World::with_rig(s, robot, &Rig::default())
+        let mut rig = Rig::default();
+        if let Some(c) = s.taught_camera_cm {
+            rig.desired_camera = Vector3::from(c) / 100.0;
+        }
+        World::with_rig(s, robot, &rig)
     }
 
     /// Builds the world of `s` on `rig`.
