@@ -306,16 +306,21 @@ fn read_board(
                     }
                 }
             }
-        }
-        if tx
-            .send(Received {
-                at,
-                board: i,
-                bytes,
-            })
-            .is_err()
-        {
-            return;
+            // Hand the bytes to the host under the same lock that forwarded them, so the host
+            // receives them in wire order. Sent after the lock, a reader descheduled for a
+            // millisecond let the next board (which had already heard these bytes and
+            // answered) reach the host first: a sync reply order of 2, 1, 3, ... in CI.
+            // The channel is unbounded, so the send does not block.
+            if tx
+                .send(Received {
+                    at,
+                    board: i,
+                    bytes,
+                })
+                .is_err()
+            {
+                return;
+            }
         }
     }
 }
