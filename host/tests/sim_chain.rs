@@ -79,8 +79,8 @@ fn tracked_markers_growing_by_half_are_followed_to_the_goal() {
 }
 
 /// The initial-depth row's hardest step through the whole chain: the markers start 1.8x their
-/// taught size, 19 px inside the image's edge, and shrink as the robust law backs the camera
-/// away; the tracker follows them to the goal.
+/// taught size, 16 px inside the image's bottom edge, and shrink as the robust law backs the
+/// camera away; the tracker follows them to the goal.
 #[test]
 fn tracked_markers_shrinking_from_the_image_edge_are_followed_to_the_goal() {
     let r = chain("initial-depth-52.5", ChainOptions::default());

@@ -544,7 +544,8 @@ fn fmt_step(x: f64) -> String {
 
 /// Desired depth of the initial-depth row (cm): the smallest 10 cm step at which the 52.5 cm
 /// start still has every feature in the view with the tracker's 12 px margin (the desired
-/// square spans +-125 px, so the start's spans 125 Z* / (Z* - 52.5) px; 116 cm is the least).
+/// square spans +-125 px, so the start's spans 125 Z* / (Z* - 52.5) px; about 117 cm is the
+/// least).
 pub const INITIAL_DEPTH_DESIRED_CM: f64 = 120.0;
 /// Height of the initial-depth row's taught camera above the base frame (cm): the lowest 5 cm
 /// step from which the arm reaches the 52.5 cm start with every joint 10 deg or more inside its
