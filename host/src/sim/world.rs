@@ -140,17 +140,17 @@ impl Default for Rig {
 }
 
 impl World {
-    /// Builds the world of `s` on the default rig, with the taught camera where `s` puts it.
+    /// Builds the world of `s` on the default rig.
     pub fn new(s: &Scenario, robot: &Robot) -> Result<World, WorldError> {
-        let mut rig = Rig::default();
-        if let Some(c) = s.taught_camera_cm {
-            rig.desired_camera = Vector3::from(c) / 100.0;
-        }
-        World::with_rig(s, robot, &rig)
+        World::with_rig(s, robot, &Rig::default())
     }
 
-    /// Builds the world of `s` on `rig`.
+    /// Builds the world of `s` on `rig`; the scenario's `taught_camera_cm`, when set, places
+    /// the desired camera instead of the rig's.
     pub fn with_rig(s: &Scenario, robot: &Robot, rig: &Rig) -> Result<World, WorldError> {
+        let taught = s
+            .taught_camera_cm
+            .map_or(rig.desired_camera, |c| Vector3::from(c) / 100.0);
         let k = intrinsics(s.camera);
         let camera = Camera {
             intrinsics: k,
@@ -169,7 +169,7 @@ impl World {
         let place = Vector3::new(s.target_place_cm[0], s.target_place_cm[1], 0.0) / 100.0;
         let rot = yaw * down;
         // Place is along the desired camera's x and y (in the table plane).
-        let pos = rig.desired_camera + rot * place;
+        let pos = taught + rot * place;
         let desired_camera = Isometry3::from_parts(Translation3::from(pos), rot);
         let to_centre = Isometry3::translation(0.0, 0.0, z);
         let target_frame = desired_camera * to_centre;
