@@ -72,10 +72,7 @@ fn tracked_markers_growing_by_half_are_followed_to_the_goal() {
     let mut s = Scenario::new("farther-52.5", TargetKind::PlanarSquare, 100.0);
     s.camera_offset.translation_cm = [0.0, 0.0, -52.5];
     let r = run_chain(&s, Kind::Robust, &ChainOptions::default(), None, None).expect("chain runs");
-    let m = &r.sim.summary;
-    assert!(m.converged && !m.features_lost, "{m:?}");
-    assert!(m.final_feature_error_px < 2.0, "{m:?}");
-    assert!(r.boards_stopped);
+    assert_tracked_to_the_goal(&r);
 }
 
 /// The initial-depth row's hardest step through the whole chain: the markers start 1.8x their
@@ -84,6 +81,11 @@ fn tracked_markers_growing_by_half_are_followed_to_the_goal() {
 #[test]
 fn tracked_markers_shrinking_from_the_image_edge_are_followed_to_the_goal() {
     let r = chain("initial-depth-52.5", ChainOptions::default());
+    assert_tracked_to_the_goal(&r);
+}
+
+/// Converged with no feature flagged lost, under 2 px at the end, every board stopped.
+fn assert_tracked_to_the_goal(r: &ChainResult) {
     let m = &r.sim.summary;
     assert!(m.converged && !m.features_lost, "{m:?}");
     assert!(m.final_feature_error_px < 2.0, "{m:?}");

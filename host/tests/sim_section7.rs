@@ -188,6 +188,20 @@ fn arms_with_a_model_error() -> vservo::cli::sweep::ModelError {
     }
 }
 
+/// On how many of those arms controller `k` converges in scenario `s`.
+fn arms_converged(s: &Scenario, k: Kind) -> usize {
+    let m = arms_with_a_model_error();
+    (1..=m.draws)
+        .filter(|&d| {
+            let s = s
+                .clone()
+                .with_model_error(m.jacobian, m.hand_eye_deg, d)
+                .unwrap();
+            go(&s, k).converged
+        })
+        .count()
+}
+
 /// The three on-robot rows on those arms rank the laws as the reference found them: on
 /// translation + rotation the P law fails on most arms while quasi-Newton and the robust law
 /// converge; on the 3D scene the robust law converges most often.
@@ -233,17 +247,7 @@ fn robot_rows_on_arms_with_a_model_error_p_fails_on_translation_and_rotation_qn_
 /// every arm at both. Measured: P 4/10 at 30 deg, quasi-Newton 4/10 at 45 deg.
 #[test]
 fn initial_rotation_on_arms_with_a_model_error_p_fails_at_30_deg_and_qn_at_45() {
-    let m = arms_with_a_model_error();
-    let converged = |deg: f64, k: Kind| {
-        (1..=m.draws)
-            .filter(|&d| {
-                let s = initial_rotation(deg)
-                    .with_model_error(m.jacobian, m.hand_eye_deg, d)
-                    .unwrap();
-                go(&s, k).converged
-            })
-            .count()
-    };
+    let converged = |deg: f64, k: Kind| arms_converged(&initial_rotation(deg), k);
     let (p30, r30, q45, r45) = std::thread::scope(|t| {
         let p30 = t.spawn(|| converged(30.0, Kind::Proportional));
         let q45 = t.spawn(|| converged(45.0, Kind::QuasiNewton));
@@ -263,17 +267,7 @@ fn initial_rotation_on_arms_with_a_model_error_p_fails_at_30_deg_and_qn_at_45() 
 /// Measured: P 7/10 at 22.5 cm and 0/10 at 52.5 cm; robust 7/10 at 52.5 cm.
 #[test]
 fn initial_depth_on_arms_with_a_model_error_p_fails_at_52_5_cm_and_robust_converges() {
-    let m = arms_with_a_model_error();
-    let converged = |dz: f64, k: Kind| {
-        (1..=m.draws)
-            .filter(|&d| {
-                let s = initial_depth(dz)
-                    .with_model_error(m.jacobian, m.hand_eye_deg, d)
-                    .unwrap();
-                go(&s, k).converged
-            })
-            .count()
-    };
+    let converged = |dz: f64, k: Kind| arms_converged(&initial_depth(dz), k);
     let (p22, p52, r52) = std::thread::scope(|t| {
         let p22 = t.spawn(|| converged(22.5, Kind::Proportional));
         let p52 = converged(52.5, Kind::Proportional);
