@@ -376,12 +376,14 @@ fn a_covered_lens_ends_the_run_in_a_hold_and_then_every_joint_stopped() {
     let r = report(&text);
     assert_eq!(r["end"]["kind"], "features-lost", "{text}");
     assert_eq!(r["joints_stopped"], true);
-    // Lost after the cover went on, and the run ended soon after (the hold, then the stop).
+    // Lost after the cover went on (the window and `lost_at_s` are on one clock, so however
+    // long the start-up acquisition took, no frame before 0.5 s is dark), within a few frame
+    // periods of it, and the run ended soon after (the hold, then the stop).
     let lost = r["lost_at_s"].as_f64().expect("lost_at_s");
     let end = r["t_end"].as_f64().unwrap();
     println!("covered at 0.5 s: lost at {lost:.3} s, every joint stopped at {end:.3} s");
     assert!(
-        lost > 0.4 && end - lost < 2.0,
+        (0.5..1.5).contains(&lost) && end - lost < 2.0,
         "lost at {lost} s, ended at {end} s"
     );
     served.assert_stopped();

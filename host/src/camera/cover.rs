@@ -2,15 +2,19 @@
 //! the loop's lost-features stop on the bench (`vservo servo run --occlude T[+D]`) with any
 //! camera. A covered frame is the sensor's dark level and its noise, and nothing of the scene:
 //! even 2 % of the scene left in would be tracked (zero-mean NCC does not see contrast).
+//!
+//! The window is on the loop's clock (seconds from the backend's epoch, the clock of the
+//! report's `lost_at_s` and `t_end`), not from the first frame: the first frame is grabbed
+//! before the start-up acquisition, whose length depends on the machine.
 
 use super::{CameraError, CameraSource, Frame};
 use rand::{Rng, SeedableRng};
 use std::time::Instant;
 
-/// When the lens is covered, in seconds from the first frame.
+/// When the lens is covered, in seconds on the loop's clock.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CoverWindow {
-    /// Start (s after the first frame).
+    /// Start (s after the epoch).
     pub from_s: f64,
     /// Length (s); infinite: covered until the end.
     pub for_s: f64,
@@ -44,17 +48,18 @@ impl std::str::FromStr for CoverWindow {
 pub struct Covered {
     inner: Box<dyn CameraSource>,
     window: CoverWindow,
-    first: Option<Instant>,
+    epoch: Instant,
     rng: rand_chacha::ChaCha8Rng,
 }
 
 impl Covered {
-    /// Covers `inner`'s frames during `window`.
-    pub fn new(inner: Box<dyn CameraSource>, window: CoverWindow) -> Covered {
+    /// Covers `inner`'s frames exposed during `window`, counted from `epoch` (the loop's
+    /// clock: [`crate::servo::LiveBackend::epoch`]).
+    pub fn new(inner: Box<dyn CameraSource>, window: CoverWindow, epoch: Instant) -> Covered {
         Covered {
             inner,
             window,
-            first: None,
+            epoch,
             rng: rand_chacha::ChaCha8Rng::seed_from_u64(7),
         }
     }
@@ -76,8 +81,10 @@ impl CameraSource for Covered {
     }
     fn grab(&mut self) -> Result<Frame, CameraError> {
         let mut f = self.inner.grab()?;
-        let first = *self.first.get_or_insert(f.captured);
-        let t = f.captured.saturating_duration_since(first).as_secs_f64();
+        let t = f
+            .captured
+            .saturating_duration_since(self.epoch)
+            .as_secs_f64();
         let w = self.window;
         if t >= w.from_s && t - w.from_s < w.for_s {
             for p in f.image.data_mut() {
@@ -113,13 +120,15 @@ mod tests {
             img.save(&dir.path().join(format!("f{i}.png"))).unwrap();
         }
         let replay = ReplayCamera::open(dir.path().to_str().unwrap(), 20.0, false).unwrap();
-        // 20 Hz: frames at 0, 0.05, 0.10, ...; covered from 0.075 s for 0.1 s: frames 2 and 3.
+        // 20 Hz: frames at 0, 0.05, 0.10, ... after the epoch (the first is due when grabbed);
+        // covered from 0.075 s for 0.1 s: frames 2 and 3.
         let mut cam = Covered::new(
             Box::new(replay),
             CoverWindow {
                 from_s: 0.075,
                 for_s: 0.1,
             },
+            Instant::now(),
         );
         let means: Vec<f32> = (0..6).map(|_| cam.grab().unwrap().image.mean()).collect();
         let m0 = img.mean();

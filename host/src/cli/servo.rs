@@ -66,8 +66,8 @@ pub enum Command {
         /// Print the report as JSON.
         #[arg(long)]
         json: bool,
-        /// Rehearse losing the view: from T s after the first frame (for D s; default to the
-        /// end) the frames are black, as if a hand covered the lens. The loop must hold, then
+        /// Rehearse losing the view: from T s into the run (the clock of the report's times;
+        /// for D s, default to the end) the frames are black, as if a hand covered the lens. The loop must hold, then
         /// stop every joint.
         #[arg(long, value_name = "T[+D]")]
         occlude: Option<crate::camera::cover::CoverWindow>,
@@ -432,14 +432,19 @@ fn servo_run(
     let shared: SharedJoints = Arc::new(Mutex::new(read_pose(cfg)?));
     let joints = open_joints(cfg)?;
     let mut camera = open_camera(cfg, &shared)?;
-    if let Some(w) = occlude {
-        camera = Box::new(crate::camera::cover::Covered::new(camera, w));
-    }
     let first = camera.grab()?;
     let tracker = acquire(&goal_img, &desired, &first.image, tcfg)?;
-    let mut backend = LiveBackend::new(joints, stop_flag())
-        .publish_joints(shared)
-        .with_vision(camera, tracker);
+    let backend = LiveBackend::new(joints, stop_flag()).publish_joints(shared);
+    // The cover window counts on the loop's clock, so `--occlude T` and the report's
+    // `lost_at_s` share one origin however long the acquisition above took.
+    if let Some(w) = occlude {
+        camera = Box::new(crate::camera::cover::Covered::new(
+            camera,
+            w,
+            backend.epoch(),
+        ));
+    }
+    let mut backend = backend.with_vision(camera, tracker);
     let mut runlog = servo::log::RunLog::create(log, desired.len())?;
     let report = servo::run(
         &mut backend,

@@ -106,6 +106,12 @@ impl LiveBackend {
         }
     }
 
+    /// The instant the backend's clock counts from: [`Backend::now`], and so every time in the
+    /// loop's report (`lost_at_s`, `t_end`), is seconds since it.
+    pub fn epoch(&self) -> Instant {
+        self.start
+    }
+
     /// Where the loop publishes the measured joint angles (for a rendered camera).
     pub fn publish_joints(mut self, q: SharedJoints) -> Self {
         self.shared_q = Some(q);
