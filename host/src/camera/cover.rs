@@ -54,7 +54,7 @@ pub struct Covered {
 
 impl Covered {
     /// Covers `inner`'s frames exposed during `window`, counted from `epoch` (the loop's
-    /// clock: [`crate::servo::LiveBackend::epoch`]).
+    /// clock: [`crate::servo::live::LiveBackend::epoch`]).
     pub fn new(inner: Box<dyn CameraSource>, window: CoverWindow, epoch: Instant) -> Covered {
         Covered {
             inner,
