@@ -10,6 +10,9 @@ BUILD  := build
 LINKS  := 1 2 3 4 5 6
 HEXES  := $(foreach l,$(LINKS),$(BUILD)/joint-link$(l).hex)
 GPASM  ?= gpasm
+# Extra assembly-time options, e.g. GPASM_FLAGS="-D CMD_WATCHDOG_MS=0" (with
+# BUILD=build-nowatchdog to keep such images apart from the default ones).
+GPASM_FLAGS ?=
 CXX    ?= g++
 # gpsim-dev ships headers in /usr/include/gpsim and libgpsim.so but no .pc file;
 # its headers include glib.
@@ -27,7 +30,7 @@ $(BUILD):
 # The link number is an assembly-time define; joint.asm sets `radix dec`
 # before using it, so LINK=10..15 mean what they say.
 $(BUILD)/joint-link%.hex: joint.asm | $(BUILD)
-	$(GPASM) -D LINK=$* -o $@ joint.asm
+	$(GPASM) -D LINK=$* $(GPASM_FLAGS) -o $@ joint.asm
 
 $(BUILD)/libgpsim-bridge.so: gpsim-bridge/bridge.cc | $(BUILD)
 	$(CXX) -std=c++17 -O2 -g -Wall -fPIC -shared $(GPSIM_CFLAGS) -o $@ $< $(GPSIM_LIBS)

@@ -23,6 +23,8 @@
 ; Build (one image per link; the link is fixed at assembly time):
 ;       gpasm -p p18f1220 -D LINK=3 -o build/joint-link3.hex joint.asm
 ; Optional: -D RESYNC=0 builds the strict reference behaviour (no gap resync).
+;           -D CMD_WATCHDOG_MS=<1..262> sets the command watchdog period
+;           (default 100); -D CMD_WATCHDOG_MS=0 assembles the watchdog out.
 ; See README.md and the Makefile.
 ;
 ; Wire-compatible improvements over the reference firmware:
@@ -42,6 +44,13 @@
 ;   * ADCON2 = 0x0A (hardware acquisition time 2 Tad) instead of the listing's
 ;     0x02; see the ADC set-up below for why.
 ;
+; Safety addition (no byte on the wire changes):
+;   * Command watchdog: if no complete command for THIS link (ops 0..4) has
+;     arrived for CMD_WATCHDOG_MS (100 ms by default), the PWM duty goes to 0
+;     and the direction pin low, as a "PWM 0" command would leave them. A
+;     crashed or unplugged PC then stops the joint instead of leaving the last
+;     duty applied. Timed by Timer1, which nothing else uses; see wdt_rearm.
+;
 ; Pins (PIC18F1220, 18-pin):
 ;   RA0/AN0   analog input (motor current / potentiometer), read by op 4
 ;   RA3       encoder channel B (direction)
@@ -60,8 +69,9 @@
 ; Interrupts (RCON.IPEN = 1, two priority levels):
 ;   high (0x0008): INT0 encoder edge only, so no edge waits behind anything.
 ;                  Uses the fast-return shadow registers.
-;   low  (0x0018): UART receive (bytes go into a 16-byte ring buffer) and
-;                  ADC conversion done (result kept in adc_value).
+;   low  (0x0018): UART receive (bytes go into a 16-byte ring buffer),
+;                  ADC conversion done (result kept in adc_value) and
+;                  Timer1 overflow (the command watchdog tripped).
 ; The main loop does all the protocol work: it drains the ring buffer
 ; through the framing parser and dispatches on cmd & 0x0F.
 ;==============================================================================
@@ -86,6 +96,18 @@
 #define RESYNC 1                        ; 1: resync after an idle gap mid-transaction
         endif
 
+        ; Command watchdog period in ms; 0 assembles it out. 100 ms by default,
+        ; the period of the new boards' watchdog and of the host's own
+        ; silence check (safety.watchdog_ms): the host's loop (200 Hz) writes
+        ; every joint's PWM each cycle, so 100 ms is some 20 missed cycles,
+        ; and a joint at full duty runs on for no longer than on a new board.
+        ifndef CMD_WATCHDOG_MS
+#define CMD_WATCHDOG_MS 100
+        endif
+        if (CMD_WATCHDOG_MS < 0) || (CMD_WATCHDOG_MS > 262)
+        error   "CMD_WATCHDOG_MS must be 0 (off) or 1..262 (Timer1 at 4 us per tick overflows after 262 ms)"
+        endif
+
 MY_LINK_NIBBLE  equ     (LINK << 4)     ; cmd & 0xF0 of commands for this board
 
 ; Protocol constants (mirror protocol/src/legacy.rs)
@@ -105,6 +127,12 @@ ENC_B_PIN       equ     3               ; RA3 = encoder channel B (PORTA bit)
 ; the next (the datasheet asks for 2 Tad = 8 us after a conversion before the
 ; next acquisition; each pass takes at least 1.5 us).
 ADC_REST_PASSES equ     8
+
+; Command watchdog: Timer1 counts Fosc/4 / 8 = 250 ticks per ms and is loaded
+; with 65536 - period so that it overflows (TMR1IF) when the period is up.
+T1CON_WDT       equ     0x30            ; RD16 = 0, prescale 1:8, internal, off
+WDT_TICKS       equ     CMD_WATCHDOG_MS * 250
+WDT_RELOAD      equ     65536 - WDT_TICKS
 
 ;------------------------------------------------------------------------------
 ; Configuration bits
@@ -149,6 +177,16 @@ RX_MASK         equ     0x0F
 P_COMMAND       equ     0
 P_DATA1         equ     1
 P_DATA2         equ     2
+
+;------------------------------------------------------------------------------
+; WATCHDOG_REARM - a complete command for this link arrived: restart the
+; command watchdog's period (nothing when it is assembled out).
+;------------------------------------------------------------------------------
+WATCHDOG_REARM  macro
+        if CMD_WATCHDOG_MS
+        rcall   wdt_rearm
+        endif
+        endm
 
 ;------------------------------------------------------------------------------
 ; Vectors
@@ -218,6 +256,11 @@ isr_adc:
         btfsc   PIR1, ADIF
         rcall   adc_done
 
+        if CMD_WATCHDOG_MS
+        btfsc   PIR1, TMR1IF            ; the watchdog period ran out
+        rcall   wdt_trip
+        endif
+
 isr_low_exit:
         movff   isr_bsr, BSR
         movf    isr_w, W
@@ -284,6 +327,13 @@ start:
         movlw   0xC2                    ; TMR0ON, 8-bit, internal, PSA on, 1:8
         movwf   T0CON
 
+        ; --- Timer1: the command watchdog. Stopped (disarmed) until the first
+        ;     command for this link: the duty is 0 until then anyway. ---
+        if CMD_WATCHDOG_MS
+        movlw   T1CON_WDT
+        movwf   T1CON
+        endif
+
         ; --- state ---
         movlw   ENCODER_RESET_H
         movwf   enc_h
@@ -306,7 +356,12 @@ start:
         movf    RCREG, W                ; flush anything received during set-up
         movf    RCREG, W
         bcf     PIR1, ADIF
+        if CMD_WATCHDOG_MS
+        bcf     PIR1, TMR1IF
+        movlw   0x61                    ; RCIE, ADIE, TMR1IE (the watchdog)
+        else
         movlw   0x60                    ; RCIE, ADIE
+        endif
         movwf   PIE1
         bsf     ADCON0, GO              ; first conversion
         movlw   0xD0                    ; GIEH, GIEL, INT0IE (INT0IF cleared)
@@ -423,18 +478,21 @@ op_read_enc_hi:
         movf    enc_h, W
         bsf     INTCON, GIEH
         rcall   send_byte
+        WATCHDOG_REARM                  ; after the reply, so as not to delay it
         bra     main
 
 ; op 1: bits 7..0 of the count latched by the last op 0.
 op_read_enc_lo:
         movf    latch_l, W
         rcall   send_byte
+        WATCHDOG_REARM
         bra     main
 
 ; op 4: the latest AN0 conversion, top 8 bits (ADRESH, left-justified).
 op_read_adc:
         movf    adc_value, W
         rcall   send_byte
+        WATCHDOG_REARM
         bra     main
 
 ;------------------------------------------------------------------------------
@@ -443,6 +501,8 @@ op_read_adc:
 ; as received (the PC clamps |PWM| to 900; 800 and above is full on).
 ;------------------------------------------------------------------------------
 op_write_pwm:
+        WATCHDOG_REARM                  ; first: a trip pending from the old
+                                        ; period must not undo the new duty
         btfsc   rx_byte, PWM_DIR_BIT
         bsf     LATB, DIR_PIN
         btfss   rx_byte, PWM_DIR_BIT
@@ -458,6 +518,7 @@ op_write_pwm:
 ; op 3: preset the encoder count to (p_data1 << 8) | rx_byte, atomically.
 ;------------------------------------------------------------------------------
 op_write_enc:
+        WATCHDOG_REARM
         bcf     INTCON, GIEH
         movff   p_data1, enc_h
         movff   rx_byte, enc_l
@@ -474,6 +535,40 @@ adc_done:
         movlw   ADC_REST_PASSES
         movwf   adc_rest                ; main loop restarts after the rest
         return
+
+        if CMD_WATCHDOG_MS
+;------------------------------------------------------------------------------
+; wdt_rearm - start a full watchdog period from now (main loop only).
+; Timer1 is stopped while it is loaded: with RD16 = 0 a carry from TMR1L
+; between the two writes would otherwise corrupt the count. If the period
+; had already run out, the pending trip may still run in here (it stops the
+; timer and zeroes the duty); the timer is then loaded and started anyway,
+; and the caller applies its own command after this returns.
+;------------------------------------------------------------------------------
+wdt_rearm:
+        bcf     T1CON, TMR1ON
+        movlw   high WDT_RELOAD
+        movwf   TMR1H
+        movlw   low WDT_RELOAD
+        movwf   TMR1L
+        bcf     PIR1, TMR1IF
+        bsf     T1CON, TMR1ON
+        return
+
+;------------------------------------------------------------------------------
+; wdt_trip - the period ran out: stop the joint as "PWM 0" does (duty 0,
+; direction low), and disarm until the next command (a stopped joint needs
+; no second trip). Called from the low ISR (uses WREG only).
+;------------------------------------------------------------------------------
+wdt_trip:
+        bcf     T1CON, TMR1ON
+        bcf     PIR1, TMR1IF
+        clrf    CCPR1L                  ; duty 0 from the next 100 us period
+        movlw   0x0C                    ; PWM mode, DC1B = 0
+        movwf   CCP1CON
+        bcf     LATB, DIR_PIN
+        return
+        endif
 
 ;------------------------------------------------------------------------------
 ; send_byte - transmit WREG. The PC waits for each reply before its next
