@@ -51,8 +51,30 @@
 //   an0 <volts>           -> ok <volts>
 //   pwm                   -> ok <period> <high>  (cycles, from the last edges of
 //                            the PWM pin) or ok level <0|1> when it is steady
+//   pwm_regs              -> ok <CCPR1L> <CCP1CON> <PORTB> (hex), read at one
+//                            simulated instant, so a duty changing meanwhile
+//                            (a new command, a watchdog trip) cannot tear
+//                            the reading as three `reg` commands could
+//   pwm_log               -> ok <cycle>:<CCPR1L>:<CCP1CON>:<RB2> ... (hex,
+//                            oldest first): the last 64 changes of the duty
+//                            registers and the direction pin (RB2), sampled
+//                            at every socket poll (50 us
+//                            while there is traffic, 500 us when idle), so a
+//                            duty that a command set and the command watchdog
+//                            later cleared can still be checked
+//   pwm_edge              -> ok <cycle> <0|1>: when the PWM pin last changed
+//                            and its level since (0 for a pin that never
+//                            changed); once a PWM has stopped, when it stopped
+//   pwm_low_max           -> ok <cycles>: the longest time the PWM pin stayed
+//                            low since the previous pwm_low_max (or since the
+//                            start), counting a low stretch still going on;
+//                            then starts afresh. Shows whether a PWM was ever
+//                            interrupted over a stretch of time.
 //   stats                 -> ok framing_errors=<n> to_pic=<n> from_pic=<n>
-//                            (bytes put on / decoded from the PIC's UART pins)
+//                            last_to_pic=<cycle>
+//                            (bytes put on / decoded from the PIC's UART pins,
+//                            and the cycle at which the last byte put on the
+//                            RX pin ended: when the PIC had its last byte)
 //   quit                  -> ok, then gpsim exits
 //
 // The module exits gpsim when its parent process goes away, so a test run
@@ -197,7 +219,7 @@ private:
 };
 
 // An input pin that times the PIC's PWM output: period and high time in
-// cycles, from its edges.
+// cycles, from its edges, and the longest low stretch (a PWM that stopped).
 class PwmPin : public IO_bi_directional {
 public:
   explicit PwmPin(const char *n) : IO_bi_directional(n) {
@@ -212,12 +234,27 @@ public:
     if (s) {
       if (rise) period = t - rise;
       rise = t;
-    } else if (rise) {
-      high = t - rise;
+      if (t - low_since > low_max) low_max = t - low_since;
+    } else {
+      if (rise) high = t - rise;
+      low_since = t;
     }
     last_edge = t;
   }
+  // The longest low stretch since the last call, the current one included;
+  // the next call measures from now.
+  guint64 take_low_max() {
+    guint64 now = get_cycles().get();
+    guint64 m = low_max;
+    if (!bDrivenState) {
+      if (now - low_since > m) m = now - low_since;
+      low_since = now;
+    }
+    low_max = 0;
+    return m;
+  }
   guint64 rise = 0, period = 0, high = 0, last_edge = 0;
+  guint64 low_since = 0, low_max = 0;
 };
 
 // A pin the module drives (UART tx, encoder A/B, AN0).
@@ -331,6 +368,7 @@ public:
     } else {
       tx_busy = false;
       bytes_to_pic++;
+      last_to_pic = get_cycles().get();
       tx_start_next();  // back to back, as a PC UART sends a buffer
     }
   }
@@ -355,6 +393,7 @@ public:
   // when a socket becomes readable, and the I/O is then done at once, so an
   // idle bridge can poll rarely (10x less often) without adding latency.
   void poll() {
+    sample_pwm();
     io();
     if (pace()) io();
     bool active = get_cycles().get() < active_until;
@@ -413,6 +452,20 @@ public:
     return ppoll(fds, (nfds_t)n, &ts, nullptr) > 0;
   }
 
+  // Records the duty registers and the direction pin (RB2 of PORTB; not the
+  // whole port, whose PWM and UART pins change all the time) when they changed
+  // since the last poll.
+  void sample_pwm() {
+    Processor *cpu = get_active_cpu();
+    if (!cpu || cpu->register_memory_size() <= 0xFBE) return;
+    unsigned v = (cpu->rma[0xFBE].get_value() & 0xFF) << 16 |
+                 (cpu->rma[0xFBD].get_value() & 0xFF) << 8 |
+                 ((cpu->rma[0xF81].get_value() >> 2) & 1);
+    if (!pwm_log.empty() && pwm_log.back().second == v) return;
+    pwm_log.emplace_back(get_cycles().get(), v);
+    if (pwm_log.size() > 64) pwm_log.pop_front();
+  }
+
   void control(const std::string &line) {
     char word[32] = {0};
     if (sscanf(line.c_str(), "%31s", word) != 1) return;
@@ -467,6 +520,33 @@ public:
         snprintf(buf, sizeof buf, "ok %llu %llu", (unsigned long long)pwm->period,
                  (unsigned long long)pwm->high);
       ctrl_reply(buf);
+    } else if (cmd == "pwm_regs") {
+      Processor *cpu = get_active_cpu();
+      if (!cpu || cpu->register_memory_size() <= 0xFBE) {
+        ctrl_reply("err no PIC18 register memory");
+        return;
+      }
+      char buf[48];
+      snprintf(buf, sizeof buf, "ok %02x %02x %02x", cpu->rma[0xFBE].get_value() & 0xFF,
+               cpu->rma[0xFBD].get_value() & 0xFF, cpu->rma[0xF81].get_value() & 0xFF);
+      ctrl_reply(buf);
+    } else if (cmd == "pwm_log") {
+      sample_pwm();
+      std::string out = "ok";
+      for (auto &e : pwm_log) {
+        char buf[48];
+        snprintf(buf, sizeof buf, " %llu:%02x:%02x:%02x", (unsigned long long)e.first,
+                 e.second >> 16, (e.second >> 8) & 0xFF, e.second & 0xFF);
+        out += buf;
+      }
+      ctrl_reply(out);
+    } else if (cmd == "pwm_edge") {
+      char buf[64];
+      snprintf(buf, sizeof buf, "ok %llu %d", (unsigned long long)pwm->last_edge,
+               pwm->getDrivenState() ? 1 : 0);
+      ctrl_reply(buf);
+    } else if (cmd == "pwm_low_max") {
+      ctrl_reply("ok " + std::to_string(pwm->take_low_max()));
     } else if (cmd == "clock") {
       char buf[48];
       snprintf(buf, sizeof buf, "ok %.0f", get_cycles().instruction_cps());
@@ -474,7 +554,8 @@ public:
     } else if (cmd == "stats") {
       ctrl_reply("ok framing_errors=" + std::to_string(framing_errors) +
                  " to_pic=" + std::to_string(bytes_to_pic) +
-                 " from_pic=" + std::to_string(bytes_from_pic));
+                 " from_pic=" + std::to_string(bytes_from_pic) +
+                 " last_to_pic=" + std::to_string(last_to_pic));
     } else if (cmd == "quit") {
       ctrl_reply("ok");
       exit(0);
@@ -562,6 +643,7 @@ private:
   TcpPort uart, ctrl;
   std::string ctrl_buf;
   std::deque<char> uart_in, uart_out;
+  std::deque<std::pair<guint64, unsigned>> pwm_log;
   pid_t parent;
 
   Timer poll_timer{this, &Bridge::poll};
@@ -572,6 +654,7 @@ private:
   bool rx_busy = false;
   unsigned rx_bit = 0, rx_shift = 0;
   unsigned long framing_errors = 0, bytes_to_pic = 0, bytes_from_pic = 0;
+  guint64 last_to_pic = 0;
   bool tx_busy = false;
   unsigned tx_bit = 0;
   unsigned char tx_byte = 0;

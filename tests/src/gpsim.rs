@@ -40,6 +40,13 @@ pub mod reg {
 /// The H-bridge direction pin: RB2 (legacy-pic-asm/joint.asm).
 pub const DIR_PIN_BIT: u8 = 2;
 
+/// Instruction cycles per millisecond of a board (Fosc/4 = 2 MHz).
+pub const CYCLES_PER_MS: u64 = 2_000;
+
+/// The command watchdog period the images are built with (joint.asm's default
+/// `CMD_WATCHDOG_MS`, which `make` and legacy-pic-asm/build.sh use).
+pub const CMD_WATCHDOG_MS: u64 = 100;
+
 /// How long a board may take to start (gpsim loads in well under a second).
 const START_TIMEOUT: Duration = Duration::from_secs(20);
 /// How long a control command may take (edge bursts are delivered in simulated time).
@@ -437,13 +444,22 @@ impl GpsimBoard {
             .map_err(|_| GpsimError(self.failure(&format!("reg {addr:x}: bad reply {v}"))))
     }
 
-    /// CCPR1L, CCP1CON and the direction pin.
+    /// CCPR1L, CCP1CON and the direction pin, read at one simulated instant (so a duty
+    /// that changes meanwhile, by a command or the command watchdog, cannot tear it).
     pub fn pwm(&mut self) -> Result<PwmReadback> {
-        Ok(PwmReadback {
-            ccpr1l: self.register(reg::CCPR1L)?,
-            ccp1con: self.register(reg::CCP1CON)?,
-            dir_high: self.register(reg::PORTB)? & (1 << DIR_PIN_BIT) != 0,
-        })
+        let v = self.control("pwm_regs")?;
+        let bytes: Vec<u8> = v
+            .split_whitespace()
+            .filter_map(|w| u8::from_str_radix(w, 16).ok())
+            .collect();
+        match bytes.as_slice() {
+            [ccpr1l, ccp1con, portb] => Ok(PwmReadback {
+                ccpr1l: *ccpr1l,
+                ccp1con: *ccp1con,
+                dir_high: portb & (1 << DIR_PIN_BIT) != 0,
+            }),
+            _ => err(self.failure(&format!("pwm_regs: bad reply {v}"))),
+        }
     }
 
     /// The PWM pin's waveform over its last period. gpsim limitation: after a duty below
@@ -504,6 +520,100 @@ impl GpsimBoard {
             (Some(f), Some(t), Some(r)) => Ok((f, t, r)),
             _ => err(self.failure(&format!("stats: bad reply {v}"))),
         }
+    }
+
+    /// The simulated cycle at which the last byte put on the PIC's RX line ended (0 before
+    /// the first): when the board had the last byte it was sent, to time what follows it.
+    pub fn last_byte_to_pic_cycle(&mut self) -> Result<u64> {
+        let v = self.control("stats")?;
+        v.split_whitespace()
+            .find_map(|w| w.strip_prefix("last_to_pic=")?.parse().ok())
+            .ok_or_else(|| GpsimError(self.failure(&format!("stats: no last_to_pic in {v}"))))
+    }
+
+    /// The last 64 changes of the PWM registers (duty and direction), oldest first, each
+    /// with the simulated cycle at which the bridge saw it (it samples every 50 us while
+    /// there is traffic, every 500 us when idle).
+    pub fn pwm_history(&mut self) -> Result<Vec<(u64, PwmReadback)>> {
+        let v = self.control("pwm_log")?;
+        let parse = |entry: &str| -> Option<(u64, PwmReadback)> {
+            let mut f = entry.split(':');
+            let cycle = f.next()?.parse().ok()?;
+            let mut byte = || u8::from_str_radix(f.next()?, 16).ok();
+            let (ccpr1l, ccp1con, dir) = (byte()?, byte()?, byte()?);
+            Some((
+                cycle,
+                PwmReadback {
+                    ccpr1l,
+                    ccp1con,
+                    dir_high: dir != 0,
+                },
+            ))
+        };
+        v.split_whitespace()
+            .map(|e| parse(e).ok_or(()))
+            .collect::<std::result::Result<Vec<_>, ()>>()
+            .map_err(|_| GpsimError(self.failure(&format!("pwm_log: bad reply {v}"))))
+    }
+
+    /// The last PWM that drove the joint (a nonzero duty), whether or not the command
+    /// watchdog has stopped it since: what the last PWM command for this board set, for a
+    /// check that comes later than the watchdog's period (a host's slow cycle on a loaded
+    /// machine). None if the duty was never nonzero.
+    pub fn last_driven_pwm(&mut self) -> Result<Option<PwmReadback>> {
+        Ok(self
+            .pwm_history()?
+            .into_iter()
+            .rev()
+            .map(|(_, p)| p)
+            .find(|p| p.duty() != 0))
+    }
+
+    /// The PWM registers and direction pin as the last byte the board received left them
+    /// (200 us after it, when the bridge had sampled them), whatever happened since, such
+    /// as the command watchdog's trip 100 ms later: a check of what a command set that
+    /// does not race the watchdog when the machine's load slows the test down.
+    pub fn pwm_after_last_byte(&mut self) -> Result<PwmReadback> {
+        let at = self.last_byte_to_pic_cycle()? + 400;
+        // The bridge samples every 100 cycles while bytes come in; wait for one past `at`.
+        self.wait_until_cycle(at + 200)?;
+        let history = self.pwm_history()?;
+        match history.iter().rev().find(|(c, _)| *c <= at) {
+            Some((_, p)) => Ok(*p),
+            None => err(self.failure(&format!(
+                "pwm_log has no entry from before cycle {at}: {history:?}"
+            ))),
+        }
+    }
+
+    /// When the PWM pin last changed (simulated cycle; 0 if it never did) and its level
+    /// since. Once a PWM has stopped, this is when the drive stopped.
+    pub fn pwm_last_edge(&mut self) -> Result<(u64, bool)> {
+        let v = self.control("pwm_edge")?;
+        let words: Vec<&str> = v.split_whitespace().collect();
+        match words.as_slice() {
+            [c, l @ ("0" | "1")] => match c.parse() {
+                Ok(cycle) => Ok((cycle, *l == "1")),
+                Err(_) => err(self.failure(&format!("pwm_edge: bad reply {v}"))),
+            },
+            _ => err(self.failure(&format!("pwm_edge: bad reply {v}"))),
+        }
+    }
+
+    /// The longest time (cycles) the PWM pin stayed low since the previous call (or since
+    /// the board started), a low stretch still going on included; the next call measures
+    /// from now. A PWM that was never interrupted shows its own low time per period.
+    pub fn pwm_longest_low(&mut self) -> Result<u64> {
+        let v = self.control("pwm_low_max")?;
+        v.parse()
+            .map_err(|_| GpsimError(self.failure(&format!("pwm_low_max: bad reply {v}"))))
+    }
+
+    /// Waits until the board's simulated cycle count reaches `cycle` (see
+    /// [`GpsimBoard::wait_cycles`] for why waits count simulated cycles).
+    pub fn wait_until_cycle(&mut self, cycle: u64) -> Result<()> {
+        let now = self.cycles()?;
+        self.wait_cycles(cycle.saturating_sub(now))
     }
 
     /// UART framing errors the bridge saw on the PIC's TX line (two drivers, bad timing).
