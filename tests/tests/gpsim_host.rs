@@ -23,6 +23,15 @@ fn sync(c: &mut LegacyClient<TcpTransport>, link: u8) {
     c.read_adc(link).unwrap();
 }
 
+/// Waits until `link`'s board has every byte the client sent (it handles each within
+/// microseconds), without a transaction: a PWM written by a cycle is then checked at once,
+/// before the board's 100 ms command watchdog stops it, even on a loaded machine.
+fn handled(bus: &mut LegacyBus, c: &LegacyClient<TcpTransport>, link: u8) {
+    bus.board(link)
+        .wait_bytes_to_pic(c.stats().bytes_out)
+        .unwrap();
+}
+
 #[test]
 fn encoders_after_injected_edges_both_ways_and_across_the_wrap() {
     let mut bus = LegacyBus::start(&ALL).unwrap();
@@ -87,8 +96,8 @@ fn pwm_written_across_the_range_with_clamping() {
     for (i, &v) in values.iter().enumerate() {
         let link = ALL[i % 6];
         c.write_pwm(link, v).unwrap();
-        sync(&mut c, link);
-        let pwm = bus.board(link).pwm().unwrap();
+        handled(&mut bus, &c, link);
+        let pwm = bus.board(link).pwm_after_last_byte().unwrap();
         let expect = v.clamp(-900, 900);
         assert_eq!(pwm.ccp1con & 0x0F, 0x0C, "CCP1 in PWM mode");
         assert_eq!(pwm.ccpr1l as i32, expect.abs() >> 2, "{v}: CCPR1L");
@@ -146,6 +155,13 @@ fn no_cross_talk_from_data_bytes_that_look_like_commands() {
     for v in [400, 401, 402, 403, -256, 64 * 4] {
         c.write_pwm(1, v).unwrap();
         assert_silent(&mut c, &format!("PWM {v} to link 1"));
+        // As the command left it: the board's command watchdog stops it 100 ms later.
+        handled(&mut bus, &c, 1);
+        assert_eq!(
+            bus.board(1).pwm_after_last_byte().unwrap().signed(),
+            v,
+            "link 1 got {v}"
+        );
         for link in [6, 4, 1] {
             c.read_encoder(link).unwrap();
         }
@@ -158,7 +174,6 @@ fn no_cross_talk_from_data_bytes_that_look_like_commands() {
         assert_eq!(r.raw, expect, "link {link}");
     }
     assert_eq!(c.stats().unexpected, 0, "no stray bytes");
-    assert_eq!(bus.board(1).pwm().unwrap().signed(), 256);
     for link in 2..=6 {
         assert_eq!(
             bus.board(link).pwm().unwrap().duty(),
@@ -188,11 +203,15 @@ fn missing_board_reported_and_the_others_unaffected() {
             }
         }
     }
+    // What each board last drove with: link 4's timeout and recovery (a second each here,
+    // for a loaded machine) outlast the boards' 100 ms command watchdog, which has stopped
+    // the links written before them since.
     for link in present {
-        sync(&mut c, link);
+        handled(&mut bus, &c, link);
+        let pwm = bus.board(link).last_driven_pwm().unwrap();
         assert_eq!(
-            bus.board(link).pwm().unwrap().signed(),
-            100 * link as i32,
+            pwm.map(|p| p.signed()),
+            Some(100 * link as i32),
             "link {link} got its PWM"
         );
     }
@@ -234,8 +253,15 @@ fn cycle_rate_through_the_host_client() {
         1000.0 / rate,
         c.stats().max_cycle
     );
+    // What each board last drove with (the boards' 100 ms command watchdog may have stopped
+    // a link since, if the last cycle was slower than that on a loaded machine).
     for link in ALL {
-        sync(&mut c, link);
-        assert_eq!(bus.board(link).pwm().unwrap().signed(), -50 * link as i32);
+        handled(&mut bus, &c, link);
+        let pwm = bus.board(link).last_driven_pwm().unwrap();
+        assert_eq!(
+            pwm.map(|p| p.signed()),
+            Some(-50 * link as i32),
+            "link {link}"
+        );
     }
 }

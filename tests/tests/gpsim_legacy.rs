@@ -104,7 +104,7 @@ fn pwm_across_the_range_with_clamping() {
     for (i, &v) in values.iter().enumerate() {
         let link = ALL[i % 6];
         write_then_sync(&mut host, link, &legacy::encode_pwm(link, v));
-        let pwm = bus.board(link).pwm().unwrap();
+        let pwm = bus.board(link).pwm_after_last_byte().unwrap();
         let expect = v.clamp(-900, 900);
         assert_eq!(pwm.ccp1con & 0x0F, 0x0C, "CCP1 stays in PWM mode");
         assert_eq!(
@@ -125,10 +125,20 @@ fn pwm_across_the_range_with_clamping() {
     for (link, &v) in ALL.iter().zip(&per_board) {
         host.send(&legacy::encode_pwm(*link, v)).unwrap();
     }
+    // Each board is its own process, running at its own pace: one read proves board 6 had
+    // all the bytes; every other board is then waited for until it has as many, and checked
+    // as those bytes left it (on a loaded machine, 100 ms can pass before the last check,
+    // and the command watchdog would have stopped the PWM by then).
+    read_adc(&mut host, 6);
+    let bytes = bus.board(6).uart_stats().unwrap().1;
     for (link, &v) in ALL.iter().zip(&per_board) {
-        // Each board is its own process, running at its own pace: sync with each.
-        read_adc(&mut host, *link);
-        assert_eq!(bus.board(*link).pwm().unwrap().signed(), v, "link {link}");
+        let board = bus.board(*link);
+        board.wait_bytes_to_pic(bytes).unwrap();
+        assert_eq!(
+            board.pwm_after_last_byte().unwrap().signed(),
+            v,
+            "link {link}"
+        );
     }
 }
 
@@ -190,6 +200,9 @@ fn data_bytes_that_look_like_commands_get_no_reply() {
     assert_eq!(pwm, [0x12, 0x64, 0x04]);
     let stray = host.transact(&pwm, 1, SILENCE).unwrap();
     assert!(stray.is_empty(), "a data byte was answered: {stray:02x?}");
+    // As the command left it: the command watchdog stops it 100 ms later.
+    bus.board(1).wait_bytes_to_pic(3).unwrap();
+    assert_eq!(bus.board(1).pwm_after_last_byte().unwrap().signed(), 400);
     // A preset whose data bytes read as "link 5, op 0" and "link 5, op 1".
     let preset = legacy::encode_preset(2, 0x5051);
     let stray = host.transact(&preset, 1, SILENCE).unwrap();
@@ -211,7 +224,6 @@ fn data_bytes_that_look_like_commands_get_no_reply() {
             "link {link} kept framing"
         );
     }
-    assert_eq!(bus.board(1).pwm().unwrap().signed(), 400);
     for link in 2..=6 {
         assert_eq!(
             bus.board(link).pwm().unwrap().duty(),
@@ -250,7 +262,7 @@ fn missing_board_is_silent_and_the_others_unaffected() {
             &legacy::encode_pwm(link, -(link as i32) * 100),
         );
         assert_eq!(
-            bus.board(link).pwm().unwrap().signed(),
+            bus.board(link).pwm_after_last_byte().unwrap().signed(),
             -(link as i32) * 100
         );
     }
