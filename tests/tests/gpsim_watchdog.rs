@@ -190,6 +190,11 @@ fn steady_commands_keep_the_pwm_and_silence_stops_it() {
         "the PWM pin stayed low for {longest_low} cycles at once while commands came every \
          {STEADY:?} (at most {longest_gap} cycles apart): the drive was interrupted"
     );
+    println!(
+        "steady commands: at most {:.3} ms apart, the PWM pin low for at most {longest_low} \
+         cycles at once",
+        longest_gap as f64 / CYCLES_PER_MS as f64
+    );
     assert_driven(board, 400, "after a second of steady commands");
     assert_stopped_by_watchdog(board, last, "after a second of steady commands");
 }
