@@ -239,3 +239,35 @@ fn commands_for_other_links_do_not_keep_the_pwm() {
     // Link 2 stops in turn once its own commands end.
     assert_stopped_by_watchdog(bus.board(2), last_for_2, "link 2");
 }
+
+/// The period is an assembly-time option: 1..=262 ms (Timer1's 16 bits at 4 us per tick),
+/// 0 to assemble the watchdog out; anything else is an assembly error, not a wrong period.
+#[test]
+fn the_period_option_is_range_checked_at_assembly() {
+    system_tests::gpsim::ensure_built().unwrap(); // names the apt package if gpasm is missing
+    let out_dir = std::env::temp_dir().join(format!("vservo-wdt-asm-{}", std::process::id()));
+    std::fs::create_dir_all(&out_dir).unwrap();
+    let assemble = |ms: &str| {
+        let out = std::process::Command::new("gpasm")
+            .current_dir(system_tests::gpsim::legacy_pic_dir())
+            .args(["-D", "LINK=1", "-D", &format!("CMD_WATCHDOG_MS={ms}"), "-o"])
+            .arg(out_dir.join(format!("wdt{ms}.hex")))
+            .arg("joint.asm")
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stdout).to_string(),
+        )
+    };
+    for ms in ["0", "1", "100", "262"] {
+        let (ok, log) = assemble(ms);
+        assert!(ok, "CMD_WATCHDOG_MS={ms} must assemble:\n{log}");
+    }
+    for ms in ["263", "1000", "-1"] {
+        let (ok, log) = assemble(ms);
+        assert!(!ok, "CMD_WATCHDOG_MS={ms} must be rejected");
+        assert!(log.contains("CMD_WATCHDOG_MS must be"), "{ms}: {log}");
+    }
+    let _ = std::fs::remove_dir_all(&out_dir);
+}
