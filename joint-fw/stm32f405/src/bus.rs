@@ -23,7 +23,7 @@ const CR1_TCIE: u16 = 1 << 6;
 const CR1_RXNEIE: u16 = 1 << 5;
 const CR1_TE: u16 = 1 << 3;
 const CR1_RE: u16 = 1 << 2;
-const DE_PIN: u32 = 8;
+const DE_PIN: u32 = crate::safety::DE.1;
 
 fn usart() -> &'static pac::usart1::RegisterBlock {
     // SAFETY: USART1 is owned by this module after `init`; accesses are single-word and made
@@ -32,14 +32,13 @@ fn usart() -> &'static pac::usart1::RegisterBlock {
 }
 
 /// Configures USART1 at `baud` (APB2 clock `pclk_hz`), pins and the interrupt.
-pub fn init(dp: &pac::Peripherals, baud: u32, pclk_hz: u32) {
-    dp.RCC
-        .apb2enr()
-        .modify(|r, w| unsafe { w.bits(r.bits() | (1 << 4)) }); // USART1EN
-                                                                // PB6, PB7 alternate function 7; PB8 push-pull output, low (receive).
+pub fn init(baud: u32, pclk_hz: u32) {
+    crate::rcc::enable_apb2(crate::rcc::USART1);
+    // PB6, PB7 alternate function 7. RX with the pull-up: while this board drives the bus its
+    // own receiver is disabled (/RE tied to DE) and RO floats; a floating RX would read noise
+    // as start bits and framing errors. DE (PB8) is already a low output (`safety::boot_pins`).
     gpio::set_mode(gpio::GPIOB, 6, gpio::Mode::Alt(7));
-    gpio::set_mode(gpio::GPIOB, 7, gpio::Mode::Alt(7));
-    gpio::set_mode(gpio::GPIOB, DE_PIN, gpio::Mode::Output);
+    gpio::set_mode(gpio::GPIOB, 7, gpio::Mode::AltPullUp(7));
     gpio::write(gpio::GPIOB, DE_PIN, false);
     let u = usart();
     u.brr()

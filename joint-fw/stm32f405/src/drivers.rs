@@ -5,7 +5,8 @@
 //!
 //! Pins (LQFP64): TIM1_CH1 PA8 / CH1N PB13 = half-bridge A, TIM1_CH2 PA9 / CH2N PB14 =
 //! half-bridge B (AF1); TIM3_CH1 PA6 / CH2 PA7 = encoder A/B (AF2); ADC1_IN0 PA0 = current
-//! sense amplifier; PB12 = gate-driver nFAULT (active low, pull-up).
+//! sense amplifier; PB12 = gate-driver nFAULT (active low, pull-up) as TIM1_BKIN (AF1), so a
+//! driver fault stops the bridge in hardware within the PWM cycle.
 
 use core::convert::Infallible;
 
@@ -14,6 +15,11 @@ use joint_fw::{CurrentSense, Encoder, HBridge};
 use stm32f4::stm32f405 as pac;
 
 use crate::gpio::{self, Mode, GPIOA, GPIOB};
+use crate::rcc;
+use crate::safety::BRAKE;
+
+/// TIM1_CCMR2 OC3M: forced inactive (the brake output low: engaged).
+const OC3M_FORCE_INACTIVE: u32 = 0b100 << 4;
 
 /// PWM frequency: 20 kHz, above hearing and well above the motor's electrical pole.
 pub const PWM_HZ: u32 = 20_000;
@@ -43,15 +49,11 @@ pub fn init_clocks(dp: &pac::Peripherals) -> u32 {
     84_000_000
 }
 
-/// Clock enables for every peripheral the real build uses.
-pub fn enable_peripherals(dp: &pac::Peripherals) {
-    let rcc = &dp.RCC;
-    rcc.ahb1enr()
-        .modify(|r, w| unsafe { w.bits(r.bits() | 0b11) }); // GPIOA, GPIOB
-    rcc.apb1enr()
-        .modify(|r, w| unsafe { w.bits(r.bits() | (1 << 1)) }); // TIM3
-    rcc.apb2enr()
-        .modify(|r, w| unsafe { w.bits(r.bits() | 1 | (1 << 8)) }); // TIM1, ADC1
+/// Clock enables for every peripheral the real build uses (each with the errata delay).
+pub fn enable_peripherals() {
+    rcc::enable_ahb1(rcc::GPIOA | rcc::GPIOB);
+    rcc::enable_apb1(rcc::TIM3);
+    rcc::enable_apb2(rcc::TIM1 | rcc::ADC1);
 }
 
 fn tim1() -> &'static pac::tim1::RegisterBlock {
@@ -86,14 +88,29 @@ pub struct Tim1Bridge {
     b: Tim1Channel,
 }
 
+/// TIM1_BDTR bits.
+const BDTR_MOE: u32 = 1 << 15;
+/// Off-state selection in run mode: disabled channels drive their inactive level.
+const BDTR_OSSR: u32 = 1 << 11;
+/// Off-state selection in idle mode: with MOE = 0 the outputs drive their idle level (OISx,
+/// OISxN = 0 here: low, all four gates off) rather than float.
+const BDTR_OSSI: u32 = 1 << 10;
+/// Break enable; BKP (bit 13) stays 0: the break input is active low, like nFAULT.
+const BDTR_BKE: u32 = 1 << 12;
+/// LOCK level 1: dead time, BKE/BKP/AOE and the idle levels cannot be changed again until
+/// reset, so no stray write can disable the break or the dead time. AOE stays 0: after a
+/// break only software sets MOE again.
+const BDTR_LOCK1: u32 = 0b01 << 8;
+/// TIM1_SR break interrupt flag.
+const SR_BIF: u32 = 1 << 7;
+
 impl Tim1Bridge {
-    /// Configures TIM1 (20 kHz edge-aligned PWM, CH1/CH1N/CH2/CH2N, 100 ns dead time) and
-    /// the pins; the outputs start at 0 % (both low sides on: braking, not driving).
+    /// Configures TIM1 (20 kHz edge-aligned PWM, CH1/CH1N/CH2/CH2N, 100 ns dead time, break
+    /// input from the gate driver's nFAULT) and the pins; the outputs start at 0 % (both low
+    /// sides on: braking, not driving). The timer is set up with MOE = 0 (outputs at their
+    /// idle level, all gates off) before the pins are handed to it, and MOE is set last; if
+    /// nFAULT is already low, the break keeps MOE at 0 and the first tick latches the fault.
     pub fn new() -> Self {
-        for (port, pin) in [(GPIOA, 8), (GPIOA, 9), (GPIOB, 13), (GPIOB, 14)] {
-            gpio::set_mode(port, pin, Mode::Alt(1));
-        }
-        gpio::set_mode(GPIOB, 12, Mode::InputPullUp);
         let t = tim1();
         t.arr().write(|w| unsafe { w.bits(PWM_TOP as u32) });
         t.psc().write(|w| unsafe { w.bits(0) });
@@ -102,14 +119,28 @@ impl Tim1Bridge {
             .write(|w| unsafe { w.bits((0b110 << 4) | (1 << 3) | (0b110 << 12) | (1 << 11)) });
         t.ccr1().write(|w| unsafe { w.bits(0) });
         t.ccr2().write(|w| unsafe { w.bits(0) });
-        // CC1E, CC1NE, CC2E, CC2NE.
+        // CH3 is the brake output: forced inactive (low, engaged) for now.
+        t.ccmr2_output()
+            .write(|w| unsafe { w.bits(OC3M_FORCE_INACTIVE) });
+        // Idle levels OIS1, OIS1N, OIS2, OIS2N, OIS3 = 0 (low: gates off, brake engaged),
+        // written before LOCK.
+        t.cr2().write(|w| unsafe { w.bits(0) });
+        // CC1E, CC1NE, CC2E, CC2NE, CC3E, all active high.
         t.ccer()
-            .write(|w| unsafe { w.bits((1 << 0) | (1 << 2) | (1 << 4) | (1 << 6)) });
-        // MOE, OSSR, dead time.
-        t.bdtr()
-            .write(|w| unsafe { w.bits((1 << 15) | (1 << 11) | DEAD_TIME) });
+            .write(|w| unsafe { w.bits((1 << 0) | (1 << 2) | (1 << 4) | (1 << 6) | (1 << 8)) });
+        t.bdtr().write(|w| unsafe {
+            w.bits(BDTR_OSSR | BDTR_OSSI | BDTR_BKE | BDTR_LOCK1 | DEAD_TIME)
+        });
         t.egr().write(|w| unsafe { w.bits(1) }); // UG: load the preloads
         t.cr1().write(|w| unsafe { w.bits((1 << 7) | 1) }); // ARPE, CEN
+        for (port, pin) in [(GPIOA, 8), (GPIOA, 9), (GPIOB, 13), (GPIOB, 14), BRAKE] {
+            gpio::set_mode(port, pin, Mode::Alt(1));
+        }
+        // nFAULT is open drain: the pull-up holds it inactive when the driver is healthy.
+        gpio::set_mode(GPIOB, 12, Mode::AltPullUp(1));
+        t.sr().write(|w| unsafe { w.bits(!SR_BIF) }); // a glitch while the pin was set up
+        t.bdtr()
+            .modify(|r, w| unsafe { w.bits(r.bits() | BDTR_MOE) });
         Tim1Bridge {
             a: Tim1Channel(0),
             b: Tim1Channel(1),
@@ -128,9 +159,28 @@ impl HBridge for Tim1Bridge {
         };
         let _ = off.set_duty_cycle(0);
         let _ = on.set_duty_cycle_fraction(mag, full);
+        // After a break the outputs stay off until software sets MOE. The core commands a
+        // non-zero duty only once its driver fault has been cleared by the host; the bridge
+        // re-arms then, and not while the break flag says the fault is still there.
+        let t = tim1();
+        if duty != 0 && t.bdtr().read().bits() & BDTR_MOE == 0 && t.sr().read().bits() & SR_BIF == 0
+        {
+            t.bdtr()
+                .modify(|r, w| unsafe { w.bits(r.bits() | BDTR_MOE) });
+        }
     }
+
+    /// The break flag: set by hardware when nFAULT went low, which has already cleared MOE
+    /// and put the four outputs to their idle level (off) without the firmware. Cleared here
+    /// so a later fault is seen again; the hardware keeps it set while nFAULT is still low,
+    /// so the core re-latches the fault after every clear until the driver recovers.
     fn driver_fault(&mut self) -> bool {
-        !gpio::read(GPIOB, 12)
+        let t = tim1();
+        if t.sr().read().bits() & SR_BIF == 0 {
+            return false;
+        }
+        t.sr().write(|w| unsafe { w.bits(!SR_BIF) }); // rc_w0: zeros clear, ones keep
+        true
     }
 }
 
@@ -162,23 +212,69 @@ impl Encoder for Tim3Encoder {
     }
 }
 
-/// ADC1 channel 0, one software-triggered conversion per tick: `read` returns the last result
-/// and starts the next, so the tick never waits for the converter.
-pub struct AdcCurrent;
+/// ADC clock limit of the F405 (datasheet: f_ADC at most 36 MHz at VDDA 2.4–3.6 V).
+const ADC_CLOCK_MAX_HZ: u32 = 36_000_000;
+/// ADC power-up time after ADON before the first conversion (datasheet t_STAB, 3 µs max).
+const ADC_STAB_US: u32 = 3;
+/// Conversions in a row that must all be over the trip before the core sees an over-current.
+///
+/// One conversion per 1 ms tick samples the current at an arbitrary point of the 20 kHz PWM
+/// period, and a conversion that lands on a switching edge (ringing on the shunt, the
+/// recovery spike of the body diode) reads far above the real current. Such a spike does not
+/// repeat on the next tick, a real over-current does: reporting the least of the last three
+/// conversions trips on three in a row over the threshold and never on one spike. The 2 ms
+/// it adds is harmless: a short circuit is the gate driver's to catch (nFAULT → TIM1 break,
+/// within the PWM cycle), the ADC trip guards the motor against sustained overload, whose
+/// thermal time constant is seconds.
+pub const OVERCURRENT_SAMPLES: usize = 3;
+
+/// The ADC prescaler code (ADC_CCR ADCPRE) and divider for the APB2 clock `pclk2`: the
+/// smallest of /2, /4, /6, /8 that keeps the ADC clock within [`ADC_CLOCK_MAX_HZ`]
+/// (84 MHz → /4 = 21 MHz). `None` if even /8 is too fast (APB2 above 288 MHz: impossible).
+pub const fn adc_prescaler(pclk2: u32) -> Option<(u32, u32)> {
+    let mut code = 0;
+    while code < 4 {
+        let div = 2 * (code + 1);
+        if pclk2 / div <= ADC_CLOCK_MAX_HZ {
+            return Some((code, div));
+        }
+        code += 1;
+    }
+    None
+}
+
+/// ADC1 channel 0, one software-triggered conversion per tick: `read` takes the last result
+/// and starts the next, so the tick never waits for the converter, and returns the least of
+/// the last [`OVERCURRENT_SAMPLES`] results (see there).
+pub struct AdcCurrent {
+    last: [u16; OVERCURRENT_SAMPLES],
+    next: usize,
+}
 
 impl AdcCurrent {
-    /// Configures ADC1 (12-bit, 84-cycle sampling on IN0) and starts the first conversion.
-    pub fn new() -> Self {
+    /// Configures ADC1 (12-bit, 84-cycle sampling on IN0, clock from `pclk2` within the
+    /// 36 MHz limit), waits out its power-up time and starts the first conversion.
+    pub fn new(pclk2: u32) -> Self {
         gpio::set_mode(GPIOA, 0, Mode::Analog);
-        // SAFETY: ADC1 is owned by this driver.
+        // SAFETY: ADC1 and the ADC common registers are owned by this driver.
         let a = unsafe { &*pac::ADC1::ptr() };
-        a.smpr2().write(|w| unsafe { w.bits(0b100) }); // SMP0 = 84 cycles
+        let common = unsafe { &*pac::ADC_COMMON::ptr() };
+        let (code, _) = adc_prescaler(pclk2).unwrap_or((3, 8));
+        common
+            .ccr()
+            .modify(|r, w| unsafe { w.bits((r.bits() & !(0b11 << 16)) | (code << 16)) });
+        a.smpr2().write(|w| unsafe { w.bits(0b100) }); // SMP0 = 84 cycles (4 µs at 21 MHz)
         a.sqr1().write(|w| unsafe { w.bits(0) }); // one conversion
         a.sqr3().write(|w| unsafe { w.bits(0) }); // channel 0
         a.cr2().write(|w| unsafe { w.bits(1) }); // ADON
+                                                 // A conversion started before t_STAB reads garbage.
+        cortex_m::asm::delay(crate::time::CORE_HZ / 1_000_000 * ADC_STAB_US + 1);
         a.cr2()
             .modify(|r, w| unsafe { w.bits(r.bits() | (1 << 30)) }); // SWSTART
-        AdcCurrent
+        AdcCurrent {
+            last: [0; OVERCURRENT_SAMPLES],
+            next: 0,
+        }
     }
 }
 
@@ -189,6 +285,10 @@ impl CurrentSense for AdcCurrent {
         let v = a.dr().read().bits() as u16 & 0x0FFF;
         a.cr2()
             .modify(|r, w| unsafe { w.bits(r.bits() | (1 << 30)) });
-        v
+        self.last[self.next] = v;
+        self.next = (self.next + 1) % OVERCURRENT_SAMPLES;
+        self.last.iter().copied().min().unwrap_or(v)
     }
 }
+
+const _: () = assert!(matches!(adc_prescaler(84_000_000), Some((1, 4))));

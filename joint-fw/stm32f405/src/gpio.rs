@@ -12,19 +12,19 @@ pub const GPIOB: u32 = 0x4002_0400;
 const MODER: u32 = 0x00;
 const OSPEEDR: u32 = 0x08;
 const PUPDR: u32 = 0x0C;
-const IDR: u32 = 0x10;
 const BSRR: u32 = 0x18;
 const AFRL: u32 = 0x20;
 
 /// Pin mode.
 #[derive(Clone, Copy)]
 pub enum Mode {
-    /// Input with pull-up.
-    InputPullUp,
     /// Push-pull output.
     Output,
     /// Alternate function n (0..=15), very high speed.
     Alt(u8),
+    /// Alternate function n with the pull-up on (an input that must not float: a bus
+    /// receiver output or an open-drain fault line).
+    AltPullUp(u8),
     /// Analog (ADC input).
     Analog,
 }
@@ -41,12 +41,12 @@ fn modify(addr: u32, mask: u32, bits: u32) {
 pub fn set_mode(base: u32, n: u32, mode: Mode) {
     let two = 3u32 << (2 * n);
     let (moder, pupd) = match mode {
-        Mode::InputPullUp => (0, 1),
         Mode::Output => (1, 0),
         Mode::Alt(_) => (2, 0),
+        Mode::AltPullUp(_) => (2, 1),
         Mode::Analog => (3, 0),
     };
-    if let Mode::Alt(a) = mode {
+    if let Mode::Alt(a) | Mode::AltPullUp(a) = mode {
         let reg = base + AFRL + 4 * (n / 8);
         let sh = 4 * (n % 8);
         modify(reg, 0xF << sh, (a as u32) << sh);
@@ -61,10 +61,4 @@ pub fn write(base: u32, n: u32, high: bool) {
     let bit = if high { 1 << n } else { 1 << (n + 16) };
     // SAFETY: BSRR writes are atomic and touch only pin `n`.
     unsafe { ((base + BSRR) as *mut u32).write_volatile(bit) }
-}
-
-/// Reads pin `n`.
-pub fn read(base: u32, n: u32) -> bool {
-    // SAFETY: reading IDR has no side effects.
-    unsafe { ((base + IDR) as *const u32).read_volatile() & (1 << n) != 0 }
 }

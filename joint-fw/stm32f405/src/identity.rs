@@ -5,6 +5,8 @@ use joint_fw::settings::{Settings, SettingsError, CONFIG_WORD_FLASH_ADDR};
 use protocol::v2::ResetCause;
 use stm32f4::stm32f405 as pac;
 
+use crate::safety::ResetRecord;
+
 /// Reads the configuration word from flash sector 11 (see `joint_fw::settings`).
 pub fn config_word() -> u32 {
     // SAFETY: an aligned word inside the on-chip flash, which is always mapped and readable.
@@ -28,18 +30,34 @@ pub fn settings(word: u32) -> Result<Settings, SettingsError> {
     }
 }
 
-/// Why the MCU reset, from RCC_CSR (which is then cleared). QEMU's RCC reads 0: `Unknown`.
-pub fn reset_cause(rcc: &pac::RCC) -> ResetCause {
+/// Why the MCU reset, from RCC_CSR (which is then cleared with RMVF) and the reset record a
+/// panic or fault handler left ([`crate::safety`]). The watchdog flags win (the firmware hung,
+/// whatever else happened); a record counts as a software reset, which is how the QEMU
+/// build, whose RCC reads 0, still reports a reset after a panic. Nothing at all: `Unknown`
+/// (QEMU after a reset from its monitor).
+pub fn reset_cause(rcc: &pac::RCC, record: Option<ResetRecord>) -> ResetCause {
     let csr = rcc.csr().read().bits();
     rcc.csr()
         .modify(|r, w| unsafe { w.bits(r.bits() | (1 << 24)) }); // RMVF
-    if csr & (1 << 29 | 1 << 30) != 0 {
+    cause_from(csr, record.is_some())
+}
+
+/// RCC_CSR flags: IWDGRSTF, WWDGRSTF, SFTRSTF, PORRSTF, PINRSTF, BORRSTF.
+fn cause_from(csr: u32, software_record: bool) -> ResetCause {
+    const IWDG: u32 = 1 << 29;
+    const WWDG: u32 = 1 << 30;
+    const SFT: u32 = 1 << 28;
+    const POR: u32 = 1 << 27;
+    const PIN: u32 = 1 << 26;
+    const BOR: u32 = 1 << 25;
+    if csr & (IWDG | WWDG) != 0 {
         ResetCause::Watchdog
-    } else if csr & (1 << 28) != 0 {
+    } else if csr & SFT != 0 || software_record {
         ResetCause::Software
-    } else if csr & (1 << 27 | 1 << 25) != 0 {
+    } else if csr & (POR | BOR) != 0 {
         ResetCause::PowerOn
-    } else if csr & (1 << 26) != 0 {
+    } else if csr & PIN != 0 {
+        // Every internal reset also pulls NRST, so PINRSTF alone means the pin itself.
         ResetCause::Pin
     } else {
         ResetCause::Unknown

@@ -9,10 +9,16 @@
 //! - the main loop sleeps (WFI) and wakes to start a reply whose sync slot has come, spinning
 //!   only when a slot deadline is less than one tick away.
 //!
-//! Real build: TIM1/TIM3/ADC1 drivers ([`drivers`]), defmt over RTT, panic-probe.
+//! Protections of the binary itself ([`safety`], [`iwdg`]): the RS-485 driver off and the
+//! brake engaged first thing at boot; the independent watchdog fed only while the control
+//! tick and the main loop both run; a panic or HardFault forces the bridge off and the brake
+//! on, then resets the MCU, and the next boot reports a software reset; TIM1 stops with its
+//! outputs off on a debugger halt and on the gate driver's fault line (TIM1 break input).
+//!
+//! Real build: TIM1/TIM3/ADC1 drivers ([`drivers`]), defmt over RTT.
 //! `--features qemu`: no clock set-up (QEMU's RCC is a stub; the chip runs on its reset
 //! clock), the simulated joint `joint_fw::sim::SimJoint`, defmt over semihosting, and a
-//! panic exits QEMU with a failure code.
+//! test-only byte sequence that panics on purpose ([`qemu_panic`]).
 #![no_std]
 #![no_main]
 
@@ -21,7 +27,14 @@ mod bus;
 mod drivers;
 mod gpio;
 mod identity;
+mod iwdg;
+#[cfg(feature = "qemu")]
+mod qemu_panic;
+mod rcc;
+mod safety;
 mod time;
+
+use core::sync::atomic::{AtomicU32, Ordering};
 
 use core::cell::RefCell;
 
@@ -31,10 +44,10 @@ use joint_fw::{Board, BoardInfo, Mode};
 use stm32f4::stm32f405 as pac;
 use stm32f4::stm32f405::interrupt;
 
+#[cfg(not(feature = "qemu"))]
+use defmt_rtt as _;
 #[cfg(feature = "qemu")]
 use defmt_semihosting as _;
-#[cfg(not(feature = "qemu"))]
-use {defmt_rtt as _, panic_probe as _};
 
 #[cfg(feature = "qemu")]
 type Hardware = joint_fw::SimJoint;
@@ -49,6 +62,10 @@ const QEMU_RX_RESYNC_GAP_US: u64 = 200_000;
 /// The board, shared by the USART and SysTick handlers and the main loop.
 static BOARD: Mutex<RefCell<Option<Board<Hardware>>>> = Mutex::new(RefCell::new(None));
 
+/// Control ticks completed (`Board::tick` returned). The main loop feeds the IWDG only when
+/// this has moved since its last feed: proof that the tick and the loop both still run.
+static TICKS: AtomicU32 = AtomicU32::new(0);
+
 #[cfg(feature = "qemu")]
 fn hardware(_dp: &pac::Peripherals, address: u8) -> (Hardware, u32) {
     // Each board's counter starts somewhere else, like real hardware after power-up.
@@ -62,12 +79,12 @@ fn hardware(_dp: &pac::Peripherals, address: u8) -> (Hardware, u32) {
 #[cfg(not(feature = "qemu"))]
 fn hardware(dp: &pac::Peripherals, _address: u8) -> (Hardware, u32) {
     let pclk2 = drivers::init_clocks(dp);
-    drivers::enable_peripherals(dp);
+    drivers::enable_peripherals();
     (
         joint_fw::Parts {
             bridge: drivers::Tim1Bridge::new(),
             encoder: drivers::Tim3Encoder::new(),
-            current: drivers::AdcCurrent::new(),
+            current: drivers::AdcCurrent::new(pclk2),
         },
         pclk2,
     )
@@ -75,19 +92,22 @@ fn hardware(dp: &pac::Peripherals, _address: u8) -> (Hardware, u32) {
 
 #[entry]
 fn main() -> ! {
+    // Before anything else (clocks, PLL): the bus driver off, the brake on.
+    safety::boot_pins();
     let cp = cortex_m::Peripherals::take().unwrap_or_else(|| unreachable_peripherals());
     let dp = pac::Peripherals::take().unwrap_or_else(|| unreachable_peripherals());
-    let reset_cause = identity::reset_cause(&dp.RCC);
+    let record = safety::take_reset_record();
+    let reset_cause = identity::reset_cause(&dp.RCC, record);
     let word = identity::config_word();
     let settings = match identity::settings(word) {
         Ok(s) => s,
         Err(e) => bad_config(word, e),
     };
+    // From here on a hang resets the board, including in the clock set-up (a dead crystal).
+    iwdg::start();
+    #[cfg(not(feature = "qemu"))]
+    safety::freeze_on_debug_halt();
     let (hw, pclk2) = hardware(&dp, settings.address);
-    // GPIO clocks for the bus pins (the real build enabled them with the drivers already).
-    dp.RCC
-        .ahb1enr()
-        .modify(|r, w| unsafe { w.bits(r.bits() | 0b11) });
     let info = BoardInfo {
         board_id: identity::board_id(word),
         reset_cause,
@@ -113,10 +133,25 @@ fn main() -> ! {
             word
         ),
     }
+    defmt::info!(
+        "joint-fw: reset cause {}, IWDG period {=u32} ms",
+        defmt::Debug2Format(&reset_cause),
+        iwdg::PERIOD_MS
+    );
+    if let Some(r) = record {
+        defmt::warn!("joint-fw: the last reset followed a failure: {}", r);
+    }
     time::start(cp.SYST, &dp);
-    bus::init(&dp, settings.baud, pclk2);
+    bus::init(settings.baud, pclk2);
 
+    let mut fed_at_tick = TICKS.load(Ordering::Relaxed);
     loop {
+        // The loop runs at least once per tick (SysTick wakes it from WFI).
+        let ticks = TICKS.load(Ordering::Relaxed);
+        if ticks != fed_at_tick {
+            iwdg::feed();
+            fed_at_tick = ticks;
+        }
         // Start a reply whose time has come; sleep unless a slot deadline is within one tick
         // (interrupts wake the core for everything else).
         let wait = critical_section::with(|cs| {
@@ -150,6 +185,8 @@ fn USART1() {
             match bus::poll() {
                 bus::Event::Rx(byte) => {
                     let now = time::now_us();
+                    #[cfg(feature = "qemu")]
+                    qemu_panic::on_rx_byte(byte, b.settings().address);
                     b.on_rx_byte(byte, now);
                     if !bus::transmitting() && b.tx_ready_at().is_some_and(|t| t <= now) {
                         bus::start_tx();
@@ -179,6 +216,7 @@ fn SysTick() {
         if let Some(b) = BOARD.borrow(cs).borrow_mut().as_mut() {
             let now = time::now_us();
             b.tick(now);
+            TICKS.fetch_add(1, Ordering::Relaxed);
             if !bus::transmitting() && b.tx_ready_at().is_some_and(|t| t <= now) {
                 bus::start_tx();
             }
@@ -192,7 +230,10 @@ fn unreachable_peripherals() -> ! {
 
 /// A board whose configuration word is invalid must not join the bus at a guessed address:
 /// it reports the word and why, and (real board) stays silent with the bridge off, or
-/// (QEMU) exits with a failure code so the test harness names the board.
+/// (QEMU) exits with a failure code so the test harness names the board. The bridge was
+/// never set up (TIM1's pins are still floating inputs, held off by the gate driver's
+/// pull-downs), the brake is engaged and the IWDG not started: a deliberate, safe stop,
+/// rather than a reset every watchdog period.
 fn bad_config(word: u32, e: joint_fw::SettingsError) -> ! {
     let why: &str = match e {
         joint_fw::SettingsError::Erased => "erased",
@@ -213,13 +254,4 @@ fn bad_config(word: u32, e: joint_fw::SettingsError) -> ! {
     loop {
         cortex_m::asm::wfi();
     }
-}
-
-#[cfg(feature = "qemu")]
-#[panic_handler]
-fn panic(info: &core::panic::PanicInfo) -> ! {
-    defmt::error!("panic: {}", defmt::Display2Format(info));
-    cortex_m_semihosting::debug::exit(cortex_m_semihosting::debug::EXIT_FAILURE);
-    // Only reached without a semihosting host.
-    cortex_m::asm::udf()
 }

@@ -32,9 +32,8 @@ static CLOCK: Mutex<Cell<(u32, u32)>> = Mutex::new(Cell::new((0, 0)));
 /// Starts the microsecond clock (TIM2) and SysTick at [`joint_fw::TICK_HZ`] with its
 /// interrupt enabled. SysTick keeps running after the handle goes.
 pub fn start(mut syst: SYST, dp: &pac::Peripherals) {
-    dp.RCC
-        .apb1enr()
-        .modify(|r, w| unsafe { w.bits(r.bits() | 1) }); // TIM2EN
+    // Enabled with the errata delay: a prescaler write right after the enable can be lost.
+    crate::rcc::enable_apb1(crate::rcc::TIM2);
     let t = &dp.TIM2;
     t.psc().write(|w| unsafe { w.bits(TIM2_PSC) });
     t.arr().write(|w| unsafe { w.bits(u32::MAX) });
