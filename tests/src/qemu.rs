@@ -8,10 +8,14 @@
 //! (see [`crate::hub`]). Bytes sent before the guest has enabled its UART are dropped, as on a
 //! real board that is still booting, so tests first poll each board until it answers. Every
 //! process is killed when its [`QemuBoard`] drops, and every wait here is bounded.
+//!
+//! Each QEMU also has its human monitor on a Unix socket, so a test can reset one board in
+//! the middle of a run ([`QemuBoard::system_reset`]), as a brown-out or a reset pin would.
 
 use std::fs;
-use std::io;
+use std::io::{self, Read, Write};
 use std::os::unix::fs::OpenOptionsExt;
+use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::OnceLock;
@@ -165,7 +169,12 @@ pub struct QemuBoard {
     /// QEMU's stdout: QEMU's messages and the firmware's defmt frames (decode with
     /// `defmt-print -e <elf> < log`).
     pub log: PathBuf,
+    /// QEMU's monitor socket.
+    monitor: PathBuf,
 }
+
+/// How long the monitor may take to answer (QEMU is one of six busy processes).
+const MONITOR_TIMEOUT: Duration = Duration::from_secs(10);
 
 impl QemuBoard {
     /// Starts QEMU for a board and returns it with its serial port.
@@ -181,6 +190,8 @@ impl QemuBoard {
         let cfg = work.join(format!("config-{tag}.bin"));
         fs::write(&cfg, word.to_le_bytes())?;
         let log = work.join(format!("qemu-{tag}.log"));
+        let monitor = work.join(format!("monitor-{tag}.sock"));
+        let _ = fs::remove_file(&monitor);
         let base = work.join(format!("serial-{tag}"));
         let (fifo_in, fifo_out) = (base.with_extension("in"), base.with_extension("out"));
         for f in [&fifo_in, &fifo_out] {
@@ -207,13 +218,8 @@ impl QemuBoard {
             .custom_flags(O_NONBLOCK)
             .open(&fifo_out)?;
         let child = Command::new("qemu-system-arm")
-            .args([
-                "-machine",
-                "netduinoplus2",
-                "-nographic",
-                "-monitor",
-                "none",
-            ])
+            .args(["-machine", "netduinoplus2", "-nographic", "-monitor"])
+            .arg(format!("unix:{},server=on,wait=off", monitor.display()))
             .args(["-semihosting-config", "enable=on,target=native"])
             .arg("-kernel")
             .arg(elf)
@@ -235,6 +241,7 @@ impl QemuBoard {
                 child,
                 settings,
                 log,
+                monitor,
             },
             BoardPort {
                 rx: Box::new(from_board),
@@ -243,10 +250,73 @@ impl QemuBoard {
         ))
     }
 
-    /// `None` while running; the exit status once QEMU has ended (a firmware panic or a bad
-    /// configuration word exits with a failure code).
+    /// `None` while running; the exit status once QEMU has ended (a bad configuration word
+    /// exits with a failure code; a firmware panic resets the board instead).
     pub fn exited(&mut self) -> Option<std::process::ExitStatus> {
         self.child.try_wait().ok().flatten()
+    }
+
+    /// Resets the board's MCU through QEMU's monitor (`system_reset`): the whole chip restarts
+    /// from its reset vector, as after a brown-out or a pulse on the reset pin, while its
+    /// serial port stays connected. Returns once the monitor has taken the command.
+    pub fn system_reset(&self) -> io::Result<()> {
+        self.monitor_command("system_reset")
+    }
+
+    /// Sends one command to the monitor and waits for its next prompt (bounded).
+    fn monitor_command(&self, cmd: &str) -> io::Result<()> {
+        let end = Instant::now() + MONITOR_TIMEOUT;
+        // The socket exists once QEMU has set up its monitor, shortly after the start.
+        let mut s = loop {
+            match UnixStream::connect(&self.monitor) {
+                Ok(s) => break s,
+                Err(e) if Instant::now() > end => {
+                    return Err(io::Error::new(
+                        e.kind(),
+                        format!("QEMU monitor {}: {e}", self.monitor.display()),
+                    ))
+                }
+                Err(_) => std::thread::sleep(Duration::from_millis(50)),
+            }
+        };
+        s.set_read_timeout(Some(Duration::from_millis(200)))?;
+        let mut seen = Vec::new();
+        let wait_prompt = |s: &mut UnixStream, seen: &mut Vec<u8>| -> io::Result<()> {
+            let mut buf = [0u8; 256];
+            loop {
+                if seen.windows(7).any(|w| w == b"(qemu) ") {
+                    seen.clear();
+                    return Ok(());
+                }
+                if Instant::now() > end {
+                    return Err(io::Error::new(
+                        io::ErrorKind::TimedOut,
+                        format!(
+                            "QEMU monitor gave no prompt within {MONITOR_TIMEOUT:?}: {:?}",
+                            String::from_utf8_lossy(seen)
+                        ),
+                    ));
+                }
+                match s.read(&mut buf) {
+                    Ok(0) => {
+                        return Err(io::Error::new(
+                            io::ErrorKind::UnexpectedEof,
+                            "QEMU monitor closed",
+                        ))
+                    }
+                    Ok(n) => seen.extend_from_slice(&buf[..n]),
+                    Err(e)
+                        if matches!(
+                            e.kind(),
+                            io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+                        ) => {}
+                    Err(e) => return Err(e),
+                }
+            }
+        };
+        wait_prompt(&mut s, &mut seen)?;
+        s.write_all(format!("{cmd}\n").as_bytes())?;
+        wait_prompt(&mut s, &mut seen)
     }
 }
 

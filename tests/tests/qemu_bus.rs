@@ -9,145 +9,20 @@
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
-use heapless::Vec as HVec;
 use joint_fw::{MotorParams, Settings, SimJoint};
 use protocol::v2::{
     decode_frame, encode_frame, Address, Config, Decoder, Faults, Frame, NackReason, Request,
-    Response, State, Sync, SyncState,
+    Response, SyncState,
 };
 use system_tests::hub::{Hub, Source};
 use system_tests::qemu::QemuBus;
+use system_tests::v2_host::Host;
 
 const N: usize = 6;
-const REPLY_TIMEOUT: Duration = Duration::from_millis(500);
 /// Sync slot for QEMU: the hub forwards replies through TCP and six emulators share two cores,
 /// so the time-slot fallback must be far longer than that latency. Chaining (each board
 /// answers on hearing the previous one) makes the cycle as fast as the forwarding anyway.
 const QEMU_SLOT_US: u16 = 65_000;
-
-/// Host-side helper over the hub: frames per board port, split at 0x00.
-struct Host<'a> {
-    hub: &'a Hub,
-    partial: HashMap<usize, Vec<u8>>,
-}
-
-impl<'a> Host<'a> {
-    fn new(hub: &'a Hub) -> Self {
-        Host {
-            hub,
-            partial: HashMap::new(),
-        }
-    }
-
-    fn send(&self, to: Address, msg: Request) {
-        let w = encode_frame(&Frame::Request { to, msg }).unwrap();
-        self.hub.send(&w).expect("hub send");
-    }
-
-    /// Collects complete board frames until `want` have arrived or `timeout` passes.
-    fn frames(&mut self, want: usize, timeout: Duration) -> Vec<(usize, Frame)> {
-        let end = Instant::now() + timeout;
-        let mut out = Vec::new();
-        while out.len() < want {
-            let Some(left) = end.checked_duration_since(Instant::now()) else {
-                break;
-            };
-            let Some(r) = self.hub.recv(left) else { break };
-            let acc = self.partial.entry(r.board).or_default();
-            for b in r.bytes {
-                acc.push(b);
-                if b == 0 {
-                    let f = decode_frame(acc).unwrap_or_else(|e| {
-                        panic!(
-                            "board port {} sent a malformed frame {acc:02x?}: {e:?}",
-                            r.board
-                        )
-                    });
-                    out.push((r.board, f));
-                    acc.clear();
-                }
-            }
-        }
-        out
-    }
-
-    /// One request to board `addr`, exactly one reply from it.
-    fn ask(&mut self, addr: u8, msg: Request) -> Response {
-        self.send(Address::Board(addr), msg.clone());
-        let f = self.frames(1, REPLY_TIMEOUT);
-        let Some((port, Frame::Response { from, msg: r })) = f.into_iter().next() else {
-            let log = self.hub.log();
-            let tail: Vec<String> = log[log.len().saturating_sub(12)..]
-                .iter()
-                .map(|e| format!("{:?} {:02x?}", e.from, e.bytes))
-                .collect();
-            panic!(
-                "board {addr} did not answer {msg:?} within {REPLY_TIMEOUT:?}; wire log tail:\n{}",
-                tail.join("\n")
-            )
-        };
-        assert_eq!(
-            (port, from),
-            (addr as usize - 1, addr),
-            "wrong board answered"
-        );
-        r
-    }
-
-    fn state(&mut self, addr: u8) -> State {
-        match self.ask(addr, Request::GetState) {
-            Response::State(s) => s,
-            r => panic!("board {addr}: GetState answered {r:?}"),
-        }
-    }
-
-    /// One sync cycle; the replies in arrival order.
-    fn sync(&mut self, duties: &[i16]) -> Vec<(u8, SyncState)> {
-        self.send(
-            Address::Broadcast,
-            Request::Sync(Sync {
-                duties: HVec::from_slice(duties).unwrap(),
-            }),
-        );
-        let f = self.frames(duties.len(), Duration::from_millis(1500));
-        f.into_iter()
-            .map(|(port, f)| match f {
-                Frame::Response {
-                    from,
-                    msg: Response::Sync(s),
-                } => {
-                    assert_eq!(port + 1, from as usize);
-                    (from, s)
-                }
-                f => panic!("sync answered with {f:?}"),
-            })
-            .collect()
-    }
-
-    /// Asserts that no board says anything for `period`.
-    fn silence(&mut self, period: Duration, what: &str) {
-        let got = self.hub.collect(period);
-        assert!(got.is_empty(), "{what}: boards answered {got:?}");
-    }
-}
-
-/// The guests start when the hub connects and need a moment to enable their UART; bytes
-/// before that are lost. Polls each board with `Identify` (bounded).
-fn wait_ready(host: &mut Host) {
-    for a in 1..=N as u8 {
-        let end = Instant::now() + Duration::from_secs(10);
-        loop {
-            host.send(Address::Board(a), Request::Identify);
-            if !host.frames(1, Duration::from_millis(1000)).is_empty() {
-                break;
-            }
-            assert!(Instant::now() < end, "board {a} never answered Identify");
-        }
-    }
-    // Late answers to retries must not be taken for answers to later requests.
-    host.hub.collect(Duration::from_millis(300));
-    host.partial.clear();
-}
 
 fn sync_ok(host: &mut Host, duties: &[i16]) -> Vec<SyncState> {
     let r = host.sync(duties);
@@ -213,7 +88,7 @@ fn six_qemu_boards_on_one_bus() {
     let mut bus = QemuBus::start(&addresses).expect("start six QEMU boards");
     let t_booted = Instant::now();
     let mut host = Host::new(&bus.hub);
-    wait_ready(&mut host);
+    host.wait_ready(N as u8);
     let t_ready = Instant::now();
 
     // --- identify all six; nobody else answers -----------------------------------------
