@@ -303,3 +303,27 @@ fn the_paced_mock_keeps_the_boards_on_the_wall_clock() {
     assert_eq!(st.duty, 0);
     assert_eq!(bus.joint(6).unwrap().duty(), 0);
 }
+
+/// The mock bus shows each board's brake output: released only while that board drives its
+/// joint, engaged again when the duty goes to 0 and when the watchdog stops it.
+#[test]
+fn the_brake_output_follows_the_drive_on_the_mock_bus() {
+    let bus = MockBus::v2(2, 1_000_000);
+    let mut c = V2Client::new(bus.port());
+    let mut cfg = c.config(1).unwrap();
+    cfg.brake = true;
+    cfg.watchdog_ms = 20;
+    c.configure(1, cfg).unwrap();
+    let (j1, j2) = (bus.joint(1).unwrap(), bus.joint(2).unwrap());
+    assert!(!j1.brake_released(), "braked at power-up");
+    c.sync(&[500, 500]).unwrap();
+    assert!(j1.brake_released());
+    assert!(!j2.brake_released(), "board 2 has no brake configured");
+    c.sync(&[0, 500]).unwrap();
+    assert!(!j1.brake_released());
+    c.sync(&[-500, 500]).unwrap();
+    assert!(j1.brake_released());
+    settle(&mut c, 30);
+    assert_eq!(j1.duty(), 0);
+    assert!(!j1.brake_released(), "the watchdog engages the brake");
+}

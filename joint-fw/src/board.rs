@@ -110,6 +110,8 @@ pub struct Board<J: JointHardware> {
     velocity: VelocityEstimator,
     commanded: i16,
     applied: i16,
+    /// The brake output as last written ([`Board::brake_released`]).
+    brake_released: bool,
     adc: u16,
     faults: Faults,
     errors: ErrorCounters,
@@ -125,6 +127,9 @@ impl<J: JointHardware> Board<J> {
     pub fn new(mut hw: J, settings: Settings, info: BoardInfo, now_us: u64) -> Self {
         hw.advance_to(now_us);
         hw.set_duty(0);
+        // Power-up: braked until the first drive (the coil may have been left energised by
+        // firmware that reset while driving).
+        hw.set_brake_released(false);
         let raw = hw.count();
         let (proto, position) = match settings.mode {
             Mode::V2 => (
@@ -160,6 +165,7 @@ impl<J: JointHardware> Board<J> {
             velocity: VelocityEstimator::new(),
             commanded: 0,
             applied: 0,
+            brake_released: false,
             adc: 0,
             faults: Faults::NONE,
             errors: ErrorCounters::default(),
@@ -207,6 +213,14 @@ impl<J: JointHardware> Board<J> {
     /// Duty applied now (after limits and faults, before inversion).
     pub fn applied_duty(&self) -> i16 {
         self.applied
+    }
+    /// Whether the brake output is energised (brake released). Only while the board drives
+    /// the joint: a non-zero applied duty with no fault latched, on a joint configured with a
+    /// brake ([`Config::brake`]). Engaged at construction (power-up, reset) and at once on a
+    /// stop (duty 0, a soft limit holding the duty at 0), a fault, the watchdog or an
+    /// emergency stop: the same call that writes duty 0 to the bridge engages it.
+    pub fn brake_released(&self) -> bool {
+        self.brake_released
     }
     /// Fault and status bits.
     pub fn faults(&self) -> Faults {
@@ -557,6 +571,9 @@ impl<J: JointHardware> Board<J> {
         } else {
             d
         });
+        // Written every time, like the duty, so the pin is refreshed at the tick rate.
+        self.brake_released = self.cfg.brake && d != 0 && !self.faults.latched();
+        self.hw.set_brake_released(self.brake_released);
     }
 }
 

@@ -37,27 +37,65 @@ pub trait CurrentSense {
     fn read(&mut self) -> u16;
 }
 
+/// The joint's holding brake output. Joint brakes are spring-applied: the shaft is held unless
+/// the coil is energised, so a dead board, a cut cable or a reset leaves the joint braked. The
+/// core releases the brake only while it drives the joint (see [`crate::Board::brake_released`])
+/// and calls this on every change of the output and at construction.
+pub trait Brake {
+    /// Energise the brake coil (`true`: released, the shaft may turn) or not (`false`: engaged).
+    fn set_brake_released(&mut self, released: bool);
+}
+
+/// A brake coil driver behind a GPIO (through a transistor or relay): high = coil energised =
+/// released, so the pin's reset state (low, or floating with a pull-down) is braked.
+#[derive(Debug)]
+pub struct BrakePin<P>(pub P);
+
+impl<P: OutputPin> Brake for BrakePin<P> {
+    fn set_brake_released(&mut self, released: bool) {
+        // A GPIO of the MCU cannot fail (Infallible); the spring brakes the joint anyway if an
+        // external driver does.
+        let _ = if released {
+            self.0.set_high()
+        } else {
+            self.0.set_low()
+        };
+    }
+}
+
+/// For a joint without a brake: the output goes nowhere. Naming it in [`Parts`] makes that a
+/// visible choice of the binary, not a default.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoBrake;
+
+impl Brake for NoBrake {
+    fn set_brake_released(&mut self, _released: bool) {}
+}
+
 /// Everything a board drives and reads for its joint. Implemented for any type that is an
-/// [`HBridge`], an [`Encoder`] and a [`CurrentSense`] at once (the simulated joint is all three
-/// because they share one rotor), and for [`Parts`] (three separate drivers on the real board).
-pub trait JointHardware: HBridge + Encoder + CurrentSense {
+/// [`HBridge`], an [`Encoder`], a [`CurrentSense`] and a [`Brake`] at once (the simulated joint
+/// is all of them because they share one rotor), and for [`Parts`] (separate drivers on the
+/// real board).
+pub trait JointHardware: HBridge + Encoder + CurrentSense + Brake {
     /// Brings simulated hardware up to time `now_us` (integrates the motor). Real hardware
     /// moves by itself: the default does nothing. The core calls it before every sample.
     fn advance_to(&mut self, _now_us: u64) {}
 }
 
-/// Three separate drivers bundled into one [`JointHardware`].
+/// Separate drivers bundled into one [`JointHardware`].
 #[derive(Debug)]
-pub struct Parts<H, E, A> {
+pub struct Parts<H, E, A, B> {
     /// The H-bridge.
     pub bridge: H,
     /// The encoder counter.
     pub encoder: E,
     /// The current-sense ADC.
     pub current: A,
+    /// The brake output ([`BrakePin`], or [`NoBrake`] for a joint without one).
+    pub brake: B,
 }
 
-impl<H: HBridge, E, A> HBridge for Parts<H, E, A> {
+impl<H: HBridge, E, A, B> HBridge for Parts<H, E, A, B> {
     fn set_duty(&mut self, duty: i16) {
         self.bridge.set_duty(duty)
     }
@@ -65,17 +103,22 @@ impl<H: HBridge, E, A> HBridge for Parts<H, E, A> {
         self.bridge.driver_fault()
     }
 }
-impl<H, E: Encoder, A> Encoder for Parts<H, E, A> {
+impl<H, E: Encoder, A, B> Encoder for Parts<H, E, A, B> {
     fn count(&mut self) -> u16 {
         self.encoder.count()
     }
 }
-impl<H, E, A: CurrentSense> CurrentSense for Parts<H, E, A> {
+impl<H, E, A: CurrentSense, B> CurrentSense for Parts<H, E, A, B> {
     fn read(&mut self) -> u16 {
         self.current.read()
     }
 }
-impl<H: HBridge, E: Encoder, A: CurrentSense> JointHardware for Parts<H, E, A> {}
+impl<H, E, A, B: Brake> Brake for Parts<H, E, A, B> {
+    fn set_brake_released(&mut self, released: bool) {
+        self.brake.set_brake_released(released)
+    }
+}
+impl<H: HBridge, E: Encoder, A: CurrentSense, B: Brake> JointHardware for Parts<H, E, A, B> {}
 
 /// A sign-magnitude H-bridge from an embedded-hal 1.0 PWM channel and a direction pin
 /// (the usual wiring of a PWM/DIR bridge driver; with TIM1's complementary outputs the
@@ -168,5 +211,14 @@ mod tests {
         assert_eq!(b.pwm.0, 8399);
         b.set_duty(0);
         assert_eq!(b.pwm.0, 0);
+    }
+
+    #[test]
+    fn brake_pin_is_high_only_when_released() {
+        let mut b = BrakePin(Pin(true));
+        b.set_brake_released(false);
+        assert!(!b.0 .0);
+        b.set_brake_released(true);
+        assert!(b.0 .0);
     }
 }

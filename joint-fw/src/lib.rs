@@ -24,7 +24,10 @@ pub mod tx;
 pub mod velocity;
 
 pub use board::{Board, BoardInfo, TICK_HZ};
-pub use hw::{Clock, CurrentSense, Encoder, HBridge, JointHardware, Parts, PwmDirBridge};
+pub use hw::{
+    Brake, BrakePin, Clock, CurrentSense, Encoder, HBridge, JointHardware, NoBrake, Parts,
+    PwmDirBridge,
+};
 pub use settings::{Mode, Settings, SettingsError};
 pub use sim::{MotorParams, SimJoint};
 

@@ -11,12 +11,16 @@
 //!   at rest while |K i + τ_load| is within the Coulomb torque;
 //! - encoder: the angle quantised to whole counts (`floor`), seen through a wrapping 16-bit
 //!   counter; kept as integer counts plus a fraction so it is exact however far the joint turns;
-//! - current sense: |i| to a 12-bit ADC with a few LSB of deterministic noise.
+//! - current sense: |i| to a 12-bit ADC with a few LSB of deterministic noise;
+//! - holding brake (when [`MotorParams::brake_torque`] > 0): while engaged it adds its torque
+//!   to the Coulomb friction both ways, so the shaft stays held against any drive and load
+//!   below it, and a turning shaft is stopped by it. It starts engaged, as a spring-applied
+//!   brake does with its coil off.
 //!
 //! Default parameters ([`MotorParams::default`]) are those of a PUMA 560 base-joint motor
 //! (Jm, B, Tc of `puma560.md` joint 1) with a 1024-line encoder and a 40 V bridge.
 
-use crate::hw::{CurrentSense, Encoder, HBridge, JointHardware};
+use crate::hw::{Brake, CurrentSense, Encoder, HBridge, JointHardware};
 
 /// Motor, bridge and sensor parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -43,6 +47,8 @@ pub struct MotorParams {
     pub adc_per_amp: f32,
     /// Largest integration step, s.
     pub max_step_s: f32,
+    /// Holding torque of the brake on the motor shaft while engaged, N·m; 0 = no brake fitted.
+    pub brake_torque: f32,
 }
 
 impl Default for MotorParams {
@@ -60,6 +66,7 @@ impl Default for MotorParams {
             counts_per_rev: 4096,
             adc_per_amp: 200.0,
             max_step_s: 100e-6,
+            brake_torque: 0.0,
         }
     }
 }
@@ -92,6 +99,7 @@ pub struct SimJoint {
     /// External load torque on the motor shaft, N·m (e.g. gravity through the gear).
     pub load_torque: f32,
     noise: u32,
+    brake_released: bool,
 }
 
 impl SimJoint {
@@ -108,6 +116,7 @@ impl SimJoint {
             t_us: 0,
             load_torque: 0.0,
             noise: 0x9E37_79B9 ^ counter_origin as u32,
+            brake_released: false,
         }
     }
 
@@ -144,6 +153,14 @@ impl SimJoint {
     pub fn time_us(&self) -> u64 {
         self.t_us
     }
+    /// Whether the brake coil is energised (the last [`Brake::set_brake_released`]).
+    pub fn brake_released(&self) -> bool {
+        self.brake_released
+    }
+    /// Whether a fitted brake holds the shaft now.
+    pub fn braked(&self) -> bool {
+        self.p.brake_torque > 0.0 && !self.brake_released
+    }
 
     /// Integrates `dt` seconds.
     pub fn step(&mut self, dt: f32) {
@@ -155,13 +172,15 @@ impl SimJoint {
             / (1.0 + a * p.resistance_ohm);
         let drive = p.torque_constant * self.current_a + self.load_torque;
         let w = self.omega;
-        if w == 0.0 && drive <= p.coulomb_pos && drive >= -p.coulomb_neg {
-            // Stiction holds the rotor.
+        let brake = if self.braked() { p.brake_torque } else { 0.0 };
+        let (c_pos, c_neg) = (p.coulomb_pos + brake, p.coulomb_neg + brake);
+        if w == 0.0 && drive <= c_pos && drive >= -c_neg {
+            // Stiction (and the brake, if engaged) holds the rotor.
         } else {
             let friction = if w > 0.0 || (w == 0.0 && drive > 0.0) {
-                -p.coulomb_pos
+                -c_pos
             } else {
-                p.coulomb_neg
+                c_neg
             };
             let acc = (drive - p.viscous * w + friction) / p.inertia;
             let mut w_new = w + acc * dt;
@@ -213,6 +232,12 @@ impl CurrentSense for SimJoint {
             self.current_a
         };
         (i * self.p.adc_per_amp + noise).clamp(0.0, 4095.0) as u16
+    }
+}
+
+impl Brake for SimJoint {
+    fn set_brake_released(&mut self, released: bool) {
+        self.brake_released = released;
     }
 }
 
@@ -288,6 +313,38 @@ mod tests {
         // The angle is consistent with whole counts.
         let revs = j.angle() / core::f64::consts::TAU;
         assert!((revs * 4096.0 - c as f64).abs() < 1.0);
+    }
+
+    #[test]
+    fn an_engaged_brake_holds_the_shaft_against_full_duty_and_load() {
+        let p = MotorParams {
+            brake_torque: 5.0,
+            ..MotorParams::default()
+        };
+        let mut j = SimJoint::new(p, 0);
+        j.load_torque = -0.5; // gravity through the gear
+        assert!(j.braked(), "a spring brake starts engaged");
+        run(&mut j, 1000, 300);
+        assert_eq!(j.counts(), 0);
+        assert_eq!(j.speed(), 0.0);
+        j.set_brake_released(true);
+        run(&mut j, 1000, 300);
+        assert!(j.counts() > 1000, "{}", j.counts());
+        // Engaging it at speed stops the shaft within a few milliseconds and holds it.
+        j.set_brake_released(false);
+        run(&mut j, 1000, 20);
+        assert_eq!(j.speed(), 0.0);
+        let c = j.counts();
+        run(&mut j, -1000, 200);
+        assert_eq!(j.counts(), c);
+    }
+
+    #[test]
+    fn without_a_brake_fitted_the_output_changes_nothing() {
+        let mut j = SimJoint::new(MotorParams::default(), 0);
+        assert!(!j.braked());
+        run(&mut j, 800, 200);
+        assert!(j.counts() > 1000);
     }
 
     #[test]

@@ -1,5 +1,7 @@
 //! Board-level tests: a board on a simulated joint, driven with real wire frames.
 
+mod brake;
+
 use heapless::Vec;
 use protocol::legacy;
 use protocol::v2::{
@@ -8,6 +10,7 @@ use protocol::v2::{
 };
 
 use crate::board::{legacy_pwm_to_duty, BoardInfo};
+use crate::hw::Brake;
 use crate::sim::{MotorParams, SimJoint};
 use crate::tx::Release;
 use crate::{Board, Settings};

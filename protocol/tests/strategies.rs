@@ -18,8 +18,9 @@ pub fn config() -> impl Strategy<Value = Config> {
         any::<bool>(),
         any::<u16>(),
         any::<u16>(),
+        any::<bool>(),
     )
-        .prop_map(|(w, d, lo, hi, le, inv, slot, trip)| Config {
+        .prop_map(|(w, d, lo, hi, le, inv, slot, trip, brake)| Config {
             watchdog_ms: w,
             duty_limit: d,
             position_min: lo,
@@ -28,6 +29,7 @@ pub fn config() -> impl Strategy<Value = Config> {
             invert: inv,
             sync_slot_us: slot,
             adc_trip: trip,
+            brake,
         })
 }
 

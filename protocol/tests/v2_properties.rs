@@ -313,6 +313,7 @@ fn largest_messages_fit() {
         invert: true,
         sync_slot_us: u16::MAX,
         adc_trip: u16::MAX,
+        brake: true,
     };
     for f in [
         Frame::Response {

@@ -39,7 +39,12 @@ use {defmt_rtt as _, panic_probe as _};
 #[cfg(feature = "qemu")]
 type Hardware = joint_fw::SimJoint;
 #[cfg(not(feature = "qemu"))]
-type Hardware = joint_fw::Parts<drivers::Tim1Bridge, drivers::Tim3Encoder, drivers::AdcCurrent>;
+type Hardware = joint_fw::Parts<
+    drivers::Tim1Bridge,
+    drivers::Tim3Encoder,
+    drivers::AdcCurrent,
+    joint_fw::NoBrake,
+>;
 
 /// Silence that ends a partly received frame or transaction under QEMU (5 ms for v2 and 2 ms
 /// for legacy on a real board, where replies follow commands within a byte time).
@@ -68,6 +73,7 @@ fn hardware(dp: &pac::Peripherals, _address: u8) -> (Hardware, u32) {
             bridge: drivers::Tim1Bridge::new(),
             encoder: drivers::Tim3Encoder::new(),
             current: drivers::AdcCurrent::new(),
+            brake: joint_fw::NoBrake,
         },
         pclk2,
     )

@@ -166,6 +166,10 @@ pub struct Config {
     pub sync_slot_us: u16,
     /// Over-current trip level on the current-sense ADC (raw; 0 = off).
     pub adc_trip: u16,
+    /// The joint has a spring-applied holding brake on the board's brake output. The board
+    /// releases it only while it drives the joint (a non-zero applied duty, nothing latched)
+    /// and engages it on every stop. `false` (no brake): the output is never energised.
+    pub brake: bool,
 }
 
 impl Default for Config {
@@ -179,6 +183,7 @@ impl Default for Config {
             invert: false,
             sync_slot_us: 0,
             adc_trip: 0,
+            brake: false,
         }
     }
 }

@@ -7,11 +7,13 @@
 //! simulator reads the duty each board applies ([`JointHandle::duty`]) and, in external mode,
 //! sets the encoder from its arm dynamics ([`JointHandle::set_external_counts`]) instead of
 //! the built-in motor. It also keeps the history of applied duties, so a test can check that
-//! no duty the host never sent was ever applied.
+//! no duty the host never sent was ever applied, and the board's brake output
+//! ([`JointHandle::brake_released`]), which an outside model uses to hold a braked joint (the
+//! built-in motor holds its shaft by itself when its `brake_torque` is set).
 
 use std::sync::{Arc, Mutex, MutexGuard};
 
-use joint_fw::{CurrentSense, Encoder, HBridge, JointHardware, MotorParams, SimJoint};
+use joint_fw::{Brake, CurrentSense, Encoder, HBridge, JointHardware, MotorParams, SimJoint};
 
 /// The shared state behind a [`JointHandle`].
 #[derive(Debug)]
@@ -26,6 +28,8 @@ pub struct JointState {
     pub duty: i16,
     /// Every distinct duty the bridge was given, in order.
     pub applied: Vec<i16>,
+    /// The board's brake output: `true` while the coil is energised (brake released).
+    pub brake_released: bool,
 }
 
 /// A cheap, cloneable handle on one simulated joint.
@@ -47,6 +51,7 @@ impl JointHandle {
             external: None,
             duty: 0,
             applied: Vec::new(),
+            brake_released: false,
         })))
     }
 
@@ -58,6 +63,12 @@ impl JointHandle {
     /// Duty (±1000) the board applies now.
     pub fn duty(&self) -> i16 {
         self.lock().duty
+    }
+
+    /// Whether the board has released the joint's brake (it does so only while it drives the
+    /// joint; see [`joint_fw::Board::brake_released`]). `false` at power-up.
+    pub fn brake_released(&self) -> bool {
+        self.lock().brake_released
     }
 
     /// Encoder counts turned since start (external counts in external mode).
@@ -111,6 +122,14 @@ impl Encoder for SimHardware {
 impl CurrentSense for SimHardware {
     fn read(&mut self) -> u16 {
         self.0.lock().motor.read()
+    }
+}
+
+impl Brake for SimHardware {
+    fn set_brake_released(&mut self, released: bool) {
+        let mut s = self.0.lock();
+        s.brake_released = released;
+        s.motor.set_brake_released(released);
     }
 }
 
