@@ -20,6 +20,8 @@ use crate::safety::BRAKE;
 
 /// TIM1_CCMR2 OC3M: forced inactive (the brake output low: engaged).
 const OC3M_FORCE_INACTIVE: u32 = 0b100 << 4;
+/// TIM1_CCMR2 OC3M: forced active (the brake output high: released).
+const OC3M_FORCE_ACTIVE: u32 = 0b101 << 4;
 
 /// PWM frequency: 20 kHz, above hearing and well above the motor's electrical pole.
 pub const PWM_HZ: u32 = 20_000;
@@ -119,7 +121,7 @@ impl Tim1Bridge {
             .write(|w| unsafe { w.bits((0b110 << 4) | (1 << 3) | (0b110 << 12) | (1 << 11)) });
         t.ccr1().write(|w| unsafe { w.bits(0) });
         t.ccr2().write(|w| unsafe { w.bits(0) });
-        // CH3 is the brake output: forced inactive (low, engaged) for now.
+        // CH3 is the brake output ([`Tim1Brake`]): forced inactive (low, engaged) for now.
         t.ccmr2_output()
             .write(|w| unsafe { w.bits(OC3M_FORCE_INACTIVE) });
         // Idle levels OIS1, OIS1N, OIS2, OIS2N, OIS3 = 0 (low: gates off, brake engaged),
@@ -181,6 +183,25 @@ impl HBridge for Tim1Bridge {
         }
         t.sr().write(|w| unsafe { w.bits(!SR_BIF) }); // rc_w0: zeros clear, ones keep
         true
+    }
+}
+
+/// The brake output on TIM1_CH3 (PA10), set up by [`Tim1Bridge::new`] (so it must be built
+/// after the bridge): a forced output level rather than PWM, high = released, driven from
+/// the board core's brake output. Being a TIM1 output it shares the bridge's
+/// hardware shutdown: a break (nFAULT low), a debugger halt or MOE cleared puts it to its
+/// idle level, low, and the brake engages with no firmware involved.
+pub struct Tim1Brake;
+
+impl joint_fw::Brake for Tim1Brake {
+    fn set_brake_released(&mut self, released: bool) {
+        let mode = if released {
+            OC3M_FORCE_ACTIVE
+        } else {
+            OC3M_FORCE_INACTIVE
+        };
+        // CCMR2 holds only CH3 here; a whole-register write is atomic.
+        tim1().ccmr2_output().write(|w| unsafe { w.bits(mode) });
     }
 }
 
