@@ -327,3 +327,25 @@ fn the_brake_output_follows_the_drive_on_the_mock_bus() {
     assert_eq!(j1.duty(), 0);
     assert!(!j1.brake_released(), "the watchdog engages the brake");
 }
+
+/// Only motion commands feed a board's watchdog: a monitor that keeps reading the state of a
+/// joint whose host went quiet does not keep its last duty alive.
+#[test]
+fn reading_the_state_does_not_keep_a_stale_duty_alive() {
+    let bus = MockBus::v2(1, 1_000_000);
+    let mut c = V2Client::new(bus.port());
+    c.sync(&[600]).unwrap();
+    let t0 = c.transport().now();
+    let mut stopped = None;
+    while stopped.is_none() && c.transport().now() - t0 < Duration::from_millis(400) {
+        settle(&mut c, 33);
+        let s = c.state(1).unwrap();
+        if s.duty == 0 {
+            assert!(s.faults.contains(protocol::v2::Faults::WATCHDOG), "{s:?}");
+            stopped = Some(c.transport().now() - t0);
+        }
+    }
+    let stopped = stopped.expect("GetState every 33 ms kept the duty alive");
+    assert!(stopped <= Duration::from_millis(135), "{stopped:?}");
+    assert_eq!(bus.joint(1).unwrap().duty(), 0);
+}

@@ -115,8 +115,8 @@ pub struct Board<J: JointHardware> {
     adc: u16,
     faults: Faults,
     errors: ErrorCounters,
-    /// Time of the last valid request addressed to this board; `None` until the first one
-    /// (the watchdog is armed by the first command after reset or `ClearFaults`).
+    /// Time of the last motion command to this board ([`feeds_watchdog`]); `None` until the
+    /// first one after reset or a trip (the watchdog is armed by the first command).
     last_feed_us: Option<u64>,
     rx_gap_us: u64,
 }
@@ -350,7 +350,9 @@ impl<J: JointHardware> Board<J> {
                     self.queue_reply(&reply, release);
                     return;
                 }
-                self.feed(now_us);
+                if feeds_watchdog(&msg) {
+                    self.feed(now_us);
+                }
                 let reply = self.execute(msg, now_us);
                 if to == Address::Board(own) {
                     self.queue_reply(&reply, Release::At(now_us));
@@ -447,7 +449,10 @@ impl<J: JointHardware> Board<J> {
     }
 
     fn on_legacy(&mut self, ev: BoardEvent, now_us: u64) {
-        self.feed(now_us);
+        // As in v2, only the commands feed the watchdog, not the reads.
+        if matches!(ev, BoardEvent::SetPwm(_) | BoardEvent::PresetEncoder(_)) {
+            self.feed(now_us);
+        }
         match ev {
             BoardEvent::ReadEncoderHigh => {
                 self.sample(now_us);
@@ -575,6 +580,18 @@ impl<J: JointHardware> Board<J> {
         self.brake_released = self.cfg.brake && d != 0 && !self.faults.latched();
         self.hw.set_brake_released(self.brake_released);
     }
+}
+
+/// Whether `msg` feeds (and arms) the watchdog: only requests that set motion, so that a
+/// monitor polling `GetState` (or a scan, or a configuration tool) can never keep a stale duty
+/// alive after the host that commanded it stopped. A `Sync` feeds the boards it names
+/// (handled with the sync itself). Configure, ClearFaults and EmergencyStop neither feed nor
+/// disarm it.
+pub fn feeds_watchdog(msg: &Request) -> bool {
+    matches!(
+        msg,
+        Request::SetDuty { .. } | Request::SetPosition { .. } | Request::Sync(_)
+    )
 }
 
 /// The duty (‰) of a legacy PWM value: magnitude over [`LEGACY_PWM_FULL`], saturating.

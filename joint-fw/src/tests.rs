@@ -1,6 +1,7 @@
 //! Board-level tests: a board on a simulated joint, driven with real wire frames.
 
 mod brake;
+mod watchdog_feed;
 
 use heapless::Vec;
 use protocol::legacy;

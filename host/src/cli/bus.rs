@@ -281,14 +281,9 @@ fn v2<T: Transport>(c: &mut V2Client<T>, cmd: Command) -> anyhow::Result<()> {
             let links = default_links(links);
             let stop = ctrl_c_flag()?;
             let period = Duration::from_secs_f64(1.0 / hz.clamp(0.1, 1000.0));
-            // Each read feeds the watchdog: at three periods (at least the default) it trips
-            // only if the host really stops, not between two reads of an idle bus.
-            let watchdog_ms = (3.0 * period.as_secs_f64() * 1000.0)
-                .clamp(f64::from(DEFAULT_WATCHDOG_MS), 10_000.0)
-                as u16;
-            for &l in &links {
-                c.arm_watchdog(l, watchdog_ms)?;
-            }
+            // Reads neither feed nor arm a board's watchdog (only motion commands do), so
+            // watching leaves the boards' configuration alone and cannot keep a joint driven
+            // by another tool alive.
             let t0 = c.transport().now();
             while !stop.load(Ordering::SeqCst) {
                 let mut line = format!("{:8.2} s ", (c.transport().now() - t0).as_secs_f64());
