@@ -349,3 +349,70 @@ fn reading_the_state_does_not_keep_a_stale_duty_alive() {
     assert!(stopped <= Duration::from_millis(135), "{stopped:?}");
     assert_eq!(bus.joint(1).unwrap().duty(), 0);
 }
+
+/// A board whose firmware predates `GetConfig`: it answers it with `Nack(Unsupported)`, as the
+/// board core answers any request tag it does not know.
+struct OldFirmware {
+    joint: JointHandle,
+    decoder: protocol::v2::Decoder,
+    reply_at: Option<(u64, protocol::v2::Response)>,
+}
+impl SimBoard for OldFirmware {
+    fn address(&self) -> u8 {
+        1
+    }
+    fn on_byte(&mut self, t: u64, b: u8, _fe: bool) {
+        use protocol::v2::{Address, Faults, Frame, NackReason, Request, Response};
+        if let Some(Ok(Frame::Request {
+            to: Address::Board(1),
+            msg,
+        })) = self.decoder.feed(b)
+        {
+            let r = match msg {
+                Request::GetConfig => Response::Nack {
+                    reason: NackReason::Unsupported,
+                    faults: Faults::NONE,
+                },
+                _ => Response::Ack {
+                    faults: Faults::NONE,
+                },
+            };
+            self.reply_at = Some((t + 10_000, r));
+        }
+    }
+    fn next_wake(&self) -> Option<u64> {
+        self.reply_at.as_ref().map(|r| r.0)
+    }
+    fn run_until(&mut self, t: u64, tx: &mut Vec<u8>) {
+        if self.reply_at.as_ref().is_some_and(|r| r.0 <= t) {
+            let (_, msg) = self.reply_at.take().unwrap();
+            let f = protocol::v2::Frame::Response { from: 1, msg };
+            tx.extend_from_slice(&protocol::v2::encode_frame(&f).unwrap());
+        }
+    }
+    fn joint(&self) -> &JointHandle {
+        &self.joint
+    }
+}
+
+#[test]
+fn an_unsupported_request_is_a_clear_error_not_a_timeout() {
+    let old = OldFirmware {
+        joint: JointHandle::default(),
+        decoder: protocol::v2::Decoder::new(),
+        reply_at: None,
+    };
+    let bus = MockBus::new(MockProtocol::V2, 1_000_000, vec![Box::new(old)], 1);
+    let mut c = V2Client::new(bus.port());
+    let e = c.config(1).unwrap_err();
+    assert!(matches!(e, BusError::Unsupported { link: 1, .. }), "{e}");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("board 1 does not support request GetConfig: protocol version mismatch?"),
+        "{msg}"
+    );
+    let s = c.stats();
+    assert_eq!((s.timeouts, s.retries, s.refused), (0, 0, 1), "{s}");
+    // What it does know still works.
+    assert!(c.set_duty(1, 0).is_ok());
+}

@@ -11,8 +11,8 @@
 
 use protocol::legacy::{BoardEvent, BoardParser};
 use protocol::v2::{
-    encode_frame, Address, Config, Decoder, ErrorCounters, Faults, Frame, Identity, NackReason,
-    Request, ResetCause, Response, State, SyncState, PROTOCOL_VERSION,
+    encode_frame, Address, Config, Decoder, ErrorCounters, Faults, Frame, FrameError, Identity,
+    NackReason, Request, ResetCause, Response, State, SyncState, PROTOCOL_VERSION,
 };
 
 use crate::extend::Extender;
@@ -290,12 +290,17 @@ impl<J: JointHardware> Board<J> {
             } => {
                 if !decoder.is_idle() && now_us.saturating_sub(*last_rx_us) > self.rx_gap_us {
                     decoder.reset();
-                    self.errors.record(&protocol::v2::FrameError::TooShort);
+                    self.errors.record(&FrameError::TooShort);
                 }
                 *last_rx_us = now_us;
                 match decoder.feed(byte) {
                     None => {}
-                    Some(Err(e)) => self.errors.record(&e),
+                    Some(Err(e)) => {
+                        self.errors.record(&e);
+                        if let FrameError::UnknownRequest { to, .. } = e {
+                            self.on_unknown_request(to, now_us);
+                        }
+                    }
                     Some(Ok(frame)) => self.on_frame(frame, now_us),
                 }
             }
@@ -358,6 +363,21 @@ impl<J: JointHardware> Board<J> {
                     self.queue_reply(&reply, Release::At(now_us));
                 }
             }
+        }
+    }
+
+    /// A request of a newer protocol: the host has moved on (a pending reply is stale, as for
+    /// any request), and if it asked this board alone it learns at once that the board cannot
+    /// do it, instead of waiting for a timeout. Broadcasts stay unanswered. It sets no motion,
+    /// so it does not feed the watchdog.
+    fn on_unknown_request(&mut self, to: Address, now_us: u64) {
+        self.tx.cancel_pending();
+        if to == Address::Board(self.settings.address) {
+            let reply = Response::Nack {
+                reason: NackReason::Unsupported,
+                faults: self.faults,
+            };
+            self.queue_reply(&reply, Release::At(now_us));
         }
     }
 

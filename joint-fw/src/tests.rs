@@ -1,6 +1,7 @@
 //! Board-level tests: a board on a simulated joint, driven with real wire frames.
 
 mod brake;
+mod unsupported;
 mod watchdog_feed;
 
 use heapless::Vec;
@@ -399,8 +400,9 @@ fn malformed_frames_are_counted_and_never_answered() {
     let cobs = [0x09, 0x41, 0x01, 0];
     // Version: a header of protocol 1.
     let version = framed(&with_crc(&[0x21, 0x01]));
-    // Unknown tag 0x30.
-    let tag = framed(&with_crc(&[0x41, 0x30]));
+    // A known tag (SetDuty) whose varint is cut short. (An unknown tag is answered: see
+    // `unsupported`.)
+    let tag = framed(&with_crc(&[0x41, 0x02, 0x80]));
     // Too long: 100 non-zero bytes.
     let long = [0x55u8; 100];
 

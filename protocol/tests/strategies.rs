@@ -72,6 +72,7 @@ pub fn response() -> impl Strategy<Value = Response> {
         Just(NackReason::FaultLatched),
         Just(NackReason::InvalidConfig),
         Just(NackReason::WrongMode),
+        Just(NackReason::Unsupported),
     ];
     prop_oneof![
         (

@@ -68,3 +68,44 @@ fn worked_examples() {
         "06 51 02 01 21 D3 00",
     );
 }
+
+/// The unsupported reply of PROTOCOL.md: a request with tag 9 (unknown to this protocol) to
+/// board 3, and board 3's answer.
+#[test]
+fn unsupported_request_example() {
+    let crc = |d: &[u8]| crc::Crc::<u16>::new(&crc::CRC_16_IBM_3740).checksum(d);
+    let mut body = vec![0x43, REQUEST_TAGS as u8];
+    body.extend_from_slice(&crc(&body).to_le_bytes());
+    let mut w = cobs::encode_vec(&body);
+    w.push(0);
+    println!("unknown request: body {}  wire {}", hex(&body), hex(&w));
+    assert_eq!(hex(&w), "05 43 09 B9 D4 00");
+    assert_eq!(
+        decode_frame(&w),
+        Err(FrameError::UnknownRequest {
+            to: Address::Board(3),
+            tag: 9
+        })
+    );
+    check(
+        Frame::Response {
+            from: 3,
+            msg: Response::Nack {
+                reason: NackReason::Unsupported,
+                faults: Faults::NONE,
+            },
+        },
+        "04 53 03 03 03 24 66 00",
+    );
+}
+
+/// `REQUEST_TAGS` is the number of request variants: the last one's tag is one below it.
+#[test]
+fn request_tags_counts_the_variants() {
+    let sync = Request::Sync(Sync {
+        duties: heapless::Vec::new(),
+    });
+    let mut buf = [0u8; 8];
+    let tag = postcard::to_slice(&sync, &mut buf).unwrap()[0];
+    assert_eq!(tag as u32 + 1, REQUEST_TAGS);
+}

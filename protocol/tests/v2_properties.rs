@@ -236,9 +236,30 @@ fn malformed_frames_have_typed_errors() {
         decode_frame(&wire(&with_crc(&[0x50, 1]))),
         Err(FrameError::Header(0x50))
     );
-    // unknown request tag 200
+    // unknown request tag 200 (varint C8 01), to board 1: answerable
     assert_eq!(
-        decode_frame(&wire(&with_crc(&[0x41, 200, 1]))),
+        decode_frame(&wire(&with_crc(&[0x41, 0xC8, 1]))),
+        Err(FrameError::UnknownRequest {
+            to: Address::Board(1),
+            tag: 200
+        })
+    );
+    // the first unknown tag, broadcast
+    assert_eq!(
+        decode_frame(&wire(&with_crc(&[0x40, REQUEST_TAGS as u8]))),
+        Err(FrameError::UnknownRequest {
+            to: Address::Broadcast,
+            tag: REQUEST_TAGS
+        })
+    );
+    // a known tag with a malformed body is not "unknown": SetDuty with a cut varint
+    assert_eq!(
+        decode_frame(&wire(&with_crc(&[0x41, 2, 0x80]))),
+        Err(FrameError::Message)
+    );
+    // an unknown response tag (from a newer board) is a message error
+    assert_eq!(
+        decode_frame(&wire(&with_crc(&[0x51, 6, 0]))),
         Err(FrameError::Message)
     );
     // trailing byte after a valid message

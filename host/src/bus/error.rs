@@ -69,6 +69,17 @@ pub enum BusError {
         /// Why (the board's reason and fault bits).
         reason: String,
     },
+    /// A board answered that it does not know the request (`Nack(Unsupported)`): its firmware
+    /// speaks an older protocol than this host.
+    #[error("port {port}: board {link} does not support request {what}: protocol version mismatch? (update the board's firmware, or use a host of its version)")]
+    Unsupported {
+        /// The port.
+        port: String,
+        /// The board address.
+        link: u8,
+        /// The request.
+        what: &'static str,
+    },
     /// A caller passed an argument no board can take (link out of range, duty too large...).
     #[error("port {port}: link {link}: {reason}")]
     BadArgument {

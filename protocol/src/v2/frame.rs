@@ -52,6 +52,15 @@ pub enum FrameError {
     Header(u8),
     /// The message did not decode: unknown tag, bad varint, or trailing bytes.
     Message,
+    /// A request whose tag this protocol does not know (at or above [`super::REQUEST_TAGS`]),
+    /// with a valid header and CRC: sent by a newer host. A board answers it with
+    /// [`super::NackReason::Unsupported`] when it is addressed to it, never when broadcast.
+    UnknownRequest {
+        /// Whom the request was for.
+        to: Address,
+        /// Its tag.
+        tag: u32,
+    },
 }
 
 /// Why a frame could not be encoded.
@@ -118,12 +127,21 @@ fn decode_body(body: &[u8]) -> Result<Frame, FrameError> {
             msg,
         })
     } else {
-        let (msg, rest) =
-            postcard::take_from_bytes::<Request>(payload).map_err(|_| FrameError::Message)?;
+        let (msg, rest) = postcard::take_from_bytes::<Request>(payload)
+            .map_err(|_| request_error(addr, payload))?;
         if !rest.is_empty() {
             return Err(FrameError::Message);
         }
         Ok(Frame::Request { to: addr, msg })
+    }
+}
+
+/// Why a request payload did not decode: an unknown tag (the enum tag is the payload's first
+/// varint) is told apart from a malformed known request.
+fn request_error(to: Address, payload: &[u8]) -> FrameError {
+    match postcard::take_from_bytes::<u32>(payload) {
+        Ok((tag, _)) if tag >= super::REQUEST_TAGS => FrameError::UnknownRequest { to, tag },
+        _ => FrameError::Message,
     }
 }
 

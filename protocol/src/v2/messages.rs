@@ -41,6 +41,11 @@ pub enum Request {
     Sync(Sync),
 }
 
+/// Number of [`Request`] variants: tags `0..REQUEST_TAGS` are known, a higher one is a request
+/// of a newer protocol ([`super::FrameError::UnknownRequest`]). Raise it with every appended
+/// variant (a test checks it).
+pub const REQUEST_TAGS: u32 = 9;
+
 /// Sync cycle: `duties[i]` is the duty for the board with address `i + 1`. That board answers
 /// with [`Response::Sync`] in slot `i`: right after it hears the reply of slot `i - 1` end, or
 /// at the latest `i × sync_slot_us` after the end of this frame (see [`Config::sync_slot_us`]),
@@ -85,6 +90,9 @@ pub enum NackReason {
     InvalidConfig,
     /// The board runs the legacy protocol (cannot happen on a v2 bus; kept for completeness).
     WrongMode,
+    /// The request's tag is unknown to this firmware (a newer host: protocol version
+    /// mismatch). Sent to a request addressed to the board, never to a broadcast.
+    Unsupported,
 }
 
 /// Who a board is.
@@ -264,7 +272,8 @@ pub struct ErrorCounters {
     pub crc: u32,
     /// Frames of another protocol version, or with an impossible header.
     pub header: u32,
-    /// Frames whose message did not decode (unknown tag, bad varint, trailing bytes).
+    /// Frames whose message did not decode (unknown tag, bad varint, trailing bytes). An
+    /// unknown request addressed to the board is counted here too, although it is answered.
     pub message: u32,
     /// Times the watchdog expired.
     pub watchdog_trips: u32,
@@ -279,7 +288,7 @@ impl ErrorCounters {
             TooShort | TooLong => &mut self.length,
             Crc => &mut self.crc,
             Version(_) | Header(_) => &mut self.header,
-            Message => &mut self.message,
+            Message | UnknownRequest { .. } => &mut self.message,
         };
         *c = c.saturating_add(1);
     }

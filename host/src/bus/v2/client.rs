@@ -9,8 +9,8 @@
 use std::time::Duration;
 
 use protocol::v2::{
-    encode_frame, Address, Config, Decoder, Faults, Frame, FrameError, Identity, Request, Response,
-    State, MAX_ADDRESS,
+    encode_frame, Address, Config, Decoder, Faults, Frame, FrameError, Identity, NackReason,
+    Request, Response, State, MAX_ADDRESS,
 };
 
 use super::replies::{max_reply_len, reply_matches};
@@ -144,9 +144,10 @@ impl<T: Transport> V2Client<T> {
             FrameError::Cobs | FrameError::TooShort | FrameError::TooLong => {
                 self.stats.framing_errors += 1
             }
-            FrameError::Version(_) | FrameError::Header(_) | FrameError::Message => {
-                self.stats.message_errors += 1
-            }
+            FrameError::Version(_)
+            | FrameError::Header(_)
+            | FrameError::Message
+            | FrameError::UnknownRequest { .. } => self.stats.message_errors += 1,
         }
         if framing >= 2 {
             self.stats.collisions += 1;
@@ -185,6 +186,19 @@ impl<T: Transport> V2Client<T> {
                 {
                     self.stats.replies += 1;
                     self.finish_unicast(addr)?;
+                    if let Response::Nack {
+                        reason: NackReason::Unsupported,
+                        ..
+                    } = reply
+                    {
+                        // Not transient: asking again gets the same answer.
+                        self.stats.refused += 1;
+                        return Err(BusError::Unsupported {
+                            port: self.port(),
+                            link: addr,
+                            what,
+                        });
+                    }
                     return Ok(reply);
                 }
                 Rx::Frame(_) => self.stats.unexpected += 1,

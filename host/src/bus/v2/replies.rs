@@ -1,10 +1,18 @@
 //! How long each reply can be on the wire, for the deadlines.
 
-use protocol::v2::{Request, Response};
+use protocol::v2::{NackReason, Request, Response};
 
 /// Whether `resp` is the kind of reply `req` asks for. Anything else from the right address
-/// is a stale reply (to an earlier request whose answer came late) and is skipped.
+/// is a stale reply (to an earlier request whose answer came late) and is skipped. An
+/// `Unsupported` refusal answers any request (the board could not tell what it was).
 pub fn reply_matches(req: &Request, resp: &Response) -> bool {
+    if let Response::Nack {
+        reason: NackReason::Unsupported,
+        ..
+    } = resp
+    {
+        return true;
+    }
     match req {
         Request::Identify => matches!(resp, Response::Identity(_)),
         Request::GetState => matches!(resp, Response::State(_)),
