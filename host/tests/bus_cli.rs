@@ -187,9 +187,9 @@ fn v2_client_scans_and_drives_boards_served_over_tcp() {
     let mut c = V2Client::new(t);
     let ids = c.scan(4).unwrap();
     assert_eq!(ids.len(), 3);
-    // Asking the empty address 4 three times over TCP may outlast the 100 ms watchdog.
+    // A host configures every board before driving (a board drives nothing until then).
     for a in 1..=3 {
-        c.clear_faults(a).unwrap();
+        c.configure(a, protocol::v2::Config::default()).unwrap();
     }
     c.sync(&[500, -500, 0]).unwrap();
     std::thread::sleep(Duration::from_millis(30));

@@ -13,6 +13,14 @@ fn settle<T: Transport>(c: &mut V2Client<T>, ms: u64) {
     c.transport_mut().wait_until(t);
 }
 
+/// What every host does first: configure each board (default configuration), which clears the
+/// unconfigured latch a board starts with and lets it drive.
+fn configure_all<T: Transport>(c: &mut V2Client<T>, n: u8) {
+    for a in 1..=n {
+        c.configure(a, protocol::v2::Config::default()).unwrap();
+    }
+}
+
 #[test]
 fn scan_identifies_every_board_and_sync_moves_each_joint_its_way() {
     let bus = MockBus::v2(6, 1_000_000);
@@ -25,6 +33,7 @@ fn scan_identifies_every_board_and_sync_moves_each_joint_its_way() {
     assert!(ids.iter().all(|i| i.protocol == 2));
     // Nine empty addresses, each asked three times (two retries).
     assert_eq!(c.stats().timeouts, 27);
+    configure_all(&mut c, 6);
     let duties = [400, -400, 300, -300, 1000, 0];
     let mut last = None;
     for _ in 0..200 {
@@ -58,6 +67,7 @@ fn scan_identifies_every_board_and_sync_moves_each_joint_its_way() {
 fn bit_errors_never_execute_a_corrupted_command_and_the_loop_goes_on() {
     let bus = MockBus::v2(6, 1_000_000).with_seed(7);
     let mut c = V2Client::new(bus.port());
+    configure_all(&mut c, 6);
     bus.set_line_faults(LineFaults {
         bit_error_rate: 1e-3,
         drop_rate: 0.0,
@@ -109,6 +119,7 @@ fn bit_errors_never_execute_a_corrupted_command_and_the_loop_goes_on() {
 fn a_silent_board_costs_one_slot_and_is_reported_in_that_cycle() {
     let bus = MockBus::v2(6, 1_000_000);
     let mut c = V2Client::new(bus.port());
+    configure_all(&mut c, 6);
     let duties = [100; 6];
     let healthy = c.sync(&duties).unwrap();
     assert!(healthy.complete());
@@ -134,6 +145,7 @@ fn a_silent_board_costs_one_slot_and_is_reported_in_that_cycle() {
 fn a_late_board_talking_over_the_next_slot_is_a_collision() {
     let bus = MockBus::v2(6, 1_000_000);
     let mut c = V2Client::new(bus.port());
+    configure_all(&mut c, 6);
     bus.set_reply_delay(2, Duration::from_micros(150));
     let mut collisions = 0;
     for _ in 0..20 {
@@ -196,6 +208,7 @@ fn watchdog_stops_the_joints_when_the_host_goes_silent() {
 fn emergency_stop_stops_every_joint() {
     let bus = MockBus::v2(6, 1_000_000);
     let mut c = V2Client::new(bus.port());
+    configure_all(&mut c, 6);
     c.sync(&[500; 6]).unwrap();
     c.estop().unwrap();
     settle(&mut c, 1);
@@ -233,6 +246,9 @@ impl SimBoard for Babbler {
     fn joint(&self) -> &JointHandle {
         &self.0
     }
+    fn reset(&mut self, _t: u64, _cause: protocol::v2::ResetCause) {
+        self.1 = None;
+    }
 }
 
 #[test]
@@ -259,11 +275,12 @@ fn a_board_answering_garbage_is_a_clear_error_naming_port_and_link() {
 #[test]
 fn lost_bytes_cost_replies_not_the_loop() {
     let bus = MockBus::v2(6, 3_000_000).with_seed(5);
+    let mut c = V2Client::new(bus.port());
+    configure_all(&mut c, 6);
     bus.set_line_faults(LineFaults {
         bit_error_rate: 0.0,
         drop_rate: 0.01,
     });
-    let mut c = V2Client::new(bus.port());
     let mut missing = 0;
     for _ in 0..1000 {
         missing += c.sync(&[100; 6]).unwrap().missing().len();
@@ -310,6 +327,7 @@ fn the_paced_mock_keeps_the_boards_on_the_wall_clock() {
 fn the_brake_output_follows_the_drive_on_the_mock_bus() {
     let bus = MockBus::v2(2, 1_000_000);
     let mut c = V2Client::new(bus.port());
+    configure_all(&mut c, 2);
     let mut cfg = c.config(1).unwrap();
     cfg.brake = true;
     cfg.watchdog_ms = 20;
@@ -334,6 +352,7 @@ fn the_brake_output_follows_the_drive_on_the_mock_bus() {
 fn reading_the_state_does_not_keep_a_stale_duty_alive() {
     let bus = MockBus::v2(1, 1_000_000);
     let mut c = V2Client::new(bus.port());
+    configure_all(&mut c, 1);
     c.sync(&[600]).unwrap();
     let t0 = c.transport().now();
     let mut stopped = None;
@@ -393,6 +412,10 @@ impl SimBoard for OldFirmware {
     fn joint(&self) -> &JointHandle {
         &self.joint
     }
+    fn reset(&mut self, _t: u64, _cause: protocol::v2::ResetCause) {
+        self.decoder.reset();
+        self.reply_at = None;
+    }
 }
 
 #[test]
@@ -415,4 +438,43 @@ fn an_unsupported_request_is_a_clear_error_not_a_timeout() {
     assert_eq!((s.timeouts, s.retries, s.refused), (0, 0, 1), "{s}");
     // What it does know still works.
     assert!(c.set_duty(1, 0).is_ok());
+}
+
+/// A board reset on the mock bus comes back as at power-up: it reports the unconfigured latch
+/// in its next sync reply and its reset cause, drives nothing until configured again, and its
+/// brake is engaged.
+#[test]
+fn a_reset_board_reports_it_and_drives_nothing_until_configured() {
+    use protocol::v2::{Faults, ResetCause};
+    let bus = MockBus::v2(3, 1_000_000);
+    let mut c = V2Client::new(bus.port());
+    configure_all(&mut c, 3);
+    for _ in 0..20 {
+        let r = c.sync(&[300, 300, 300]).unwrap();
+        assert!(r.replies.iter().all(|s| s.unwrap().faults == Faults::NONE));
+        settle(&mut c, 1);
+    }
+    settle(&mut c, 50);
+    bus.reset_with_cause(2, ResetCause::Watchdog);
+    let r = c.sync(&[300, 300, 300]).unwrap();
+    let faults: Vec<Faults> = r.replies.iter().map(|s| s.unwrap().faults).collect();
+    assert_eq!(faults, [Faults::NONE, Faults::UNCONFIGURED, Faults::NONE]);
+    assert_eq!(bus.joint(2).unwrap().duty(), 0);
+    assert_eq!(bus.joint(1).unwrap().duty(), 300);
+    let id = c.identify(2).unwrap();
+    assert_eq!(id.reset_cause, ResetCause::Watchdog);
+    assert!(
+        id.uptime_ms < 5,
+        "uptime counts from the reset: {}",
+        id.uptime_ms
+    );
+    assert!(c.set_duty(2, 300).is_err(), "refused until configured");
+    c.clear_faults(2).unwrap();
+    assert!(
+        c.set_duty(2, 300).is_err(),
+        "ClearFaults does not clear the latch"
+    );
+    c.configure(2, protocol::v2::Config::default()).unwrap();
+    c.set_duty(2, 300).unwrap();
+    assert_eq!(bus.joint(2).unwrap().duty(), 300);
 }

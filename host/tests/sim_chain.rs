@@ -159,6 +159,40 @@ fn a_board_falling_silent_stops_every_joint() {
     assert!(r.report.joints_stopped && r.boards_stopped);
 }
 
+/// A board that resets in the middle of a run (its configuration, limits and watchdog period
+/// lost) ends the run naming the board and the cause; every joint is stopped, and the reset
+/// board never drove meanwhile.
+#[test]
+fn a_board_resetting_mid_run_ends_the_run_and_stops_every_joint() {
+    let r = chain(
+        "planar-rotation",
+        ChainOptions {
+            faults: vec![Fault::BoardReset {
+                joint: 2,
+                at_s: 1.0,
+            }],
+            ..exact()
+        },
+    );
+    assert_eq!(
+        r.report.end,
+        EndReason::BoardReset {
+            joint: 2,
+            cause: "power-on".into()
+        }
+    );
+    // Seen at the next sync cycle.
+    assert!(
+        r.report.t_end > 1.0 && r.report.t_end < 1.02,
+        "{:?}",
+        r.report
+    );
+    assert!(r.report.joints_stopped && r.boards_stopped);
+    let json = serde_json::to_value(&r.report.end).unwrap();
+    assert_eq!(json["kind"], "board-reset");
+    assert_eq!(json["joint"], 2);
+}
+
 #[test]
 fn light_bit_errors_are_survived_and_counted() {
     let r = chain(
@@ -257,13 +291,27 @@ fn fault_specs_parse_and_bad_ones_say_why() {
         })
     );
     assert_eq!(
+        Fault::parse("reset:2@1.5"),
+        Ok(Fault::BoardReset {
+            joint: 2,
+            at_s: 1.5
+        })
+    );
+    assert_eq!(
         Fault::parse("ber:1e-4@0"),
         Ok(Fault::BitErrors {
             ber: 1e-4,
             at_s: 0.0
         })
     );
-    for bad in ["silent:9@1", "ber:2@1", "flood@1", "silent:1", "occlude@-1"] {
+    for bad in [
+        "silent:9@1",
+        "reset:0@1",
+        "ber:2@1",
+        "flood@1",
+        "silent:1",
+        "occlude@-1",
+    ] {
         let e = Fault::parse(bad).unwrap_err();
         assert!(e.contains(bad), "{e}");
     }

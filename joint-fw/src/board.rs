@@ -119,11 +119,16 @@ pub struct Board<J: JointHardware> {
     /// first one after reset or a trip (the watchdog is armed by the first command).
     last_feed_us: Option<u64>,
     rx_gap_us: u64,
+    /// `now_us` at construction: uptime counts from here (the mock bus resets a board in the
+    /// middle of its shared clock).
+    boot_us: u64,
 }
 
 impl<J: JointHardware> Board<J> {
-    /// A board with default [`Config`], duty 0, no faults. In legacy mode the position starts
-    /// at [`protocol::legacy::ENCODER_RESET`] (0x8000), like a PIC board after reset.
+    /// A board with default [`Config`], duty 0, brake engaged and, in v2 mode,
+    /// [`Faults::UNCONFIGURED`] latched until a host configures it. In legacy mode the
+    /// position starts at [`protocol::legacy::ENCODER_RESET`] (0x8000), like a PIC board after
+    /// reset.
     pub fn new(mut hw: J, settings: Settings, info: BoardInfo, now_us: u64) -> Self {
         hw.advance_to(now_us);
         hw.set_duty(0);
@@ -167,13 +172,20 @@ impl<J: JointHardware> Board<J> {
             applied: 0,
             brake_released: false,
             adc: 0,
-            faults: Faults::NONE,
+            // A v2 board does not drive until a host has configured it, so a board that reset
+            // in the middle of a run (its configuration and limits lost) stays stopped and
+            // says so in every reply. The PIC protocol has no Configure: no latch.
+            faults: match settings.mode {
+                Mode::V2 => Faults::UNCONFIGURED,
+                Mode::Legacy { .. } => Faults::NONE,
+            },
             errors: ErrorCounters::default(),
             last_feed_us: None,
             rx_gap_us: match settings.mode {
                 Mode::V2 => RX_RESYNC_GAP_US,
                 Mode::Legacy { .. } => LEGACY_RESYNC_GAP_US,
             },
+            boot_us: now_us,
         }
     }
 
@@ -390,7 +402,7 @@ impl<J: JointHardware> Board<J> {
                 protocol: PROTOCOL_VERSION,
                 board_id: self.info.board_id,
                 address: self.settings.address,
-                uptime_ms: (now_us / 1000) as u32,
+                uptime_ms: (now_us.saturating_sub(self.boot_us) / 1000) as u32,
                 reset_cause: self.info.reset_cause,
             }),
             Request::GetState => {
@@ -433,6 +445,7 @@ impl<J: JointHardware> Board<J> {
                 }
                 self.sample(now_us);
                 self.cfg = c;
+                self.faults.remove(Faults::UNCONFIGURED);
                 // Keep the position continuous when the direction is inverted.
                 self.offset = self
                     .position
@@ -442,7 +455,7 @@ impl<J: JointHardware> Board<J> {
             }
             Request::GetConfig => Response::Config(self.cfg),
             Request::ClearFaults => {
-                self.faults.remove(Faults::LATCHED);
+                self.faults.remove(Faults::CLEARABLE);
                 // A stale command must not resume by itself after a stop.
                 self.commanded = 0;
                 self.update_output();

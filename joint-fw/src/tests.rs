@@ -1,6 +1,7 @@
 //! Board-level tests: a board on a simulated joint, driven with real wire frames.
 
 mod brake;
+mod unconfigured;
 mod unsupported;
 mod watchdog_feed;
 
@@ -8,7 +9,7 @@ use heapless::Vec;
 use protocol::legacy;
 use protocol::v2::{
     decode_frame, encode_frame, Address, Config, Faults, Frame, NackReason, Request, ResetCause,
-    Response, Sync,
+    Response, Sync, SyncState,
 };
 
 use crate::board::{legacy_pwm_to_duty, BoardInfo};
@@ -22,13 +23,32 @@ const INFO: BoardInfo = BoardInfo {
     reset_cause: ResetCause::Unknown,
 };
 
-fn board(addr: u8) -> Board<SimJoint> {
+/// A v2 board as at power-up: [`Faults::UNCONFIGURED`] latched.
+fn fresh_board(addr: u8) -> Board<SimJoint> {
     Board::new(
         SimJoint::new(MotorParams::default(), 12_345),
         Settings::v2(addr),
         INFO,
         0,
     )
+}
+
+/// A v2 board a host has configured (default [`Config`]) at time 0, as every host does first.
+fn board(addr: u8) -> Board<SimJoint> {
+    let mut b = fresh_board(addr);
+    let r = reply(
+        &mut b,
+        Address::Board(addr),
+        Request::Configure(Config::default()),
+        0,
+    );
+    assert_eq!(
+        r,
+        Some(Response::Ack {
+            faults: Faults::NONE
+        })
+    );
+    b
 }
 
 fn wire(to: Address, msg: Request) -> protocol::v2::WireFrame {

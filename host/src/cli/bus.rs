@@ -173,6 +173,7 @@ fn faults_text(f: Faults) -> String {
         (Faults::AT_MIN_LIMIT, "min-limit"),
         (Faults::AT_MAX_LIMIT, "max-limit"),
         (Faults::DUTY_CLAMPED, "clamped"),
+        (Faults::UNCONFIGURED, "unconfigured"),
     ];
     let v: Vec<&str> = names
         .iter()

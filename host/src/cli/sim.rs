@@ -61,8 +61,9 @@ pub struct Args {
     /// Control (bus) rate, Hz.
     #[arg(long, default_value_t = 1000.0)]
     pub rate: f64,
-    /// Inject a fault: silent:JOINT@S (a board falls silent), ber:RATE@S (bit errors on the
-    /// line), occlude[:FEATURE]@S[+DURATION] (features hidden). Repeatable.
+    /// Inject a fault: silent:JOINT@S (a board falls silent), reset:JOINT@S (a board resets),
+    /// ber:RATE@S (bit errors on the line), occlude[:FEATURE]@S[+DURATION] (features hidden).
+    /// Repeatable.
     #[arg(long = "fault", value_parser = Fault::parse)]
     pub faults: Vec<Fault>,
     /// Where to write the summary, trace and plots (default: sim-out/<scenario>-<controller>).

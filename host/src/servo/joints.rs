@@ -11,7 +11,7 @@ use crate::bus::v2::V2Client;
 use crate::bus::{BusError, BusStats};
 use crate::robot::Drives;
 use nalgebra::Vector6;
-use protocol::v2::{Config, Faults};
+use protocol::v2::{Config, Faults, ResetCause};
 
 /// How one joint's counts and drive map to the model: a row of the arm configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -67,6 +67,9 @@ pub struct JointReading {
     pub answered: [bool; 6],
     /// Latched faults (watchdog, e-stop, over-current, driver) reported by any joint.
     pub latched_fault: Option<(usize, String)>,
+    /// A joint whose board reset since start (it reports the unconfigured latch), and the
+    /// reset cause it gives: every joint has been stopped already.
+    pub board_reset: Option<(usize, String)>,
     /// Frames dropped or links that failed during the exchange.
     pub errors: u32,
 }
@@ -144,6 +147,31 @@ impl<T: Transport> V2Joints<T> {
     }
 }
 
+impl<T: Transport> V2Joints<T> {
+    /// Joint `i`'s board reset in the middle of the run (its configuration, limits and
+    /// watchdog period are gone): stop every joint at once, then ask the board why it reset.
+    /// The run ends on it; the cause is for the operator.
+    fn reset_cause(&mut self, i: usize) -> String {
+        let zeros = vec![0i16; self.scale.len()];
+        let _ = self.client.sync(&zeros);
+        match self.client.identify(i as u8 + 1) {
+            Ok(id) => reset_cause_name(id.reset_cause).to_string(),
+            Err(e) => format!("unknown (Identify failed: {e})"),
+        }
+    }
+}
+
+/// The name of a reset cause in reports (`power-on`, `pin`, `watchdog`, `software`, `unknown`).
+pub fn reset_cause_name(c: ResetCause) -> &'static str {
+    match c {
+        ResetCause::PowerOn => "power-on",
+        ResetCause::Pin => "pin",
+        ResetCause::Watchdog => "watchdog",
+        ResetCause::Software => "software",
+        ResetCause::Unknown => "unknown",
+    }
+}
+
 fn latched(i: usize, f: Faults) -> Option<(usize, String)> {
     f.latched().then(|| (i, format!("{f:?}")))
 }
@@ -203,6 +231,7 @@ impl<T: Transport> JointBus for V2Joints<T> {
             q: self.last_q,
             answered: std::array::from_fn(|i| i < self.scale.len()),
             latched_fault: None,
+            board_reset: None,
             errors: 0,
         })
     }
@@ -212,17 +241,23 @@ impl<T: Transport> JointBus for V2Joints<T> {
         let report = self.client.sync(&duties)?;
         let mut answered = [false; 6];
         let mut fault = None;
+        let mut reset = None;
         for (i, r) in report.replies.iter().enumerate().take(6) {
             if let Some(st) = r {
                 answered[i] = true;
                 self.last_q[i] = self.scale[i].angle(st.position as i64);
                 fault = fault.or_else(|| latched(i, st.faults));
+                if reset.is_none() && st.faults.contains(Faults::UNCONFIGURED) {
+                    reset = Some(i);
+                }
             }
         }
+        let board_reset = reset.map(|i| (i, self.reset_cause(i)));
         Ok(JointReading {
             q: self.last_q,
             answered,
             latched_fault: fault,
+            board_reset,
             errors: report.dropped + report.collisions,
         })
     }
@@ -309,6 +344,7 @@ impl<T: Transport> JointBus for LegacyJoints<T> {
             q: self.last_q,
             answered: std::array::from_fn(|i| i < self.scale.len()),
             latched_fault: None,
+            board_reset: None,
             errors: 0,
         })
     }
@@ -343,6 +379,7 @@ impl<T: Transport> JointBus for LegacyJoints<T> {
             q: self.last_q,
             answered,
             latched_fault: None,
+            board_reset: None,
             errors,
         })
     }

@@ -164,6 +164,14 @@ pub enum EndReason {
         /// The fault bits.
         fault: String,
     },
+    /// A joint's board reset during the run (seen by its unconfigured latch): every joint was
+    /// stopped, and the run ends rather than drive on with a board that lost its configuration.
+    BoardReset {
+        /// Joint number (1-based).
+        joint: usize,
+        /// Why it reset, as the board reports it (`power-on`, `watchdog`, ...).
+        cause: String,
+    },
     /// A joint came too close to a limit.
     JointLimit {
         /// Joint number (1-based).
@@ -429,6 +437,18 @@ pub fn run(
             let errors = st.bus_errors;
             return report(
                 EndReason::BusErrors { errors },
+                backend,
+                t_read,
+                timings,
+                &st,
+            );
+        }
+        if let Some((i, cause)) = reading.board_reset.clone() {
+            return report(
+                EndReason::BoardReset {
+                    joint: i + 1,
+                    cause,
+                },
                 backend,
                 t_read,
                 timings,

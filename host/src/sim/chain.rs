@@ -59,6 +59,13 @@ pub enum Fault {
         /// From (s).
         at_s: f64,
     },
+    /// Joint `joint`'s board (1-based) resets at `at_s`, as at power-up (a brown-out).
+    BoardReset {
+        /// Joint (1-based).
+        joint: u8,
+        /// At (s).
+        at_s: f64,
+    },
     /// Bit errors on the line from `at_s` (probability per bit).
     BitErrors {
         /// Bit error rate.
@@ -78,12 +85,13 @@ pub enum Fault {
 }
 
 impl Fault {
-    /// Parses `silent:J@T`, `ber:RATE@T`, `occlude[:F]@T[+D]` (D defaults to 5 s).
+    /// Parses `silent:J@T`, `reset:J@T`, `ber:RATE@T`, `occlude[:F]@T[+D]` (D defaults to
+    /// 5 s).
     pub fn parse(s: &str) -> Result<Fault, String> {
         let bad = || {
             format!(
-                "bad fault {s:?}: expected silent:JOINT@SECONDS, ber:RATE@SECONDS or \
-                 occlude[:FEATURE]@SECONDS[+DURATION]"
+                "bad fault {s:?}: expected silent:JOINT@SECONDS, reset:JOINT@SECONDS, \
+                 ber:RATE@SECONDS or occlude[:FEATURE]@SECONDS[+DURATION]"
             )
         };
         let (what, when) = s.split_once('@').ok_or_else(bad)?;
@@ -103,14 +111,22 @@ impl Fault {
             Some((k, a)) => (k, Some(a)),
             None => (what, None),
         };
+        let joint = |j: &str| {
+            j.trim()
+                .parse::<u8>()
+                .ok()
+                .filter(|j| (1..=6).contains(j))
+                .ok_or_else(|| format!("bad fault {s:?}: joint must be 1..=6"))
+        };
         match (kind, arg) {
-            ("silent", Some(j)) => {
-                let joint = j.trim().parse::<u8>().ok().filter(|j| (1..=6).contains(j));
-                Ok(Fault::SilentBoard {
-                    joint: joint.ok_or_else(|| format!("bad fault {s:?}: joint must be 1..=6"))?,
-                    at_s,
-                })
-            }
+            ("silent", Some(j)) => Ok(Fault::SilentBoard {
+                joint: joint(j)?,
+                at_s,
+            }),
+            ("reset", Some(j)) => Ok(Fault::BoardReset {
+                joint: joint(j)?,
+                at_s,
+            }),
             ("ber", Some(r)) => {
                 let ber = num(r)?;
                 if ber > 0.5 {
@@ -256,6 +272,10 @@ impl SimChain<'_, '_> {
             match *f {
                 Fault::SilentBoard { joint, at_s } if t >= at_s => {
                     self.bus.set_silent(joint, true);
+                    *done = true;
+                }
+                Fault::BoardReset { joint, at_s } if t >= at_s => {
+                    self.bus.reset(joint);
                     *done = true;
                 }
                 Fault::BitErrors { ber, at_s } if t >= at_s => {

@@ -27,12 +27,14 @@ pub enum Request {
         /// New position, encoder counts.
         counts: i32,
     },
-    /// Replace the configuration → [`Response::Ack`], or [`Response::Nack`] with
-    /// [`NackReason::InvalidConfig`] (the old one stays).
+    /// Replace the configuration → [`Response::Ack`] (and clear [`Faults::UNCONFIGURED`]), or
+    /// [`Response::Nack`] with [`NackReason::InvalidConfig`] (the old one stays, and so does
+    /// the latch).
     Configure(Config),
     /// Current configuration → [`Response::Config`].
     GetConfig,
-    /// Clear latched faults (watchdog, emergency stop, over-current) → [`Response::Ack`].
+    /// Clear latched faults (watchdog, emergency stop, over-current, driver; not
+    /// [`Faults::UNCONFIGURED`]) → [`Response::Ack`].
     ClearFaults,
     /// Duty 0 now and latch [`Faults::ESTOP`]. Usually broadcast (no reply).
     EmergencyStop,
@@ -210,8 +212,9 @@ impl Config {
     }
 }
 
-/// Fault and status bits. Latched bits ([`Faults::LATCHED`]) hold the duty at 0 until
-/// [`Request::ClearFaults`]; status bits report a condition while it lasts.
+/// Fault and status bits. Latched bits ([`Faults::LATCHED`]) hold the duty at 0: the faults
+/// ([`Faults::CLEARABLE`]) until [`Request::ClearFaults`], [`Faults::UNCONFIGURED`] until a
+/// valid [`Request::Configure`]; status bits report a condition while it lasts.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub struct Faults(pub u8);
 
@@ -230,8 +233,14 @@ impl Faults {
     pub const AT_MAX_LIMIT: Faults = Faults(0x20);
     /// Status: the commanded duty was clamped to [`Config::duty_limit`].
     pub const DUTY_CLAMPED: Faults = Faults(0x40);
-    /// The bits that latch.
-    pub const LATCHED: Faults = Faults(0x0F);
+    /// Latched: the board has not been configured since it reset (set at boot, cleared only
+    /// by an accepted [`Request::Configure`], not by [`Request::ClearFaults`]). A board seen
+    /// with it in the middle of a run has reset; [`Identity::reset_cause`] says why.
+    pub const UNCONFIGURED: Faults = Faults(0x80);
+    /// The bits that latch (hold the duty at 0).
+    pub const LATCHED: Faults = Faults(0x8F);
+    /// The latched bits [`Request::ClearFaults`] clears (all but [`Faults::UNCONFIGURED`]).
+    pub const CLEARABLE: Faults = Faults(0x0F);
     /// No bit set.
     pub const NONE: Faults = Faults(0);
 

@@ -1,5 +1,7 @@
 //! What the simulated wire needs from a simulated board.
 
+use protocol::v2::ResetCause;
+
 use super::joint::JointHandle;
 
 /// A simulated board on the mock wire. Times are nanoseconds of virtual time.
@@ -23,4 +25,7 @@ pub trait SimBoard: Send {
     fn run_until(&mut self, t_ns: u64, tx: &mut Vec<u8>);
     /// The joint it drives.
     fn joint(&self) -> &JointHandle;
+    /// The board resets at `t_ns` (brown-out, watchdog, a crash...): it forgets everything
+    /// and starts again as at power-up, reporting `cause`. The joint keeps turning by itself.
+    fn reset(&mut self, t_ns: u64, cause: ResetCause);
 }

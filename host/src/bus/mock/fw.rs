@@ -25,20 +25,29 @@ impl FwBoard {
     /// enable on a 168 MHz Cortex-M4 (a few thousand cycles).
     pub const TURNAROUND_NS: u64 = 10_000;
 
-    /// A board with `settings` (address, mode, baud) driving `joint`, reset at `now_ns`.
+    /// A board with `settings` (address, mode, baud) driving `joint`, powered up at `now_ns`.
     pub fn new(settings: Settings, joint: JointHandle, now_ns: u64) -> Self {
         let now_us = now_ns / 1000;
-        let info = BoardInfo {
-            board_id: 0x5EED_0000 | settings.address as u32,
-            reset_cause: ResetCause::PowerOn,
-        };
         FwBoard {
-            board: Board::new(joint.hardware(), settings, info, now_us),
+            board: Self::boot(settings, &joint, now_us, ResetCause::PowerOn),
             joint,
             next_tick_us: now_us + TICK_US,
             turnaround_ns: Self::TURNAROUND_NS,
             start_at: None,
         }
+    }
+
+    fn boot(
+        settings: Settings,
+        joint: &JointHandle,
+        now_us: u64,
+        reset_cause: ResetCause,
+    ) -> Board<SimHardware> {
+        let info = BoardInfo {
+            board_id: 0x5EED_0000 | settings.address as u32,
+            reset_cause,
+        };
+        Board::new(joint.hardware(), settings, info, now_us)
     }
 
     /// Sets the reply turnaround (0 for an ideal board).
@@ -105,5 +114,13 @@ impl SimBoard for FwBoard {
 
     fn joint(&self) -> &JointHandle {
         &self.joint
+    }
+
+    fn reset(&mut self, t_ns: u64, cause: ResetCause) {
+        let now_us = t_ns / 1000;
+        let settings = *self.board.settings();
+        self.board = Self::boot(settings, &self.joint, now_us, cause);
+        self.next_tick_us = now_us + TICK_US;
+        self.start_at = None;
     }
 }

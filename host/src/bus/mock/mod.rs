@@ -205,6 +205,22 @@ impl MockBus {
         self.with_faults(address, |f| f.silent = silent);
     }
 
+    /// Resets every board at `address` now (a brown-out: power-on reset), as at power-up: a v2
+    /// board forgets its configuration, latches `UNCONFIGURED` and reports the cause.
+    pub fn reset(&self, address: u8) {
+        self.reset_with_cause(address, protocol::v2::ResetCause::PowerOn);
+    }
+
+    /// [`MockBus::reset`] with another reset cause (the MCU's watchdog, a software reset...).
+    pub fn reset_with_cause(&self, address: u8, cause: protocol::v2::ResetCause) {
+        let mut w = self.lock();
+        for (i, &a) in self.addresses.iter().enumerate() {
+            if a == address {
+                w.reset_board(i, cause);
+            }
+        }
+    }
+
     /// Delays every reply of the boards at `address` by `delay`.
     pub fn set_reply_delay(&self, address: u8, delay: Duration) {
         self.with_faults(address, |f| f.reply_delay = delay);

@@ -17,6 +17,7 @@
 use joint_fw::board::legacy_pwm_to_duty;
 use joint_fw::{CurrentSense, Encoder, HBridge, JointHardware};
 use protocol::legacy::{BoardEvent, BoardParser, ENCODER_RESET};
+use protocol::v2::ResetCause;
 
 use super::board::SimBoard;
 use super::joint::{JointHandle, SimHardware};
@@ -112,5 +113,15 @@ impl SimBoard for PicBoard {
 
     fn joint(&self) -> &JointHandle {
         &self.joint
+    }
+
+    fn reset(&mut self, t_ns: u64, _cause: ResetCause) {
+        // The PIC cannot tell why it reset: it just starts again (encoder at 0x8000, PWM 0).
+        self.hw.advance_to(t_ns / 1000);
+        let turnaround_ns = self.turnaround_ns;
+        *self = PicBoard {
+            turnaround_ns,
+            ..PicBoard::new(self.parser.link(), self.joint.clone())
+        };
     }
 }

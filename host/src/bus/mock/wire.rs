@@ -95,6 +95,12 @@ impl Wire {
     pub fn boards(&self) -> &[Box<dyn SimBoard>] {
         &self.boards
     }
+    /// Resets board `i` (index in the order given) now, as at power-up, reporting `cause`.
+    pub fn reset_board(&mut self, i: usize, cause: protocol::v2::ResetCause) {
+        let now = self.now;
+        self.boards[i].reset(now, cause);
+        self.ran_at[i] = u64::MAX;
+    }
     /// Restarts the fault generator from `seed`.
     pub fn reseed(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
