@@ -478,3 +478,33 @@ fn a_reset_board_reports_it_and_drives_nothing_until_configured() {
     c.set_duty(2, 300).unwrap();
     assert_eq!(bus.joint(2).unwrap().duty(), 300);
 }
+
+/// Boards configured with a long reply delay (a slow RS-485 adapter) answer that much later;
+/// a client told the delay allows for it in every deadline, one that is not times out.
+#[test]
+fn a_client_told_the_reply_delay_waits_for_it() {
+    let bus = MockBus::v2(3, 1_000_000);
+    // Told first: the Ack of the Configure already comes after the new delay.
+    let mut c = V2Client::new(bus.port()).with_reply_delay(1000);
+    let cfg = protocol::v2::Config {
+        reply_delay_us: 1000,
+        ..protocol::v2::Config::default()
+    };
+    for a in 1..=3 {
+        c.configure(a, cfg).unwrap();
+    }
+    assert_eq!(
+        c.timing().sync_slot_with(Duration::from_micros(1000)),
+        Duration::from_micros(1140)
+    );
+    let t0 = c.transport().now();
+    c.state(2).unwrap();
+    assert!(c.transport().now() - t0 > Duration::from_micros(1000));
+    let r = c.sync(&[0, 0, 0]).unwrap();
+    assert!(r.complete(), "{r:?}");
+    // Three replies, each one delay after the one before.
+    assert!(r.duration > Duration::from_micros(3000), "{:?}", r.duration);
+    assert_eq!(c.stats().timeouts, 0, "{}", c.stats());
+    let mut naive = V2Client::new(bus.port());
+    assert!(matches!(naive.state(2), Err(BusError::Timeout { .. })));
+}

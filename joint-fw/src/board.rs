@@ -244,13 +244,29 @@ impl<J: JointHardware> Board<J> {
     }
 
     /// Length of one sync reply slot (µs): `sync_slot_us`, or with 0 the wire time of a
-    /// 12-byte reply at the board's baud rate plus 20 µs (PROTOCOL.md "Sync slots").
+    /// 12-byte reply at the board's baud rate plus the reply delay plus 20 µs (PROTOCOL.md
+    /// "Sync slots"): a chained reply starts one reply delay after the one before it ends, so
+    /// the slot holds both and the deadline of the next slot never cuts into it.
     pub fn slot_us(&self) -> u64 {
         if self.cfg.sync_slot_us != 0 {
             self.cfg.sync_slot_us as u64
         } else {
             let ns = protocol::v2::byte_time_ns(self.settings.baud) * SYNC_REPLY_MAX_BYTES as u64;
-            ns.div_ceil(1000) + SLOT_GUARD_US
+            ns.div_ceil(1000) + self.reply_delay_us() + SLOT_GUARD_US
+        }
+    }
+
+    /// Least time (µs) from the end of a request, or of the previous board's sync reply, to
+    /// this board's first reply byte: [`Config::reply_delay_us`], and never less than one
+    /// character time at the board's baud rate, so that a slow RS-485 adapter (or the board
+    /// before) has turned its driver off. Legacy mode keeps the PIC board's timing: 0.
+    pub fn reply_delay_us(&self) -> u64 {
+        match self.settings.mode {
+            Mode::V2 => {
+                let char_us = protocol::v2::byte_time_ns(self.settings.baud).div_ceil(1000);
+                char_us.max(self.cfg.reply_delay_us as u64)
+            }
+            Mode::Legacy { .. } => 0,
         }
     }
 
@@ -333,7 +349,10 @@ impl<J: JointHardware> Board<J> {
     fn on_frame(&mut self, frame: Frame, now_us: u64) {
         let own = self.settings.address;
         match frame {
-            Frame::Response { from, .. } => self.tx.heard_reply_from(from, now_us),
+            Frame::Response { from, .. } => {
+                let at = now_us + self.reply_delay_us();
+                self.tx.heard_reply_from(from, at)
+            }
             Frame::Request { to, msg } => {
                 // Any new request means the host has moved on: a reply not yet started is
                 // stale (it will not be asked for again, and must not collide with the next).
@@ -356,12 +375,13 @@ impl<J: JointHardware> Board<J> {
                         position: self.position,
                         faults: self.faults,
                     });
+                    let start = now_us + self.reply_delay_us();
                     let release = if slot == 0 {
-                        Release::At(now_us)
+                        Release::At(start)
                     } else {
                         Release::AfterBoard {
                             prev: own - 1,
-                            deadline_us: now_us + slot as u64 * self.slot_us(),
+                            deadline_us: start + slot as u64 * self.slot_us(),
                         }
                     };
                     self.queue_reply(&reply, release);
@@ -372,7 +392,8 @@ impl<J: JointHardware> Board<J> {
                 }
                 let reply = self.execute(msg, now_us);
                 if to == Address::Board(own) {
-                    self.queue_reply(&reply, Release::At(now_us));
+                    let at = now_us + self.reply_delay_us();
+                    self.queue_reply(&reply, Release::At(at));
                 }
             }
         }
@@ -389,7 +410,8 @@ impl<J: JointHardware> Board<J> {
                 reason: NackReason::Unsupported,
                 faults: self.faults,
             };
-            self.queue_reply(&reply, Release::At(now_us));
+            let at = now_us + self.reply_delay_us();
+            self.queue_reply(&reply, Release::At(at));
         }
     }
 

@@ -1,6 +1,7 @@
 //! Board-level tests: a board on a simulated joint, driven with real wire frames.
 
 mod brake;
+mod reply_delay;
 mod unconfigured;
 mod unsupported;
 mod watchdog_feed;
@@ -61,10 +62,12 @@ fn send(b: &mut Board<SimJoint>, bytes: &[u8], now: u64) {
     }
 }
 
-/// Everything the board transmits at `now` (all bytes it releases then).
+/// Everything the board transmits by `now` plus its reply delay (all bytes it releases then):
+/// the reply to a request that ended at `now`.
 fn drain(b: &mut Board<SimJoint>, now: u64) -> std::vec::Vec<u8> {
+    let at = now + b.reply_delay_us();
     let mut out = std::vec::Vec::new();
-    while let Some(x) = b.poll_tx(now) {
+    while let Some(x) = b.poll_tx(at) {
         out.push(x);
     }
     out
@@ -544,9 +547,10 @@ fn sync_replies_chain_in_address_order_without_collisions() {
     let frames = frames_by_sender(&bytes);
     let order: std::vec::Vec<u8> = frames.iter().map(|f| f.0).collect();
     assert_eq!(order, [1, 2, 3, 4, 5, 6]);
-    // Chained: each reply starts as soon as the previous one ended (one byte time later).
+    // Chained: each reply starts one reply delay (a character time, 10 µs) after the previous
+    // one ended (its last byte, sent at w[0].2, is heard 10 µs later).
     for w in frames.windows(2) {
-        assert_eq!(w[1].1, w[0].2 + 10, "gap between slots");
+        assert_eq!(w[1].1, w[0].2 + 10 + 10, "gap between slots");
     }
     let total: usize = req.len() + bytes.len();
     assert!(total <= 84, "sync cycle is {total} bytes");
@@ -559,15 +563,15 @@ fn sync_replies_chain_in_address_order_without_collisions() {
 fn a_missing_board_costs_one_slot_not_a_collision() {
     let mut bus = Bus::new(6);
     let slot = bus.boards[0].slot_us();
-    assert_eq!(slot, 120 + 20); // 12 bytes at 1 Mbaud + 20 µs
+    assert_eq!(slot, 120 + 10 + 20); // 12 bytes at 1 Mbaud + reply delay + 20 µs
     let req = wire(Address::Broadcast, sync(&[1, 2, 3, 4, 5, 6]));
     let bytes = bus.exchange(&req, 1000, 10, 5000, Some(3));
     let frames = frames_by_sender(&bytes);
     let order: std::vec::Vec<u8> = frames.iter().map(|f| f.0).collect();
     assert_eq!(order, [1, 2, 4, 5, 6]);
-    // Board 4 waited for its time slot: 3 slots after the end of the request.
+    // Board 4 waited for its time slot: its reply delay and 3 slots after the request.
     let b4 = frames.iter().find(|f| f.0 == 4).unwrap();
-    assert_eq!(b4.1, 1000 + 3 * slot);
+    assert_eq!(b4.1, 1000 + 10 + 3 * slot);
     // Nobody ever talks before the slot of the board before it has ended.
     assert!(frames.windows(2).all(|w| w[1].1 > w[0].2));
 }
@@ -581,15 +585,16 @@ fn board_in_slot_i_waits_for_its_deadline_when_it_hears_nothing() {
     };
     reply(&mut b, Address::Board(5), Request::Configure(cfg), 0);
     send(&mut b, &wire(Address::Broadcast, sync(&[0; 6])), 10_000);
+    // The request ended at 10 ms; one character time (10 µs) of reply delay, then 4 slots.
     assert_eq!(
         b.tx_release(),
         Release::AfterBoard {
             prev: 4,
-            deadline_us: 12_000
+            deadline_us: 12_010
         }
     );
-    assert_eq!(b.poll_tx(11_999), None);
-    assert!(b.poll_tx(12_000).is_some());
+    assert_eq!(b.poll_tx(12_009), None);
+    assert!(b.poll_tx(12_010).is_some());
 }
 
 #[test]

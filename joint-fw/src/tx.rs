@@ -76,11 +76,12 @@ impl TxQueue {
         }
     }
 
-    /// The reply of board `from` was heard: a reply waiting for it may start now.
-    pub fn heard_reply_from(&mut self, from: u8, now_us: u64) {
+    /// The reply of board `from` was heard: a reply waiting for it may start at `at_us` (the
+    /// board adds its reply delay to the end of that reply).
+    pub fn heard_reply_from(&mut self, from: u8, at_us: u64) {
         if let Release::AfterBoard { prev, .. } = self.release {
             if prev == from {
-                self.release = Release::At(now_us);
+                self.release = Release::At(at_us);
             }
         }
     }

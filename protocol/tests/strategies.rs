@@ -19,8 +19,9 @@ pub fn config() -> impl Strategy<Value = Config> {
         any::<u16>(),
         any::<u16>(),
         any::<bool>(),
+        any::<u16>(),
     )
-        .prop_map(|(w, d, lo, hi, le, inv, slot, trip, brake)| Config {
+        .prop_map(|(w, d, lo, hi, le, inv, slot, trip, brake, delay)| Config {
             watchdog_ms: w,
             duty_limit: d,
             position_min: lo,
@@ -30,6 +31,7 @@ pub fn config() -> impl Strategy<Value = Config> {
             sync_slot_us: slot,
             adc_trip: trip,
             brake,
+            reply_delay_us: delay,
         })
 }
 

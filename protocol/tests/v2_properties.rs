@@ -335,6 +335,7 @@ fn largest_messages_fit() {
         sync_slot_us: u16::MAX,
         adc_trip: u16::MAX,
         brake: true,
+        reply_delay_us: u16::MAX,
     };
     for f in [
         Frame::Response {

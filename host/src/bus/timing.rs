@@ -49,10 +49,22 @@ impl Timing {
         Duration::from_secs_f64(wire) + self.turnaround + extra + self.latency
     }
 
-    /// The v2 sync slot a board uses when `sync_slot_us` is 0: a 12-byte reply plus 20 µs
-    /// (PROTOCOL.md, "Sync slots").
+    /// The v2 sync slot a board uses when `sync_slot_us` is 0: a 12-byte reply, the board's
+    /// reply delay `reply_delay` and 20 µs (PROTOCOL.md, "Sync slots").
+    pub fn sync_slot_with(&self, reply_delay: Duration) -> Duration {
+        wire_time(12, self.baud) + reply_delay + Duration::from_micros(20)
+    }
+
+    /// [`Timing::sync_slot_with`] the default reply delay ([`Timing::reply_delay`]).
     pub fn sync_slot(&self) -> Duration {
-        wire_time(12, self.baud) + Duration::from_micros(20)
+        self.sync_slot_with(self.reply_delay(0))
+    }
+
+    /// The reply delay of a v2 board configured with `reply_delay_us` (0 = the default): never
+    /// less than one character time at the baud rate, rounded up to the µs as the board does.
+    pub fn reply_delay(&self, reply_delay_us: u16) -> Duration {
+        let char_us = protocol::v2::byte_time_ns(self.baud.max(1)).div_ceil(1000);
+        Duration::from_micros(char_us.max(reply_delay_us as u64))
     }
 }
 

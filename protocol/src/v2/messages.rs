@@ -49,9 +49,10 @@ pub enum Request {
 pub const REQUEST_TAGS: u32 = 9;
 
 /// Sync cycle: `duties[i]` is the duty for the board with address `i + 1`. That board answers
-/// with [`Response::Sync`] in slot `i`: right after it hears the reply of slot `i - 1` end, or
-/// at the latest `i × sync_slot_us` after the end of this frame (see [`Config::sync_slot_us`]),
-/// so a missing board costs one slot, not a collision.
+/// with [`Response::Sync`] in slot `i`: one reply delay ([`Config::reply_delay_us`]) after it
+/// hears the reply of slot `i - 1` end, or at the latest one reply delay plus `i` slots
+/// ([`Config::sync_slot_us`]) after the end of this frame, so a missing board costs one slot,
+/// not a collision.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Sync {
     /// Per-address duties, units of 0.1 %.
@@ -180,6 +181,12 @@ pub struct Config {
     /// releases it only while it drives the joint (a non-zero applied duty, nothing latched)
     /// and engages it on every stop. `false` (no brake): the output is never energised.
     pub brake: bool,
+    /// Least time, µs, from the end of a request (its last stop bit) to the board's first reply
+    /// byte, so that a slow RS-485 adapter has turned its driver off before the board talks
+    /// (Dynamixel's return delay time). Never less than one character time at the board's
+    /// baud rate (10 bits): 0 gives exactly that. Also the gap a sync reply leaves after the
+    /// reply of the board before it.
+    pub reply_delay_us: u16,
 }
 
 impl Default for Config {
@@ -194,6 +201,7 @@ impl Default for Config {
             sync_slot_us: 0,
             adc_trip: 0,
             brake: false,
+            reply_delay_us: 0,
         }
     }
 }

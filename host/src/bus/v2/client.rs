@@ -27,6 +27,10 @@ pub struct V2Client<T: Transport> {
     pub(super) stats: BusStats,
     /// The sync reply slot the boards use (`Config::sync_slot_us`, or derived from the baud).
     pub(super) slot: Duration,
+    /// Whether `slot` was set explicitly (else it follows the reply delay).
+    slot_explicit: bool,
+    /// The boards' reply delay (`Config::reply_delay_us`): the least time before a reply starts.
+    pub(super) reply_delay: Duration,
 }
 
 /// What one receive attempt produced.
@@ -45,6 +49,8 @@ impl<T: Transport> V2Client<T> {
         let timing = Timing::for_baud(t.baud(), t.latency());
         V2Client {
             slot: timing.sync_slot(),
+            slot_explicit: false,
+            reply_delay: timing.reply_delay(0),
             t,
             timing,
             rx: RxBuffer::default(),
@@ -62,6 +68,17 @@ impl<T: Transport> V2Client<T> {
     /// Sets the sync slot (when the boards are configured with a non-zero `sync_slot_us`).
     pub fn with_sync_slot(mut self, slot: Duration) -> Self {
         self.slot = slot;
+        self.slot_explicit = true;
+        self
+    }
+
+    /// Waits for boards configured with `reply_delay_us` (0 = one character time): every
+    /// deadline allows for it, and a derived sync slot grows with it.
+    pub fn with_reply_delay(mut self, reply_delay_us: u16) -> Self {
+        self.reply_delay = self.timing.reply_delay(reply_delay_us);
+        if !self.slot_explicit {
+            self.slot = self.timing.sync_slot_with(self.reply_delay);
+        }
         self
     }
 
@@ -160,7 +177,7 @@ impl<T: Transport> V2Client<T> {
         let reply_len = max_reply_len(&msg);
         let t0 = self.t.now();
         let out = self.send(Address::Board(addr), msg.clone())?;
-        let timeout = self.timing.deadline(out, reply_len, Duration::ZERO);
+        let timeout = self.timing.deadline(out, reply_len, self.reply_delay);
         let deadline = t0 + timeout;
         loop {
             match self.receive(deadline)? {

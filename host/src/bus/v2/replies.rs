@@ -35,7 +35,8 @@ pub fn max_reply_len(req: &Request) -> usize {
             // position 5 + velocity 5 + duty 3 + adc 3 + faults 1 + 6 counters × 5
             Request::GetState => 47,
             // watchdog 3 + limit 3 + min 5 + max 5 + 2 bools + slot 3 + trip 3 + brake 1
-            Request::GetConfig => 25,
+            // + reply delay 3
+            Request::GetConfig => 28,
             // position 5 + faults 1
             Request::Sync(_) => 6,
             // Ack: faults 1; Nack: reason 1 + faults 1
@@ -92,6 +93,7 @@ mod tests {
             sync_slot_us: u16::MAX,
             adc_trip: u16::MAX,
             brake: true,
+            reply_delay_us: u16::MAX,
         });
         assert!(len(cfg) <= max_reply_len(&Request::GetConfig));
         let s = Response::Sync(SyncState {
