@@ -16,9 +16,19 @@ use vservo::bus::{LegacyClient, V2Client};
 
 const BAUDS: [u32; 3] = [115_200, 1_000_000, 3_000_000];
 
+/// Six configured boards (a board drives nothing until a host has configured it).
+fn configured(bus: &MockBus) -> V2Client<vservo::bus::transport::MockPort> {
+    let mut c = V2Client::new(bus.port());
+    for a in 1..=6 {
+        c.configure(a, protocol::v2::Config::default())
+            .expect("configure");
+    }
+    c
+}
+
 fn report_v2(baud: u32) {
     let bus = MockBus::v2(6, baud);
-    let mut c = V2Client::new(bus.port());
+    let mut c = configured(&bus);
     let duties = [300, -300, 200, -200, 100, -100];
     let n = 2000;
     let (mut sim, mut bytes) = (Duration::ZERO, 0usize);
@@ -70,7 +80,7 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("bus_sync_cpu");
     for baud in BAUDS {
         let bus = MockBus::v2(6, baud);
-        let mut client = V2Client::new(bus.port());
+        let mut client = configured(&bus);
         let duties = [300, -300, 200, -200, 100, -100];
         g.bench_function(format!("v2_6_boards_{baud}"), |b| {
             b.iter(|| black_box(client.sync(black_box(&duties)).expect("sync")))

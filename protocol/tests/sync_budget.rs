@@ -51,12 +51,17 @@ fn sync_cycle_fits_the_legacy_budget_plus_framing() {
     );
     for baud in [115_200u64, 1_000_000, 3_000_000] {
         let us = worst as u64 * 10 * 1_000_000 / baud;
+        // Each of the six replies waits the boards' default reply delay first: one character
+        // time, rounded up to the µs (PROTOCOL.md "Reply delay").
+        let delay_us = 6 * (10 * 1_000_000u64).div_ceil(baud);
         println!(
-            "  wire time at {baud} baud: {us} us (worst case) -> {} Hz max",
-            1_000_000 / us
+            "  at {baud} baud: wire time {us} us (worst case), with the six reply delays {} us \
+             -> {} Hz max",
+            us + delay_us,
+            1_000_000 / (us + delay_us)
         );
     }
     assert!(worst <= budget, "{worst} > {budget}");
-    // At 1 Mbaud the worst-case cycle fits in 1 ms of wire time.
-    assert!(worst * 10 <= 1000);
+    // At 1 Mbaud the worst-case cycle, reply delays included, fits in 1 ms.
+    assert!(worst * 10 + 6 * 10 <= 1000);
 }
