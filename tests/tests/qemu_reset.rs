@@ -206,7 +206,7 @@ fn check_reset_board(
         "{what}: board {a} did not drive once configured ({p0} → {p1})"
     );
     eprintln!(
-        "{what}: board {a} answered again {:.2} s after the reset",
+        "{what}: board {a} back in a sync cycle {:.2} s after the reset (a cycle missing a board waits 1 s for it)",
         rebooted.as_secs_f64()
     );
     configured
