@@ -11,8 +11,8 @@
 
 use protocol::legacy::{BoardEvent, BoardParser};
 use protocol::v2::{
-    encode_frame, Address, Config, Decoder, ErrorCounters, Faults, Frame, Identity, NackReason,
-    Request, ResetCause, Response, State, SyncState, PROTOCOL_VERSION,
+    encode_frame, Address, Config, Decoder, ErrorCounters, Faults, Frame, FrameError, Identity,
+    NackReason, Request, ResetCause, Response, State, SyncState, PROTOCOL_VERSION,
 };
 
 use crate::extend::Extender;
@@ -110,21 +110,31 @@ pub struct Board<J: JointHardware> {
     velocity: VelocityEstimator,
     commanded: i16,
     applied: i16,
+    /// The brake output as last written ([`Board::brake_released`]).
+    brake_released: bool,
     adc: u16,
     faults: Faults,
     errors: ErrorCounters,
-    /// Time of the last valid request addressed to this board; `None` until the first one
-    /// (the watchdog is armed by the first command after reset or `ClearFaults`).
+    /// Time of the last motion command to this board ([`feeds_watchdog`]); `None` until the
+    /// first one after reset or a trip (the watchdog is armed by the first command).
     last_feed_us: Option<u64>,
     rx_gap_us: u64,
+    /// `now_us` at construction: uptime counts from here (the mock bus resets a board in the
+    /// middle of its shared clock).
+    boot_us: u64,
 }
 
 impl<J: JointHardware> Board<J> {
-    /// A board with default [`Config`], duty 0, no faults. In legacy mode the position starts
-    /// at [`protocol::legacy::ENCODER_RESET`] (0x8000), like a PIC board after reset.
+    /// A board with default [`Config`], duty 0, brake engaged and, in v2 mode,
+    /// [`Faults::UNCONFIGURED`] latched until a host configures it. In legacy mode the
+    /// position starts at [`protocol::legacy::ENCODER_RESET`] (0x8000), like a PIC board after
+    /// reset.
     pub fn new(mut hw: J, settings: Settings, info: BoardInfo, now_us: u64) -> Self {
         hw.advance_to(now_us);
         hw.set_duty(0);
+        // Power-up: braked until the first drive (the coil may have been left energised by
+        // firmware that reset while driving).
+        hw.set_brake_released(false);
         let raw = hw.count();
         let (proto, position) = match settings.mode {
             Mode::V2 => (
@@ -160,14 +170,22 @@ impl<J: JointHardware> Board<J> {
             velocity: VelocityEstimator::new(),
             commanded: 0,
             applied: 0,
+            brake_released: false,
             adc: 0,
-            faults: Faults::NONE,
+            // A v2 board does not drive until a host has configured it, so a board that reset
+            // in the middle of a run (its configuration and limits lost) stays stopped and
+            // says so in every reply. The PIC protocol has no Configure: no latch.
+            faults: match settings.mode {
+                Mode::V2 => Faults::UNCONFIGURED,
+                Mode::Legacy { .. } => Faults::NONE,
+            },
             errors: ErrorCounters::default(),
             last_feed_us: None,
             rx_gap_us: match settings.mode {
                 Mode::V2 => RX_RESYNC_GAP_US,
                 Mode::Legacy { .. } => LEGACY_RESYNC_GAP_US,
             },
+            boot_us: now_us,
         }
     }
 
@@ -208,6 +226,14 @@ impl<J: JointHardware> Board<J> {
     pub fn applied_duty(&self) -> i16 {
         self.applied
     }
+    /// Whether the brake output is energised (brake released). Only while the board drives
+    /// the joint: a non-zero applied duty with no fault latched, on a joint configured with a
+    /// brake ([`Config::brake`]). Engaged at construction (power-up, reset) and at once on a
+    /// stop (duty 0, a soft limit holding the duty at 0), a fault, the watchdog or an
+    /// emergency stop: the same call that writes duty 0 to the bridge engages it.
+    pub fn brake_released(&self) -> bool {
+        self.brake_released
+    }
     /// Fault and status bits.
     pub fn faults(&self) -> Faults {
         self.faults
@@ -218,13 +244,29 @@ impl<J: JointHardware> Board<J> {
     }
 
     /// Length of one sync reply slot (µs): `sync_slot_us`, or with 0 the wire time of a
-    /// 12-byte reply at the board's baud rate plus 20 µs (PROTOCOL.md "Sync slots").
+    /// 12-byte reply at the board's baud rate plus the reply delay plus 20 µs (PROTOCOL.md
+    /// "Sync slots"): a chained reply starts one reply delay after the one before it ends, so
+    /// the slot holds both and the deadline of the next slot never cuts into it.
     pub fn slot_us(&self) -> u64 {
         if self.cfg.sync_slot_us != 0 {
             self.cfg.sync_slot_us as u64
         } else {
             let ns = protocol::v2::byte_time_ns(self.settings.baud) * SYNC_REPLY_MAX_BYTES as u64;
-            ns.div_ceil(1000) + SLOT_GUARD_US
+            ns.div_ceil(1000) + self.reply_delay_us() + SLOT_GUARD_US
+        }
+    }
+
+    /// Least time (µs) from the end of a request, or of the previous board's sync reply, to
+    /// this board's first reply byte: [`Config::reply_delay_us`], and never less than one
+    /// character time at the board's baud rate, so that a slow RS-485 adapter (or the board
+    /// before) has turned its driver off. Legacy mode keeps the PIC board's timing: 0.
+    pub fn reply_delay_us(&self) -> u64 {
+        match self.settings.mode {
+            Mode::V2 => {
+                let char_us = protocol::v2::byte_time_ns(self.settings.baud).div_ceil(1000);
+                char_us.max(self.cfg.reply_delay_us as u64)
+            }
+            Mode::Legacy { .. } => 0,
         }
     }
 
@@ -276,12 +318,17 @@ impl<J: JointHardware> Board<J> {
             } => {
                 if !decoder.is_idle() && now_us.saturating_sub(*last_rx_us) > self.rx_gap_us {
                     decoder.reset();
-                    self.errors.record(&protocol::v2::FrameError::TooShort);
+                    self.errors.record(&FrameError::TooShort);
                 }
                 *last_rx_us = now_us;
                 match decoder.feed(byte) {
                     None => {}
-                    Some(Err(e)) => self.errors.record(&e),
+                    Some(Err(e)) => {
+                        self.errors.record(&e);
+                        if let FrameError::UnknownRequest { to, .. } = e {
+                            self.on_unknown_request(to, now_us);
+                        }
+                    }
                     Some(Ok(frame)) => self.on_frame(frame, now_us),
                 }
             }
@@ -302,7 +349,10 @@ impl<J: JointHardware> Board<J> {
     fn on_frame(&mut self, frame: Frame, now_us: u64) {
         let own = self.settings.address;
         match frame {
-            Frame::Response { from, .. } => self.tx.heard_reply_from(from, now_us),
+            Frame::Response { from, .. } => {
+                let at = now_us + self.reply_delay_us();
+                self.tx.heard_reply_from(from, at)
+            }
             Frame::Request { to, msg } => {
                 // Any new request means the host has moved on: a reply not yet started is
                 // stale (it will not be asked for again, and must not collide with the next).
@@ -325,23 +375,43 @@ impl<J: JointHardware> Board<J> {
                         position: self.position,
                         faults: self.faults,
                     });
+                    let start = now_us + self.reply_delay_us();
                     let release = if slot == 0 {
-                        Release::At(now_us)
+                        Release::At(start)
                     } else {
                         Release::AfterBoard {
                             prev: own - 1,
-                            deadline_us: now_us + slot as u64 * self.slot_us(),
+                            deadline_us: start + slot as u64 * self.slot_us(),
                         }
                     };
                     self.queue_reply(&reply, release);
                     return;
                 }
-                self.feed(now_us);
+                if feeds_watchdog(&msg) {
+                    self.feed(now_us);
+                }
                 let reply = self.execute(msg, now_us);
                 if to == Address::Board(own) {
-                    self.queue_reply(&reply, Release::At(now_us));
+                    let at = now_us + self.reply_delay_us();
+                    self.queue_reply(&reply, Release::At(at));
                 }
             }
+        }
+    }
+
+    /// A request of a newer protocol: the host has moved on (a pending reply is stale, as for
+    /// any request), and if it asked this board alone it learns at once that the board cannot
+    /// do it, instead of waiting for a timeout. Broadcasts stay unanswered. It sets no motion,
+    /// so it does not feed the watchdog.
+    fn on_unknown_request(&mut self, to: Address, now_us: u64) {
+        self.tx.cancel_pending();
+        if to == Address::Board(self.settings.address) {
+            let reply = Response::Nack {
+                reason: NackReason::Unsupported,
+                faults: self.faults,
+            };
+            let at = now_us + self.reply_delay_us();
+            self.queue_reply(&reply, Release::At(at));
         }
     }
 
@@ -354,7 +424,7 @@ impl<J: JointHardware> Board<J> {
                 protocol: PROTOCOL_VERSION,
                 board_id: self.info.board_id,
                 address: self.settings.address,
-                uptime_ms: (now_us / 1000) as u32,
+                uptime_ms: (now_us.saturating_sub(self.boot_us) / 1000) as u32,
                 reset_cause: self.info.reset_cause,
             }),
             Request::GetState => {
@@ -397,6 +467,7 @@ impl<J: JointHardware> Board<J> {
                 }
                 self.sample(now_us);
                 self.cfg = c;
+                self.faults.remove(Faults::UNCONFIGURED);
                 // Keep the position continuous when the direction is inverted.
                 self.offset = self
                     .position
@@ -406,7 +477,7 @@ impl<J: JointHardware> Board<J> {
             }
             Request::GetConfig => Response::Config(self.cfg),
             Request::ClearFaults => {
-                self.faults.remove(Faults::LATCHED);
+                self.faults.remove(Faults::CLEARABLE);
                 // A stale command must not resume by itself after a stop.
                 self.commanded = 0;
                 self.update_output();
@@ -433,7 +504,10 @@ impl<J: JointHardware> Board<J> {
     }
 
     fn on_legacy(&mut self, ev: BoardEvent, now_us: u64) {
-        self.feed(now_us);
+        // As in v2, only the commands feed the watchdog, not the reads.
+        if matches!(ev, BoardEvent::SetPwm(_) | BoardEvent::PresetEncoder(_)) {
+            self.feed(now_us);
+        }
         match ev {
             BoardEvent::ReadEncoderHigh => {
                 self.sample(now_us);
@@ -557,7 +631,22 @@ impl<J: JointHardware> Board<J> {
         } else {
             d
         });
+        // Written every time, like the duty, so the pin is refreshed at the tick rate.
+        self.brake_released = self.cfg.brake && d != 0 && !self.faults.latched();
+        self.hw.set_brake_released(self.brake_released);
     }
+}
+
+/// Whether `msg` feeds (and arms) the watchdog: only requests that set motion, so that a
+/// monitor polling `GetState` (or a scan, or a configuration tool) can never keep a stale duty
+/// alive after the host that commanded it stopped. A `Sync` feeds the boards it names
+/// (handled with the sync itself). Configure, ClearFaults and EmergencyStop neither feed nor
+/// disarm it.
+pub fn feeds_watchdog(msg: &Request) -> bool {
+    matches!(
+        msg,
+        Request::SetDuty { .. } | Request::SetPosition { .. } | Request::Sync(_)
+    )
 }
 
 /// The duty (‰) of a legacy PWM value: magnitude over [`LEGACY_PWM_FULL`], saturating.

@@ -18,8 +18,10 @@ pub fn config() -> impl Strategy<Value = Config> {
         any::<bool>(),
         any::<u16>(),
         any::<u16>(),
+        any::<bool>(),
+        any::<u16>(),
     )
-        .prop_map(|(w, d, lo, hi, le, inv, slot, trip)| Config {
+        .prop_map(|(w, d, lo, hi, le, inv, slot, trip, brake, delay)| Config {
             watchdog_ms: w,
             duty_limit: d,
             position_min: lo,
@@ -28,6 +30,8 @@ pub fn config() -> impl Strategy<Value = Config> {
             invert: inv,
             sync_slot_us: slot,
             adc_trip: trip,
+            brake,
+            reply_delay_us: delay,
         })
 }
 
@@ -70,6 +74,7 @@ pub fn response() -> impl Strategy<Value = Response> {
         Just(NackReason::FaultLatched),
         Just(NackReason::InvalidConfig),
         Just(NackReason::WrongMode),
+        Just(NackReason::Unsupported),
     ];
     prop_oneof![
         (

@@ -27,12 +27,14 @@ pub enum Request {
         /// New position, encoder counts.
         counts: i32,
     },
-    /// Replace the configuration → [`Response::Ack`], or [`Response::Nack`] with
-    /// [`NackReason::InvalidConfig`] (the old one stays).
+    /// Replace the configuration → [`Response::Ack`] (and clear [`Faults::UNCONFIGURED`]), or
+    /// [`Response::Nack`] with [`NackReason::InvalidConfig`] (the old one stays, and so does
+    /// the latch).
     Configure(Config),
     /// Current configuration → [`Response::Config`].
     GetConfig,
-    /// Clear latched faults (watchdog, emergency stop, over-current) → [`Response::Ack`].
+    /// Clear latched faults (watchdog, emergency stop, over-current, driver; not
+    /// [`Faults::UNCONFIGURED`]) → [`Response::Ack`].
     ClearFaults,
     /// Duty 0 now and latch [`Faults::ESTOP`]. Usually broadcast (no reply).
     EmergencyStop,
@@ -41,10 +43,16 @@ pub enum Request {
     Sync(Sync),
 }
 
+/// Number of [`Request`] variants: tags `0..REQUEST_TAGS` are known, a higher one is a request
+/// of a newer protocol ([`super::FrameError::UnknownRequest`]). Raise it with every appended
+/// variant (a test checks it).
+pub const REQUEST_TAGS: u32 = 9;
+
 /// Sync cycle: `duties[i]` is the duty for the board with address `i + 1`. That board answers
-/// with [`Response::Sync`] in slot `i`: right after it hears the reply of slot `i - 1` end, or
-/// at the latest `i × sync_slot_us` after the end of this frame (see [`Config::sync_slot_us`]),
-/// so a missing board costs one slot, not a collision.
+/// with [`Response::Sync`] in slot `i`: one reply delay ([`Config::reply_delay_us`]) after it
+/// hears the reply of slot `i - 1` end, or at the latest one reply delay plus `i` slots
+/// ([`Config::sync_slot_us`]) after the end of this frame, so a missing board costs one slot,
+/// not a collision.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Sync {
     /// Per-address duties, units of 0.1 %.
@@ -85,6 +93,9 @@ pub enum NackReason {
     InvalidConfig,
     /// The board runs the legacy protocol (cannot happen on a v2 bus; kept for completeness).
     WrongMode,
+    /// The request's tag is unknown to this firmware (a newer host: protocol version
+    /// mismatch). Sent to a request addressed to the board, never to a broadcast.
+    Unsupported,
 }
 
 /// Who a board is.
@@ -166,6 +177,16 @@ pub struct Config {
     pub sync_slot_us: u16,
     /// Over-current trip level on the current-sense ADC (raw; 0 = off).
     pub adc_trip: u16,
+    /// The joint has a spring-applied holding brake on the board's brake output. The board
+    /// releases it only while it drives the joint (a non-zero applied duty, nothing latched)
+    /// and engages it on every stop. `false` (no brake): the output is never energised.
+    pub brake: bool,
+    /// Least time, µs, from the end of a request (its last stop bit) to the board's first reply
+    /// byte, so that a slow RS-485 adapter has turned its driver off before the board talks
+    /// (Dynamixel's return delay time). Never less than one character time at the board's
+    /// baud rate (10 bits): 0 gives exactly that. Also the gap a sync reply leaves after the
+    /// reply of the board before it.
+    pub reply_delay_us: u16,
 }
 
 impl Default for Config {
@@ -179,6 +200,8 @@ impl Default for Config {
             invert: false,
             sync_slot_us: 0,
             adc_trip: 0,
+            brake: false,
+            reply_delay_us: 0,
         }
     }
 }
@@ -197,8 +220,9 @@ impl Config {
     }
 }
 
-/// Fault and status bits. Latched bits ([`Faults::LATCHED`]) hold the duty at 0 until
-/// [`Request::ClearFaults`]; status bits report a condition while it lasts.
+/// Fault and status bits. Latched bits ([`Faults::LATCHED`]) hold the duty at 0: the faults
+/// ([`Faults::CLEARABLE`]) until [`Request::ClearFaults`], [`Faults::UNCONFIGURED`] until a
+/// valid [`Request::Configure`]; status bits report a condition while it lasts.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub struct Faults(pub u8);
 
@@ -217,8 +241,14 @@ impl Faults {
     pub const AT_MAX_LIMIT: Faults = Faults(0x20);
     /// Status: the commanded duty was clamped to [`Config::duty_limit`].
     pub const DUTY_CLAMPED: Faults = Faults(0x40);
-    /// The bits that latch.
-    pub const LATCHED: Faults = Faults(0x0F);
+    /// Latched: the board has not been configured since it reset (set at boot, cleared only
+    /// by an accepted [`Request::Configure`], not by [`Request::ClearFaults`]). A board seen
+    /// with it in the middle of a run has reset; [`Identity::reset_cause`] says why.
+    pub const UNCONFIGURED: Faults = Faults(0x80);
+    /// The bits that latch (hold the duty at 0).
+    pub const LATCHED: Faults = Faults(0x8F);
+    /// The latched bits [`Request::ClearFaults`] clears (all but [`Faults::UNCONFIGURED`]).
+    pub const CLEARABLE: Faults = Faults(0x0F);
     /// No bit set.
     pub const NONE: Faults = Faults(0);
 
@@ -259,7 +289,8 @@ pub struct ErrorCounters {
     pub crc: u32,
     /// Frames of another protocol version, or with an impossible header.
     pub header: u32,
-    /// Frames whose message did not decode (unknown tag, bad varint, trailing bytes).
+    /// Frames whose message did not decode (unknown tag, bad varint, trailing bytes). An
+    /// unknown request addressed to the board is counted here too, although it is answered.
     pub message: u32,
     /// Times the watchdog expired.
     pub watchdog_trips: u32,
@@ -274,7 +305,7 @@ impl ErrorCounters {
             TooShort | TooLong => &mut self.length,
             Crc => &mut self.crc,
             Version(_) | Header(_) => &mut self.header,
-            Message => &mut self.message,
+            Message | UnknownRequest { .. } => &mut self.message,
         };
         *c = c.saturating_add(1);
     }

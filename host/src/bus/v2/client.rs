@@ -9,8 +9,8 @@
 use std::time::Duration;
 
 use protocol::v2::{
-    encode_frame, Address, Config, Decoder, Faults, Frame, FrameError, Identity, Request, Response,
-    State, MAX_ADDRESS,
+    encode_frame, Address, Config, Decoder, Faults, Frame, FrameError, Identity, NackReason,
+    Request, Response, State, MAX_ADDRESS,
 };
 
 use super::replies::{max_reply_len, reply_matches};
@@ -27,6 +27,10 @@ pub struct V2Client<T: Transport> {
     pub(super) stats: BusStats,
     /// The sync reply slot the boards use (`Config::sync_slot_us`, or derived from the baud).
     pub(super) slot: Duration,
+    /// Whether `slot` was set explicitly (else it follows the reply delay).
+    slot_explicit: bool,
+    /// The boards' reply delay (`Config::reply_delay_us`): the least time before a reply starts.
+    pub(super) reply_delay: Duration,
 }
 
 /// What one receive attempt produced.
@@ -45,6 +49,8 @@ impl<T: Transport> V2Client<T> {
         let timing = Timing::for_baud(t.baud(), t.latency());
         V2Client {
             slot: timing.sync_slot(),
+            slot_explicit: false,
+            reply_delay: timing.reply_delay(0),
             t,
             timing,
             rx: RxBuffer::default(),
@@ -62,6 +68,17 @@ impl<T: Transport> V2Client<T> {
     /// Sets the sync slot (when the boards are configured with a non-zero `sync_slot_us`).
     pub fn with_sync_slot(mut self, slot: Duration) -> Self {
         self.slot = slot;
+        self.slot_explicit = true;
+        self
+    }
+
+    /// Waits for boards configured with `reply_delay_us` (0 = one character time): every
+    /// deadline allows for it, and a derived sync slot grows with it.
+    pub fn with_reply_delay(mut self, reply_delay_us: u16) -> Self {
+        self.reply_delay = self.timing.reply_delay(reply_delay_us);
+        if !self.slot_explicit {
+            self.slot = self.timing.sync_slot_with(self.reply_delay);
+        }
         self
     }
 
@@ -144,9 +161,10 @@ impl<T: Transport> V2Client<T> {
             FrameError::Cobs | FrameError::TooShort | FrameError::TooLong => {
                 self.stats.framing_errors += 1
             }
-            FrameError::Version(_) | FrameError::Header(_) | FrameError::Message => {
-                self.stats.message_errors += 1
-            }
+            FrameError::Version(_)
+            | FrameError::Header(_)
+            | FrameError::Message
+            | FrameError::UnknownRequest { .. } => self.stats.message_errors += 1,
         }
         if framing >= 2 {
             self.stats.collisions += 1;
@@ -159,7 +177,7 @@ impl<T: Transport> V2Client<T> {
         let reply_len = max_reply_len(&msg);
         let t0 = self.t.now();
         let out = self.send(Address::Board(addr), msg.clone())?;
-        let timeout = self.timing.deadline(out, reply_len, Duration::ZERO);
+        let timeout = self.timing.deadline(out, reply_len, self.reply_delay);
         let deadline = t0 + timeout;
         loop {
             match self.receive(deadline)? {
@@ -185,6 +203,19 @@ impl<T: Transport> V2Client<T> {
                 {
                     self.stats.replies += 1;
                     self.finish_unicast(addr)?;
+                    if let Response::Nack {
+                        reason: NackReason::Unsupported,
+                        ..
+                    } = reply
+                    {
+                        // Not transient: asking again gets the same answer.
+                        self.stats.refused += 1;
+                        return Err(BusError::Unsupported {
+                            port: self.port(),
+                            link: addr,
+                            what,
+                        });
+                    }
                     return Ok(reply);
                 }
                 Rx::Frame(_) => self.stats.unexpected += 1,

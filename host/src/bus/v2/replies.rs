@@ -1,10 +1,18 @@
 //! How long each reply can be on the wire, for the deadlines.
 
-use protocol::v2::{Request, Response};
+use protocol::v2::{NackReason, Request, Response};
 
 /// Whether `resp` is the kind of reply `req` asks for. Anything else from the right address
-/// is a stale reply (to an earlier request whose answer came late) and is skipped.
+/// is a stale reply (to an earlier request whose answer came late) and is skipped. An
+/// `Unsupported` refusal answers any request (the board could not tell what it was).
 pub fn reply_matches(req: &Request, resp: &Response) -> bool {
+    if let Response::Nack {
+        reason: NackReason::Unsupported,
+        ..
+    } = resp
+    {
+        return true;
+    }
     match req {
         Request::Identify => matches!(resp, Response::Identity(_)),
         Request::GetState => matches!(resp, Response::State(_)),
@@ -26,8 +34,9 @@ pub fn max_reply_len(req: &Request) -> usize {
             Request::Identify => 16,
             // position 5 + velocity 5 + duty 3 + adc 3 + faults 1 + 6 counters × 5
             Request::GetState => 47,
-            // watchdog 3 + limit 3 + min 5 + max 5 + 2 bools + slot 3 + trip 3 = 24
-            Request::GetConfig => 24,
+            // watchdog 3 + limit 3 + min 5 + max 5 + 2 bools + slot 3 + trip 3 + brake 1
+            // + reply delay 3
+            Request::GetConfig => 28,
             // position 5 + faults 1
             Request::Sync(_) => 6,
             // Ack: faults 1; Nack: reason 1 + faults 1
@@ -83,6 +92,8 @@ mod tests {
             invert: true,
             sync_slot_us: u16::MAX,
             adc_trip: u16::MAX,
+            brake: true,
+            reply_delay_us: u16::MAX,
         });
         assert!(len(cfg) <= max_reply_len(&Request::GetConfig));
         let s = Response::Sync(SyncState {
