@@ -227,13 +227,13 @@ fn the_scenarios_least_squares_damping_reaches_every_controller() {
 
 #[test]
 fn the_hand_eye_error_reaches_the_controllers_camera_and_leaves_the_jacobian_error_alone() {
-    use vservo::sim::runner::{controller_model, plant_robot};
+    use vservo::sim::runner::{controller_model, model_robot};
     let model = |deg: f64| {
         let s = Scenario::load("planar-rotation")
             .unwrap()
             .with_model_error(0.25, deg, 3)
             .unwrap();
-        let robot = plant_robot(&s);
+        let robot = model_robot(&s);
         let world = World::new(&s, &robot).unwrap();
         (controller_model(&s, &world, &robot), world.camera)
     };

@@ -8,6 +8,7 @@
 use crate::control::Kind;
 use crate::servo::Stage;
 use crate::sim::chain::{self, BusKind, ChainOptions, ChainResult, Fault, FeatureMode};
+use crate::sim::plant_error::{AppliedPlant, PlantError};
 use crate::sim::plot;
 use crate::sim::scenario::{builtin, builtin_names};
 use crate::sim::{RunOptions, Scenario, SimResult};
@@ -15,7 +16,11 @@ use anyhow::Context;
 use std::path::{Path, PathBuf};
 
 /// The scenario `vservo sim` runs when none is named.
-pub const DEFAULT_SCENARIO: &str = "planar-rotation";
+///
+/// The §7 translation + rotation row on an arm that differs from the controllers' model (a
+/// payload, mass and friction errors): the default shows the stack on a plant it does not know
+/// exactly, as every real arm is.
+pub const DEFAULT_SCENARIO: &str = crate::sim::scenario::LOADED_ARM;
 
 /// How the joints are reached.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -49,6 +54,21 @@ pub struct Args {
     /// scenario's pinv_damping; default 0, the pseudo-inverse)
     #[arg(long, value_name = "MU")]
     pub pinv_damping: Option<f64>,
+    /// Payload at the flange, kg (overrides the scenario's plant.payload_kg; 0..10, rated 2.5)
+    #[arg(long, value_name = "KG")]
+    pub payload: Option<f64>,
+    /// Largest relative error of each link's mass, first moments and inertia in the simulated
+    /// arm (overrides plant.mass_error; 0..0.9)
+    #[arg(long, value_name = "FRACTION")]
+    pub mass_error: Option<f64>,
+    /// Largest relative error of each joint's friction in the simulated arm (overrides
+    /// plant.friction_error; 0..0.9)
+    #[arg(long, value_name = "FRACTION")]
+    pub friction_error: Option<f64>,
+    /// Largest relative error of each motor's torque constant and armature inertia (overrides
+    /// plant.motor_error; 0..0.9)
+    #[arg(long, value_name = "FRACTION")]
+    pub motor_error: Option<f64>,
     /// Features from rendered frames tracked by the AIS tracker, or the exact projections.
     #[arg(long, value_enum, default_value_t = FeatureMode::Tracked)]
     pub features: FeatureMode,
@@ -109,6 +129,36 @@ struct ChainSummary<'a> {
     sim_seconds_per_wall_second: f64,
     time_share: Vec<(&'static str, f64)>,
     output_dir: String,
+    plant: AppliedPlant,
+}
+
+/// The JSON summary of a direct run: the runner's summary and the plant it ran on.
+#[derive(Debug, serde::Serialize)]
+struct DirectSummary<'a> {
+    #[serde(flatten)]
+    summary: &'a crate::sim::Summary,
+    plant: AppliedPlant,
+}
+
+/// Applies `--payload`, `--mass-error`, `--friction-error` and `--motor-error` to the
+/// scenario's `[plant]` table, each checked as its key (the error names the flag and the key).
+pub(crate) fn apply_plant_flags(s: &mut Scenario, args: &Args) -> anyhow::Result<()> {
+    type Slot = fn(&mut PlantError) -> &mut f64;
+    let flags: [(&str, Option<f64>, Slot); 4] = [
+        ("--payload", args.payload, |p| &mut p.payload_kg),
+        ("--mass-error", args.mass_error, |p| &mut p.mass_error),
+        ("--friction-error", args.friction_error, |p| {
+            &mut p.friction_error
+        }),
+        ("--motor-error", args.motor_error, |p| &mut p.motor_error),
+    ];
+    for (flag, value, slot) in flags {
+        if let Some(v) = value {
+            *slot(&mut s.plant) = v;
+            s.validate().context(flag)?;
+        }
+    }
+    Ok(())
 }
 
 /// Applies `--max-joint-speed` to a scenario (checked as its `max_joint_speed_rad_s` key).
@@ -141,6 +191,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         s.pinv_damping = Some(m);
         s.validate().context("--pinv-damping")?;
     }
+    apply_plant_flags(&mut s, &args)?;
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("sim-out").join(format!("{}-{}", s.name, args.controller.name()))
     });
@@ -181,7 +232,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let written = frames.finish()?;
     write_outputs(&r.sim, &out, &plot_dir)?;
-    let summary = chain_summary(&r, &args, &out);
+    let plant = crate::sim::runner::sim_arm(&s);
+    let summary = chain_summary(&r, &args, &out, plant.applied.clone());
     std::fs::write(
         out.join("summary.json"),
         serde_json::to_string_pretty(&summary)? + "\n",
@@ -191,6 +243,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
         print_summary(&r.sim.summary);
+        println!("  plant              {}", plant.describe());
         print_chain(&summary, &r);
         if written > 0 {
             println!("  frames written     {written}");
@@ -227,7 +280,7 @@ struct FrameOutput {
 impl FrameOutput {
     fn new(out: &Path, every: Option<usize>, gif: bool, s: &Scenario) -> anyhow::Result<Self> {
         let desired = if every.is_some() || gif {
-            let robot = crate::sim::runner::plant_robot(s);
+            let robot = crate::sim::runner::model_robot(s);
             crate::sim::world::World::new(s, &robot)?.desired_px
         } else {
             Vec::new()
@@ -285,6 +338,7 @@ impl FrameOutput {
 /// Plots and the trace CSV.
 fn write_outputs(r: &SimResult, out: &Path, plot_dir: &Path) -> anyhow::Result<()> {
     plot::write_run_plots(r, plot_dir)?;
+    crate::sim::adaptation::write_plot(r, plot_dir)?;
     let mut csv = String::from("t_s,error_px,stopped");
     for i in 0..r.desired_px.len() {
         csv += &format!(",u{i},v{i}");
@@ -292,7 +346,9 @@ fn write_outputs(r: &SimResult, out: &Path, plot_dir: &Path) -> anyhow::Result<(
     for j in 1..=6 {
         csv += &format!(",q{j}_rad");
     }
-    csv += ",camera_x_m,camera_y_m,camera_z_m\n";
+    csv += ",camera_x_m,camera_y_m,camera_z_m";
+    csv += crate::sim::adaptation::CSV_HEADER;
+    csv += "\n";
     for t in &r.trace {
         csv += &format!("{:.4},{:.4},{}", t.t, t.error_px, t.stopped as u8);
         for f in &t.features {
@@ -301,13 +357,19 @@ fn write_outputs(r: &SimResult, out: &Path, plot_dir: &Path) -> anyhow::Result<(
         for q in t.q.iter().chain(t.camera_xyz.iter()) {
             csv += &format!(",{q:.6}");
         }
+        csv += &crate::sim::adaptation::csv_columns(t);
         csv += "\n";
     }
     let p = out.join("trace.csv");
     std::fs::write(&p, csv).with_context(|| format!("cannot write {}", p.display()))
 }
 
-fn chain_summary<'a>(r: &'a ChainResult, args: &Args, out: &Path) -> ChainSummary<'a> {
+fn chain_summary<'a>(
+    r: &'a ChainResult,
+    args: &Args,
+    out: &Path,
+    plant: AppliedPlant,
+) -> ChainSummary<'a> {
     let m = &r.sim.summary;
     let t = &r.report.timings;
     let stages = [
@@ -340,6 +402,7 @@ fn chain_summary<'a>(r: &'a ChainResult, args: &Args, out: &Path) -> ChainSummar
             .map(|s| (s.name(), t.stage(*s) / total))
             .collect(),
         output_dir: out.display().to_string(),
+        plant,
     }
 }
 
@@ -425,15 +488,21 @@ fn run_direct(args: &Args, s: &Scenario, out: &Path, plot_dir: &Path) -> anyhow:
     let r = crate::sim::run(s, args.controller, &opts)?;
     write_outputs(&r, out, plot_dir)?;
     let m = &r.summary;
+    let plant = crate::sim::runner::sim_arm(s);
+    let summary = DirectSummary {
+        summary: m,
+        plant: plant.applied.clone(),
+    };
     std::fs::write(
         out.join("summary.json"),
-        serde_json::to_string_pretty(m)? + "\n",
+        serde_json::to_string_pretty(&summary)? + "\n",
     )
     .with_context(|| format!("cannot write {}", out.join("summary.json").display()))?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(m)?);
+        println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
         print_summary(m);
+        println!("  plant              {}", plant.describe());
         println!("wrote {}", out.display());
     }
     Ok(())

@@ -26,6 +26,11 @@ pub enum Sweep {
     /// The three single on-robot rows: 1 planar translation, 2 translation + rotation, 3 the 3D
     /// scene (for `--model-error`).
     RobotRows,
+    /// The robust law's terms at work: robust in full, without rho, without adaptation, without
+    /// both, P and quasi-Newton on `--arms` perturbed arms (payload 0..2.5 kg, masses +-30 %,
+    /// friction +-50 %) for the planar translation, rotation, translation + rotation rows and
+    /// the 3D scene; `--out DIR` gets ablation.md, ablation.json and ablation.svg.
+    Ablation,
 }
 
 /// Which controllers.
@@ -78,6 +83,9 @@ pub struct Args {
     /// --hand-eye-error [default: 10]
     #[arg(long, value_name = "N")]
     pub draws: Option<u64>,
+    /// Perturbed arms per cell of the ablation (seeds 1..N)
+    #[arg(long, value_name = "N", default_value_t = 50)]
+    pub arms: u64,
 }
 
 /// The model-error draws of a sweep: `draws` arms, each with its own fixed errors.
@@ -146,6 +154,11 @@ pub fn scenarios(sweep: Sweep) -> Vec<(f64, Scenario)> {
             .map(|d| (d, initial_rotation(d)))
             .collect(),
         Sweep::TargetPosition => (1..=6).map(|k| (k as f64, target_position(k))).collect(),
+        Sweep::Ablation => crate::sim::ablation::rows()
+            .into_iter()
+            .enumerate()
+            .map(|(i, s)| ((i + 1) as f64, s))
+            .collect(),
         Sweep::RobotRows => ["planar-translation", "planar-rotation", "scene-3d"]
             .iter()
             .enumerate()
@@ -204,6 +217,9 @@ pub fn run_sweep(
 
 /// Runs `vservo sweep`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.sweep == Sweep::Ablation {
+        return run_ablation(&args);
+    }
     let kinds: Vec<Kind> = match args.controllers {
         Controllers::All => Kind::ALL.to_vec(),
         Controllers::Robust => vec![Kind::Robust],
@@ -252,6 +268,79 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     plot_sweep(args.sweep, &points, &kinds, &args.plot)?;
     if !args.json {
         println!("plot: {}", args.plot.display());
+    }
+    Ok(())
+}
+
+/// `vservo sweep ablation`: runs the library's ablation, prints its table and writes the
+/// Markdown table, the JSON runs and the plot into `--out` (a directory; default
+/// `ablation-out`).
+fn run_ablation(args: &Args) -> anyhow::Result<()> {
+    use crate::sim::ablation::{self, Law};
+    anyhow::ensure!(
+        args.model_error.is_none() && args.hand_eye_error.is_none() && args.draws.is_none(),
+        "the ablation draws its own arms: use --arms, not --model-error, --hand-eye-error or \
+         --draws"
+    );
+    let rows = ablation::rows();
+    let laws = Law::ALL;
+    let n = rows.len() * laws.len() * args.arms as usize;
+    let bar = indicatif::ProgressBar::new(n as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} runs  {elapsed} elapsed, eta {eta}",
+        )
+        .expect("valid template"),
+    );
+    if args.json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let opts = RunOptions {
+        duration_s: args.duration,
+        trace_every_frames: 0,
+        ..Default::default()
+    };
+    let wall = std::time::Instant::now();
+    let runs = ablation::run(args.arms, &rows, &laws, &opts, &|| bar.inc(1))?;
+    let wall_s = wall.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    let cells = ablation::cells(&runs, &rows, &laws);
+    let table = ablation::markdown(&cells);
+    let dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| std::path::PathBuf::from("ablation-out"));
+    std::fs::create_dir_all(&dir)
+        .with_context(|| format!("cannot create output directory {}", dir.display()))?;
+    let write = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))
+    };
+    let threads = rayon::current_num_threads();
+    write(
+        "ablation.md",
+        &format!(
+            "{table}\n{} arms per cell, {} runs in {wall_s:.0} s wall on {threads} threads.\n",
+            args.arms, n
+        ),
+    )?;
+    let json = serde_json::to_string_pretty(&serde_json::json!({
+        "arms": args.arms,
+        "wall_time_s": wall_s,
+        "threads": threads,
+        "cells": cells,
+        "runs": runs,
+    }))?;
+    write("ablation.json", &json)?;
+    ablation::plot(&cells, &dir.join("ablation.svg"))?;
+    if args.json {
+        println!("{json}");
+    } else {
+        print!("{table}");
+        println!(
+            "{n} runs in {wall_s:.0} s wall on {threads} threads; wrote {}",
+            dir.display()
+        );
     }
     Ok(())
 }

@@ -67,6 +67,73 @@ pub trait Controller: Send {
     fn reset(&mut self, q: &Vector6<f64>);
     /// One control step.
     fn step(&mut self, input: &ControlInput) -> ControlOutput;
+    /// What the law's parameter adaptation did at its latest step, for traces and plots; None
+    /// for a law without a dynamic model.
+    fn adaptation(&self) -> Option<Adaptation> {
+        None
+    }
+}
+
+/// The dynamic model at work in an adaptive law: how far its estimate has moved and the torque it
+/// predicts against the torque the law applied. Their difference is what the feedback terms had
+/// to make up for; an estimate that learns the plant makes it shrink.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Adaptation {
+    /// ||theta_hat - theta_hat(0)|| over the whole parameter vector (mixed units: a summary of
+    /// whether and when the estimate moves, not a physical size).
+    pub theta_change: f64,
+    /// The estimate of link 6's mass (kg), the entry a payload at the flange changes.
+    pub link6_mass_kg: f64,
+    /// Y_d theta_hat: the torque the model predicts for the motion asked for (N m).
+    pub tau_model: Vector6<f64>,
+    /// The torque the law applied (N m, within the drives' limits).
+    pub tau_applied: Vector6<f64>,
+}
+
+/// Forwards to a law and keeps its latest [`Adaptation`] where a loop that owns the law only as
+/// `&mut dyn Controller` (the servo loop) leaves it readable: the whole chain's trace reads it
+/// at every tick.
+pub struct Recorder<'c> {
+    inner: &'c mut dyn Controller,
+    latest: std::sync::Arc<std::sync::Mutex<Option<Adaptation>>>,
+}
+
+impl<'c> Recorder<'c> {
+    /// Wraps `inner`; the returned handle reads its latest adaptation.
+    pub fn new(
+        inner: &'c mut dyn Controller,
+    ) -> (
+        Recorder<'c>,
+        std::sync::Arc<std::sync::Mutex<Option<Adaptation>>>,
+    ) {
+        let latest = std::sync::Arc::new(std::sync::Mutex::new(None));
+        (
+            Recorder {
+                inner,
+                latest: latest.clone(),
+            },
+            latest,
+        )
+    }
+}
+
+impl Controller for Recorder<'_> {
+    fn name(&self) -> &'static str {
+        self.inner.name()
+    }
+    fn reset(&mut self, q: &Vector6<f64>) {
+        self.inner.reset(q);
+    }
+    fn step(&mut self, input: &ControlInput) -> ControlOutput {
+        let out = self.inner.step(input);
+        if let Ok(mut l) = self.latest.lock() {
+            *l = self.inner.adaptation();
+        }
+        out
+    }
+    fn adaptation(&self) -> Option<Adaptation> {
+        self.inner.adaptation()
+    }
 }
 
 /// The three controllers by name.

@@ -21,7 +21,7 @@ use super::gain::AdaptiveGain;
 use super::hold::Hold;
 use super::model::{dls_solve, to_v6, JacobianAt, VisualModel};
 use super::reference::{FrameMotion, JointReference};
-use super::{feature_error, ControlInput, ControlOutput, Controller};
+use super::{feature_error, Adaptation, ControlInput, ControlOutput, Controller};
 use crate::robot::{regressor, theta_nominal, Theta};
 use nalgebra::{DMatrix, DVector, Vector6};
 
@@ -104,6 +104,8 @@ pub struct Robust {
     prev_frame: Option<(DVector<f64>, f64)>,
     /// Filtered target-induced feature velocity (px/s).
     target_rate: Option<DVector<f64>>,
+    /// The latest step's model torque Y_d theta_hat and applied torque.
+    last_torques: Option<(Vector6<f64>, Vector6<f64>)>,
 }
 
 /// Filter gain of the target-velocity estimate per frame.
@@ -124,6 +126,7 @@ impl Robust {
             last: None,
             prev_frame: None,
             target_rate: None,
+            last_torques: None,
         }
     }
 
@@ -161,11 +164,13 @@ impl Controller for Robust {
         self.last = None;
         self.prev_frame = None;
         self.target_rate = None;
+        self.last_torques = None;
         self.model.depth.reset();
     }
 
     fn step(&mut self, inp: &ControlInput) -> ControlOutput {
         if let Some(stop) = self.hold.engage(&self.model.robot, &self.model.drives, inp) {
+            self.last_torques = None;
             return stop;
         }
         if let Some((_, t)) = &mut self.prev_frame {
@@ -230,7 +235,8 @@ impl Controller for Robust {
         let drives = &self.model.drives;
         let kp = drives.sampled_stiffness(&self.scaled(&self.gains.kp), inp.dt);
         let kd = drives.sampled_damping(&self.scaled(&self.gains.kd), inp.dt);
-        let tau = yd * self.theta
+        let tau_model = yd * self.theta;
+        let tau = tau_model
             - kp.component_mul(&qt)
             - kd.component_mul(&qtd)
             - jts
@@ -240,9 +246,21 @@ impl Controller for Robust {
             * self.gains.lambda_inv;
         self.theta += dtheta * inp.dt;
         let lim = self.model.drives.stall_torque();
+        let tau = Vector6::from_fn(|i, _| tau[i].clamp(-lim[i], lim[i]));
+        self.last_torques = Some((tau_model, tau));
         ControlOutput {
-            tau: Vector6::from_fn(|i, _| tau[i].clamp(-lim[i], lim[i])),
+            tau,
             stopped: false,
         }
+    }
+
+    fn adaptation(&self) -> Option<Adaptation> {
+        let (tau_model, tau_applied) = self.last_torques?;
+        Some(Adaptation {
+            theta_change: (self.theta - self.theta0).norm(),
+            link6_mass_kg: self.theta[50],
+            tau_model,
+            tau_applied,
+        })
     }
 }

@@ -1,6 +1,6 @@
 //! From controller torques to the arm, and from the arm to measured joint states.
 
-use crate::robot::{Arm, Drive, JointState};
+use crate::robot::{Arm, Drive, Drives, JointState};
 use nalgebra::Vector6;
 
 /// The path between controller and arm. Implementations decide how torques become drive
@@ -19,6 +19,9 @@ pub trait Actuation {
 /// velocities as a filtered difference of them (what a joint board reports).
 #[derive(Debug, Clone)]
 pub struct DirectDrives {
+    /// The drives the host believes it has, which turn torques into volts; None: the arm's own
+    /// (the host's model of the drives is exact).
+    model: Option<Drives>,
     duty: Vector6<f64>,
     last_q: Option<Vector6<f64>>,
     vel: Vector6<f64>,
@@ -29,6 +32,7 @@ pub struct DirectDrives {
 impl Default for DirectDrives {
     fn default() -> Self {
         DirectDrives {
+            model: None,
             duty: Vector6::zeros(),
             last_q: None,
             vel: Vector6::zeros(),
@@ -37,11 +41,22 @@ impl Default for DirectDrives {
     }
 }
 
+impl DirectDrives {
+    /// Drives whose torques become volts by the host's model `model` of them ([5.3] with its
+    /// torque constants), while the arm's own drives turn the volts into torque: with a motor
+    /// error the torque applied is not the torque asked for, as on a real arm.
+    pub fn with_model(model: Drives) -> DirectDrives {
+        DirectDrives {
+            model: Some(model),
+            ..DirectDrives::default()
+        }
+    }
+}
+
 impl Actuation for DirectDrives {
     fn command(&mut self, arm: &Arm, tau: &Vector6<f64>, measured: &JointState) {
-        self.duty = arm
-            .drives
-            .duty(&arm.drives.torque_to_volts(&measured.qd, tau));
+        let d = self.model.as_ref().unwrap_or(&arm.drives);
+        self.duty = d.duty(&d.torque_to_volts(&measured.qd, tau));
     }
 
     fn step(&mut self, arm: &mut Arm, dt: f64) {

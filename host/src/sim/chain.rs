@@ -10,14 +10,14 @@
 
 use super::evaluate::Evaluator;
 use super::feature_source::{ExactProjection, FeatureSource, SceneView};
-use super::runner::{build_controller, controller_model, plant_robot, SimResult};
+use super::runner::{build_controller, controller_model, model_robot, sim_arm, SimResult};
 use super::scenario::Scenario;
 use super::world::World;
 use crate::bus::legacy::LegacyClient;
 use crate::bus::mock::{JointHandle, LineFaults, MockBus};
 use crate::bus::v2::V2Client;
 use crate::bus::BusStats;
-use crate::control::{Feature, Kind};
+use crate::control::{Adaptation, Controller, Feature, Kind, Recorder};
 use crate::render::{self, RenderOptions, Scene};
 use crate::robot::{fkine, Arm, Drive};
 use crate::servo::{self, Backend, EndReason, JointBus, JointScale, LoopConfig, Measurement};
@@ -238,6 +238,7 @@ struct SimChain<'a, 'h> {
     plant_s: f64,
     progress: Option<ProgressHook<'h>>,
     frame_hook: Option<FrameHook<'h>>,
+    adaptation: std::sync::Arc<std::sync::Mutex<Option<Adaptation>>>,
 }
 
 impl SimChain<'_, '_> {
@@ -443,6 +444,8 @@ impl Backend for SimChain<'_, '_> {
 
     fn observe(&mut self, tick: &Tick) -> bool {
         self.eval.control(tick.t, &tick.tau, tick.holding);
+        self.eval
+            .adapt(self.adaptation.lock().ok().and_then(|a| *a));
         let cam = self.camera_pose();
         let pts = self.world.points_at(tick.t);
         let q = self.arm.state.q;
@@ -528,7 +531,8 @@ pub fn run_chain<'h>(
         )));
     }
     let wall = Instant::now();
-    let robot = plant_robot(s);
+    let robot = model_robot(s);
+    let plant = sim_arm(s);
     let world = World::new(s, &robot)?;
     let mut ctrl = build_controller(kind, s, &world);
     let model = controller_model(s, &world, &robot);
@@ -550,7 +554,7 @@ pub fn run_chain<'h>(
             }
         }
     };
-    let arm = Arm::new(robot.clone(), world.q_start);
+    let arm = plant.arm(world.q_start);
     let scale = JointScale::from_drives(&arm.drives, &robot.joint_limits());
     let (bus, joints): (MockBus, Box<dyn JointBus>) = match opts.bus {
         BusKind::V2 => {
@@ -571,6 +575,7 @@ pub fn run_chain<'h>(
         .filter_map(|a| bus.joint(*a))
         .collect();
     let duration = opts.duration_s.unwrap_or(s.duration_s);
+    let (mut ctrl, adaptation) = Recorder::new(ctrl.as_mut());
     let mut backend = SimChain {
         world: &world,
         opts,
@@ -593,6 +598,7 @@ pub fn run_chain<'h>(
         plant_s: 0.0,
         progress,
         frame_hook,
+        adaptation,
     };
     backend.feed_encoders();
     let cfg = LoopConfig {
@@ -606,7 +612,7 @@ pub fn run_chain<'h>(
     };
     let report = servo::run(
         &mut backend,
-        ctrl.as_mut(),
+        &mut ctrl,
         &model,
         &model.drives,
         &desired,

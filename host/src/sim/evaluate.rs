@@ -6,6 +6,7 @@
 use super::runner::{Summary, TraceSample, CONVERGED_PX, SETTLING_FRACTION, WRONG_POSE_CM};
 use super::scenario::{MotionKind, Scenario};
 use super::world::World;
+use crate::control::Adaptation;
 use nalgebra::{Isometry3, Point3, Vector2, Vector6};
 
 /// Mean pixel distance of projected points from the desired ones (a point behind the camera
@@ -41,6 +42,7 @@ pub struct Evaluator {
     /// Trace samples.
     pub trace: Vec<TraceSample>,
     last_t: f64,
+    adaptation: Option<Adaptation>,
 }
 
 impl Evaluator {
@@ -69,6 +71,7 @@ impl Evaluator {
             max_tau: 0.0,
             trace: Vec::new(),
             last_t: 0.0,
+            adaptation: None,
         }
     }
 
@@ -78,6 +81,11 @@ impl Evaluator {
         if stopped && self.lost_at.is_none() {
             self.lost_at = Some(t);
         }
+    }
+
+    /// Notes the adaptive law's latest [`Adaptation`] (recorded with the next trace sample).
+    pub fn adapt(&mut self, a: Option<Adaptation>) {
+        self.adaptation = a;
     }
 
     /// Samples the true error at `t` if a camera frame is due; returns true when the run can end
@@ -119,6 +127,7 @@ impl Evaluator {
                 q: (*q).into(),
                 camera_xyz: cam.translation.vector.into(),
                 stopped,
+                adaptation: self.adaptation,
             });
         }
         let settled_long = self

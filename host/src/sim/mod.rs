@@ -7,10 +7,13 @@
 //! [`actuation::Actuation`] carries torques to the arm and joint readings back (the drives and
 //! encoders directly now; the joint boards over a bus later).
 
+pub mod ablation;
 pub mod actuation;
+pub mod adaptation;
 pub mod chain;
 pub mod evaluate;
 pub mod feature_source;
+pub mod plant_error;
 pub mod plot;
 pub mod runner;
 pub mod scenario;

@@ -660,6 +660,7 @@ mod tests {
                         0.6 + 0.2 * a,
                     ],
                     stopped: stop && t >= 1.5,
+                    adaptation: None,
                 }
             })
             .collect();

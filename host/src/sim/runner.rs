@@ -8,14 +8,16 @@
 use super::actuation::{Actuation, DirectDrives};
 use super::evaluate::Evaluator;
 use super::feature_source::{ExactProjection, FeatureSource, SceneView};
+use super::plant_error::SimArm;
 use super::scenario::{DepthChoice, Scenario};
 use super::world::World;
 use crate::control::depth::DepthSource;
 use crate::control::{
-    proportional, quasi_newton, robust, ControlInput, Controller, Feature, Kind, VisualModel,
+    proportional, quasi_newton, robust, Adaptation, ControlInput, Controller, Feature, Kind,
+    VisualModel,
 };
 use crate::robot::camera::Camera;
-use crate::robot::{fkine, Arm, Robot};
+use crate::robot::{fkine, Robot};
 use nalgebra::Vector2;
 use serde::Serialize;
 
@@ -107,6 +109,9 @@ pub struct TraceSample {
     pub camera_xyz: [f64; 3],
     /// Controller in its controlled stop.
     pub stopped: bool,
+    /// The adaptive law's model at work at this frame (None for a law without one).
+    #[serde(skip)]
+    pub adaptation: Option<Adaptation>,
 }
 
 /// A finished run.
@@ -168,8 +173,10 @@ pub fn hand_eye_error(s: &Scenario) -> nalgebra::Isometry3<f64> {
     )
 }
 
-/// The plant for a scenario (rigid-body arm if the scenario asks for the reference's model).
-pub fn plant_robot(s: &Scenario) -> Robot {
+/// The controllers' model of the arm for a scenario: the nominal PUMA 560 (rigid-body if the
+/// scenario asks for the reference's simulation model). The simulated arm differs from it by the
+/// scenario's `[plant]` table ([`sim_arm`]).
+pub fn model_robot(s: &Scenario) -> Robot {
     let r = Robot::puma560();
     if s.rigid_body_arm {
         r.rigid_body()
@@ -178,31 +185,37 @@ pub fn plant_robot(s: &Scenario) -> Robot {
     }
 }
 
-/// Builds the default controller of `kind` for scenario `s` (the robust controller gets the
-/// reference's simulation gains on the rigid-body arm), with the scenario's joint-speed cap and
-/// least-squares damping.
+/// The simulated arm of a scenario: the nominal model perturbed by its `[plant]` table.
+pub fn sim_arm(s: &Scenario) -> SimArm {
+    SimArm::new(s, model_robot(s))
+}
+
+/// The robust law's gains for scenario `s`: the reference's simulation gains on the rigid-body
+/// arm, its on-robot gains otherwise, with the scenario's joint-speed cap, least-squares
+/// damping and target-velocity estimate.
+pub fn robust_gains(s: &Scenario) -> robust::Gains {
+    let base = if s.rigid_body_arm {
+        robust::Gains::simulation()
+    } else {
+        robust::Gains::default()
+    };
+    robust::Gains {
+        target_velocity: s.target_velocity_estimate,
+        max_joint_speed: s.max_joint_speed_rad_s.unwrap_or(base.max_joint_speed),
+        damping: s.pinv_damping.unwrap_or(0.0),
+        ..base
+    }
+}
+
+/// Builds the default controller of `kind` for scenario `s` on the nominal model (the robust
+/// controller with [`robust_gains`]), with the scenario's joint-speed cap and least-squares
+/// damping.
 pub fn build_controller(kind: Kind, s: &Scenario, world: &World) -> Box<dyn Controller> {
-    let robot = plant_robot(s);
-    let model = controller_model(s, world, &robot);
+    let model = controller_model(s, world, &model_robot(s));
     let cap = |default: f64| s.max_joint_speed_rad_s.unwrap_or(default);
     let damping = s.pinv_damping.unwrap_or(0.0);
     match kind {
-        Kind::Robust => {
-            let base = if s.rigid_body_arm {
-                robust::Gains::simulation()
-            } else {
-                robust::Gains::default()
-            };
-            Box::new(robust::Robust::new(
-                model,
-                robust::Gains {
-                    target_velocity: s.target_velocity_estimate,
-                    max_joint_speed: cap(base.max_joint_speed),
-                    damping,
-                    ..base
-                },
-            ))
-        }
+        Kind::Robust => Box::new(robust::Robust::new(model, robust_gains(s))),
         Kind::Proportional => {
             let base = proportional::Gains::default();
             Box::new(proportional::Proportional::new(
@@ -230,26 +243,38 @@ pub fn build_controller(kind: Kind, s: &Scenario, world: &World) -> Box<dyn Cont
 
 /// Runs scenario `s` with controller `kind`.
 pub fn run(s: &Scenario, kind: Kind, opts: &RunOptions) -> Result<SimResult, RunError> {
-    let robot = plant_robot(s);
-    let world = World::new(s, &robot)?;
+    let plant = sim_arm(s);
+    let world = World::new(s, &plant.model)?;
     let mut ctrl = build_controller(kind, s, &world);
-    let mut source = ExactProjection::for_scenario(s, &world);
-    Ok(run_with(
-        s,
-        &world,
-        robot,
-        ctrl.as_mut(),
-        &mut source,
-        &mut DirectDrives::default(),
-        opts,
-    ))
+    Ok(run_controller(s, &world, &plant, ctrl.as_mut(), opts))
 }
 
-/// The loop, with any controller, feature source and actuation.
+/// Runs scenario `s` on `plant` with any controller, exact features and the drives modelled
+/// directly (the host converting torques to volts with the nominal drives).
+pub fn run_controller(
+    s: &Scenario,
+    world: &World,
+    plant: &SimArm,
+    ctrl: &mut dyn Controller,
+    opts: &RunOptions,
+) -> SimResult {
+    let mut source = ExactProjection::for_scenario(s, world);
+    run_with(
+        s,
+        world,
+        plant,
+        ctrl,
+        &mut source,
+        &mut DirectDrives::with_model(plant.model_drives()),
+        opts,
+    )
+}
+
+/// The loop, with any controller, feature source and actuation, on the simulated arm `plant`.
 pub fn run_with(
     s: &Scenario,
     world: &World,
-    robot: Robot,
+    plant: &SimArm,
     ctrl: &mut dyn Controller,
     source: &mut dyn FeatureSource,
     act: &mut dyn Actuation,
@@ -257,7 +282,7 @@ pub fn run_with(
 ) -> SimResult {
     let wall = std::time::Instant::now();
     let duration = opts.duration_s.unwrap_or(s.duration_s);
-    let mut arm = Arm::new(robot, world.q_start);
+    let mut arm = plant.arm(world.q_start);
     let dt = opts.plant_dt;
     let ctrl_dt = dt * opts.control_every as f64;
     let mut measured = act.measure(&arm, dt);
@@ -296,11 +321,13 @@ pub fn run_with(
             });
             new_frame = false;
             eval.control(t, &out.tau, out.stopped);
+            eval.adapt(ctrl.adaptation());
             stopped = out.stopped;
             act.command(&arm, &out.tau, &measured);
         } else if features.is_empty() {
-            // Before the first frame arrives the arm holds still under gravity compensation.
-            let g = crate::robot::gravload(&arm.robot, &measured.q);
+            // Before the first frame arrives the arm holds still under gravity compensation (the
+            // host's, from the nominal model).
+            let g = crate::robot::gravload(&plant.model, &measured.q);
             act.command(&arm, &g, &measured);
         }
         if eval.sample(world, t, &cam, &pts, &arm.state.q, stopped) {

@@ -2,6 +2,7 @@
 //! They are TOML files (documented in `host/scenarios/example.toml`) or built-ins named after
 //! the rows of thesis-facts §7. Unknown keys and bad values are errors that name the key.
 
+use super::plant_error::PlantError;
 use crate::control::model::ErrorMode;
 use serde::{Deserialize, Serialize};
 
@@ -192,6 +193,10 @@ pub struct Scenario {
     /// pseudo-inverse.
     #[serde(default)]
     pub pinv_damping: Option<f64>,
+    /// How the simulated arm differs from the nominal model the controllers use (payload,
+    /// mass, friction and motor errors; [`PlantError`]). Omitted: the plant is the model.
+    #[serde(default)]
+    pub plant: PlantError,
 }
 
 fn default_depth_source() -> DepthChoice {
@@ -276,6 +281,7 @@ impl Scenario {
             target_velocity_estimate: false,
             max_joint_speed_rad_s: None,
             pinv_damping: None,
+            plant: PlantError::default(),
         }
     }
 
@@ -458,6 +464,9 @@ impl Scenario {
         if !(self.target_yaw_deg.is_finite() && self.target_yaw_deg.abs() <= 180.0) {
             return bad("target_yaw_deg", "must be within +-180 deg".into());
         }
+        if let Err((key, problem)) = self.plant.validate() {
+            return bad(key, problem);
+        }
         let m = &self.target_motion;
         if m.kind != MotionKind::None {
             if !finite(&m.size_cm) || m.size_cm.iter().any(|x| *x <= 0.0 || *x > 100.0) {
@@ -531,7 +540,24 @@ pub fn builtin_names() -> Vec<String> {
     }
     v.push("moving-rectangle".into());
     v.push("moving-ellipse".into());
+    v.push(LOADED_ARM.into());
     v
+}
+
+/// The built-in on an arm that is not the model: `vservo sim`'s default.
+pub const LOADED_ARM: &str = "planar-rotation-loaded";
+
+/// The plant of [`LOADED_ARM`]: 1 kg at the flange (40 % of the rated payload) 5 cm out along
+/// the tool axis, every link's mass off by up to 20 % and every joint's friction by up to 30 %,
+/// the sizes by which a hand-measured model of a retrofitted arm is plausibly wrong.
+pub fn loaded_arm_plant() -> PlantError {
+    PlantError {
+        payload_kg: 1.0,
+        payload_offset_cm: [0.0, 0.0, 5.0],
+        mass_error: 0.2,
+        friction_error: 0.3,
+        ..PlantError::default()
+    }
 }
 
 fn fmt_step(x: f64) -> String {
@@ -658,6 +684,15 @@ pub fn builtin(name: &str) -> Option<Scenario> {
             // spurious equilibrium 70 cm from the goal, whatever the controller's dynamics
             // (a kinematic IBVS run ends there too); with the points' own depths it has none.
             s.depth_source = DepthChoice::Desired;
+            s
+        }
+        LOADED_ARM => {
+            let mut s = builtin("planar-rotation")?;
+            s.name = name.to_string();
+            s.description = "§7 translation + rotation on an arm that is not the model: 1 kg at \
+                             the flange, masses +-20 %, friction +-30 %"
+                .to_string();
+            s.plant = loaded_arm_plant();
             s
         }
         "moving-rectangle" | "moving-ellipse" => {
