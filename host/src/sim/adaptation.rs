@@ -161,8 +161,8 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, r: &SimResult) -> any
             }
         });
         let caption = format!(
-            "{} / {}: {label} (gap: mean {mean:.2}, RMS {rms:.2} N m)",
-            r.summary.scenario, r.summary.controller
+            "{} {label}: mean gap {mean:.2} N m, RMS {rms:.2} N m",
+            r.summary.controller
         );
         let mut c = ChartBuilder::on(panel)
             .caption(caption, ("sans-serif", 15))
