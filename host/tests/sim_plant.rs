@@ -186,7 +186,7 @@ fn robust_run(s: &Scenario, lambda_inv: Option<f64>) -> vservo::sim::SimResult {
 /// over the first second: the arm starts at rest with q~ = 0, so the gravity error builds up in
 /// the first second, and the estimate learns too little of it to undo that (docs/readings.md).
 #[test]
-fn the_adaptation_moves_theta_hat_towards_the_plant_and_the_prediction_error_falls() {
+fn the_adaptation_moves_theta_hat_towards_the_plant_and_narrows_the_torque_gap_a_little() {
     let s = loaded(2.5, 0.3);
     let on = robust_run(&s, None);
     let off = robust_run(&s, Some(0.0));

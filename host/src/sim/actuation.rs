@@ -95,3 +95,39 @@ impl Actuation for IdealTorque {
         arm.state
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::Robot;
+
+    /// With the host's model of the drives, a motor whose torque constant is 20 % high gives 20 %
+    /// more torque than asked; with the arm's own drives (no model) the error would cancel.
+    #[test]
+    fn torques_become_volts_by_the_hosts_model_of_the_drives() {
+        let robot = Robot::puma560();
+        let nominal = Drives::puma(&robot);
+        let mut arm = Arm::new(robot, Vector6::zeros());
+        arm.drives.ke *= 1.2;
+        let tau = Vector6::new(20.0, 30.0, 15.0, 2.0, 2.0, 1.0);
+        let still = JointState {
+            q: Vector6::zeros(),
+            qd: Vector6::zeros(),
+        };
+        let produced = |act: &mut DirectDrives| {
+            act.command(&arm, &tau, &still);
+            arm.drives.torque(&act.duty, &still.qd)
+        };
+        let with_model = produced(&mut DirectDrives::with_model(nominal));
+        let exact = produced(&mut DirectDrives::default());
+        for i in 0..6 {
+            // PWM quantisation: about 0.3 N m on the large joints, 0.05 N m on the wrists.
+            assert!(
+                (with_model[i] - 1.2 * tau[i]).abs() < 0.4,
+                "joint {}",
+                i + 1
+            );
+            assert!((exact[i] - tau[i]).abs() < 0.4, "joint {}", i + 1);
+        }
+    }
+}
