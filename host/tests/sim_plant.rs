@@ -253,3 +253,56 @@ fn the_default_adaptation_is_a_small_stiffness_beside_kp() {
         "{share:?}"
     );
 }
+
+/// `vservo sim` runs by default on an arm that is not the model, says so in one line, echoes
+/// the plant in its JSON summary, and logs the robust law's model torque in trace.csv, through
+/// the whole chain (here with exact features) as through the direct drives.
+#[test]
+fn vservo_sim_reports_the_plant_and_logs_the_adaptation() {
+    let dir = std::env::temp_dir().join(format!("vservo-plant-cli-{}", std::process::id()));
+    let sim = |extra: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_vservo"))
+            .args([
+                "sim",
+                "--quiet",
+                "--duration",
+                "1",
+                "--features",
+                "exact",
+                "--out",
+            ])
+            .arg(&dir)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let columns = || {
+        let csv = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
+        let mut lines = csv.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let i = header
+            .iter()
+            .position(|h| *h == "link6_mass_hat_kg")
+            .unwrap();
+        let last: Vec<&str> = lines.last().unwrap().split(',').collect();
+        assert_eq!(last.len(), header.len());
+        last[i].parse::<f64>().unwrap()
+    };
+    for bus in ["v2", "direct"] {
+        let text = sim(&["--bus", bus]);
+        assert!(
+            text.contains("the arm is not the model: payload 1.00 kg"),
+            "{text}"
+        );
+        assert!((columns() - 0.09).abs() < 0.05);
+        let json: serde_json::Value =
+            serde_json::from_str(&sim(&["--bus", bus, "--json"])).unwrap();
+        assert_eq!(json["plant"]["payload_kg"], 1.0, "{json}");
+        assert_eq!(json["plant"]["mass_factors"].as_array().unwrap().len(), 6);
+        assert_eq!(json["scenario"], "planar-rotation-loaded");
+    }
+    assert!(dir.join("model_torque.svg").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
