@@ -1,6 +1,6 @@
 //! From controller torques to the arm, and from the arm to measured joint states.
 
-use crate::robot::{Arm, Drive, JointState};
+use crate::robot::{Arm, Drive, Drives, JointState};
 use nalgebra::Vector6;
 
 /// The path between controller and arm. Implementations decide how torques become drive
@@ -19,6 +19,9 @@ pub trait Actuation {
 /// velocities as a filtered difference of them (what a joint board reports).
 #[derive(Debug, Clone)]
 pub struct DirectDrives {
+    /// The drives the host believes it has, which turn torques into volts; None: the arm's own
+    /// (the host's model of the drives is exact).
+    model: Option<Drives>,
     duty: Vector6<f64>,
     last_q: Option<Vector6<f64>>,
     vel: Vector6<f64>,
@@ -29,6 +32,7 @@ pub struct DirectDrives {
 impl Default for DirectDrives {
     fn default() -> Self {
         DirectDrives {
+            model: None,
             duty: Vector6::zeros(),
             last_q: None,
             vel: Vector6::zeros(),
@@ -37,11 +41,22 @@ impl Default for DirectDrives {
     }
 }
 
+impl DirectDrives {
+    /// Drives whose torques become volts by the host's model `model` of them ([5.3] with its
+    /// torque constants), while the arm's own drives turn the volts into torque: with a motor
+    /// error the torque applied is not the torque asked for, as on a real arm.
+    pub fn with_model(model: Drives) -> DirectDrives {
+        DirectDrives {
+            model: Some(model),
+            ..DirectDrives::default()
+        }
+    }
+}
+
 impl Actuation for DirectDrives {
     fn command(&mut self, arm: &Arm, tau: &Vector6<f64>, measured: &JointState) {
-        self.duty = arm
-            .drives
-            .duty(&arm.drives.torque_to_volts(&measured.qd, tau));
+        let d = self.model.as_ref().unwrap_or(&arm.drives);
+        self.duty = d.duty(&d.torque_to_volts(&measured.qd, tau));
     }
 
     fn step(&mut self, arm: &mut Arm, dt: f64) {
@@ -78,5 +93,41 @@ impl Actuation for IdealTorque {
 
     fn measure(&mut self, arm: &Arm, _dt: f64) -> JointState {
         arm.state
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::Robot;
+
+    /// With the host's model of the drives, a motor whose torque constant is 20 % high gives 20 %
+    /// more torque than asked; with the arm's own drives (no model) the error would cancel.
+    #[test]
+    fn torques_become_volts_by_the_hosts_model_of_the_drives() {
+        let robot = Robot::puma560();
+        let nominal = Drives::puma(&robot);
+        let mut arm = Arm::new(robot, Vector6::zeros());
+        arm.drives.ke *= 1.2;
+        let tau = Vector6::new(20.0, 30.0, 15.0, 2.0, 2.0, 1.0);
+        let still = JointState {
+            q: Vector6::zeros(),
+            qd: Vector6::zeros(),
+        };
+        let produced = |act: &mut DirectDrives| {
+            act.command(&arm, &tau, &still);
+            arm.drives.torque(&act.duty, &still.qd)
+        };
+        let with_model = produced(&mut DirectDrives::with_model(nominal));
+        let exact = produced(&mut DirectDrives::default());
+        for i in 0..6 {
+            // PWM quantisation: about 0.3 N m on the large joints, 0.05 N m on the wrists.
+            assert!(
+                (with_model[i] - 1.2 * tau[i]).abs() < 0.4,
+                "joint {}",
+                i + 1
+            );
+            assert!((exact[i] - tau[i]).abs() < 0.4, "joint {}", i + 1);
+        }
     }
 }
