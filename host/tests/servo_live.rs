@@ -117,8 +117,16 @@ fn write_config(dir: &Path, served: &Served, world: &World, s: &Scenario) -> std
     path
 }
 
+/// Where the runs of these tests record their clean stops (`servo::faults::StopLedger`): a
+/// directory of this test process, not the user's.
+fn state_dir() -> &'static Path {
+    static DIR: std::sync::OnceLock<tempfile::TempDir> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| tempfile::tempdir().unwrap()).path()
+}
+
 fn vservo(args: &[&str]) -> (bool, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .env("VSERVO_STATE_DIR", state_dir())
         .args(args)
         .output()
         .expect("vservo runs");
@@ -261,9 +269,17 @@ fn taught_and_offset(served: &Served, dir: &Path) -> (String, String) {
     (cfg, goal)
 }
 
-/// Starts `vservo servo run` and waits until it is servoing (a board's duty is non-zero).
-fn start_run(served: &Served, cfg: &str, goal: &str, log: &Path) -> std::process::Child {
+/// Starts `vservo servo run` (with `extra` arguments) and waits until it is servoing (a
+/// board's duty is non-zero).
+fn start_run(
+    served: &Served,
+    cfg: &str,
+    goal: &str,
+    log: &Path,
+    extra: &[&str],
+) -> std::process::Child {
     let child = Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .env("VSERVO_STATE_DIR", state_dir())
         .args([
             "servo",
             "run",
@@ -275,6 +291,7 @@ fn start_run(served: &Served, cfg: &str, goal: &str, log: &Path) -> std::process
             "30",
         ])
         .args(["--log", log.to_str().unwrap()])
+        .args(extra)
         .stdin(std::process::Stdio::null())
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
@@ -293,9 +310,15 @@ fn start_run(served: &Served, cfg: &str, goal: &str, log: &Path) -> std::process
 
 /// The `--json` report in a run's output.
 fn report(text: &str) -> serde_json::Value {
-    let (a, b) = (text.find('{'), text.rfind('}'));
-    let json = a.zip(b).map(|(a, b)| &text[a..=b]);
-    serde_json::from_str(json.unwrap_or_else(|| panic!("no JSON report in:\n{text}"))).unwrap()
+    // The first JSON value from the first brace (an error line after it may hold braces too).
+    let a = text
+        .find('{')
+        .unwrap_or_else(|| panic!("no JSON report in:\n{text}"));
+    serde_json::Deserializer::from_str(&text[a..])
+        .into_iter::<serde_json::Value>()
+        .next()
+        .unwrap_or_else(|| panic!("no JSON report in:\n{text}"))
+        .unwrap()
 }
 
 fn finish(child: std::process::Child) -> (bool, String) {
@@ -319,7 +342,7 @@ fn ctrl_c_a_killed_host_and_a_silent_board_each_stop_every_joint() {
     let log = dir.path().join("run.csv");
 
     // Ctrl-C: an operator stop, every joint commanded to 0, the log kept.
-    let child = start_run(&served, &cfg, &goal, &log);
+    let child = start_run(&served, &cfg, &goal, &log, &[]);
     std::thread::sleep(Duration::from_millis(200));
     let killed = Command::new("kill")
         .args(["-INT", &child.id().to_string()])
@@ -331,16 +354,32 @@ fn ctrl_c_a_killed_host_and_a_silent_board_each_stop_every_joint() {
     served.assert_stopped();
     assert!(std::fs::read_to_string(&log).unwrap().lines().count() > 5);
 
+    // The operator stop latched an emergency stop: the next run clears it only when told.
+    let (ok, text) = vservo(&[
+        "servo", "jog", "--config", &cfg, "--joint", "1", "--value", "1", "--by",
+    ]);
+    assert!(!ok && text.contains("estop latched"), "{text}");
+
     // A killed host: the boards' watchdogs (100 ms) stop the joints.
-    let mut child = start_run(&served, &cfg, &goal, &log);
+    let mut child = start_run(&served, &cfg, &goal, &log, &["--clear-faults"]);
     std::thread::sleep(Duration::from_millis(200));
     child.kill().unwrap();
     let _ = child.wait();
     std::thread::sleep(Duration::from_millis(300));
     served.assert_stopped();
+    // The watchdog latch of a host that died mid-motion is not the one a clean stop leaves:
+    // the next start names it and moves nothing.
+    let (ok, text) = vservo(&[
+        "servo", "jog", "--config", &cfg, "--joint", "1", "--value", "1", "--by",
+    ]);
+    assert!(
+        !ok && text.contains("board 1 (joint 1 waist): watchdog latched (not left by a clean stop"),
+        "{text}"
+    );
+    served.assert_stopped();
 
     // A board falling silent: the loop stops every joint.
-    let child = start_run(&served, &cfg, &goal, &log);
+    let child = start_run(&served, &cfg, &goal, &log, &["--clear-faults"]);
     std::thread::sleep(Duration::from_millis(200));
     served.bus.set_silent(3, true);
     let (ok, text) = finish(child);
@@ -423,4 +462,134 @@ fn the_bench_configuration_jogs_its_mock_board_to_the_target() {
         assert_eq!(r["end"]["kind"], "finished", "{r}");
         assert_eq!(r["joints_stopped"], true, "{r}");
     }
+}
+
+/// Latched faults are the operator's to clear: after `vservo bus estop` a run is refused,
+/// naming every board and its fault, before anything moves; with `--clear-faults` it runs and
+/// says what it cleared. The watchdog latch a clean stop leaves (every jog's end here) blocks
+/// nothing.
+#[test]
+fn an_estop_latched_on_the_boards_refuses_the_run_until_cleared() {
+    let _one_at_a_time = serial();
+    let served = Served::start();
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, goal) = taught_and_offset(&served, dir.path());
+    let baud = served.bus.baud().to_string();
+    let bus = |cmd: &[&str]| {
+        let mut args = vec!["bus", "--port", &served.addr, "--baud", &baud];
+        args.extend(cmd);
+        vservo(&args)
+    };
+    let (ok, text) = bus(&["estop"]);
+    assert!(ok, "{text}");
+    let log = dir.path().join("run.csv");
+    let log = log.to_str().unwrap();
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "servo",
+            "run",
+            "--config",
+            &cfg,
+            "--goal",
+            &goal,
+            "--duration",
+            "1",
+            "--log",
+            log,
+        ];
+        args.extend(extra);
+        vservo(&args)
+    };
+    let (ok, text) = run(&[]);
+    assert!(!ok, "{text}");
+    for (b, name) in (1..=6).zip([
+        "waist",
+        "shoulder",
+        "elbow",
+        "wrist-roll",
+        "wrist-bend",
+        "flange",
+    ]) {
+        assert!(
+            text.contains(&format!("board {b} (joint {b} {name}): estop latched")),
+            "{text}"
+        );
+    }
+    assert!(
+        text.contains("--clear-faults") && text.contains("clear --all"),
+        "{text}"
+    );
+    assert!(!Path::new(log).exists(), "the refused run started a log");
+    served.assert_stopped();
+    let (ok, text) = run(&["--clear-faults"]);
+    assert!(ok, "{text}");
+    for b in 1..=6 {
+        assert!(text.contains(&format!("board {b} (joint {b}")), "{text}");
+    }
+    assert!(text.contains("cleared estop"), "{text}");
+    served.assert_stopped();
+    // `bus clear --all` clears every board and says what each had.
+    let (ok, text) = bus(&["estop"]);
+    assert!(ok, "{text}");
+    let (ok, text) = bus(&["clear", "--all"]);
+    assert!(ok, "{text}");
+    for b in 1..=6 {
+        assert!(text.contains(&format!("link {b}: cleared estop")), "{text}");
+    }
+    let (ok, text) = vservo(&[
+        "servo", "jog", "--config", &cfg, "--joint", "1", "--value", "-1", "--by",
+    ]);
+    assert!(ok, "{text}");
+    assert!(!text.contains("cleared estop"), "{text}");
+}
+
+/// A camera that stops delivering 0.5 s into the run: the loop never acts on the last frame
+/// once it is three frame periods old; it holds, and when no frame has come for the hold it
+/// stops every joint (`camera-stalled`).
+#[test]
+fn a_stalled_camera_ends_the_run_in_a_hold_then_every_joint_stopped() {
+    let _one_at_a_time = serial();
+    let served = Served::start();
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, goal) = taught_and_offset(&served, dir.path());
+    let log = dir.path().join("run.csv");
+    let (ok, text) = vservo(&[
+        "servo",
+        "run",
+        "--config",
+        &cfg,
+        "--goal",
+        &goal,
+        "--duration",
+        "30",
+        "--log",
+        log.to_str().unwrap(),
+        "--stall",
+        "0.5",
+        "--json",
+    ]);
+    assert!(!ok, "a run whose camera stalled must fail:\n{text}");
+    let r = report(&text);
+    assert_eq!(r["end"]["kind"], "camera-stalled", "{text}");
+    assert_eq!(r["joints_stopped"], true);
+    let end = r["t_end"].as_f64().unwrap();
+    let age = r["end"]["age_s"].as_f64().unwrap();
+    println!("stalled at 0.5 s: stopped at {end:.3} s, the last frame {age:.3} s old");
+    // Stale after 0.1 s (three 30 Hz periods), then the 1 s hold.
+    assert!((1.5..2.5).contains(&end), "ended at {end} s");
+    assert!(age > 1.0, "{age}");
+    served.assert_stopped();
+    // The ticks after the frame went stale are logged as holding.
+    let text = std::fs::read_to_string(&log).unwrap();
+    let header = text.lines().next().unwrap();
+    let c = header
+        .split(',')
+        .position(|c| c == "holding")
+        .expect(header);
+    let held = text
+        .lines()
+        .skip(1)
+        .filter(|l| l.split(',').nth(c) == Some("1"))
+        .count();
+    assert!(held > 50, "{held} holding ticks logged");
 }

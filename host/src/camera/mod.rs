@@ -9,6 +9,7 @@ pub mod cover;
 pub mod open;
 pub mod render;
 pub mod replay;
+pub mod stall;
 #[cfg(target_os = "linux")]
 pub mod v4l2;
 

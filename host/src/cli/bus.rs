@@ -14,6 +14,7 @@ use protocol::v2::{Faults, DEFAULT_WATCHDOG_MS, DUTY_FULL_SCALE};
 use serde_json::json;
 
 use crate::bus::{open_port, LegacyClient, MockProtocol, OpenOptions, Transport, V2Client};
+use crate::servo::faults::{findings, latched_names, BoardStatus, StopLedger};
 
 /// Which protocol the boards speak.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -98,11 +99,15 @@ pub enum Command {
     },
     /// Stop every joint (v2: broadcast emergency stop, latched; legacy: PWM 0 on every link).
     Estop,
-    /// Clear the latched faults of one board (v2).
+    /// Clear the latched faults of one board, or of every board that answers (v2); prints
+    /// what each board had latched.
     Clear {
         /// Board address.
+        #[arg(long, required_unless_present = "all", conflicts_with = "all")]
+        link: Option<u8>,
+        /// Every board that answers at addresses 1..=15.
         #[arg(long)]
-        link: u8,
+        all: bool,
     },
     /// Live view of all joints until Ctrl-C, which stops the joints.
     Watch {
@@ -190,6 +195,8 @@ fn v2<T: Transport>(c: &mut V2Client<T>, cmd: Command) -> anyhow::Result<()> {
     match cmd {
         Command::Scan { json, max } => {
             let ids = c.scan(max)?;
+            // The reads arm the boards' watchdogs; the latch their pause leaves is expected.
+            record_clean_stop(c, &ids.iter().map(|i| i.address).collect::<Vec<_>>());
             if json {
                 let v: Vec<_> = ids
                     .iter()
@@ -222,6 +229,7 @@ fn v2<T: Transport>(c: &mut V2Client<T>, cmd: Command) -> anyhow::Result<()> {
             for l in default_links(links) {
                 out.push((l, c.state(l)?));
             }
+            record_clean_stop(c, &out.iter().map(|(l, _)| *l).collect::<Vec<_>>());
             if json {
                 let v: Vec<_> = out
                     .iter()
@@ -262,6 +270,7 @@ fn v2<T: Transport>(c: &mut V2Client<T>, cmd: Command) -> anyhow::Result<()> {
             let stopped = c.set_duty(link, 0);
             result?;
             stopped?;
+            record_clean_stop(c, &[link]);
             let held = (c.transport().now() - start).as_secs_f64();
             println!("link {link}: drove at {value} for {held:.2} s, duty now 0");
         }
@@ -273,9 +282,28 @@ fn v2<T: Transport>(c: &mut V2Client<T>, cmd: Command) -> anyhow::Result<()> {
             c.estop()?;
             println!("emergency stop sent (latched on every board until `clear`)");
         }
-        Command::Clear { link } => {
-            let f = c.clear_faults(link)?;
-            println!("link {link}: faults now {}", faults_text(f));
+        Command::Clear { link, all } => {
+            let links = match link {
+                Some(l) if !all => vec![l],
+                _ => c
+                    .scan(protocol::v2::MAX_ADDRESS)?
+                    .iter()
+                    .map(|i| i.address)
+                    .collect(),
+            };
+            if links.is_empty() {
+                bail!("port {}: no board answered", c.transport().port());
+            }
+            for l in links {
+                let had = c.state(l)?.faults;
+                let now = c.clear_faults(l)?;
+                let what = if had.latched() {
+                    format!("cleared {}", latched_names(had))
+                } else {
+                    "no latched fault".into()
+                };
+                println!("link {l}: {what}; faults now {}", faults_text(now));
+            }
         }
         Command::Watch { links, hz } => {
             let links = default_links(links);
@@ -312,27 +340,61 @@ fn v2<T: Transport>(c: &mut V2Client<T>, cmd: Command) -> anyhow::Result<()> {
             let zeros = vec![0i16; links.iter().copied().max().unwrap_or(0) as usize];
             c.sync(&zeros)?;
             c.sync(&zeros)?;
+            record_clean_stop(c, &links);
             eprintln!("stopped: duty 0 on links {links:?}; {}", c.stats());
         }
     }
     Ok(())
 }
 
-/// Before driving: arm the watchdog and clear a watchdog fault left by the last session
-/// (expected: that is how the last session's joint was stopped), but never an emergency stop.
-fn prepare_v2<T: Transport>(c: &mut V2Client<T>, link: u8) -> anyhow::Result<()> {
-    c.arm_watchdog(link, DEFAULT_WATCHDOG_MS)?;
+/// A board's faults and identity, for the start-up check and the clean-stop record.
+fn board_status<T: Transport>(c: &mut V2Client<T>, link: u8) -> anyhow::Result<BoardStatus> {
+    let id = c.identify(link)?;
     let s = c.state(link)?;
-    if s.faults.contains(Faults::ESTOP) {
-        bail!(
-            "port {}: link {link}: emergency stop is latched; clear it with `vservo bus --port {} clear --link {link}`",
-            c.transport().port(),
-            c.transport().port()
-        );
+    Ok(BoardStatus {
+        joint: link as usize,
+        address: link,
+        faults: s.faults,
+        board_id: id.board_id,
+        uptime_ms: id.uptime_ms,
+        watchdog_trips: s.errors.watchdog_trips,
+    })
+}
+
+/// Records that `links` were left cleanly, so that the watchdog latch the pause leaves does not
+/// block the next start ([`crate::servo::faults`]); a failure only warns.
+fn record_clean_stop<T: Transport>(c: &mut V2Client<T>, links: &[u8]) {
+    let Some(ledger) = StopLedger::default_location() else {
+        return;
+    };
+    let port = c.transport().port().to_string();
+    let status: anyhow::Result<Vec<BoardStatus>> =
+        links.iter().map(|&l| board_status(c, l)).collect();
+    if let Err(e) = status.and_then(|s| ledger.record(&port, &s)) {
+        eprintln!("warning: the clean stop was not recorded ({e})");
     }
-    if s.faults.latched() {
+}
+
+/// Before driving: a latched fault stops the command (the operator clears it with `clear`),
+/// except the watchdog latch the last clean stop left, which is cleared and said so; then
+/// the watchdog is armed.
+fn prepare_v2<T: Transport>(c: &mut V2Client<T>, link: u8) -> anyhow::Result<()> {
+    let port = c.transport().port().to_string();
+    let status = board_status(c, link)?;
+    let last = StopLedger::default_location()
+        .map(|l| l.last(&port))
+        .unwrap_or_default();
+    if let Some(f) = findings(&[status], &last).first() {
+        if !f.expected {
+            bail!(
+                "port {port}: link {link}: {} latched; check the joint, then clear it with                  `vservo bus --port {port} clear --link {link}`",
+                latched_names(status.faults)
+            );
+        }
         c.clear_faults(link)?;
+        println!("link {link}: cleared the watchdog latch left by the last clean stop");
     }
+    c.arm_watchdog(link, DEFAULT_WATCHDOG_MS)?;
     Ok(())
 }
 

@@ -14,7 +14,9 @@ use crate::control::joint_move::JointMove;
 use crate::control::{proportional, quasi_newton, robust, Controller, Kind, VisualModel};
 use crate::robot::camera::Camera;
 use crate::robot::Robot;
+use crate::servo::faults;
 use crate::servo::live::{LiveBackend, StopFlag};
+use crate::servo::run::Backend;
 use crate::servo::{self, JointBus, JointScale, LegacyJoints, LoopConfig, LoopReport, V2Joints};
 use crate::vision::{GreyImage, Tracker, TrackerConfig};
 use anyhow::{bail, Context};
@@ -71,6 +73,13 @@ pub enum Command {
         /// stop every joint.
         #[arg(long, value_name = "T[+D]")]
         occlude: Option<crate::camera::cover::CoverWindow>,
+        /// Rehearse a stalled camera: from T s into the run (for D s, default to the end) no
+        /// frame arrives. The loop must hold, then stop every joint (`camera-stalled`).
+        #[arg(long, value_name = "T[+D]")]
+        stall: Option<crate::camera::cover::CoverWindow>,
+        /// Clear the boards' latched faults before starting (printing what was cleared).
+        #[arg(long)]
+        clear_faults: bool,
     },
     /// Move one joint to an angle (deg), or by an angle with --by.
     Jog {
@@ -92,6 +101,9 @@ pub enum Command {
         /// Also write the run log (CSV, one line per tick), as `run` does.
         #[arg(long)]
         log: Option<PathBuf>,
+        /// Clear the boards' latched faults before starting (printing what was cleared).
+        #[arg(long)]
+        clear_faults: bool,
     },
     /// Follow a joint path file (one pose per line: t_s q1 .. q6 in degrees).
     Play {
@@ -106,6 +118,9 @@ pub enum Command {
         /// Also write the run log (CSV, one line per tick), as `run` does.
         #[arg(long)]
         log: Option<PathBuf>,
+        /// Clear the boards' latched faults before starting (printing what was cleared).
+        #[arg(long)]
+        clear_faults: bool,
     },
 }
 
@@ -129,7 +144,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             out,
             features,
             corners,
-        } => teach(&load(&config)?, &out, &features, corners),
+        } => {
+            let cfg = load(&config)?;
+            check_faults(&cfg, false)?;
+            teach(&cfg, &out, &features, corners)
+        }
         Command::Run {
             config,
             goal,
@@ -137,7 +156,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             log,
             json,
             occlude,
-        } => servo_run(&load(&config)?, &goal, duration, &log, json, occlude),
+            stall,
+            clear_faults,
+        } => {
+            let cfg = load(&config)?;
+            check_faults(&cfg, clear_faults)?;
+            let rehearse = Rehearsal { occlude, stall };
+            servo_run(&cfg, &goal, duration, &log, json, rehearse)
+        }
         Command::Jog {
             config,
             joint,
@@ -145,13 +171,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             by,
             json,
             log,
-        } => jog(&load(&config)?, joint, value, by, json, log.as_deref()),
+            clear_faults,
+        } => {
+            let cfg = load(&config)?;
+            check_faults(&cfg, clear_faults)?;
+            jog(&cfg, joint, value, by, json, log.as_deref())
+        }
         Command::Play {
             config,
             path,
             json,
             log,
-        } => play(&load(&config)?, &path, json, log.as_deref()),
+            clear_faults,
+        } => {
+            let cfg = load(&config)?;
+            check_faults(&cfg, clear_faults)?;
+            play(&cfg, &path, json, log.as_deref())
+        }
     }
 }
 
@@ -243,7 +279,8 @@ fn loop_config(cfg: &ArmConfig, duration: f64) -> LoopConfig {
         duration_s: duration,
         watchdog_ms: cfg.safety.watchdog_ms.clamp(1, 10_000) as u16,
         max_missed_in_row: cfg.safety.max_missed_deadlines,
-        max_bus_errors_per_s: cfg.safety.max_bus_errors as f64,
+        max_failed_cycles_in_row: cfg.safety.max_bus_errors,
+        max_frame_age_s: cfg.safety.frame_age_limit_s(cfg.camera.rate_hz),
         limits,
         limit_margin_rad: 0.0,
         velocity_limit: vmax,
@@ -311,6 +348,30 @@ fn open_camera(cfg: &ArmConfig, joints: &SharedJoints) -> anyhow::Result<Box<dyn
     )?))
 }
 
+/// Reads every board's faults before anything moves ([`faults::gate`]): a latched fault stops
+/// the command unless `clear` (the operator's `--clear-faults`); prints what was cleared.
+fn check_faults(cfg: &ArmConfig, clear: bool) -> anyhow::Result<()> {
+    let mut j = open_joints(cfg)?;
+    let names: Vec<String> = cfg.joints.iter().map(|j| j.name.clone()).collect();
+    let hint = format!(
+        "`vservo bus --port {} --baud {} clear --all`, or rerun with --clear-faults",
+        cfg.bus.port, cfg.bus.baud
+    );
+    let ledger = faults::StopLedger::default_location();
+    for line in faults::gate(j.as_mut(), &names, ledger.as_ref(), clear, &hint)? {
+        println!("{line}");
+    }
+    Ok(())
+}
+
+/// After a run that ended with every joint stopped normally: records the boards' state, so
+/// the watchdog latch the pause leaves does not block the next start ([`faults`]).
+fn record_clean_stop(joints: &mut dyn JointBus, report: Option<&LoopReport>) {
+    if report.is_none_or(|r| r.joints_stopped && !r.end.is_fault()) {
+        faults::record_clean_stop(joints, faults::StopLedger::default_location().as_ref());
+    }
+}
+
 /// Starts the joints (watchdogs, limits), reads the pose, stops them again.
 fn read_pose(cfg: &ArmConfig) -> anyhow::Result<Vector6<f64>> {
     let mut j = open_joints(cfg)?;
@@ -318,6 +379,15 @@ fn read_pose(cfg: &ArmConfig) -> anyhow::Result<Vector6<f64>> {
         .start(cfg.safety.watchdog_ms.clamp(1, 10_000) as u16, None)
         .with_context(|| format!("starting the joints on {}", j.describe()))?;
     j.stop(false)?;
+    if let Some((i, fault)) = r.latched_fault {
+        bail!(
+            "{}: joint {} ({}) latched {fault}: nothing moved",
+            j.describe(),
+            i + 1,
+            cfg.joints.get(i).map_or("?", |j| j.name.as_str())
+        );
+    }
+    record_clean_stop(j.as_mut(), None);
     Ok(r.q)
 }
 
@@ -395,13 +465,19 @@ fn controller(cfg: &ArmConfig, model: VisualModel) -> Box<dyn Controller> {
     }
 }
 
+/// The faults `servo run` can rehearse on the bench.
+struct Rehearsal {
+    occlude: Option<crate::camera::cover::CoverWindow>,
+    stall: Option<crate::camera::cover::CoverWindow>,
+}
+
 fn servo_run(
     cfg: &ArmConfig,
     goal_path: &Path,
     duration: f64,
     log: &Path,
     json: bool,
-    occlude: Option<crate::camera::cover::CoverWindow>,
+    rehearse: Rehearsal,
 ) -> anyhow::Result<()> {
     let goal = Goal::load(goal_path)?;
     let img_path = goal.image_path(goal_path);
@@ -437,8 +513,15 @@ fn servo_run(
     let backend = LiveBackend::new(joints, stop_flag()).publish_joints(shared);
     // The cover window counts on the loop's clock, so `--occlude T` and the report's
     // `lost_at_s` share one origin however long the acquisition above took.
-    if let Some(w) = occlude {
+    if let Some(w) = rehearse.occlude {
         camera = Box::new(crate::camera::cover::Covered::new(
+            camera,
+            w,
+            backend.epoch(),
+        ));
+    }
+    if let Some(w) = rehearse.stall {
+        camera = Box::new(crate::camera::stall::Stalled::new(
             camera,
             w,
             backend.epoch(),
@@ -455,6 +538,7 @@ fn servo_run(
         &loop_config(cfg, duration),
         Some(&mut runlog),
     );
+    record_clean_stop(backend.joints(), Some(&report));
     let log_path = runlog.finish()?;
     print_report(&report, &backend, json)?;
     println!("run log {}", log_path.display());
@@ -464,40 +548,21 @@ fn servo_run(
     Ok(())
 }
 
-/// Finds the goal's features in the first live frame: each taught window is searched for by
-/// exhaustive zero-mean NCC within ±ACQUIRE_RADIUS px of where it was taught, and the tracker
-/// starts there with templates from the live frame (its appearance now, not at the goal).
+/// Finds the goal's features in the first live frame, jointly ([`servo::acquire`]), and starts
+/// the tracker there with templates from the live frame (its appearance now, not at the goal).
 fn acquire(
     goal: &GreyImage,
     desired: &[Vector2<f64>],
     frame: &GreyImage,
     cfg: TrackerConfig,
 ) -> anyhow::Result<Tracker> {
-    const ACQUIRE_RADIUS: usize = 120;
-    const MIN_NCC: f32 = 0.6;
-    let size = cfg.size;
-    let half = size as isize / 2;
-    let mut found = Vec::with_capacity(desired.len());
-    for (i, d) in desired.iter().enumerate() {
-        let (u, v) = (d.x.round() as isize, d.y.round() as isize);
-        let patch = goal.crop(u - half, v - half, size, size);
-        let t = crate::vision::similarity::NccTemplate::new(patch.data(), size);
-        let roi = 2 * ACQUIRE_RADIUS + size;
-        let clamp =
-            |c: isize, n: usize| (c - (roi / 2) as isize).clamp(0, (n - roi.min(n)) as isize);
-        let (u0, v0) = (clamp(u, frame.width()), clamp(v, frame.height()));
-        let m = crate::vision::similarity::ncc_search(frame, &t, u0 as usize, v0 as usize, roi);
-        match m {
-            Some(m) if m.ncc >= MIN_NCC => found.push((m.u as f32, m.v as f32)),
-            other => bail!(
-                "feature {i} (taught at {:.0},{:.0}) is not in the first frame within {ACQUIRE_RADIUS} \
-                 px (best NCC {:.2}, need {MIN_NCC}): move the arm closer to the taught pose",
-                d.x,
-                d.y,
-                other.map_or(f32::NAN, |m| m.ncc)
-            ),
-        }
-    }
+    let found = servo::acquire::acquire(
+        goal,
+        desired,
+        frame,
+        cfg.size,
+        &servo::acquire::AcquireConfig::default(),
+    )?;
     Ok(Tracker::new(frame, &found, cfg)?)
 }
 
@@ -590,6 +655,7 @@ fn run_move(
         &lc,
         runlog.as_mut(),
     );
+    record_clean_stop(backend.joints(), Some(&report));
     let log_path = runlog.map(|l| l.finish()).transpose()?;
     print_report(&report, &backend, json)?;
     if let Some(p) = log_path {

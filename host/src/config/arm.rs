@@ -523,12 +523,21 @@ pub struct SafetyConfig {
     /// Board watchdog period (ms): no valid command for this long -> duty 0, latched fault.
     #[serde(default = "default_watchdog")]
     pub watchdog_ms: u32,
-    /// Consecutive failed bus cycles before a controlled stop.
+    /// Consecutive failed bus cycles (a dropped or corrupted reply, a joint that did not
+    /// answer) at which the loop makes a controlled stop (1 or more).
     #[serde(default = "default_bus_errors")]
     pub max_bus_errors: u32,
-    /// Stop when any feature is lost.
-    #[serde(default = "default_true")]
-    pub lost_feature_stop: bool,
+    /// Oldest feature measurement the controller may command motion from (ms, from the
+    /// frame's exposure to the control tick). Older: the arm holds, and a camera or tracker
+    /// that stays stalled ends the run (`camera-stalled`). Default: three frame periods of the
+    /// camera ([`SafetyConfig::frame_age_limit_s`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_frame_age_ms: Option<f64>,
+    /// Removed: a lost feature always ends in the controlled stop (hold, then every joint
+    /// stopped), since the controllers' stop is latched and there is nothing a `false` could
+    /// mean but keeping a powered arm without a view. Refused with that reason when given.
+    #[serde(default, skip_serializing)]
+    pub lost_feature_stop: Option<bool>,
     /// Consecutive missed control deadlines before a controlled stop.
     #[serde(default = "default_missed")]
     pub max_missed_deadlines: u32,
@@ -540,9 +549,6 @@ fn default_watchdog() -> u32 {
 fn default_bus_errors() -> u32 {
     3
 }
-fn default_true() -> bool {
-    true
-}
 fn default_missed() -> u32 {
     5
 }
@@ -552,8 +558,20 @@ impl Default for SafetyConfig {
         SafetyConfig {
             watchdog_ms: default_watchdog(),
             max_bus_errors: default_bus_errors(),
-            lost_feature_stop: true,
+            max_frame_age_ms: None,
+            lost_feature_stop: None,
             max_missed_deadlines: default_missed(),
+        }
+    }
+}
+
+impl SafetyConfig {
+    /// The oldest measurement the controller may act on (s): `max_frame_age_ms`, or three
+    /// periods of a camera at `camera_rate_hz` (one late frame is jitter, three are a stall).
+    pub fn frame_age_limit_s(&self, camera_rate_hz: f64) -> f64 {
+        match self.max_frame_age_ms {
+            Some(ms) => ms / 1000.0,
+            None => 3.0 / camera_rate_hz,
         }
     }
 }
@@ -888,6 +906,28 @@ impl ArmConfig {
             return err(
                 "safety.watchdog_ms",
                 format!("{} is outside 1..=60000", self.safety.watchdog_ms),
+            );
+        }
+        if self.safety.max_bus_errors == 0 {
+            return err(
+                "safety.max_bus_errors",
+                "0 failed cycles would stop on the first cycle; give 1 or more".into(),
+            );
+        }
+        if let Some(ms) = self.safety.max_frame_age_ms {
+            if !(ms.is_finite() && ms > 0.0 && ms <= 10_000.0) {
+                return err(
+                    "safety.max_frame_age_ms",
+                    format!("{ms} is outside (0, 10000] ms"),
+                );
+            }
+        }
+        if self.safety.lost_feature_stop.is_some() {
+            return err(
+                "safety.lost_feature_stop",
+                "this key was removed: a lost feature always ends in the controlled stop (hold \
+                 under gravity compensation, then every joint stopped); delete the line"
+                    .into(),
             );
         }
         if let Some(l) = self.bus.latency_ms {

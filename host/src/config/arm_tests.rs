@@ -367,3 +367,33 @@ fn the_least_squares_damping_reaches_the_p_and_qn_laws_and_must_be_finite() {
         );
     }
 }
+
+/// `[safety]`: `max_bus_errors` is failed cycles in a row and must let one cycle through;
+/// `max_frame_age_ms` defaults to three camera periods and must be a positive time;
+/// `lost_feature_stop` is gone, and a file that still sets it is told why.
+#[test]
+fn safety_keys_are_checked_at_their_line() {
+    let (e, line) = broken("max_bus_errors = 3", "max_bus_errors = 0", "max_bus_errors");
+    assert_error(&e, line, "safety.max_bus_errors", "1 or more");
+    let (e, line) = broken(
+        "[safety]\n",
+        "[safety]\nlost_feature_stop = false\n",
+        "lost_feature_stop",
+    );
+    assert_error(&e, line, "safety.lost_feature_stop", "was removed");
+    let (e, line) = broken(
+        "[safety]\n",
+        "[safety]\nmax_frame_age_ms = -5\n",
+        "max_frame_age_ms",
+    );
+    assert_error(&e, line, "safety.max_frame_age_ms", "outside");
+    let cfg = ArmConfig::load(&example("puma560.toml")).unwrap();
+    assert_eq!(cfg.safety.max_bus_errors, 3);
+    // 30 Hz camera: three periods.
+    assert!((cfg.safety.frame_age_limit_s(cfg.camera.rate_hz) - 0.1).abs() < 1e-12);
+    let text = std::fs::read_to_string(example("puma560.toml"))
+        .unwrap()
+        .replacen("[safety]\n", "[safety]\nmax_frame_age_ms = 250\n", 1);
+    let cfg = ArmConfig::from_toml(Path::new("arm.toml"), &text).unwrap();
+    assert_eq!(cfg.safety.frame_age_limit_s(30.0), 0.25);
+}

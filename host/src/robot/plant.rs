@@ -1,7 +1,10 @@
 //! The simulated arm: forward dynamics [4.2] integrated by fixed-step RK4, driven by joint
-//! torques or through the drives (duties), with mechanical end stops at the joint limits.
+//! torques or through the drives (duties), with mechanical end stops at the joint limits and
+//! power-off joint brakes ([`Brakes`]): a joint whose brake is engaged stays where it is while
+//! the torque it takes to hold it is within the brake's, and slips against it otherwise; a
+//! joint without one sags under gravity once its drive lets go.
 
-use super::dynamics::accel;
+use super::dynamics::{accel, gravload};
 use super::motor::Drives;
 use super::Robot;
 use nalgebra::Vector6;
@@ -26,6 +29,61 @@ pub struct Arm {
     pub state: JointState,
     /// Simulated time (s).
     pub t: f64,
+    /// The joint brakes (none fitted by default).
+    pub brakes: Brakes,
+}
+
+/// Joint brakes: spring-applied, released by power, as the PUMA 560's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Brakes {
+    /// Which joints have one.
+    pub fitted: [bool; 6],
+    /// Which are engaged now (only a fitted brake acts).
+    pub engaged: [bool; 6],
+    /// Holding torque, joint side (N m).
+    pub torque_nm: Vector6<f64>,
+}
+
+impl Brakes {
+    /// No brakes.
+    pub fn none() -> Brakes {
+        Brakes {
+            fitted: [false; 6],
+            engaged: [false; 6],
+            torque_nm: Vector6::zeros(),
+        }
+    }
+
+    /// Brakes on the `fitted` joints of `robot`, each holding twice the largest gravity torque
+    /// its joint sees over the shoulder and elbow ranges (the poses that load it most; the
+    /// PUMA 560's shoulder sees about 40 N m stretched out), and at least 1 N m: twice, so a
+    /// worn brake or a payload at the flange still holds. Released.
+    pub fn sized_for(robot: &Robot, fitted: [bool; 6]) -> Brakes {
+        let mut most = Vector6::<f64>::zeros();
+        let ((lo2, hi2), (lo3, hi3)) = (robot.links[1].qlim, robot.links[2].qlim);
+        for a in 0..=36 {
+            for b in 0..=36 {
+                let q = Vector6::new(
+                    0.0,
+                    lo2 + (hi2 - lo2) * a as f64 / 36.0,
+                    lo3 + (hi3 - lo3) * b as f64 / 36.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                );
+                most = most.sup(&gravload(robot, &q).abs());
+            }
+        }
+        Brakes {
+            fitted,
+            engaged: [false; 6],
+            torque_nm: (most * 2.0).map(|t| t.max(1.0)),
+        }
+    }
+
+    fn acting(&self, i: usize) -> bool {
+        self.fitted[i] && self.engaged[i]
+    }
 }
 
 /// What drives the arm during one step (held constant over the step, as a PWM period is).
@@ -49,14 +107,26 @@ impl Arm {
                 qd: Vector6::zeros(),
             },
             t: 0.0,
+            brakes: Brakes::none(),
+        }
+    }
+
+    /// The drive's torque at `qd` (N m).
+    fn drive_torque(&self, qd: &Vector6<f64>, drive: &Drive) -> Vector6<f64> {
+        match drive {
+            Drive::Torque(t) => *t,
+            Drive::Duty(d) => self.drives.torque(d, qd),
         }
     }
 
     fn deriv(&self, q: &Vector6<f64>, qd: &Vector6<f64>, drive: &Drive) -> Vector6<f64> {
-        let tau = match drive {
-            Drive::Torque(t) => *t,
-            Drive::Duty(d) => self.drives.torque(d, qd),
-        };
+        let mut tau = self.drive_torque(qd, drive);
+        // A slipping brake opposes the motion with its full torque.
+        for i in 0..6 {
+            if self.brakes.acting(i) && qd[i] != 0.0 {
+                tau[i] -= self.brakes.torque_nm[i] * qd[i].signum();
+            }
+        }
         accel(&self.robot, q, qd, &tau)
     }
 
@@ -64,6 +134,15 @@ impl Arm {
     /// joint is held at the limit and its velocity into the stop is removed).
     pub fn step(&mut self, dt: f64, drive: &Drive) {
         let JointState { q, qd } = self.state;
+        // An engaged brake holds a joint at rest while gravity and the drive need no more
+        // than its torque to hold it (static friction: the joint stays put).
+        let g = gravload(&self.robot, &q);
+        let tau = self.drive_torque(&qd, drive);
+        let held: [bool; 6] = std::array::from_fn(|i| {
+            self.brakes.acting(i)
+                && qd[i].abs() < 1e-6
+                && (g[i] - tau[i]).abs() <= self.brakes.torque_nm[i]
+        });
         let k1v = self.deriv(&q, &qd, drive);
         let k1x = qd;
         let k2x = qd + k1v * (dt / 2.0);
@@ -75,6 +154,13 @@ impl Arm {
         let mut q = q + (k1x + k2x * 2.0 + k3x * 2.0 + k4x) * (dt / 6.0);
         let mut qd = qd + (k1v + k2v * 2.0 + k3v * 2.0 + k4v) * (dt / 6.0);
         for i in 0..6 {
+            if held[i] {
+                q[i] = self.state.q[i];
+                qd[i] = 0.0;
+            } else if self.brakes.acting(i) && qd[i] * self.state.qd[i] < 0.0 {
+                // A slipping brake stops the joint; it does not drive it back.
+                qd[i] = 0.0;
+            }
             let (lo, hi) = self.robot.links[i].qlim;
             if q[i] < lo {
                 q[i] = lo;
@@ -86,5 +172,73 @@ impl Arm {
         }
         self.state = JointState { q, qd };
         self.t += dt;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The pose that loads the shoulder most (the arm stretched out), from the same sweep as
+    /// the brake sizing.
+    fn stretched(robot: &Robot) -> Vector6<f64> {
+        let ((lo2, hi2), (lo3, hi3)) = (robot.links[1].qlim, robot.links[2].qlim);
+        let mut best = (0.0, Vector6::zeros());
+        for a in 0..=36 {
+            for b in 0..=36 {
+                let q = Vector6::new(
+                    0.0,
+                    lo2 + (hi2 - lo2) * a as f64 / 36.0,
+                    lo3 + (hi3 - lo3) * b as f64 / 36.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                );
+                let g = gravload(robot, &q)[1].abs();
+                if g > best.0 {
+                    best = (g, q);
+                }
+            }
+        }
+        best.1
+    }
+
+    /// Stretched out with the drives off (duty 0) for 5 s: braked, no joint moves 0.1 deg;
+    /// unbraked, the shoulder sags, slowed only by the shorted motors' back-EMF.
+    #[test]
+    fn brakes_hold_the_stretched_arm_and_without_them_it_sags() {
+        let robot = Robot::puma560();
+        let q0 = stretched(&robot);
+        let b = Brakes::sized_for(&robot, [true; 6]);
+        assert!(b.torque_nm[1] > 2.0 * gravload(&robot, &q0)[1].abs() - 1e-9);
+        let run = |brakes: Brakes| {
+            let mut arm = Arm::new(robot.clone(), q0);
+            arm.brakes = brakes;
+            for _ in 0..5000 {
+                arm.step(1e-3, &Drive::Duty(Vector6::zeros()));
+            }
+            (arm.state.q - q0).abs().map(f64::to_degrees)
+        };
+        let engaged = Brakes {
+            engaged: [true; 6],
+            ..b
+        };
+        let held = run(engaged);
+        assert!(held.max() < 0.1, "braked joints moved {held:?} deg");
+        let sag = run(Brakes::none());
+        assert!(
+            sag[1] > 5.0,
+            "the unbraked shoulder sagged only {sag:?} deg"
+        );
+        // Fitted but released: as unbraked.
+        let released = run(b);
+        assert!((released[1] - sag[1]).abs() < 1e-9);
+        // A brake too weak for the load slips.
+        let weak = Brakes {
+            engaged: [true; 6],
+            torque_nm: Vector6::repeat(0.5),
+            ..b
+        };
+        assert!(run(weak)[1] > 0.1);
     }
 }

@@ -13,6 +13,8 @@ use crate::robot::Drives;
 use nalgebra::Vector6;
 use protocol::v2::{Config, Faults};
 
+pub use super::faults::BoardStatus;
+
 /// How one joint's counts and drive map to the model: a row of the arm configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JointScale {
@@ -84,9 +86,11 @@ pub trait JointBus: Send {
     fn is_empty(&self) -> bool {
         self.len() == 0
     }
-    /// Finds every joint, configures its watchdog (ms) and limits, clears stale faults and
-    /// reads where the joints are. `home`, when given, presets the board positions to those
-    /// angles first (the arm is known to be there).
+    /// Finds every joint, configures its watchdog (ms) and limits and reads where the joints
+    /// are. `home`, when given, presets the board positions to those angles first (the arm is
+    /// known to be there). It clears no fault but a watchdog-only latch, the trace of this
+    /// host's own pauses (callers read the boards through [`super::faults::gate`] first); any
+    /// other latch comes back in the reading's `latched_fault`.
     fn start(
         &mut self,
         watchdog_ms: u16,
@@ -98,6 +102,17 @@ pub trait JointBus: Send {
     fn stop(&mut self, hard: bool) -> Result<(), JointError>;
     /// Bus statistics so far.
     fn stats(&self) -> BusStats;
+    /// The port, as configured (the key of the clean-stop record).
+    fn port(&self) -> String;
+    /// Every board's faults and identity, changing nothing. Legacy boards have no fault latch:
+    /// none.
+    fn board_status(&mut self) -> Result<Vec<BoardStatus>, JointError> {
+        Ok(Vec::new())
+    }
+    /// Clears the latched faults of joint `joint` (1-based).
+    fn clear_faults(&mut self, _joint: usize) -> Result<(), JointError> {
+        Ok(())
+    }
 }
 
 /// Joints on v2 boards at addresses 1..=n, driven by one sync cycle per exchange.
@@ -184,25 +199,44 @@ impl<T: Transport> JointBus for V2Joints<T> {
             };
             self.client.configure(addr, config)?;
         }
-        // Clear stale faults (a watchdog that expired while no host was connected) in one quick
-        // pass at the end, so that no board's watchdog runs out before the first sync cycle.
-        for i in 0..self.scale.len() {
-            self.client.clear_faults(i as u8 + 1)?;
-        }
-        // One zero-duty sync reads every position and feeds every watchdog at once.
+        // One zero-duty sync reads every position and feeds every watchdog at once. A watchdog
+        // that ran out during the configuration pass above is this host's own pause: cleared,
+        // then read again. Any other latch is reported, not cleared.
         let zeros = vec![0i16; self.scale.len()];
-        let report = self.client.sync(&zeros)?;
+        let mut report = self.client.sync(&zeros)?;
+        let own_pause: Vec<u8> = report
+            .replies
+            .iter()
+            .enumerate()
+            .filter_map(|(i, r)| {
+                let f = (*r)?.faults;
+                let mut rest = f;
+                rest.remove(Faults::WATCHDOG);
+                (f.contains(Faults::WATCHDOG) && !rest.latched()).then_some(i as u8 + 1)
+            })
+            .collect();
+        if !own_pause.is_empty() {
+            for &a in &own_pause {
+                self.client.clear_faults(a)?;
+            }
+            report = self.client.sync(&zeros)?;
+        }
+        let mut fault = None;
         for (i, s) in self.scale.clone().iter().enumerate() {
-            let position = match report.replies.get(i).copied().flatten() {
-                Some(st) => st.position,
-                None => self.client.state(i as u8 + 1)?.position,
+            let st = match report.replies.get(i).copied().flatten() {
+                Some(st) => (st.position, st.faults),
+                None => {
+                    let st = self.client.state(i as u8 + 1)?;
+                    (st.position, st.faults)
+                }
             };
-            self.last_q[i] = s.angle(position as i64);
+            self.last_q[i] = s.angle(st.0 as i64);
+            fault = fault.or_else(|| latched(i, st.1));
         }
         Ok(JointReading {
             q: self.last_q,
             answered: std::array::from_fn(|i| i < self.scale.len()),
-            latched_fault: None,
+            latched_fault: fault,
             errors: 0,
         })
     }
@@ -238,6 +272,32 @@ impl<T: Transport> JointBus for V2Joints<T> {
 
     fn stats(&self) -> BusStats {
         self.client.stats().clone()
+    }
+
+    fn port(&self) -> String {
+        self.client.transport().port().to_string()
+    }
+
+    fn board_status(&mut self) -> Result<Vec<BoardStatus>, JointError> {
+        (0..self.scale.len())
+            .map(|i| {
+                let address = i as u8 + 1;
+                let id = self.client.identify(address)?;
+                let st = self.client.state(address)?;
+                Ok(BoardStatus {
+                    joint: i + 1,
+                    address,
+                    faults: st.faults,
+                    board_id: id.board_id,
+                    uptime_ms: id.uptime_ms,
+                    watchdog_trips: st.errors.watchdog_trips,
+                })
+            })
+            .collect()
+    }
+
+    fn clear_faults(&mut self, joint: usize) -> Result<(), JointError> {
+        self.client.clear_faults(joint as u8).map(|_| ())
     }
 }
 
@@ -362,6 +422,10 @@ impl<T: Transport> JointBus for LegacyJoints<T> {
 
     fn stats(&self) -> BusStats {
         self.client.stats().clone()
+    }
+
+    fn port(&self) -> String {
+        self.client.transport().port().to_string()
     }
 }
 

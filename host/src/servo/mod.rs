@@ -3,11 +3,15 @@
 //! [`joints::JointBus`] (v2 or legacy boards, over any transport: the mock bus, the firmware
 //! under QEMU, a serial port), so the bus code on the arm is the bus code in the simulator.
 
+pub mod acquire;
+pub mod faults;
 pub mod hil;
 pub mod joints;
 pub mod live;
 pub mod log;
 pub mod run;
+#[cfg(test)]
+mod run_tests;
 pub mod stats;
 
 pub use joints::{JointBus, JointReading, JointScale, LegacyJoints, V2Joints};

@@ -7,8 +7,9 @@
 //! 2. one bus exchange: the previous tick's volts out, joint angles in;
 //! 3. take a new feature measurement if one arrived, else predict the features from the last
 //!    one and the joint motion since its exposure, s(t) = s(t_e) + J(q) (q(t) - q(t_e)) [4.20];
-//! 4. safety: silent boards, bus errors, latched board faults, joint and velocity limits,
-//!    operator stop; lost features make the controller hold (its controlled stop);
+//! 4. safety: silent boards, failed bus cycles in a row, latched board faults, joint and velocity limits,
+//!    operator stop; lost features make the controller hold (its controlled stop), and so
+//!    does a measurement older than `max_frame_age_s` (the loop's hold; stalled: a stop);
 //! 5. the controller's torques, [5.3] to volts, sent at the next tick's exchange.
 //!
 //! The run ends on its duration, when the measured feature error has settled, on an operator
@@ -16,7 +17,7 @@
 
 use super::joints::{JointBus, JointReading};
 use super::stats::{Stage, Timings};
-use crate::control::{ControlInput, Controller, Feature, VisualModel};
+use crate::control::{ControlInput, ControlOutput, Controller, Feature, VisualModel};
 use crate::robot::Drives;
 use nalgebra::{Vector2, Vector6};
 use std::time::Instant;
@@ -74,12 +75,17 @@ pub struct LoopConfig {
     pub watchdog_ms: u16,
     /// How long a joint may go without answering before the loop stops the arm (s).
     pub max_silent_s: f64,
-    /// Bus errors (dropped frames, failed links) tolerated per second of run before stopping.
-    pub max_bus_errors_per_s: f64,
+    /// Failed bus cycles in a row (a cycle with a dropped or corrupted reply, or a joint that
+    /// did not answer) at which the loop stops the arm.
+    pub max_failed_cycles_in_row: u32,
     /// Missed deadlines in a row tolerated before stopping.
     pub max_missed_in_row: u32,
-    /// How long the controller holds after losing features before the joints are stopped (s).
+    /// How long the controller holds after losing features, or with a stale measurement,
+    /// before the joints are stopped (s).
     pub hold_s: f64,
+    /// Oldest measurement the controller may command motion from (s, from the frame's exposure
+    /// to the tick; before the first frame, from the loop's start).
+    pub max_frame_age_s: f64,
     /// Joint speed limits (rad/s).
     pub velocity_limit: Vector6<f64>,
     /// Joint limits (rad): the run stops when a joint gets within `limit_margin_rad` of one.
@@ -109,9 +115,11 @@ impl Default for LoopConfig {
             duration_s: 30.0,
             watchdog_ms: 100,
             max_silent_s: 0.02,
-            max_bus_errors_per_s: 50.0,
+            max_failed_cycles_in_row: 3,
             max_missed_in_row: 20,
             hold_s: 1.0,
+            // three periods of a 30 Hz camera
+            max_frame_age_s: 0.1,
             velocity_limit: Vector6::repeat(3.0),
             limits: [(-f64::INFINITY, f64::INFINITY); 6],
             limit_margin_rad: 0.0,
@@ -142,14 +150,22 @@ pub enum EndReason {
     },
     /// Features were lost: the controller held, then the joints were stopped.
     FeaturesLost,
+    /// The camera or the tracker stalled: no measurement younger than the frame-age limit
+    /// for longer than the hold; the arm held, then the joints were stopped.
+    CameraStalled {
+        /// Age of the latest measurement at the stop (s).
+        age_s: f64,
+    },
     /// A joint stopped answering.
     BoardSilent {
         /// Joint number (1-based).
         joint: usize,
     },
-    /// Too many bus errors.
+    /// Too many failed bus cycles in a row.
     BusErrors {
-        /// Errors counted.
+        /// Failed cycles in a row.
+        in_row: u32,
+        /// Bus errors counted in the whole run.
         errors: u64,
     },
     /// The bus failed outright (port gone).
@@ -366,6 +382,21 @@ pub fn run(
             )
         }
     };
+    // A fault latched when the joints started (an e-stop since the start-up check): nothing
+    // is driven.
+    if let Some((i, fault)) = first.latched_fault.clone() {
+        let now = backend.now();
+        return report(
+            EndReason::BoardFault {
+                joint: i + 1,
+                fault,
+            },
+            backend,
+            now,
+            timings,
+            &st,
+        );
+    }
     let n_joints = backend.joints().len();
     ctrl.reset(&first.q);
     let mut q = first.q;
@@ -377,6 +408,12 @@ pub fn run(
     let mut q_history: std::collections::VecDeque<(f64, Vector6<f64>)> = Default::default();
     let mut last_answer = [backend.now(); 6];
     let mut missed_in_row = 0u32;
+    // Since when the latest measurement has been too old, and the hold it makes.
+    let mut stale_since: Option<f64> = None;
+    let mut stale_hold = crate::control::hold::Hold::new();
+    // Failed bus cycles in a row, and which joints missed every one of them.
+    let mut failed_in_row = 0u32;
+    let mut unanswered_in_row = [true; 6];
     let mut last_out_of_band = 0.0;
     let mut k: u64 = 0;
     let start = backend.now();
@@ -425,15 +462,26 @@ pub fn run(
                 );
             }
         }
-        if st.bus_errors as f64 > cfg.max_bus_errors_per_s * (t_read - start).max(1.0) {
-            let errors = st.bus_errors;
-            return report(
-                EndReason::BusErrors { errors },
-                backend,
-                t_read,
-                timings,
-                &st,
-            );
+        let answered_all = (0..n_joints).all(|i| reading.answered[i]);
+        if reading.errors > 0 || !answered_all {
+            failed_in_row += 1;
+            for (i, u) in unanswered_in_row.iter_mut().enumerate() {
+                *u &= !reading.answered[i];
+            }
+        } else {
+            failed_in_row = 0;
+            unanswered_in_row = [true; 6];
+        }
+        if failed_in_row >= cfg.max_failed_cycles_in_row.max(1) {
+            // A joint missing from every one of those cycles is a silent board: say which.
+            let end = match (0..n_joints).find(|&i| unanswered_in_row[i]) {
+                Some(i) => EndReason::BoardSilent { joint: i + 1 },
+                None => EndReason::BusErrors {
+                    in_row: failed_in_row,
+                    errors: st.bus_errors,
+                },
+            };
+            return report(end, backend, t_read, timings, &st);
         }
         if let Some((i, fault)) = reading.latched_fault.clone() {
             return report(
@@ -510,7 +558,29 @@ pub fn run(
             }
             None => prediction.at(&q),
         };
-        if features.is_empty() && cfg.vision {
+        // The age of what the controller would act on: from the latest frame's exposure (before
+        // the first frame, from the loop's start) to this tick. Too old: the arm holds where it
+        // is, and a camera or tracker stalled for longer than the hold ends the run.
+        let age = latest
+            .as_ref()
+            .map_or(t_read - start, |(_, _, exposed)| t_read - exposed);
+        let stale = cfg.vision && age > cfg.max_frame_age_s;
+        if stale {
+            let since = *stale_since.get_or_insert(t_read);
+            if t_read - since > cfg.hold_s {
+                return report(
+                    EndReason::CameraStalled { age_s: age },
+                    backend,
+                    t_read,
+                    timings,
+                    &st,
+                );
+            }
+        } else {
+            stale_since = None;
+            stale_hold.release();
+        }
+        if features.is_empty() && cfg.vision && !stale {
             // No frame yet: hold still under gravity compensation.
             let g = crate::robot::gravload(&model.robot, &q);
             volts = drives.torque_to_volts(&qd, &g);
@@ -530,16 +600,23 @@ pub fn run(
             st.ticks += 1;
             continue;
         }
-        // 4./5. The controller.
+        // 4./5. The controller; on a stale measurement, the hold instead.
         let wall = Instant::now();
-        let out = ctrl.step(&ControlInput {
-            features: &features,
-            new_frame,
-            desired,
-            q,
-            qd,
-            dt: period,
-        });
+        let out = if stale {
+            ControlOutput {
+                tau: stale_hold.torque(&model.robot, drives, &q, &qd, period),
+                stopped: true,
+            }
+        } else {
+            ctrl.step(&ControlInput {
+                features: &features,
+                new_frame,
+                desired,
+                q,
+                qd,
+                dt: period,
+            })
+        };
         volts = drives.torque_to_volts(&qd, &out.tau);
         if !volts.iter().all(|v| v.is_finite()) {
             volts = Vector6::zeros();
@@ -550,7 +627,7 @@ pub fn run(
             st.last_error = e;
             st.initial_error.get_or_insert(e);
         }
-        if out.stopped && st.lost_at.is_none() {
+        if out.stopped && !stale && st.lost_at.is_none() {
             st.lost_at = Some(t_read);
         }
         let tick = Tick {

@@ -602,6 +602,7 @@ pub fn run_chain<'h>(
         home: Some(world.q_start),
         settle_s: None,
         velocity_limit: Vector6::repeat(4.0),
+        max_frame_age_s: 3.0 / s.camera_fps,
         ..LoopConfig::default()
     };
     let report = servo::run(
