@@ -11,8 +11,8 @@
 
 use protocol::legacy::{BoardEvent, BoardParser};
 use protocol::v2::{
-    encode_frame, Address, Config, Decoder, ErrorCounters, Faults, Frame, Identity, NackReason,
-    Request, ResetCause, Response, State, SyncState, PROTOCOL_VERSION,
+    encode_frame, Address, Config, Decoder, ErrorCounters, Faults, Frame, FrameError, Identity,
+    NackReason, Request, ResetCause, Response, State, SyncState, PROTOCOL_VERSION,
 };
 
 use crate::extend::Extender;
@@ -110,11 +110,13 @@ pub struct Board<J: JointHardware> {
     velocity: VelocityEstimator,
     commanded: i16,
     applied: i16,
+    /// The brake output as last written ([`Board::brake_released`]).
+    brake_released: bool,
     adc: u16,
     faults: Faults,
     errors: ErrorCounters,
-    /// Time of the last valid request addressed to this board; `None` until the first one
-    /// (the watchdog is armed by the first command after reset or `ClearFaults`).
+    /// Time of the last motion command to this board ([`feeds_watchdog`]); `None` until the
+    /// first one after reset or a trip (the watchdog is armed by the first command).
     last_feed_us: Option<u64>,
     rx_gap_us: u64,
 }
@@ -125,6 +127,9 @@ impl<J: JointHardware> Board<J> {
     pub fn new(mut hw: J, settings: Settings, info: BoardInfo, now_us: u64) -> Self {
         hw.advance_to(now_us);
         hw.set_duty(0);
+        // Power-up: braked until the first drive (the coil may have been left energised by
+        // firmware that reset while driving).
+        hw.set_brake_released(false);
         let raw = hw.count();
         let (proto, position) = match settings.mode {
             Mode::V2 => (
@@ -160,6 +165,7 @@ impl<J: JointHardware> Board<J> {
             velocity: VelocityEstimator::new(),
             commanded: 0,
             applied: 0,
+            brake_released: false,
             adc: 0,
             faults: Faults::NONE,
             errors: ErrorCounters::default(),
@@ -207,6 +213,14 @@ impl<J: JointHardware> Board<J> {
     /// Duty applied now (after limits and faults, before inversion).
     pub fn applied_duty(&self) -> i16 {
         self.applied
+    }
+    /// Whether the brake output is energised (brake released). Only while the board drives
+    /// the joint: a non-zero applied duty with no fault latched, on a joint configured with a
+    /// brake ([`Config::brake`]). Engaged at construction (power-up, reset) and at once on a
+    /// stop (duty 0, a soft limit holding the duty at 0), a fault, the watchdog or an
+    /// emergency stop: the same call that writes duty 0 to the bridge engages it.
+    pub fn brake_released(&self) -> bool {
+        self.brake_released
     }
     /// Fault and status bits.
     pub fn faults(&self) -> Faults {
@@ -276,12 +290,17 @@ impl<J: JointHardware> Board<J> {
             } => {
                 if !decoder.is_idle() && now_us.saturating_sub(*last_rx_us) > self.rx_gap_us {
                     decoder.reset();
-                    self.errors.record(&protocol::v2::FrameError::TooShort);
+                    self.errors.record(&FrameError::TooShort);
                 }
                 *last_rx_us = now_us;
                 match decoder.feed(byte) {
                     None => {}
-                    Some(Err(e)) => self.errors.record(&e),
+                    Some(Err(e)) => {
+                        self.errors.record(&e);
+                        if let FrameError::UnknownRequest { to, .. } = e {
+                            self.on_unknown_request(to, now_us);
+                        }
+                    }
                     Some(Ok(frame)) => self.on_frame(frame, now_us),
                 }
             }
@@ -336,12 +355,29 @@ impl<J: JointHardware> Board<J> {
                     self.queue_reply(&reply, release);
                     return;
                 }
-                self.feed(now_us);
+                if feeds_watchdog(&msg) {
+                    self.feed(now_us);
+                }
                 let reply = self.execute(msg, now_us);
                 if to == Address::Board(own) {
                     self.queue_reply(&reply, Release::At(now_us));
                 }
             }
+        }
+    }
+
+    /// A request of a newer protocol: the host has moved on (a pending reply is stale, as for
+    /// any request), and if it asked this board alone it learns at once that the board cannot
+    /// do it, instead of waiting for a timeout. Broadcasts stay unanswered. It sets no motion,
+    /// so it does not feed the watchdog.
+    fn on_unknown_request(&mut self, to: Address, now_us: u64) {
+        self.tx.cancel_pending();
+        if to == Address::Board(self.settings.address) {
+            let reply = Response::Nack {
+                reason: NackReason::Unsupported,
+                faults: self.faults,
+            };
+            self.queue_reply(&reply, Release::At(now_us));
         }
     }
 
@@ -433,7 +469,10 @@ impl<J: JointHardware> Board<J> {
     }
 
     fn on_legacy(&mut self, ev: BoardEvent, now_us: u64) {
-        self.feed(now_us);
+        // As in v2, only the commands feed the watchdog, not the reads.
+        if matches!(ev, BoardEvent::SetPwm(_) | BoardEvent::PresetEncoder(_)) {
+            self.feed(now_us);
+        }
         match ev {
             BoardEvent::ReadEncoderHigh => {
                 self.sample(now_us);
@@ -557,7 +596,22 @@ impl<J: JointHardware> Board<J> {
         } else {
             d
         });
+        // Written every time, like the duty, so the pin is refreshed at the tick rate.
+        self.brake_released = self.cfg.brake && d != 0 && !self.faults.latched();
+        self.hw.set_brake_released(self.brake_released);
     }
+}
+
+/// Whether `msg` feeds (and arms) the watchdog: only requests that set motion, so that a
+/// monitor polling `GetState` (or a scan, or a configuration tool) can never keep a stale duty
+/// alive after the host that commanded it stopped. A `Sync` feeds the boards it names
+/// (handled with the sync itself). Configure, ClearFaults and EmergencyStop neither feed nor
+/// disarm it.
+pub fn feeds_watchdog(msg: &Request) -> bool {
+    matches!(
+        msg,
+        Request::SetDuty { .. } | Request::SetPosition { .. } | Request::Sync(_)
+    )
 }
 
 /// The duty (‰) of a legacy PWM value: magnitude over [`LEGACY_PWM_FULL`], saturating.
