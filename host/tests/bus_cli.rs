@@ -114,8 +114,16 @@ fn spawn_mock_bus(args: &[&str]) -> (Server, String) {
     (Server(child), line.trim().to_string())
 }
 
+/// Where these tests' commands record their clean stops (`servo::faults::StopLedger`): a
+/// directory of this test process, not the user's.
+fn state_dir() -> &'static std::path::Path {
+    static DIR: std::sync::OnceLock<tempfile::TempDir> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| tempfile::tempdir().unwrap()).path()
+}
+
 fn vservo_bus(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .env("VSERVO_STATE_DIR", state_dir())
         .arg("bus")
         .args(args)
         .output()
@@ -220,6 +228,7 @@ fn states(addr: &str, addrs: &[u8]) -> Vec<protocol::v2::State> {
 
 fn spawn_duty(url: &str) -> Child {
     Command::new(env!("CARGO_BIN_EXE_vservo"))
+        .env("VSERVO_STATE_DIR", state_dir())
         .args([
             "bus", "--port", url, "--baud", "1000000", "duty", "--link", "1",
         ])
@@ -256,6 +265,24 @@ fn a_killed_or_interrupted_host_never_leaves_a_joint_driven() {
     assert_eq!(s.duty, 0, "{s:?}");
     assert!(s.faults.contains(protocol::v2::Faults::WATCHDOG), "{s:?}");
     assert!(s.position > 1000, "the joint was driven: {s:?}");
+
+    // That latch is not the trace of a clean stop: the next `duty` moves nothing until the
+    // operator clears it, and `clear` says what it cleared.
+    let out = vservo_bus(&[
+        "--port", &url, "--baud", "1000000", "duty", "--link", "1", "--value", "300",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("link 1: watchdog latched"),
+        "{err}"
+    );
+    assert_eq!(states(&addr, &[1])[0].duty, 0);
+    let out = vservo_bus(&["--port", &url, "--baud", "1000000", "clear", "--link", "1"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && text.contains("link 1: cleared watchdog"),
+        "{text}"
+    );
 
     let host = spawn_duty(&url);
     std::thread::sleep(Duration::from_millis(400));

@@ -268,3 +268,40 @@ fn fault_specs_parse_and_bad_ones_say_why() {
         assert!(e.contains(bad), "{e}");
     }
 }
+
+/// A stop holds the arm: with every joint braked, no joint moves 0.1 deg in the 5 s after the
+/// loop's stop at the goal (the arm at rest, the shoulder carrying 30 N m and more of gravity);
+/// without brakes, the shoulder sags under its load, and the result says by how much.
+#[test]
+fn after_a_stop_braked_joints_hold_and_unbraked_ones_sag() {
+    let s = scenario("planar-rotation");
+    let robot = vservo::robot::Robot::puma560();
+    let world = vservo::sim::world::World::new(&s, &robot).unwrap();
+    let g = vservo::robot::gravload(&robot, &world.q_desired);
+    println!("gravity load at the goal: {g:?} N m");
+    assert!(
+        g[1].abs() > 10.0,
+        "the pose barely loads the shoulder: {g:?}"
+    );
+    let opts = |brakes| ChainOptions {
+        after_stop_s: 5.0,
+        brakes,
+        ..exact()
+    };
+    let held = chain("planar-rotation", opts([true; 6]));
+    assert_eq!(held.report.end, EndReason::Finished, "{:?}", held.report);
+    assert!(held.boards_stopped, "{:?}", held.report);
+    let sag = held.sag_deg.unwrap();
+    println!("braked: moved {sag:?} deg in 5 s after the stop");
+    assert!(
+        sag.iter().all(|d| *d < 0.1),
+        "braked joints moved {sag:?} deg"
+    );
+    let free = chain("planar-rotation", opts([false; 6]));
+    let sag = free.sag_deg.unwrap();
+    println!("unbraked: sagged {sag:?} deg in 5 s after the stop");
+    assert!(
+        sag[1] > 1.0,
+        "the unbraked shoulder sagged only {sag:?} deg"
+    );
+}

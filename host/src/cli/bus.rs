@@ -382,7 +382,8 @@ fn prepare_v2<T: Transport>(c: &mut V2Client<T>, link: u8) -> anyhow::Result<()>
     if let Some(f) = findings(&[status], &last).first() {
         if !f.expected {
             bail!(
-                "port {port}: link {link}: {} latched; check the joint, then clear it with                  `vservo bus --port {port} clear --link {link}`",
+                "port {port}: link {link}: {} latched; check the joint, then clear it with \
+                 `vservo bus --port {port} clear --link {link}`",
                 latched_names(status.faults)
             );
         }

@@ -208,6 +208,7 @@ pub fn scales(cfg: &ArmConfig) -> Vec<JointScale> {
                 offset_rad: j.home_offset_deg.to_radians(),
                 volts_full_scale: j.volts_per_duty * full,
                 limits_rad: (lo, hi),
+                brake: j.brake,
             }
         })
         .collect()
@@ -539,6 +540,7 @@ fn servo_run(
         Some(&mut runlog),
     );
     record_clean_stop(backend.joints(), Some(&report));
+    warn_unbraked(cfg);
     let log_path = runlog.finish()?;
     print_report(&report, &backend, json)?;
     println!("run log {}", log_path.display());
@@ -564,6 +566,25 @@ fn acquire(
         &servo::acquire::AcquireConfig::default(),
     )?;
     Ok(Tracker::new(frame, &found, cfg)?)
+}
+
+/// The joints that will sag once stopped: those configured without a brake (every joint on
+/// legacy boards, which cannot drive one). Said after every run, on stderr.
+fn warn_unbraked(cfg: &ArmConfig) {
+    let free: Vec<String> = cfg
+        .joints
+        .iter()
+        .enumerate()
+        .filter(|(_, j)| !j.brake || cfg.bus.protocol == Protocol::Legacy)
+        .map(|(i, j)| format!("{} ({})", i + 1, j.name))
+        .collect();
+    if !free.is_empty() {
+        eprintln!(
+            "warning: joints {} have no brake: stopped, they sag under gravity (`brake = true` \
+             marks a joint whose board drives one)",
+            free.join(", ")
+        );
+    }
 }
 
 fn print_report(r: &LoopReport, b: &LiveBackend, json: bool) -> anyhow::Result<()> {
@@ -656,6 +677,7 @@ fn run_move(
         runlog.as_mut(),
     );
     record_clean_stop(backend.joints(), Some(&report));
+    warn_unbraked(cfg);
     let log_path = runlog.map(|l| l.finish()).transpose()?;
     print_report(&report, &backend, json)?;
     if let Some(p) = log_path {

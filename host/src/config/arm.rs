@@ -132,6 +132,12 @@ pub struct JointConfig {
     /// 560's Jm of that joint.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub armature_kg_m2: Option<f64>,
+    /// The joint has a power-off holding brake wired to its board's brake output (v2 boards):
+    /// the board releases it only while it drives the joint, so every stop engages it. A
+    /// description of the arm, not a switch: a joint without one sags under gravity once its
+    /// drive lets go, and the run report says so.
+    #[serde(default)]
+    pub brake: bool,
 }
 
 impl JointConfig {
@@ -983,6 +989,8 @@ impl ArmConfig {
         let mut joint = puma_joints(Protocol::V2).swap_remove(0);
         joint.name = "bench".into();
         joint.limits_deg = [-90.0, 90.0];
+        // a motor on a bench, no brake
+        joint.brake = false;
         ArmConfig {
             bus: BusConfig {
                 port: "mock".into(),
@@ -1071,6 +1079,9 @@ fn puma_joints(protocol: Protocol) -> Vec<JointConfig> {
             volts_per_duty: 24.0 / full,
             home_offset_deg: 0.0,
             armature_kg_m2: None,
+            // The PUMA 560's joints have power-off brakes; the legacy PIC boards cannot drive
+            // one.
+            brake: protocol == Protocol::V2,
         })
         .collect()
 }

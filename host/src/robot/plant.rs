@@ -4,7 +4,7 @@
 //! the torque it takes to hold it is within the brake's, and slips against it otherwise; a
 //! joint without one sags under gravity once its drive lets go.
 
-use super::dynamics::{accel, gravload};
+use super::dynamics::{accel, gravload, inertia};
 use super::motor::Drives;
 use super::Robot;
 use nalgebra::Vector6;
@@ -120,28 +120,26 @@ impl Arm {
     }
 
     fn deriv(&self, q: &Vector6<f64>, qd: &Vector6<f64>, drive: &Drive) -> Vector6<f64> {
-        let mut tau = self.drive_torque(qd, drive);
-        // A slipping brake opposes the motion with its full torque.
-        for i in 0..6 {
-            if self.brakes.acting(i) && qd[i] != 0.0 {
-                tau[i] -= self.brakes.torque_nm[i] * qd[i].signum();
-            }
-        }
-        accel(&self.robot, q, qd, &tau)
+        accel(&self.robot, q, qd, &self.drive_torque(qd, drive))
     }
 
     /// Advances by dt with one RK4 step, then applies the end stops (an inelastic stop: the
     /// joint is held at the limit and its velocity into the stop is removed).
     pub fn step(&mut self, dt: f64, drive: &Drive) {
         let JointState { q, qd } = self.state;
-        // An engaged brake holds a joint at rest while gravity and the drive need no more
-        // than its torque to hold it (static friction: the joint stays put).
-        let g = gravload(&self.robot, &q);
-        let tau = self.drive_torque(&qd, drive);
-        let held: [bool; 6] = std::array::from_fn(|i| {
-            self.brakes.acting(i)
-                && qd[i].abs() < 1e-6
-                && (g[i] - tau[i]).abs() <= self.brakes.torque_nm[i]
+        // The most velocity an engaged brake can take out of its joint in this step: its
+        // torque over the joint's apparent inertia (the others free), times dt. Applied after
+        // the smooth dynamics' step, as an impulse: a friction torque inside RK4 would chatter
+        // about zero speed instead of sticking.
+        let hinv = inertia(&self.robot, &q)
+            .try_inverse()
+            .map_or(Vector6::zeros(), |h| h.diagonal());
+        let grip: Vector6<f64> = Vector6::from_fn(|i, _| {
+            if self.brakes.acting(i) {
+                self.brakes.torque_nm[i] * hinv[i] * dt
+            } else {
+                0.0
+            }
         });
         let k1v = self.deriv(&q, &qd, drive);
         let k1x = qd;
@@ -154,12 +152,17 @@ impl Arm {
         let mut q = q + (k1x + k2x * 2.0 + k3x * 2.0 + k4x) * (dt / 6.0);
         let mut qd = qd + (k1v + k2v * 2.0 + k3v * 2.0 + k4v) * (dt / 6.0);
         for i in 0..6 {
-            if held[i] {
-                q[i] = self.state.q[i];
-                qd[i] = 0.0;
-            } else if self.brakes.acting(i) && qd[i] * self.state.qd[i] < 0.0 {
-                // A slipping brake stops the joint; it does not drive it back.
-                qd[i] = 0.0;
+            if grip[i] > 0.0 {
+                if qd[i].abs() <= grip[i] {
+                    // Held: what gravity and the drive ask is within the brake's torque.
+                    q[i] = self.state.q[i];
+                    qd[i] = 0.0;
+                } else {
+                    // Slipping against the brake's full torque.
+                    let s = qd[i].signum();
+                    qd[i] -= s * grip[i];
+                    q[i] -= s * grip[i] * dt / 2.0;
+                }
             }
             let (lo, hi) = self.robot.links[i].qlim;
             if q[i] < lo {
@@ -240,5 +243,22 @@ mod tests {
             ..b
         };
         assert!(run(weak)[1] > 0.1);
+        // Caught moving (0.05 rad/s every joint, as after a stop mid-motion): the brakes stop
+        // it within a few steps and then hold.
+        let mut arm = Arm::new(robot.clone(), q0);
+        arm.brakes = engaged;
+        arm.state.qd = Vector6::repeat(0.05);
+        for _ in 0..100 {
+            arm.step(1e-3, &Drive::Duty(Vector6::zeros()));
+        }
+        let caught = arm.state.q;
+        for _ in 0..5000 {
+            arm.step(1e-3, &Drive::Duty(Vector6::zeros()));
+        }
+        let drift = (arm.state.q - caught).abs().map(f64::to_degrees);
+        assert!(
+            drift.max() < 0.1,
+            "drifted {drift:?} deg after being caught"
+        );
     }
 }

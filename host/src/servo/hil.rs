@@ -76,6 +76,8 @@ pub fn simulated_arm(
         j.volts_per_duty = motor.supply_v as f64 / protocol.duty_full_scale() as f64;
         j.home_offset_deg = world.q_desired[i].to_degrees();
         j.armature_kg_m2 = Some(f64::from(motor.inertia));
+        // the boards' bare motors carry no arm and have no brake
+        j.brake = false;
     }
     let k = world.camera.intrinsics;
     cfg.camera.source = CameraKind::Render;

@@ -27,6 +27,9 @@ pub struct JointScale {
     pub volts_full_scale: f64,
     /// Joint limits (rad), enforced by the host and, on v2 boards, by the boards' soft limits.
     pub limits_rad: (f64, f64),
+    /// The joint has a power-off brake on its board's brake output (v2: `Config::brake`; the
+    /// board releases it only while it drives the joint).
+    pub brake: bool,
 }
 
 impl JointScale {
@@ -37,6 +40,7 @@ impl JointScale {
             offset_rad: 0.0,
             volts_full_scale: d.supply_v,
             limits_rad: limits[i],
+            brake: false,
         })
     }
 
@@ -195,6 +199,7 @@ impl<T: Transport> JointBus for V2Joints<T> {
                 position_min: lo.min(hi).clamp(i32::MIN as i64, i32::MAX as i64) as i32,
                 position_max: lo.max(hi).clamp(i32::MIN as i64, i32::MAX as i64) as i32,
                 limits_enabled: true,
+                brake: s.brake,
                 ..old
             };
             self.client.configure(addr, config)?;
@@ -444,6 +449,7 @@ mod tests {
             offset_rad: 0.0,
             volts_full_scale: 24.0,
             limits_rad: (-1.0, 1.0),
+            brake: false,
         };
         let mut j = LegacyJoints::new(LegacyClient::new(bus.port()), &[scale; 2], 800.0)
             .with_links(&[3, 1]);

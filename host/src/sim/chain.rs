@@ -154,6 +154,12 @@ pub struct ChainOptions {
     pub tracker: TrackerConfig,
     /// Record a trace sample every this many camera frames.
     pub trace_every_frames: usize,
+    /// Joints with a power-off brake (the arm's [`crate::robot::plant::Brakes`], engaged while
+    /// their board's brake output is not released).
+    pub brakes: [bool; 6],
+    /// After the loop's stop, go on simulating the stopped arm this long and report how far
+    /// each joint moved ([`ChainResult::sag_deg`]); 0: not at all.
+    pub after_stop_s: f64,
 }
 
 impl Default for ChainOptions {
@@ -169,6 +175,8 @@ impl Default for ChainOptions {
             render: RenderOptions::default(),
             tracker: TrackerConfig::default(),
             trace_every_frames: 1,
+            brakes: [false; 6],
+            after_stop_s: 0.0,
         }
     }
 }
@@ -201,6 +209,9 @@ pub struct ChainResult {
     pub bus: BusStats,
     /// Whether every board's applied duty was 0 at the end (checked on the simulated boards).
     pub boards_stopped: bool,
+    /// How far each joint moved (deg) in the `after_stop_s` after the stop: the sag of the
+    /// joints without a brake.
+    pub sag_deg: Option<[f64; 6]>,
 }
 
 /// Called with every frame the chain's camera rendered and its tracked features (overlays,
@@ -317,6 +328,10 @@ impl Backend for SimChain<'_, '_> {
                     .get(i)
                     .map_or(0.0, |h| h.duty() as f64 / 1000.0)
             });
+            // A board's brake output drives the joint's brake.
+            for (i, h) in self.handles.iter().enumerate().take(6) {
+                self.arm.brakes.engaged[i] = !h.brake_released();
+            }
             self.arm.step(self.plant_dt, &Drive::Duty(duty));
             self.plant_t += self.plant_dt;
             self.feed_encoders();
@@ -550,8 +565,12 @@ pub fn run_chain<'h>(
             }
         }
     };
-    let arm = Arm::new(robot.clone(), world.q_start);
-    let scale = JointScale::from_drives(&arm.drives, &robot.joint_limits());
+    let mut arm = Arm::new(robot.clone(), world.q_start);
+    arm.brakes = crate::robot::plant::Brakes::sized_for(&robot, opts.brakes);
+    let mut scale = JointScale::from_drives(&arm.drives, &robot.joint_limits());
+    for (s, &b) in scale.iter_mut().zip(&opts.brakes) {
+        s.brake = b;
+    }
     let (bus, joints): (MockBus, Box<dyn JointBus>) = match opts.bus {
         BusKind::V2 => {
             let bus = MockBus::v2(6, opts.baud).with_seed(s.seed);
@@ -615,6 +634,13 @@ pub fn run_chain<'h>(
         None,
     );
     let boards_stopped = backend.handles.iter().all(|h| h.duty() == 0);
+    let sag_deg = (opts.after_stop_s > 0.0).then(|| {
+        let q0 = backend.arm.state.q;
+        let t = backend.now() + opts.after_stop_s;
+        backend.wait_until(t);
+        let d = (backend.arm.state.q - q0).abs();
+        std::array::from_fn(|i| d[i].to_degrees())
+    });
     let bus_stats = backend.joints.stats();
     let cam = backend.camera_pose();
     let mut summary =
@@ -638,5 +664,6 @@ pub fn run_chain<'h>(
         report,
         bus: bus_stats,
         boards_stopped,
+        sag_deg,
     })
 }
