@@ -103,10 +103,15 @@ pub fn simulated_arm(
         gain_bound: rate_hz >= 200.0,
         desired_depth_cm: s.desired_depth_cm,
     };
+    let safety = SafetyConfig::default();
     cfg.safety = SafetyConfig {
         // Real time on a shared machine: lateness is reported, not a reason to stop here.
         max_missed_deadlines: 200,
-        ..SafetyConfig::default()
+        // Nor is a server thread descheduled for a few cycles (3 failed cycles in a row came
+        // up at 200 Hz on a loaded 2-core machine): the cycles of one watchdog period, after
+        // which the boards stop by themselves anyway.
+        max_bus_errors: ((safety.watchdog_ms as f64 * rate_hz / 1000.0).ceil() as u32).max(3),
+        ..safety
     };
     Ok((cfg, world))
 }

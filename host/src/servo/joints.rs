@@ -164,7 +164,7 @@ impl<T: Transport> V2Joints<T> {
 }
 
 fn latched(i: usize, f: Faults) -> Option<(usize, String)> {
-    f.latched().then(|| (i, format!("{f:?}")))
+    f.latched().then(|| (i, super::faults::latched_names(f)))
 }
 
 impl<T: Transport> JointBus for V2Joints<T> {

@@ -22,6 +22,8 @@ struct Joints {
     /// Cycles of this range with an even number fail too.
     every_other: Option<std::ops::Range<u64>>,
     q: Vector6<f64>,
+    /// How far each joint moves per cycle (rad).
+    step: Vector6<f64>,
 }
 
 impl JointBus for Joints {
@@ -40,6 +42,7 @@ impl JointBus for Joints {
             .as_ref()
             .is_some_and(|r| r.contains(&self.cycle) && self.cycle.is_multiple_of(2));
         let ok = !self.failing.contains(&self.cycle) && !scattered;
+        self.q += self.step;
         self.cycle += 1;
         Ok(self.reading(ok))
     }
@@ -154,6 +157,7 @@ fn scripted(stall: (f64, f64), failing: std::ops::Range<u64>) -> (Scripted, Push
             failing,
             corrupt: false,
             every_other: None,
+            step: Vector6::zeros(),
             q: Vector6::new(0.0, 0.5, -0.5, 0.0, 0.3, 0.0),
         },
         frame_s: 1.0 / 30.0,
@@ -276,4 +280,43 @@ fn failed_bus_cycles_stop_the_run_when_in_a_row() {
     let r = run_scripted(&mut b, &mut ctrl, &cfg);
     assert_eq!(r.end, EndReason::Duration, "{r:?}");
     assert!(r.bus_errors >= 200, "{r:?}");
+}
+
+/// A joint past its soft limit, and a joint faster than its speed limit, each end the run at
+/// once, naming the joint.
+#[test]
+fn a_joint_past_its_limit_or_too_fast_stops_the_run() {
+    let cfg = LoopConfig {
+        vision: false,
+        limits: [(-1.0, 1.0); 6],
+        velocity_limit: Vector6::repeat(3.0),
+        ..config()
+    };
+    // Joint 3 creeps 1 mrad a cycle from -0.5: past 1.0 rad after 1500 cycles (7.5 s at 200
+    // Hz); the run lasts 5 s, so start it nearer.
+    let (mut b, mut ctrl) = scripted((0.0, 0.0), 0..0);
+    b.joints.q[2] = 0.5;
+    b.joints.step[2] = 1e-3;
+    let r = run_scripted(&mut b, &mut ctrl, &cfg);
+    let EndReason::JointLimit { joint, q } = r.end else {
+        panic!("{:?}", r.end)
+    };
+    assert_eq!(joint, 3);
+    assert!(q > 1.0 && q < 1.01, "{q}");
+    assert!((2.49..2.52).contains(&r.t_end), "{r:?}");
+    // Joint 4 at 4 rad/s (20 mrad a cycle at 200 Hz) against a 3 rad/s limit.
+    let (mut b, mut ctrl) = scripted((0.0, 0.0), 0..0);
+    b.joints.step[3] = 0.02;
+    b.joints.q[3] = -0.9;
+    let r = run_scripted(&mut b, &mut ctrl, &cfg);
+    assert!(
+        matches!(r.end, EndReason::VelocityLimit { joint: 4, qd } if qd > 3.0),
+        "{:?}",
+        r.end
+    );
+    // The same motion within the limit runs on.
+    let (mut b, mut ctrl) = scripted((0.0, 0.0), 0..0);
+    b.joints.step[3] = 1e-4;
+    let r = run_scripted(&mut b, &mut ctrl, &cfg);
+    assert_eq!(r.end, EndReason::Duration, "{r:?}");
 }
