@@ -544,8 +544,8 @@ fn an_estop_latched_on_the_boards_refuses_the_run_until_cleared() {
 }
 
 /// A camera that stops delivering 0.5 s into the run: the loop never acts on the last frame
-/// once it is three frame periods old; it holds, and when no frame has come for the hold it
-/// stops every joint (`camera-stalled`).
+/// once it is older than the frame-age limit; it holds, and when no frame has come for the
+/// hold it stops every joint (`camera-stalled`).
 #[test]
 fn a_stalled_camera_ends_the_run_in_a_hold_then_every_joint_stopped() {
     let _one_at_a_time = serial();
@@ -575,9 +575,22 @@ fn a_stalled_camera_ends_the_run_in_a_hold_then_every_joint_stopped() {
     let end = r["t_end"].as_f64().unwrap();
     let age = r["end"]["age_s"].as_f64().unwrap();
     println!("stalled at 0.5 s: stopped at {end:.3} s, the last frame {age:.3} s old");
-    // Stale after 0.1 s (three 30 Hz periods), then the 1 s hold.
-    assert!((1.5..2.5).contains(&end), "ended at {end} s");
-    assert!(age > 1.0, "{age}");
+    // No frame exposed after the stall began was used, and the stop came the 1 s hold after
+    // the last frame turned stale (the configuration's frame-age limit): its age at the stop is
+    // that limit, 1 s, and a tick or two. (On a loaded machine the last frame used may be
+    // older than 0.5 s.)
+    let arm = vservo::config::ArmConfig::load(Path::new(&cfg)).unwrap();
+    let limit = arm.safety.frame_age_limit_s(arm.camera.rate_hz);
+    let last_frame = end - age;
+    assert!(
+        last_frame < 0.5 + 0.04,
+        "a frame exposed at {last_frame} s was used"
+    );
+    assert!(
+        (limit + 1.0..limit + 1.2).contains(&age),
+        "the last frame {age} s old at the stop"
+    );
+    assert!(end < 0.5 + limit + 1.5, "ended at {end} s");
     served.assert_stopped();
     // The ticks after the frame went stale are logged as holding.
     let text = std::fs::read_to_string(&log).unwrap();

@@ -5,12 +5,12 @@
 //! an explicit act (`vservo bus clear`, `--clear-faults`), which prints what it cleared.
 //!
 //! Why the watchdog latch needs a record: a v2 board's watchdog cannot be switched off and is
-//! armed by the host's requests, so it trips after every pause of the host, the normal end of a
-//! run included. On the board, the latch a normal end leaves and the latch a host that died
+//! armed by the host's motion commands, so it trips after every pause of a host that drove
+//! the board, the normal end of a run included. On the board, the latch a normal end leaves and the latch a host that died
 //! mid-motion leaves look the same. So a host that stops the boards cleanly writes down, per
 //! board, its id, uptime and watchdog trip count at that moment ([`StopLedger`]); at the next
 //! start a watchdog-only latch is the expected one when it is the same board (same id, no reset
-//! since) with at most the one trip that follows the stop. Anything else (a crash, a lost
+//! since) with no trip since but the one that follows the stop. Anything else (a crash, a lost
 //! link, a board touched by another host since) stops the start.
 //!
 //! Legacy PIC boards have no fault latch: their board watchdog (where the firmware has one)
@@ -94,10 +94,10 @@ impl StopRecord {
     }
 
     /// Whether `now`'s watchdog latch is the one this stop was bound to leave: same board, not
-    /// reset since, and no trip beyond the one that follows the record (the record's own reads
-    /// arm the watchdog again, so there is one even when it had already latched).
+    /// reset since, and no trip since the record but the one the stop's pause leaves (none
+    /// when it had already latched: reads neither feed nor arm the watchdog).
     fn explains(&self, now: &BoardStatus) -> bool {
-        let expected = self.watchdog_trips + 1;
+        let expected = self.watchdog_trips + u32::from(!self.watchdog_latched);
         self.board_id == now.board_id
             && now.uptime_ms >= self.uptime_ms
             && now.watchdog_trips <= expected
@@ -320,10 +320,11 @@ mod tests {
         both.insert(Faults::ESTOP);
         assert!(!findings(&[board(both, 5000, 3)], &stop)[0].expected);
         assert!(!findings(&[board(Faults::ESTOP, 5000, 2)], &stop)[0].expected);
-        // A stop recorded after the trip already latched: the one trip its reads arm.
+        // A stop recorded after the trip already latched (a `bus scan` after a run): no
+        // further trip is the stop's.
         let late = [StopRecord::of(&board(Faults::WATCHDOG, 1000, 3))];
-        assert!(findings(&[board(Faults::WATCHDOG, 5000, 4)], &late)[0].expected);
-        assert!(!findings(&[board(Faults::WATCHDOG, 5000, 5)], &late)[0].expected);
+        assert!(findings(&[board(Faults::WATCHDOG, 5000, 3)], &late)[0].expected);
+        assert!(!findings(&[board(Faults::WATCHDOG, 5000, 4)], &late)[0].expected);
         // A board without a latch is no finding.
         assert!(findings(&[board(Faults::AT_MAX_LIMIT, 5000, 9)], &[]).is_empty());
     }

@@ -111,6 +111,11 @@ pub fn simulated_arm(
         // up at 200 Hz on a loaded 2-core machine): the cycles of one watchdog period, after
         // which the boards stop by themselves anyway.
         max_bus_errors: ((safety.watchdog_ms as f64 * rate_hz / 1000.0).ceil() as u32).max(3),
+        // The rendered camera renders and tracks on the machine that runs the boards: with
+        // six QEMU boards its exposure-to-control latency was 178 ms on average, 346 ms at the
+        // 99th percentile, past three 30 Hz periods. Stale frames still stop the run here,
+        // at 0.6 s.
+        max_frame_age_ms: Some(600.0),
         ..safety
     };
     Ok((cfg, world))
