@@ -76,6 +76,8 @@ pub fn simulated_arm(
         j.volts_per_duty = motor.supply_v as f64 / protocol.duty_full_scale() as f64;
         j.home_offset_deg = world.q_desired[i].to_degrees();
         j.armature_kg_m2 = Some(f64::from(motor.inertia));
+        // the boards' bare motors carry no arm and have no brake
+        j.brake = false;
     }
     let k = world.camera.intrinsics;
     cfg.camera.source = CameraKind::Render;
@@ -101,10 +103,20 @@ pub fn simulated_arm(
         gain_bound: rate_hz >= 200.0,
         desired_depth_cm: s.desired_depth_cm,
     };
+    let safety = SafetyConfig::default();
     cfg.safety = SafetyConfig {
         // Real time on a shared machine: lateness is reported, not a reason to stop here.
         max_missed_deadlines: 200,
-        ..SafetyConfig::default()
+        // Nor is a server thread descheduled for a few cycles (3 failed cycles in a row came
+        // up at 200 Hz on a loaded 2-core machine): the cycles of one watchdog period, after
+        // which the boards stop by themselves anyway.
+        max_bus_errors: ((safety.watchdog_ms as f64 * rate_hz / 1000.0).ceil() as u32).max(3),
+        // The rendered camera renders and tracks on the machine that runs the boards: with
+        // six QEMU boards its exposure-to-control latency was 178 ms on average, 346 ms at the
+        // 99th percentile, past three 30 Hz periods. Stale frames still stop the run here,
+        // at 0.6 s.
+        max_frame_age_ms: Some(600.0),
+        ..safety
     };
     Ok((cfg, world))
 }
