@@ -25,6 +25,11 @@ const REPLY_TIMEOUT: Duration = Duration::from_millis(500);
 /// answers on hearing the previous one) makes the cycle as fast as the forwarding anyway.
 const QEMU_SLOT_US: u16 = 65_000;
 
+/// Request tag 9 (unknown to this protocol) to board 2, and broadcast: COBS, header, tag,
+/// CRC-16/IBM-3740, end marker.
+const UNKNOWN_TO_BOARD_2: [u8; 6] = [0x05, 0x42, 0x09, 0x88, 0xE7, 0x00];
+const UNKNOWN_BROADCAST: [u8; 6] = [0x05, 0x40, 0x09, 0xEA, 0x81, 0x00];
+
 /// Host-side helper over the hub: frames per board port, split at 0x00.
 struct Host<'a> {
     hub: &'a Hub,
@@ -231,6 +236,44 @@ fn six_qemu_boards_on_one_bus() {
     ids.dedup();
     assert_eq!(ids.len(), N, "board ids are not unique");
     host.silence(Duration::from_millis(100), "after Identify");
+
+    // --- at boot: unconfigured (duties refused) until a Configure; unknown requests -------
+    for a in 1..=N as u8 {
+        let s = host.state(a);
+        assert!(
+            s.faults.contains(Faults::UNCONFIGURED),
+            "board {a} at boot: {:?}",
+            s.faults
+        );
+    }
+    assert!(matches!(
+        host.ask(1, Request::SetDuty { duty: 300 }),
+        Response::Nack {
+            reason: NackReason::FaultLatched,
+            faults
+        } if faults.contains(Faults::UNCONFIGURED)
+    ));
+    // Tag 9 (a request of a newer protocol) to board 2, then broadcast (PROTOCOL.md bytes).
+    host.hub.send(&UNKNOWN_TO_BOARD_2).expect("hub send");
+    let f = host.frames(1, REPLY_TIMEOUT);
+    assert!(
+        matches!(
+            f.as_slice(),
+            [(
+                1,
+                Frame::Response {
+                    from: 2,
+                    msg: Response::Nack {
+                        reason: NackReason::Unsupported,
+                        ..
+                    }
+                }
+            )]
+        ),
+        "unknown request to board 2 answered {f:?}"
+    );
+    host.hub.send(&UNKNOWN_BROADCAST).expect("hub send");
+    host.silence(Duration::from_millis(100), "after an unknown broadcast");
 
     // --- sync cycles move each joint in its commanded direction, across 16-bit wraps -----
     configure_all(&mut host, config(500));
@@ -520,6 +563,8 @@ fn six_qemu_boards_on_one_bus() {
 fn check_wire_discipline(hub: &Hub) {
     let mut dec = Decoder::new();
     let mut current: Option<Frame> = None;
+    // A request of a newer protocol to this board: it may answer it (`Unsupported`), once.
+    let mut unknown_to: Option<u8> = None;
     let mut replied: Vec<u8> = Vec::new();
     let mut partial: HashMap<usize, Vec<u8>> = HashMap::new();
     let mut last_host: Option<Instant> = None;
@@ -533,6 +578,13 @@ fn check_wire_discipline(hub: &Hub) {
                 last_host = Some(ev.at);
                 for b in ev.bytes {
                     if let Some(r) = dec.feed(b) {
+                        unknown_to = match r {
+                            Err(protocol::v2::FrameError::UnknownRequest {
+                                to: Address::Board(a),
+                                ..
+                            }) => Some(a),
+                            _ => None,
+                        };
                         current = r.ok();
                         replied.clear();
                     }
@@ -563,7 +615,7 @@ fn check_wire_discipline(hub: &Hub) {
                                 && !replied.contains(&from)
                                 && (from == 1 || replied.last() == Some(&(from - 1)))
                         }
-                        _ => false,
+                        _ => unknown_to == Some(from) && replied.is_empty(),
                     };
                     assert!(
                         allowed,
