@@ -640,12 +640,16 @@ impl<J: JointHardware> Board<J> {
 /// Whether `msg` feeds (and arms) the watchdog: only requests that set motion, so that a
 /// monitor polling `GetState` (or a scan, or a configuration tool) can never keep a stale duty
 /// alive after the host that commanded it stopped. A `Sync` feeds the boards it names
-/// (handled with the sync itself). Configure, ClearFaults and EmergencyStop neither feed nor
-/// disarm it.
+/// (handled with the sync itself). `ClearFaults` sets the duty to 0 and restarts the period
+/// (a host clears faults right before its first cycle; it can never keep a duty alive, since
+/// it zeroes it). Configure and EmergencyStop neither feed nor disarm it.
 pub fn feeds_watchdog(msg: &Request) -> bool {
     matches!(
         msg,
-        Request::SetDuty { .. } | Request::SetPosition { .. } | Request::Sync(_)
+        Request::SetDuty { .. }
+            | Request::SetPosition { .. }
+            | Request::Sync(_)
+            | Request::ClearFaults
     )
 }
 

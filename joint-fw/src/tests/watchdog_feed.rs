@@ -1,4 +1,5 @@
-//! Only motion commands feed the watchdog: reads, scans, configuration and ClearFaults do not.
+//! Only motion commands (and ClearFaults, which zeroes the duty) feed the watchdog: reads,
+//! scans and configuration do not.
 
 use super::*;
 
@@ -69,7 +70,7 @@ fn identify_get_config_and_configure_do_not_feed_it() {
 }
 
 #[test]
-fn clear_faults_neither_feeds_nor_disarms_it() {
+fn clear_faults_zeroes_the_duty_and_restarts_the_period_without_disarming() {
     let mut b = board(2);
     reply(
         &mut b,
@@ -79,10 +80,11 @@ fn clear_faults_neither_feeds_nor_disarms_it() {
     );
     let mut t = run(&mut b, 0, 50);
     reply(&mut b, Address::Board(2), Request::ClearFaults, t);
-    t = run(&mut b, t, 49);
+    assert_eq!(b.hardware().duty(), 0, "no stale duty survives it");
+    t = run(&mut b, t, 99);
     assert_eq!(b.faults(), Faults::NONE);
     run(&mut b, t, 2);
-    // Still armed from the SetDuty at 0: it trips at 100 ms.
+    // Armed from the ClearFaults at 50 ms: it trips at 150 ms.
     assert!(b.faults().contains(Faults::WATCHDOG));
     assert_eq!(b.errors().watchdog_trips, 1);
 }
