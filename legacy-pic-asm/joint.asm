@@ -2,7 +2,7 @@
 ; joint.asm - firmware of the original PIC18F1220 joint board (legacy bus)
 ;
 ; One board per arm joint. Six boards share one 115200 baud 8N1 serial line
-; with the PC. The wire protocol (thesis-facts.md section 2, PROTOCOL.md
+; with the PC. The wire protocol (docs/reference.md section 2, PROTOCOL.md
 ; "Legacy") has no framing, no checksum and no timeout; every transaction
 ; starts with a command byte
 ;

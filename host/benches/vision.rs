@@ -1,4 +1,4 @@
-//! Speed of the vision module (issue #6 targets): one feature with 3 cells x 250 clones and a
+//! Speed of the vision module: one feature with 3 cells x 250 clones and a
 //! 25x25 template (target <= 50 us per frame; the reference: 1.5 ms on a 2 GHz Athlon), five
 //! features on 640x480 frames, the histogram representation (reference: 7.6 ms), and an
 //! exhaustive zero-mean NCC over an 80x80 ROI (OpenCV's matchTemplate TM_CCOEFF_NORMED: about

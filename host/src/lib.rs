@@ -1,6 +1,6 @@
 //! `vservo`: the host side of the visual-servo control stack.
 //!
-//! Dependencies point one way (see `shared/spec/architecture.md`):
+//! Dependencies point one way (docs/architecture.md):
 //! - [`bus`] knows bytes and boards (transports, v2 and legacy clients, mock bus), not images
 //!   or control laws;
 //! - [`vision`] works on any grey frames (image primitives, AIS tracker, calibration) and knows

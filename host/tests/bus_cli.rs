@@ -1,5 +1,5 @@
 //! The legacy client's bytes through a real pseudo-terminal: the golden vectors of
-//! thesis-facts §2 / PROTOCOL.md, and both CLIs talking to each other over a pty and TCP.
+//! docs/reference.md §2 / PROTOCOL.md, and both CLIs talking to each other over a pty and TCP.
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::process::{Child, Command, Stdio};

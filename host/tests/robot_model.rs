@@ -1,4 +1,4 @@
-//! The PUMA 560 model against puma560.md's reference values and against finite differences.
+//! The PUMA 560 model against the reference values of docs/reference.md §1 and against finite differences.
 
 use approx::assert_relative_eq;
 

@@ -1,4 +1,4 @@
-//! The whole chain in simulation (issue #8): rendered frames, the AIS tracker, the servo loop,
+//! The whole chain in simulation: rendered frames, the AIS tracker, the servo loop,
 //! six simulated boards running the firmware's board core on the mock bus. Faults end in a
 //! controlled stop with every board's duty at zero, and the summary says what happened.
 

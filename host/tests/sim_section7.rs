@@ -1,4 +1,4 @@
-//! thesis-facts §7 in simulation: the rows whose qualitative outcome the simulation reproduces,
+//! docs/reference.md §7 in simulation: the rows whose qualitative outcome the simulation reproduces,
 //! asserted; the README's table lists every row with the numbers beside the reference's.
 //! Each run simulates at most the scenario's duration at 1 kHz and stops 3 s after settling.
 

@@ -1,4 +1,4 @@
-//! Camera calibration (thesis-facts §3) on synthetic data with known intrinsics.
+//! Camera calibration (docs/reference.md §3) on synthetic data with known intrinsics.
 
 use nalgebra::{Vector2, Vector3};
 use rand::{Rng, SeedableRng};

@@ -1,4 +1,4 @@
-//! Table 3.1 of the reference (thesis-facts §4), reproduced on rendered frames: a textured
+//! Table 3.1 of the reference (docs/reference.md §4), reproduced on rendered frames: a textured
 //! target moved along v = 0.0056 u^2 - 3.55 u + 690 from (90, 415), rotated a further 25 deg
 //! every 80 px of u (continuously, at that rate); 3 memory cells, 250 clones, a = 0.15; 5 runs. The reference's
 //! mean position errors: template 2.5 +- 1.1 px, histogram 6.6 +- 1.7 px. Ours must be at most

@@ -54,7 +54,7 @@ pub const SYNC_REPLY_MAX_BYTES: u32 = 12;
 pub const SLOT_GUARD_US: u64 = 20;
 
 /// Legacy PWM magnitude that is 100 % duty: the PIC's 10-bit CCP1 duty against
-/// PR2 = 0xC7 (4 × 200 = 800 counts per period, thesis-facts §2). Commands up to the host's
+/// PR2 = 0xC7 (4 × 200 = 800 counts per period, docs/reference.md §2). Commands up to the host's
 /// clamp of 900 saturate at full duty, as they did on the PIC.
 pub const LEGACY_PWM_FULL: i32 = 800;
 

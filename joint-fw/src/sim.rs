@@ -18,7 +18,7 @@
 //!   brake does with its coil off.
 //!
 //! Default parameters ([`MotorParams::default`]) are those of a PUMA 560 base-joint motor
-//! (Jm, B, Tc of `puma560.md` joint 1) with a 1024-line encoder and a 40 V bridge.
+//! (Jm, B, Tc of the PUMA 560 joint 1, docs/reference.md §1) with a 1024-line encoder and a 40 V bridge.
 
 use crate::hw::{Brake, CurrentSense, Encoder, HBridge, JointHardware};
 

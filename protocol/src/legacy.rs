@@ -1,4 +1,4 @@
-//! The byte codec of the original PIC18F1220 joint boards (thesis-facts §2), kept byte for byte.
+//! The byte codec of the original PIC18F1220 joint boards (docs/reference.md §2), kept byte for byte.
 //!
 //! Every transaction starts with a command byte `cmd = (link << 4) | op`:
 //!

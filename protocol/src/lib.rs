@@ -2,7 +2,7 @@
 //!
 //! - [`v2`]: the protocol of the new (STM32F405) boards: half-duplex multi-drop, host is the only
 //!   master, frames delimited by COBS with a one-byte header, a postcard message and a CRC-16.
-//! - [`legacy`]: the byte codec of the original PIC18F1220 boards (thesis-facts §2), host side
+//! - [`legacy`]: the byte codec of the original PIC18F1220 boards (docs/reference.md §2), host side
 //!   and board side.
 //!
 //! This crate is the one place that defines every message and byte; everything else uses it.

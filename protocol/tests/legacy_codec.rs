@@ -1,4 +1,4 @@
-//! The legacy PIC byte codec: golden vectors from thesis-facts §2 (issue #2) and properties of
+//! The legacy PIC byte codec: golden vectors from docs/reference.md §2 and properties of
 //! the board-side parser.
 
 use proptest::prelude::*;

@@ -1,5 +1,5 @@
 //! Bus layer: transports (serial, TCP, in-process), the v2 client, the legacy (PIC)
-//! compatibility client and the mock bus of simulated boards. Issue #4.
+//! compatibility client and the mock bus of simulated boards.
 //!
 //! Knows bytes and boards, not images or control laws. Both clients are generic over
 //! [`Transport`], so the same code runs against a serial port, QEMU over TCP, and the

@@ -1,4 +1,4 @@
-//! Camera sources behind one trait (issue #9): a V4L2 camera, a directory of frames replayed at
+//! Camera sources behind one trait: a V4L2 camera, a directory of frames replayed at
 //! a rate, and the simulator's renderer driven by the arm's measured joint positions; and a
 //! covered lens over any of them ([`cover`]), to rehearse losing the view.
 //!

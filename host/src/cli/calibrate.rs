@@ -1,4 +1,4 @@
-//! `vservo calibrate`: camera calibration (thesis-facts §3), either DLT + Levenberg-Marquardt
+//! `vservo calibrate`: camera calibration (docs/reference.md §3), either DLT + Levenberg-Marquardt
 //! from 3D-2D correspondences or Zhang's method from checkerboard images.
 //!
 //! ```text

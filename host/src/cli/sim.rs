@@ -1,6 +1,6 @@
-//! `vservo sim`: closed-loop visual-servo simulation of a scenario (thesis-facts §7).
+//! `vservo sim`: closed-loop visual-servo simulation of a scenario (docs/reference.md §7).
 //!
-//! By default the whole chain (issue #8): rendered frames, the AIS tracker, the controller and
+//! By default the whole chain: rendered frames, the AIS tracker, the controller and
 //! six simulated boards on the mock bus, through the servo loop the live arm uses. `--bus
 //! direct` runs the exact-feature study instead (drives and encoders modelled directly, control
 //! at 1 kHz), which is what `vservo sweep` and the §7 table use.
@@ -29,7 +29,7 @@ pub enum BusArg {
     V2,
     /// The board core in legacy (PIC-protocol) mode on the mock bus.
     Legacy,
-    /// No bus: drives and encoders modelled directly (the exact-feature study of issue #7).
+    /// No bus: drives and encoders modelled directly (the exact-feature study).
     Direct,
 }
 

@@ -1,4 +1,4 @@
-//! `vservo sweep`: the reference's parameter sweeps (thesis-facts §7) over the controllers, as a
+//! `vservo sweep`: the reference's parameter sweeps (docs/reference.md §7) over the controllers, as a
 //! table, JSON and an SVG plot, with a progress bar.
 
 use crate::control::Kind;

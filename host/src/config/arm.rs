@@ -1027,7 +1027,7 @@ impl ArmConfig {
     }
 }
 
-/// The reference camera of thesis-facts §1 on /dev/video0.
+/// The reference camera of docs/reference.md §1 on /dev/video0.
 fn reference_camera() -> CameraConfig {
     let k = Intrinsics::reference_camera();
     CameraConfig {
@@ -1048,7 +1048,7 @@ fn reference_camera() -> CameraConfig {
     }
 }
 
-/// The six PUMA 560 joints: gears and limits of `robot::Robot::puma560` (puma560.md), 24 V
+/// The six PUMA 560 joints: gears and limits of `robot::Robot::puma560` (docs/reference.md §1), 24 V
 /// drives.
 fn puma_joints(protocol: Protocol) -> Vec<JointConfig> {
     // (name, |G|, sign of G, limits deg, speed limit deg/s)

@@ -1,4 +1,4 @@
-//! Configuration files of the live system (issue #9): the arm (`arm.toml`), the taught goal
+//! Configuration files of the live system: the arm (`arm.toml`), the taught goal
 //! (`goal.toml`) and the joint path of `vservo servo play`. Errors name the file, the key and the
 //! line.
 //!

@@ -1,4 +1,4 @@
-//! Visual-servo controllers behind one trait (thesis-facts §6): proportional IBVS with a joint
+//! Visual-servo controllers behind one trait (docs/reference.md §6): proportional IBVS with a joint
 //! PID [5.1-5.3], quasi-Newton with a Broyden-updated Jacobian [5.4], and the robust adaptive
 //! controller [4.23, 4.30-4.32].
 //!

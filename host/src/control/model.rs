@@ -1,6 +1,6 @@
 //! What a controller knows about the arm and camera: the nominal robot model, the estimated
 //! camera, where depths come from, and the error the reference injected into J (up to 25 %
-//! per entry, thesis-facts §7). One place computes the image and system Jacobians [4.20] for
+//! per entry, docs/reference.md §7). One place computes the image and system Jacobians [4.20] for
 //! every controller.
 
 use super::depth::{DepthEstimator, DepthSource};

@@ -1,4 +1,4 @@
-//! The simulated eye-in-hand camera (issue #8, part 1): grey frames of a [`Scene`] by ray
+//! The simulated eye-in-hand camera: grey frames of a [`Scene`] by ray
 //! casting through the pinhole.
 //!
 //! For every pixel (u, v) the ray through the optical centre along K^-1 (u, v, 1) (the inverse

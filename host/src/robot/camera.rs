@@ -1,5 +1,5 @@
 //! The eye-in-hand camera: pinhole projection [3.1-3.4], the point-feature image Jacobian
-//! [4.5-4.17] (thesis-facts §5) and the system Jacobian J of [4.20].
+//! [4.5-4.17] (docs/reference.md §5) and the system Jacobian J of [4.20].
 //!
 //! Frames: the camera frame has z along the optical axis, x right, y down; its pose on the
 //! tool is `tool_to_camera` (camera frame expressed in the tool frame). Image coordinates in
@@ -27,7 +27,7 @@ pub struct Intrinsics {
 }
 
 impl Intrinsics {
-    /// The reference's calibrated camera (thesis-facts §1): 640x480, 12 mm lens.
+    /// The reference's calibrated camera (docs/reference.md §1): 640x480, 12 mm lens.
     pub fn reference_camera() -> Intrinsics {
         Intrinsics {
             fx: 1300.23,

@@ -1,5 +1,5 @@
-//! Robot model: PUMA 560 kinematics and dynamics (standard DH, `shared/spec/puma560.md`),
-//! motors and H-bridges, the simulated arm, and the camera on the tool (thesis-facts §1, §5, §6).
+//! Robot model: PUMA 560 kinematics and dynamics (standard DH, docs/reference.md §1),
+//! motors and H-bridges, the simulated arm, and the camera on the tool (docs/reference.md §1, §5, §6).
 //!
 //! Conventions, stated once: SI units; base frame z up, gravity (0, 0, -9.81); standard DH
 //! (frame i on link i, joint i about z_{i-1}); Jacobian rows are (linear; angular) velocity;

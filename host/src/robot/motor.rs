@@ -1,4 +1,4 @@
-//! Motors, gears, H-bridges and encoders of the six joints (thesis-facts §1, puma560.md).
+//! Motors, gears, H-bridges and encoders of the six joints (docs/reference.md §1).
 //!
 //! *Reading* of [5.3] V = Ke qd + Ra Km^-1 tau: Ke, Km and Ra are the PUMA manual's motor-side
 //! values, so with gear ratio G (motor turns per joint turn) the joint-side form is
@@ -34,7 +34,7 @@ pub struct Drives {
 }
 
 impl Drives {
-    /// The drives of thesis-facts §1 on the arm's gears.
+    /// The drives of docs/reference.md §1 on the arm's gears.
     pub fn puma(robot: &Robot) -> Drives {
         Drives {
             ke: Vector6::new(0.26, 0.26, 0.26, 0.09, 0.09, 0.09),

@@ -1,4 +1,4 @@
-//! The PUMA 560 parameter set (`shared/spec/puma560.md`): standard DH, SI units, rigid-body
+//! The PUMA 560 parameter set (docs/reference.md §1): standard DH, SI units, rigid-body
 //! inertial parameters and motor data as in Corke's Robotics Toolbox `Puma560`.
 
 use nalgebra::{Matrix3, Vector3, Vector6};
@@ -32,7 +32,7 @@ pub struct Link {
 }
 
 /// A 6-joint serial arm: its links, gravity and whether the motor terms (armature inertia and
-/// friction) are part of the dynamics. Base and tool transforms are identity (puma560.md).
+/// friction) are part of the dynamics. Base and tool transforms are identity (docs/reference.md §1).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Robot {
     /// The six links, base to tool.
@@ -40,7 +40,7 @@ pub struct Robot {
     /// Gravity in the base frame (m/s^2).
     pub gravity: Vector3<f64>,
     /// Include joint-side armature inertia Jm G^2 and friction in the dynamics. The reference
-    /// values of puma560.md are rigid-body only; the simulated arm has them on.
+    /// values of docs/reference.md §1 are rigid-body only; the simulated arm has them on.
     pub motor_terms: bool,
 }
 
@@ -55,7 +55,7 @@ pub const QR: [f64; 6] = [
     0.0,
     0.0,
 ];
-/// The "nominal" pose used by the reference values of puma560.md.
+/// The "nominal" pose used by the reference values of docs/reference.md §1.
 pub const QN: [f64; 6] = [
     0.0,
     std::f64::consts::FRAC_PI_4,
@@ -65,7 +65,7 @@ pub const QN: [f64; 6] = [
     0.0,
 ];
 
-#[allow(clippy::too_many_arguments)] // one row of puma560.md's table
+#[allow(clippy::too_many_arguments)] // one row of docs/reference.md §1's table
 fn link(
     a: f64,
     d: f64,
@@ -95,7 +95,7 @@ fn link(
 }
 
 impl Robot {
-    /// The PUMA 560 of puma560.md with motor inertia and friction switched on (the toolbox's
+    /// The PUMA 560 of docs/reference.md §1 with motor inertia and friction switched on (the toolbox's
     /// default, and what the simulation uses).
     pub fn puma560() -> Robot {
         use std::f64::consts::{FRAC_PI_2 as H, FRAC_PI_4};
@@ -186,7 +186,7 @@ impl Robot {
         }
     }
 
-    /// The same arm without armature inertia and friction: the model puma560.md's reference
+    /// The same arm without armature inertia and friction: the model docs/reference.md §1 gives reference
     /// values are for.
     pub fn rigid_body(mut self) -> Robot {
         self.motor_terms = false;

@@ -1,4 +1,4 @@
-//! The whole chain in simulation (issue #8): rendered frames, the AIS tracker, the controller,
+//! The whole chain in simulation: rendered frames, the AIS tracker, the controller,
 //! and six simulated boards running the firmware's board core on the mock bus, driven through
 //! the same servo loop ([`crate::servo::run`]) and bus code as the live arm.
 //!

@@ -1,4 +1,4 @@
-//! Closed-loop simulation (issue #7; #8 swaps in a rendered camera, the tracker and the bus).
+//! Closed-loop simulation (exact features, or the whole chain: a rendered camera, the tracker and the bus).
 //!
 //! The loop ([`runner`]) steps the arm's dynamics at 1 kHz (RK4), runs the controller at the
 //! control rate, and samples the camera at its frame rate. Two seams make the later chain a

@@ -19,7 +19,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
-/// Image size the feature-path figure shows: the reference camera's 640x480 (thesis-facts §1).
+/// Image size the feature-path figure shows: the reference camera's 640x480 (docs/reference.md §1).
 pub const IMAGE_SIZE: (f64, f64) = (640.0, 480.0);
 
 /// The embedded font (DejaVu Sans, Bitstream Vera licence: assets/fonts/LICENSE-DejaVu.txt).

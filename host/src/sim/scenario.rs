@@ -1,6 +1,6 @@
 //! Scenarios: what the simulated experiment is (target, poses, errors injected, duration).
 //! They are TOML files (documented in `host/scenarios/example.toml`) or built-ins named after
-//! the rows of thesis-facts §7. Unknown keys and bad values are errors that name the key.
+//! the rows of docs/reference.md §7. Unknown keys and bad values are errors that name the key.
 
 use super::plant_error::PlantError;
 use crate::control::model::ErrorMode;
@@ -514,7 +514,7 @@ pub const TARGET_POSITIONS: [([f64; 2], f64); 6] = [
     ([-10.0, -8.0], 30.0),
 ];
 
-/// Names of the built-in scenarios, in the order of thesis-facts §7.
+/// Names of the built-in scenarios, in the order of docs/reference.md §7.
 pub fn builtin_names() -> Vec<String> {
     let mut v: Vec<String> = [
         "table-4-1",

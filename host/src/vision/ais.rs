@@ -1,4 +1,4 @@
-//! The artificial-immune-system (AIS) feature tracker, thesis-facts §4 [3.22-3.30].
+//! The artificial-immune-system (AIS) feature tracker, docs/reference.md §4 [3.22-3.30].
 //!
 //! Each tracked feature is a *B-cell*: N memory cells with weights. Cell 1 is the feature as
 //! first seen and never changes; the others start as copies and adapt by somatic mutation, so

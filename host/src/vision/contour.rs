@@ -1,4 +1,4 @@
-//! The contour representation of a feature (thesis-facts §4): 12 control points on a circle
+//! The contour representation of a feature (docs/reference.md §4): 12 control points on a circle
 //! (radius 20 px in the reference, a ball tracked through clutter).
 //!
 //! The reference does not define a contour affinity; this one is chosen here and documented:

@@ -1,7 +1,7 @@
 //! Integral and squared-integral images (summed-area tables).
 //!
 //! They make the mean and variance of any rectangular window cost four look-ups each,
-//! `ii(4) + ii(1) - ii(2) - ii(3)` (thesis-facts §4), which is what lets zero-mean NCC be scored
+//! `ii(4) + ii(1) - ii(2) - ii(3)` (docs/reference.md §4), which is what lets zero-mean NCC be scored
 //! at hundreds of clone positions per frame. The tracker builds them only over each feature's
 //! search region, never over the whole frame, so their cost does not grow with the frame size.
 //! Sums are `f64`: a squared sum over a 640x480 frame reaches 2e10, beyond `f32`'s 24-bit

@@ -1,5 +1,5 @@
-//! Vision: grey images and their primitives, the AIS feature tracker (thesis-facts §4) and
-//! camera calibration (§3). Issue #6.
+//! Vision: grey images and their primitives, the AIS feature tracker (docs/reference.md §4) and
+//! camera calibration (§3).
 //!
 //! - [`image`]: the grey image type, PNG/PGM input and output, bilinear sampling;
 //!   [`frames`]: which files make up a frame sequence;

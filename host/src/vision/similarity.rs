@@ -1,4 +1,4 @@
-//! Similarity measures between a feature's memory cells and image windows (thesis-facts §4):
+//! Similarity measures between a feature's memory cells and image windows (docs/reference.md §4):
 //! zero-mean normalised cross-correlation [3.16], SSD [3.14], and 15-bin grey histograms with the
 //! Bhattacharyya [3.12] and Hellinger [3.13] measures.
 //!
@@ -828,7 +828,7 @@ pub fn ssd_affinity(a: &[f32], b: &[f32], sigma: f32) -> f32 {
     (-ssd(a, b) / (a.len() as f32 * sigma * sigma)).exp()
 }
 
-/// Number of histogram bins (thesis-facts §4: bin = pixel / 17.05, so 255 falls in bin 14).
+/// Number of histogram bins (docs/reference.md §4: bin = pixel / 17.05, so 255 falls in bin 14).
 pub const HIST_BINS: usize = 15;
 
 /// A normalised 15-bin grey histogram.

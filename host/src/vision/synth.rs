@@ -122,7 +122,7 @@ pub struct PathPose {
     pub angle: f32,
 }
 
-/// The Table 3.1 path (thesis-facts §4): `v = 0.0056 u^2 - 3.55 u + 690` from u = 90 to
+/// The Table 3.1 path (docs/reference.md §4): `v = 0.0056 u^2 - 3.55 u + 690` from u = 90 to
 /// `u_end`, `du` pixels of u per frame, rotated a further 25 degrees every 80 px of u (read
 /// here as a continuous rotation at that rate).
 pub fn table31_path(du: f32, u_end: f32) -> Vec<PathPose> {

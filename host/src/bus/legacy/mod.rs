@@ -1,5 +1,5 @@
 //! Compatibility mode: the host side of the original PIC boards' byte protocol
-//! (thesis-facts §2), byte for byte through [`protocol::legacy`].
+//! (docs/reference.md §2), byte for byte through [`protocol::legacy`].
 
 mod client;
 mod unwrap;

@@ -1,4 +1,4 @@
-//! A faithful model of an original PIC18F1220 joint board on the legacy bus (thesis-facts §2).
+//! A faithful model of an original PIC18F1220 joint board on the legacy bus (docs/reference.md §2).
 //!
 //! It follows the framing of every command with [`protocol::legacy::BoardParser`], answers
 //! reads addressed to its link after a turnaround, latches all 16 bits on op 0 and answers

@@ -1,4 +1,4 @@
-//! Camera calibration (thesis-facts §3): the pinhole model [3.1-3.4], DLT from 3D-2D
+//! Camera calibration (docs/reference.md §3): the pinhole model [3.1-3.4], DLT from 3D-2D
 //! correspondences [3.5-3.8] with decomposition into K, R, t and Levenberg-Marquardt refinement
 //! of the reprojection error, and Zhang's planar (checkerboard) calibration with corner
 //! detection.
