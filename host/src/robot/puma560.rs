@@ -186,8 +186,8 @@ impl Robot {
         }
     }
 
-    /// The same arm without armature inertia and friction: the model docs/reference.md §1 gives reference
-    /// values are for.
+    /// The same arm without armature inertia and friction: the model that the check values of
+    /// docs/reference.md §1 are for.
     pub fn rigid_body(mut self) -> Robot {
         self.motor_terms = false;
         self
