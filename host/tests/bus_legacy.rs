@@ -42,6 +42,8 @@ fn position_stays_continuous_across_16_bit_wraps() {
     for _ in 0..800 {
         let t = c.transport().now() + Duration::from_millis(10);
         c.transport_mut().wait_until(t);
+        // Refreshed as a host's cycle does: reads alone do not feed the board's watchdog.
+        c.write_pwm(1, 900).unwrap();
         let r = c.read_encoder(1).unwrap();
         assert!(r.position >= last);
         if r.raw < last_raw {

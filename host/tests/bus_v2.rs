@@ -146,7 +146,9 @@ fn a_late_board_talking_over_the_next_slot_is_a_collision() {
     let bus = MockBus::v2(6, 1_000_000);
     let mut c = V2Client::new(bus.port());
     configure_all(&mut c, 6);
-    bus.set_reply_delay(2, Duration::from_micros(150));
+    // Late by more than its slot's spare time (a slot is 150 µs at 1 Mbaud and a zero-duty
+    // reply takes about 90 of it with the reply delay): board 3's deadline cuts into it.
+    bus.set_reply_delay(2, Duration::from_micros(170));
     let mut collisions = 0;
     for _ in 0..20 {
         collisions += c.sync(&[0; 6]).unwrap().collisions;

@@ -17,12 +17,15 @@ pub struct FwBoard {
     turnaround_ns: u64,
     /// A reply is due; its first byte goes out at this time (after the turnaround).
     start_at: Option<u64>,
+    /// When the last byte heard finished arriving (ns).
+    last_rx_ns: u64,
 }
 
 impl FwBoard {
-    /// From the moment the board core releases a reply to its first start bit: the receive
+    /// From the end of a request to the earliest first start bit of the reply: the receive
     /// interrupt, decoding the frame, encoding the reply and raising the RS-485 driver
-    /// enable on a 168 MHz Cortex-M4 (a few thousand cycles).
+    /// enable on a 168 MHz Cortex-M4 (a few thousand cycles). It runs while the board core's
+    /// reply delay counts down, so a reply starts at the later of the two.
     pub const TURNAROUND_NS: u64 = 10_000;
 
     /// A board with `settings` (address, mode, baud) driving `joint`, powered up at `now_ns`.
@@ -34,6 +37,7 @@ impl FwBoard {
             next_tick_us: now_us + TICK_US,
             turnaround_ns: Self::TURNAROUND_NS,
             start_at: None,
+            last_rx_ns: now_ns,
         }
     }
 
@@ -76,6 +80,7 @@ impl SimBoard for FwBoard {
 
     fn on_byte(&mut self, t_ns: u64, byte: u8, _framing_error: bool) {
         // The firmware's receive path takes every byte; a garbled one fails the frame's CRC.
+        self.last_rx_ns = t_ns;
         self.board.on_rx_byte(byte, t_ns / 1000);
     }
 
@@ -98,7 +103,7 @@ impl SimBoard for FwBoard {
             && self.board.tx_ready_at().is_some_and(|r| r <= now_us)
             && !self.board.driver_enable()
         {
-            self.start_at = Some(t_ns + self.turnaround_ns);
+            self.start_at = Some(t_ns.max(self.last_rx_ns + self.turnaround_ns));
         }
         if self.start_at.is_some_and(|s| s <= t_ns) {
             self.start_at = None;
