@@ -98,6 +98,9 @@ pub struct SimJoint {
     t_us: u64,
     /// External load torque on the motor shaft, N·m (e.g. gravity through the gear).
     pub load_torque: f32,
+    /// The gate driver's fault line, as a test or a simulated board sets it (a short, an
+    /// over-temperature): the bridge reports it through [`HBridge::driver_fault`].
+    pub driver_fault: bool,
     noise: u32,
     brake_released: bool,
 }
@@ -115,6 +118,7 @@ impl SimJoint {
             counter_origin,
             t_us: 0,
             load_torque: 0.0,
+            driver_fault: false,
             noise: 0x9E37_79B9 ^ counter_origin as u32,
             brake_released: false,
         }
@@ -210,6 +214,10 @@ fn floor(x: f32) -> f32 {
 impl HBridge for SimJoint {
     fn set_duty(&mut self, duty: i16) {
         self.duty = duty.clamp(-1000, 1000);
+    }
+
+    fn driver_fault(&mut self) -> bool {
+        self.driver_fault
     }
 }
 

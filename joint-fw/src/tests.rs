@@ -1,6 +1,7 @@
 //! Board-level tests: a board on a simulated joint, driven with real wire frames.
 
 mod brake;
+mod faults;
 mod reply_delay;
 mod unconfigured;
 mod unsupported;

@@ -84,6 +84,8 @@ struct Scripted {
     /// (tick time, controller steps so far, holding) per tick.
     ticks: Vec<(f64, u64, bool)>,
     steps: Arc<AtomicU64>,
+    /// Ticks in this window of time take `slow.2` s of work each (a loaded machine).
+    slow: (f64, f64, f64),
 }
 
 impl Backend for Scripted {
@@ -97,6 +99,9 @@ impl Backend for Scripted {
         &mut self.joints
     }
     fn poll_features(&mut self, t: f64, _: &Vector6<f64>, _: &Prediction) -> Option<Measurement> {
+        if (self.slow.0..self.slow.1).contains(&t) {
+            self.t += self.slow.2;
+        }
         let mut latest = None;
         while self.next_exposure + self.delay_s <= t {
             let e = self.next_exposure;
@@ -175,6 +180,7 @@ fn scripted(stall: (f64, f64), failing: std::ops::Range<u64>) -> (Scripted, Push
         delivered: Vec::new(),
         ticks: Vec::new(),
         steps: steps.clone(),
+        slow: (0.0, 0.0, 0.0),
     };
     (backend, Pushing(steps))
 }
@@ -320,4 +326,33 @@ fn a_joint_past_its_limit_or_too_fast_stops_the_run() {
     b.joints.step[3] = 1e-4;
     let r = run_scripted(&mut b, &mut ctrl, &cfg);
     assert_eq!(r.end, EndReason::Duration, "{r:?}");
+}
+
+/// Every tick from 1 s on takes longer than the 5 ms period: the run stops once more than
+/// `max_missed_in_row` deadlines in a row were missed, and a shorter burst of late ticks
+/// does not stop it.
+#[test]
+fn missed_deadlines_in_a_row_stop_the_run_and_a_short_burst_does_not() {
+    let cfg = LoopConfig {
+        max_missed_in_row: 5,
+        duration_s: 2.0,
+        ..config()
+    };
+    let (mut b, mut ctrl) = scripted((f64::INFINITY, f64::INFINITY), 0..0);
+    b.slow = (1.0, f64::INFINITY, 0.008);
+    let r = run_scripted(&mut b, &mut ctrl, &cfg);
+    assert_eq!(r.end, EndReason::MissedDeadlines { in_row: 6 }, "{r:?}");
+    assert!((1.0..1.1).contains(&r.t_end), "ended at {} s", r.t_end);
+    assert!(r.joints_stopped);
+
+    // Five late ticks in a row, then on time again: the run goes on to its duration.
+    let (mut b, mut ctrl) = scripted((f64::INFINITY, f64::INFINITY), 0..0);
+    b.slow = (1.0, 1.0 + 5.0 * 0.008 - 1e-9, 0.008);
+    let r = run_scripted(&mut b, &mut ctrl, &cfg);
+    assert_eq!(r.end, EndReason::Duration, "{r:?}");
+    assert!(
+        r.timings.missed_deadlines >= 5,
+        "{}",
+        r.timings.missed_deadlines
+    );
 }
