@@ -3,7 +3,8 @@
 //! Safety: every command that drives a joint first arms the boards' watchdogs (v2), keeps
 //! refreshing the command while it runs, and sets the duty back to 0 when it ends or on
 //! Ctrl-C; if this process dies instead, the watchdog stops the joint within its period.
-//! Legacy PIC boards have no watchdog: Ctrl-C still sets their PWM to 0.
+//! Legacy PIC boards' command watchdog (100 ms unless assembled out) is not configurable:
+//! Ctrl-C still sets their PWM to 0.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;

@@ -395,7 +395,8 @@ impl<T: Transport> JointBus for LegacyJoints<T> {
         _watchdog_ms: u16,
         home: Option<&Vector6<f64>>,
     ) -> Result<JointReading, JointError> {
-        // The PIC boards have no watchdog to configure; the host's own deadline checks stand in.
+        // The PIC boards' command watchdog is fixed when their firmware is assembled (100 ms by
+        // default), so there is nothing to configure; the host's own deadline checks stand in.
         for i in 0..self.scale.len() {
             let r = self.client.read_encoder(self.links[i])?;
             let s = self.scale[i];

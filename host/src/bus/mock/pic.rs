@@ -11,8 +11,9 @@
 //! place of a PIC; this model is the original, without the new board's improvements (gap
 //! resynchronisation, watchdog), for testing the host against the worst case.
 //!
-//! Like the real board it has no watchdog and no timeout: a lost byte leaves its parser out
-//! of step until the host resynchronises it (see the legacy client).
+//! Like the original firmware it has no watchdog and no timeout (the firmware in
+//! `legacy-pic-asm/` adds a 100 ms command watchdog, on by default): a lost byte leaves its
+//! parser out of step until the host resynchronises it (see the legacy client).
 
 use joint_fw::board::legacy_pwm_to_duty;
 use joint_fw::{CurrentSense, Encoder, HBridge, JointHardware};
