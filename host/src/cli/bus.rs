@@ -11,11 +11,13 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{bail, Context};
-use protocol::v2::{Faults, DEFAULT_WATCHDOG_MS, DUTY_FULL_SCALE};
+use protocol::v2::{DEFAULT_WATCHDOG_MS, DUTY_FULL_SCALE};
 use serde_json::json;
 
 use crate::bus::{open_port, LegacyClient, MockProtocol, OpenOptions, Transport, V2Client};
-use crate::servo::faults::{findings, latched_names, BoardStatus, StopLedger};
+use crate::servo::faults::{
+    findings, latched_names, names as fault_names, BoardStatus, StopLedger,
+};
 
 /// Which protocol the boards speak.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -170,29 +172,6 @@ fn ctrl_c_flag() -> anyhow::Result<Arc<AtomicBool>> {
     Ok(stop)
 }
 
-fn faults_text(f: Faults) -> String {
-    let names = [
-        (Faults::WATCHDOG, "watchdog"),
-        (Faults::ESTOP, "estop"),
-        (Faults::OVERCURRENT, "overcurrent"),
-        (Faults::DRIVER, "driver"),
-        (Faults::AT_MIN_LIMIT, "min-limit"),
-        (Faults::AT_MAX_LIMIT, "max-limit"),
-        (Faults::DUTY_CLAMPED, "clamped"),
-        (Faults::UNCONFIGURED, "unconfigured"),
-    ];
-    let v: Vec<&str> = names
-        .iter()
-        .filter(|(b, _)| f.contains(*b))
-        .map(|(_, n)| *n)
-        .collect();
-    if v.is_empty() {
-        "-".into()
-    } else {
-        v.join(",")
-    }
-}
-
 fn v2<T: Transport>(c: &mut V2Client<T>, cmd: Command) -> anyhow::Result<()> {
     match cmd {
         Command::Scan { json, max } => {
@@ -245,7 +224,7 @@ fn v2<T: Transport>(c: &mut V2Client<T>, cmd: Command) -> anyhow::Result<()> {
                 for (l, s) in &out {
                     println!(
                         "link {l}: position {} counts  velocity {} counts/s  duty {}  adc {}  faults {}",
-                        s.position, s.velocity, s.duty, s.adc, faults_text(s.faults)
+                        s.position, s.velocity, s.duty, s.adc, fault_names(s.faults)
                     );
                 }
             }
@@ -304,7 +283,7 @@ fn v2<T: Transport>(c: &mut V2Client<T>, cmd: Command) -> anyhow::Result<()> {
                 } else {
                     "no latched fault".into()
                 };
-                println!("link {l}: {what}; faults now {}", faults_text(now));
+                println!("link {l}: {what}; faults now {}", fault_names(now));
             }
         }
         Command::Watch { links, hz } => {
@@ -324,7 +303,7 @@ fn v2<T: Transport>(c: &mut V2Client<T>, cmd: Command) -> anyhow::Result<()> {
                                 " | {l}: {:>8} {:>5}‰ {}",
                                 s.position,
                                 s.duty,
-                                faults_text(s.faults)
+                                fault_names(s.faults)
                             )
                         }
                         Err(_) => line += &format!(" | {l}: (no reply)"),

@@ -38,19 +38,14 @@ pub struct BoardStatus {
     pub watchdog_trips: u32,
 }
 
-/// The latched fault bits by name ("estop,watchdog"), "-" for none.
+/// The latched fault bits that ClearFaults clears, by name ("watchdog,estop"), "-" for none.
 pub fn latched_names(f: Faults) -> String {
-    let names = [
-        (Faults::ESTOP, "estop"),
-        (Faults::OVERCURRENT, "overcurrent"),
-        (Faults::DRIVER, "driver"),
-        (Faults::WATCHDOG, "watchdog"),
-    ];
-    let v: Vec<&str> = names
-        .iter()
-        .filter(|(b, _)| f.contains(*b))
-        .map(|(_, n)| *n)
-        .collect();
+    names(Faults(f.0 & Faults::CLEARABLE.0))
+}
+
+/// Every bit set, by name ("watchdog,min-limit"), "-" for none.
+pub fn names(f: Faults) -> String {
+    let v: Vec<&str> = f.names().collect();
     if v.is_empty() {
         "-".into()
     } else {
@@ -60,10 +55,10 @@ pub fn latched_names(f: Faults) -> String {
 
 /// Whether the only latched fault is the watchdog.
 fn watchdog_only(f: Faults) -> bool {
-    f.latched() && {
+    operator_fault(f) && {
         let mut rest = f;
         rest.remove(Faults::WATCHDOG);
-        !rest.latched()
+        !operator_fault(rest)
     }
 }
 
@@ -183,11 +178,18 @@ pub struct Finding {
     pub expected: bool,
 }
 
-/// The boards with a latched fault, each marked expected or not.
+/// Whether `f` holds a latch that the operator clears (ClearFaults): watchdog, e-stop,
+/// over-current, driver. The UNCONFIGURED latch of a board that has just powered up is not
+/// one: every start configures the boards, which clears it.
+fn operator_fault(f: Faults) -> bool {
+    f.0 & Faults::CLEARABLE.0 != 0
+}
+
+/// The boards with a latched fault the operator must clear, each marked expected or not.
 pub fn findings(status: &[BoardStatus], last: &[StopRecord]) -> Vec<Finding> {
     status
         .iter()
-        .filter(|s| s.faults.latched())
+        .filter(|s| operator_fault(s.faults))
         .map(|s| Finding {
             status: *s,
             expected: watchdog_only(s.faults)
@@ -295,6 +297,19 @@ mod tests {
             uptime_ms,
             watchdog_trips: trips,
         }
+    }
+
+    #[test]
+    fn a_board_just_powered_up_is_not_an_operator_fault_but_its_other_latches_are() {
+        // UNCONFIGURED alone: the start configures the board, which clears it.
+        assert!(findings(&[board(Faults::UNCONFIGURED, 10, 0)], &[]).is_empty());
+        let mut both = Faults::UNCONFIGURED;
+        both.insert(Faults::ESTOP);
+        let f = findings(&[board(both, 10, 0)], &[]);
+        assert_eq!(f.len(), 1);
+        assert!(!f[0].expected);
+        assert_eq!(latched_names(both), "estop");
+        assert_eq!(names(both), "estop,unconfigured");
     }
 
     #[test]

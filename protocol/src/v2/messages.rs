@@ -251,6 +251,25 @@ impl Faults {
     pub const CLEARABLE: Faults = Faults(0x0F);
     /// No bit set.
     pub const NONE: Faults = Faults(0);
+    /// Every bit with the name reports and logs give it, in bit order.
+    pub const NAMES: [(Faults, &'static str); 8] = [
+        (Faults::WATCHDOG, "watchdog"),
+        (Faults::ESTOP, "estop"),
+        (Faults::OVERCURRENT, "overcurrent"),
+        (Faults::DRIVER, "driver"),
+        (Faults::AT_MIN_LIMIT, "min-limit"),
+        (Faults::AT_MAX_LIMIT, "max-limit"),
+        (Faults::DUTY_CLAMPED, "clamped"),
+        (Faults::UNCONFIGURED, "unconfigured"),
+    ];
+
+    /// The names of the bits set, in bit order.
+    pub fn names(self) -> impl Iterator<Item = &'static str> {
+        Self::NAMES
+            .iter()
+            .filter(move |(b, _)| self.contains(*b))
+            .map(|(_, n)| *n)
+    }
 
     /// Whether every bit of `other` is set.
     pub const fn contains(self, other: Faults) -> bool {
