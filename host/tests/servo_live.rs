@@ -526,7 +526,7 @@ fn an_estop_latched_on_the_boards_refuses_the_run_until_cleared() {
     for b in 1..=6 {
         assert!(text.contains(&format!("board {b} (joint {b}")), "{text}");
     }
-    assert!(text.contains("cleared estop"), "{text}");
+    assert!(cleared_estop(&text), "{text}");
     served.assert_stopped();
     // `bus clear --all` clears every board and says what each had.
     let (ok, text) = bus(&["estop"]);
@@ -534,13 +534,24 @@ fn an_estop_latched_on_the_boards_refuses_the_run_until_cleared() {
     let (ok, text) = bus(&["clear", "--all"]);
     assert!(ok, "{text}");
     for b in 1..=6 {
-        assert!(text.contains(&format!("link {b}: cleared estop")), "{text}");
+        let line = text
+            .lines()
+            .find(|l| l.starts_with(&format!("link {b}: cleared ")));
+        assert!(line.is_some_and(cleared_estop), "{text}");
     }
     let (ok, text) = vservo(&[
         "servo", "jog", "--config", &cfg, "--joint", "1", "--value", "-1", "--by",
     ]);
     assert!(ok, "{text}");
-    assert!(!text.contains("cleared estop"), "{text}");
+    assert!(!cleared_estop(&text), "{text}");
+}
+
+/// Whether a line of `text` says an e-stop latch was cleared ("cleared watchdog,estop").
+fn cleared_estop(text: &str) -> bool {
+    text.lines().any(|l| {
+        l.split_once("cleared ")
+            .is_some_and(|(_, names)| names.split([',', ';', ' ']).any(|n| n == "estop"))
+    })
 }
 
 /// A camera that stops delivering 0.5 s into the run: the loop never acts on the last frame
