@@ -163,11 +163,28 @@ fn servo_back_to_a_taught_pose_on_six_qemu_boards() {
                 for (j, by) in [("1", "2.0"), ("5", "-2.0")] {
                     let jog_log = dir.path().join(format!("jog{j}.csv"));
                     let jog_log = jog_log.to_str().unwrap();
-                    vservo(&[
-                        "servo", "jog", "--config", &cfg_s, "--joint", j, "--value", by, "--by",
-                        "--log", jog_log,
-                    ])
-                    .unwrap_or_else(|e| panic!("jog {j}: {e:#}"));
+                    let jog = |extra: &[&str]| {
+                        let mut args = vec![
+                            "servo", "jog", "--config", &cfg_s, "--joint", j, "--value", by,
+                            "--by", "--log", jog_log,
+                        ];
+                        args.extend_from_slice(extra);
+                        vservo(&args)
+                    };
+                    // Six emulators on two cores are now and then starved for a second at a
+                    // jog's start (one seen at 17 Hz of the 50 Hz asked), and the joint PID,
+                    // tuned for 50 Hz, then oscillates into the velocity limit: the loop's stop
+                    // is right, the rate is the emulators'. One more try, after clearing the
+                    // e-stop that stop latched; a second failure fails the test.
+                    if let Err(e) = jog(&[]) {
+                        let why = format!("{e:#}");
+                        assert!(
+                            why.contains("VelocityLimit") || why.contains("MissedDeadlines"),
+                            "jog {j}: {why}"
+                        );
+                        println!("jog {j} stopped ({why}); once more");
+                        jog(&["--clear-faults"]).unwrap_or_else(|e| panic!("jog {j}: {e:#}"));
+                    }
                     // The jog wrote its ticks to the log.
                     let text = std::fs::read_to_string(jog_log).unwrap();
                     assert!(text.lines().count() > 10, "jog {j} log:\n{text}");
