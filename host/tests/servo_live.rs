@@ -388,14 +388,16 @@ fn ctrl_c_a_killed_host_and_a_silent_board_each_stop_every_joint() {
     served.assert_stopped();
 }
 
-#[test]
-fn a_covered_lens_ends_the_run_in_a_hold_and_then_every_joint_stopped() {
-    let _one_at_a_time = serial();
-    let served = Served::start();
-    let dir = tempfile::tempdir().unwrap();
-    let (cfg, goal) = taught_and_offset(&served, dir.path());
-    let log = dir.path().join("run.csv");
-    // Covered 0.5 s into the run, while the arm is still moving back.
+/// Teaches, jogs away and runs back with the rehearsal `flag` (`--occlude`, `--stall`) at
+/// 0.5 s into the run; the arm configuration's and run log's paths, whether the run
+/// succeeded, and its output.
+fn rehearsed_run(
+    served: &Served,
+    dir: &Path,
+    flag: &str,
+) -> (String, std::path::PathBuf, bool, String) {
+    let (cfg, goal) = taught_and_offset(served, dir);
+    let log = dir.join("run.csv");
     let (ok, text) = vservo(&[
         "servo",
         "run",
@@ -407,10 +409,20 @@ fn a_covered_lens_ends_the_run_in_a_hold_and_then_every_joint_stopped() {
         "30",
         "--log",
         log.to_str().unwrap(),
-        "--occlude",
+        flag,
         "0.5",
         "--json",
     ]);
+    (cfg, log, ok, text)
+}
+
+#[test]
+fn a_covered_lens_ends_the_run_in_a_hold_and_then_every_joint_stopped() {
+    let _one_at_a_time = serial();
+    let served = Served::start();
+    let dir = tempfile::tempdir().unwrap();
+    // Covered 0.5 s into the run, while the arm is still moving back.
+    let (_, log, ok, text) = rehearsed_run(&served, dir.path(), "--occlude");
     assert!(!ok, "a run that lost its view must fail:\n{text}");
     let r = report(&text);
     assert_eq!(r["end"]["kind"], "features-lost", "{text}");
@@ -562,23 +574,7 @@ fn a_stalled_camera_ends_the_run_in_a_hold_then_every_joint_stopped() {
     let _one_at_a_time = serial();
     let served = Served::start();
     let dir = tempfile::tempdir().unwrap();
-    let (cfg, goal) = taught_and_offset(&served, dir.path());
-    let log = dir.path().join("run.csv");
-    let (ok, text) = vservo(&[
-        "servo",
-        "run",
-        "--config",
-        &cfg,
-        "--goal",
-        &goal,
-        "--duration",
-        "30",
-        "--log",
-        log.to_str().unwrap(),
-        "--stall",
-        "0.5",
-        "--json",
-    ]);
+    let (cfg, log, ok, text) = rehearsed_run(&served, dir.path(), "--stall");
     assert!(!ok, "a run whose camera stalled must fail:\n{text}");
     let r = report(&text);
     assert_eq!(r["end"]["kind"], "camera-stalled", "{text}");
