@@ -44,6 +44,14 @@ impl std::str::FromStr for CoverWindow {
     }
 }
 
+impl CoverWindow {
+    /// Whether a frame captured at `captured` falls in the window counted from `epoch`.
+    pub fn holds(&self, epoch: Instant, captured: Instant) -> bool {
+        let t = captured.saturating_duration_since(epoch).as_secs_f64();
+        t >= self.from_s && t - self.from_s < self.for_s
+    }
+}
+
 /// `inner` with its frames covered during `window`.
 pub struct Covered {
     inner: Box<dyn CameraSource>,
@@ -81,12 +89,7 @@ impl CameraSource for Covered {
     }
     fn grab(&mut self) -> Result<Frame, CameraError> {
         let mut f = self.inner.grab()?;
-        let t = f
-            .captured
-            .saturating_duration_since(self.epoch)
-            .as_secs_f64();
-        let w = self.window;
-        if t >= w.from_s && t - w.from_s < w.for_s {
+        if self.window.holds(self.epoch, f.captured) {
             for p in f.image.data_mut() {
                 *p = 0.02 + 0.01 * self.rng.random::<f32>();
             }

@@ -44,14 +44,10 @@ impl CameraSource for Stalled {
     fn grab(&mut self) -> Result<Frame, CameraError> {
         loop {
             let f = self.inner.grab()?;
-            let t = f
-                .captured
-                .saturating_duration_since(self.epoch)
-                .as_secs_f64();
-            let w = self.window;
-            if !(t >= w.from_s && t - w.from_s < w.for_s) {
+            if !self.window.holds(self.epoch, f.captured) {
                 return Ok(f);
             }
+            let w = self.window;
             // Nothing comes out until the window ends (for ever, for an open window).
             let end = w.from_s + w.for_s;
             while self.epoch.elapsed().as_secs_f64() < end {
