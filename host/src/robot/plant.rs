@@ -60,19 +60,8 @@ impl Brakes {
     /// worn brake or a payload at the flange still holds. Released.
     pub fn sized_for(robot: &Robot, fitted: [bool; 6]) -> Brakes {
         let mut most = Vector6::<f64>::zeros();
-        let ((lo2, hi2), (lo3, hi3)) = (robot.links[1].qlim, robot.links[2].qlim);
-        for a in 0..=36 {
-            for b in 0..=36 {
-                let q = Vector6::new(
-                    0.0,
-                    lo2 + (hi2 - lo2) * a as f64 / 36.0,
-                    lo3 + (hi3 - lo3) * b as f64 / 36.0,
-                    0.0,
-                    0.0,
-                    0.0,
-                );
-                most = most.sup(&gravload(robot, &q).abs());
-            }
+        for q in shoulder_elbow_sweep(robot) {
+            most = most.sup(&gravload(robot, &q).abs());
         }
         Brakes {
             fitted,
@@ -178,6 +167,24 @@ impl Arm {
     }
 }
 
+/// Poses over the shoulder's and the elbow's whole ranges (37 steps each, the other joints at
+/// 0): the poses that load the gravity-bearing joints most.
+fn shoulder_elbow_sweep(robot: &Robot) -> impl Iterator<Item = Vector6<f64>> {
+    let ((lo2, hi2), (lo3, hi3)) = (robot.links[1].qlim, robot.links[2].qlim);
+    (0..=36).flat_map(move |a| {
+        (0..=36).map(move |b| {
+            Vector6::new(
+                0.0,
+                lo2 + (hi2 - lo2) * a as f64 / 36.0,
+                lo3 + (hi3 - lo3) * b as f64 / 36.0,
+                0.0,
+                0.0,
+                0.0,
+            )
+        })
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -185,22 +192,11 @@ mod tests {
     /// The pose that loads the shoulder most (the arm stretched out), from the same sweep as
     /// the brake sizing.
     fn stretched(robot: &Robot) -> Vector6<f64> {
-        let ((lo2, hi2), (lo3, hi3)) = (robot.links[1].qlim, robot.links[2].qlim);
         let mut best = (0.0, Vector6::zeros());
-        for a in 0..=36 {
-            for b in 0..=36 {
-                let q = Vector6::new(
-                    0.0,
-                    lo2 + (hi2 - lo2) * a as f64 / 36.0,
-                    lo3 + (hi3 - lo3) * b as f64 / 36.0,
-                    0.0,
-                    0.0,
-                    0.0,
-                );
-                let g = gravload(robot, &q)[1].abs();
-                if g > best.0 {
-                    best = (g, q);
-                }
+        for q in shoulder_elbow_sweep(robot) {
+            let g = gravload(robot, &q)[1].abs();
+            if g > best.0 {
+                best = (g, q);
             }
         }
         best.1
