@@ -387,7 +387,8 @@ impl<J: JointHardware> Board<J> {
                     self.queue_reply(&reply, release);
                     return;
                 }
-                if feeds_watchdog(&msg) {
+                if feeds_watchdog(&msg) || (restarts_watchdog(&msg) && self.last_feed_us.is_some())
+                {
                     self.feed(now_us);
                 }
                 let reply = self.execute(msg, now_us);
@@ -640,17 +641,22 @@ impl<J: JointHardware> Board<J> {
 /// Whether `msg` feeds (and arms) the watchdog: only requests that set motion, so that a
 /// monitor polling `GetState` (or a scan, or a configuration tool) can never keep a stale duty
 /// alive after the host that commanded it stopped. A `Sync` feeds the boards it names
-/// (handled with the sync itself). `ClearFaults` sets the duty to 0 and restarts the period
-/// (a host clears faults right before its first cycle; it can never keep a duty alive, since
-/// it zeroes it). Configure and EmergencyStop neither feed nor disarm it.
+/// (handled with the sync itself). Configure and EmergencyStop neither feed nor disarm it.
 pub fn feeds_watchdog(msg: &Request) -> bool {
     matches!(
         msg,
-        Request::SetDuty { .. }
-            | Request::SetPosition { .. }
-            | Request::Sync(_)
-            | Request::ClearFaults
+        Request::SetDuty { .. } | Request::SetPosition { .. } | Request::Sync(_)
     )
+}
+
+/// Whether `msg` restarts an armed watchdog's period without arming a disarmed one:
+/// `ClearFaults`. A host's start-up clears faults right before its first sync, so a watchdog
+/// armed by an earlier `SetPosition` must not run out in between; but an operator clearing a
+/// tripped board (`vservo bus clear`) must not arm it either, or it trips again one period
+/// later and the board is latched once more before anything drives it. It zeroes the duty, so
+/// it can never keep a duty alive.
+pub fn restarts_watchdog(msg: &Request) -> bool {
+    matches!(msg, Request::ClearFaults)
 }
 
 /// The duty (‰) of a legacy PWM value: magnitude over [`LEGACY_PWM_FULL`], saturating.

@@ -62,6 +62,15 @@ fn sync_cycle_fits_the_legacy_budget_plus_framing() {
         );
     }
     assert!(worst <= budget, "{worst} > {budget}");
+    // The budget holds for |position| < 2^20: zig-zag(2^20) = 2^21 needs a fourth varint byte,
+    // and a full-range i32 a fifth (PROTOCOL.md, "Budget").
+    let full = [-1000, 1000, -1000, 1000, -1000, 1000];
+    let at_2_20 = cycle_bytes(full, [1 << 20; 6]);
+    let at_i32 = cycle_bytes(full, [i32::MIN; 6]);
+    println!("  positions at 2^20: {at_2_20} bytes; at i32::MIN: {at_i32} bytes");
+    assert_eq!(at_2_20, worst + 6);
+    assert_eq!(at_i32, worst + 12);
+    assert!(at_2_20 > budget);
     // At 1 Mbaud the worst-case cycle, reply delays included, fits in 1 ms.
     assert!(worst * 10 + 6 * 10 <= 1000);
 }

@@ -109,3 +109,47 @@ fn request_tags_counts_the_variants() {
     let tag = postcard::to_slice(&sync, &mut buf).unwrap()[0];
     assert_eq!(tag as u32 + 1, REQUEST_TAGS);
 }
+
+/// The encoding details PROTOCOL.md spells out ("Encoding in detail"): a `u8` is one raw byte
+/// (0x80 and up too), a fixed array has no length prefix, a fieldless enum is the varint of its
+/// variant index, and the defaults of `Config`.
+#[test]
+fn encoding_details_examples() {
+    check(
+        Frame::Response {
+            from: 3,
+            msg: Response::Identity(Identity {
+                firmware: [1, 2, 200],
+                protocol: 2,
+                board_id: 0x1234_5678,
+                address: 3,
+                uptime_ms: 1000,
+                reset_cause: ResetCause::Watchdog,
+            }),
+        },
+        "02 53 10 01 02 C8 02 F8 AC D1 91 01 03 E8 07 02 9C 62 00",
+    );
+    check(
+        Frame::Response {
+            from: 1,
+            msg: Response::Ack {
+                faults: Faults(0x82),
+            },
+        },
+        "06 51 02 82 CA 72 00",
+    );
+    check(
+        Frame::Response {
+            from: 1,
+            msg: Response::Config(Config::default()),
+        },
+        "10 51 04 64 D0 0F FF FF FF FF 0F FE FF FF FF 0F 01 01 01 01 01 03 16 1D 00",
+    );
+    check(
+        Frame::Request {
+            to: Address::Board(1),
+            msg: Request::Configure(Config::default()),
+        },
+        "10 41 04 64 D0 0F FF FF FF FF 0F FE FF FF FF 0F 01 01 01 01 01 03 DB 93 00",
+    );
+}

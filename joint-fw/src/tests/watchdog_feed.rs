@@ -1,5 +1,5 @@
-//! Only motion commands (and ClearFaults, which zeroes the duty) feed the watchdog: reads,
-//! scans and configuration do not.
+//! Only motion commands feed the watchdog; ClearFaults, which zeroes the duty, restarts an
+//! armed one's period but never arms it; reads, scans and configuration do nothing to it.
 
 use super::*;
 
@@ -87,6 +87,36 @@ fn clear_faults_zeroes_the_duty_and_restarts_the_period_without_disarming() {
     // Armed from the ClearFaults at 50 ms: it trips at 150 ms.
     assert!(b.faults().contains(Faults::WATCHDOG));
     assert_eq!(b.errors().watchdog_trips, 1);
+}
+
+/// An operator clearing a board whose watchdog tripped (or one never armed) does not arm it:
+/// the board stays clear until something drives it.
+#[test]
+fn clear_faults_does_not_arm_a_tripped_or_unarmed_watchdog() {
+    let mut b = board(2);
+    reply(&mut b, Address::Board(2), Request::SetDuty { duty: 300 }, 0);
+    let t = run(&mut b, 0, 120);
+    assert!(b.faults().contains(Faults::WATCHDOG));
+    reply(&mut b, Address::Board(2), Request::ClearFaults, t);
+    run(&mut b, t, 500);
+    assert_eq!(b.faults(), Faults::NONE, "the cleared board latched again");
+    assert_eq!(b.errors().watchdog_trips, 1);
+    // A board nothing ever drove: likewise.
+    let mut b = board(3);
+    reply(&mut b, Address::Board(3), Request::ClearFaults, 0);
+    run(&mut b, 0, 500);
+    assert_eq!(b.errors().watchdog_trips, 0);
+    // It is still armed by the next motion command.
+    let mut b = board(4);
+    reply(&mut b, Address::Board(4), Request::ClearFaults, 0);
+    reply(
+        &mut b,
+        Address::Board(4),
+        Request::SetDuty { duty: 200 },
+        1000,
+    );
+    run(&mut b, 1000, 150);
+    assert!(b.faults().contains(Faults::WATCHDOG));
 }
 
 #[test]
