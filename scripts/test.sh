@@ -15,7 +15,7 @@ step() { printf '\n==> %s\n' "$*"; }
 die() { printf 'error: %s\n' "$*" >&2; exit 1; }
 
 # --- tools -------------------------------------------------------------------------------
-APT_PACKAGES=(qemu-system-arm gputils gpsim gpsim-dev libglib2.0-dev g++ make pkg-config)
+APT_PACKAGES=(qemu-system-arm gputils gpsim gpsim-dev libglib2.0-dev g++ make pkg-config binutils)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
@@ -28,13 +28,19 @@ if ((${#missing[@]})); then
   DEBIAN_FRONTEND=noninteractive $sudo_ apt-get install -y -qq "${missing[@]}" \
     || die "could not install ${missing[*]} (needed by the QEMU and gpsim system tests)"
 fi
-for t in qemu-system-arm gpasm gpsim g++ make pkg-config mkfifo; do
+for t in qemu-system-arm gpasm gpsim g++ make pkg-config mkfifo readelf; do
   command -v "$t" >/dev/null || die "$t not found after installing packages"
 done
 if ! rustup target list --installed | grep -qx thumbv7em-none-eabihf; then
   step "adding the rustup target thumbv7em-none-eabihf"
   rustup target add thumbv7em-none-eabihf || die "rustup could not add thumbv7em-none-eabihf"
 fi
+
+if ! command -v flip-link >/dev/null; then
+  step "installing flip-link (the firmware's linker: stack overflow protection)"
+  cargo install flip-link --locked || die "cargo could not install flip-link"
+fi
+command -v flip-link >/dev/null || die "flip-link not found after installing it (is ~/.cargo/bin on PATH?)"
 
 # --- static checks -----------------------------------------------------------------------
 step "cargo fmt --check"
@@ -51,6 +57,13 @@ step "joint firmware (STM32F405): real-board and QEMU builds of one release ELF 
   cargo build --release
   cargo build --release --features qemu --target-dir target/qemu
 )
+# flip-link's layout: the stack grows down from below .data/.bss to the start of SRAM, so an
+# overflow faults instead of overwriting state.
+for elf in joint-fw/stm32f405/target/thumbv7em-none-eabihf/release/joint-fw \
+           joint-fw/stm32f405/target/qemu/thumbv7em-none-eabihf/release/joint-fw; do
+  readelf -s "$elf" | grep -Eq '^ *[0-9]+: 20000000 .* _stack_end$' \
+    || die "$elf: the stack does not end at the start of SRAM (is flip-link the linker?)"
+done
 export JOINT_FW_QEMU_ELF="$root/joint-fw/stm32f405/target/qemu/thumbv7em-none-eabihf/release/joint-fw"
 [ -f "$JOINT_FW_QEMU_ELF" ] || die "the QEMU firmware ELF was not built: $JOINT_FW_QEMU_ELF"
 
