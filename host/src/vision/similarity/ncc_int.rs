@@ -1,0 +1,275 @@
+//! Zero-mean NCC in integers: whole grey levels against 14-bit templates, exact in `i32`, with
+//! the window's statistics summed in the pass that loads it ([`ncc_many_int`]). It pays off only
+//! with the AVX-512 VNNI kernel ([`int_kernel_available`]).
+
+use super::ncc::NccTemplate;
+#[cfg(target_arch = "x86_64")]
+use super::simd::{int_dots_avx512, quantise_avx512};
+use crate::vision::image::GreyImage;
+
+/// A grey-level window region quantised to whole grey levels (`u8`), for [`ncc_many_int`].
+/// Rows are padded by 32 bytes so that a 32-byte load at any column stays inside the buffer.
+#[derive(Debug, Clone, Default)]
+pub struct QuantRegion {
+    u0: isize,
+    v0: isize,
+    width: usize,
+    height: usize,
+    pub(super) stride: usize,
+    data: Vec<u8>,
+}
+
+impl QuantRegion {
+    /// The `width x height` block at (u0, v0), which must lie in the image, rounded to whole
+    /// grey levels, reusing this memory.
+    pub fn rebuild(
+        &mut self,
+        img: &GreyImage,
+        (u0, v0): (usize, usize),
+        width: usize,
+        height: usize,
+    ) {
+        assert!(u0 + width <= img.width() && v0 + height <= img.height());
+        img.prefetch(u0, v0, width, height);
+        let stride = width + 32;
+        self.data.clear();
+        self.data.resize(stride * height, 0);
+        for (y, out) in self.data.chunks_exact_mut(stride).enumerate() {
+            quantise_row(&img.row(v0 + y)[u0..u0 + width], &mut out[..width]);
+        }
+        (self.u0, self.v0) = (u0 as isize, v0 as isize);
+        (self.width, self.height, self.stride) = (width, height, stride);
+    }
+
+    /// The region's bytes from the window whose top-left is (u, v) in image coordinates.
+    pub(super) fn window(&self, u: isize, v: isize, size: usize) -> &[u8] {
+        assert!(
+            u >= self.u0
+                && v >= self.v0
+                && (u - self.u0) as usize + size <= self.width
+                && (v - self.v0) as usize + size <= self.height,
+            "window inside the quantised region"
+        );
+        &self.data[(v - self.v0) as usize * self.stride + (u - self.u0) as usize..]
+    }
+}
+
+/// `out[i]` = `row[i]` rounded half up to a whole grey level in [0, 255] (AVX-512 when the
+/// CPU has it: the scalar loop was a tenth of the tracker's time).
+pub fn quantise_row(row: &[f32], out: &mut [u8]) {
+    assert_eq!(row.len(), out.len());
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports the feature the function is compiled for.
+        done = unsafe { quantise_avx512(row, out) };
+    }
+    quantise_portable(&row[done..], &mut out[done..]);
+}
+
+/// Portable [`quantise_row`].
+pub(super) fn quantise_portable(row: &[f32], out: &mut [u8]) {
+    for (o, &p) in out.iter_mut().zip(row) {
+        // the float-to-int cast saturates to [0, 255] (and takes NaN to 0)
+        *o = (p + 0.5) as u8;
+    }
+}
+
+/// An [`NccTemplate`] of at most 32 px quantised to 14-bit integers for [`ncc_many_int`], one
+/// 64-byte line per row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NccTemplateInt {
+    size: usize,
+    rows: Vec<IntRow>,
+    /// Sum of the quantised values (rounding leaves them not quite zero-mean).
+    sum: i64,
+    /// `1 / (||t - mean t|| sqrt(n))` of the quantised values.
+    inv_norm: f32,
+    textured: bool,
+}
+
+/// One template row of 32 `i16`, on a cache line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(64))]
+struct IntRow([i16; 32]);
+
+impl NccTemplateInt {
+    /// Largest quantised magnitude: 625 products of it with 255 stay inside `i32`.
+    const SCALE: f32 = 8191.0;
+
+    /// `None` for a template wider than 32 px.
+    pub fn new(t: &NccTemplate) -> Option<Self> {
+        let size = t.size;
+        if size > 32 {
+            return None;
+        }
+        let max = t.data.iter().fold(0.0f32, |m, &x| m.max(x.abs()));
+        let scale = if max > 0.0 { Self::SCALE / max } else { 0.0 };
+        let mut rows = vec![IntRow([0; 32]); size];
+        for (r, row) in rows.iter_mut().enumerate() {
+            for (c, q) in row.0[..size].iter_mut().enumerate() {
+                *q = (t.data[r * t.stride + c] * scale).round() as i16;
+            }
+        }
+        let vals = rows.iter().flat_map(|r| r.0.iter().map(|&q| i64::from(q)));
+        let (sum, sq) = vals.fold((0i64, 0i64), |(s, q), x| (s + x, q + x * x));
+        let n = (size * size) as i64;
+        // n^2 times the variance of the quantised values, exact
+        let var_nn = n * sq - sum * sum;
+        Some(Self {
+            size,
+            rows,
+            sum,
+            inv_norm: if var_nn > 0 {
+                (1.0 / (var_nn as f64).sqrt()) as f32
+            } else {
+                0.0
+            },
+            textured: t.textured && var_nn > 0,
+        })
+    }
+
+    fn values(&self) -> &[i16] {
+        // SAFETY: `IntRow` is `repr(C)` around `[i16; 32]`, 64 bytes without padding, so the
+        // rows are 32 * rows.len() contiguous, initialised `i16`.
+        unsafe {
+            std::slice::from_raw_parts(self.rows.as_ptr().cast::<i16>(), 32 * self.rows.len())
+        }
+    }
+}
+
+/// Zero-mean NCC of up to four same-size integer templates with the window of `region`
+/// whose top-left is (u, v) (the tracker's scoring).
+///
+/// Why integers: the products and sums of whole grey levels with 14-bit template values are
+/// exact in `i32`, so the window's sum and sum of squares come out of the same pass exactly
+/// (no cancellation in `q - s^2 / n`, no integral images to build), and the AVX-512 VNNI
+/// instruction `vpdpwssd` does 32 multiply-adds in one, half the instructions of an `f32`
+/// kernel that sums the statistics too. The price is rounding the frame to whole grey levels
+/// (a camera's frames are whole grey levels already; the renderer's noise is 2 grey levels
+/// against the rounding's 0.3) and the template to 14 bits (NCC within 2e-3 of the `f32` NCC,
+/// tested). Results are exact, so the SIMD and the portable path agree to the bit.
+pub fn ncc_many_int(
+    templates: &[&NccTemplateInt],
+    region: &QuantRegion,
+    u: isize,
+    v: isize,
+    out: &mut [f32],
+) {
+    assert!(templates.len() <= 4 && out.len() >= templates.len());
+    let Some(first) = templates.first() else {
+        return;
+    };
+    let size = first.size;
+    assert!(
+        templates.iter().all(|t| t.size == size),
+        "templates of one size"
+    );
+    let window = region.window(u, v, size);
+    let (dots, s, q) = int_dots(templates, size, window, region.stride);
+    let n = (size * size) as i64;
+    let (s, q) = (i64::from(s), i64::from(q));
+    // n^2 times the variance, exact
+    let var_nn = n * q - s * s;
+    if var_nn <= 0 {
+        out[..templates.len()].fill(0.0);
+        return;
+    }
+    let window_norm = (var_nn as f32).sqrt();
+    for ((o, t), &d) in out.iter_mut().zip(templates).zip(&dots) {
+        // n sum (t - mean t) p = n sum t p - sum t sum p, exact; over both norms times n
+        let num = (n * i64::from(d) - t.sum * s) as f32;
+        *o = if t.textured {
+            (num * t.inv_norm / window_norm).clamp(-1.0, 1.0)
+        } else {
+            0.0
+        };
+    }
+}
+
+/// Whether [`ncc_many_int`] has its AVX-512 VNNI kernel on this CPU. Without it the portable
+/// integer loop is slower than the integral images with [`ncc_many`] (AVX2), which the
+/// tracker then uses. `VSERVO_NO_VNNI=1` in the environment takes the path of a CPU without
+/// it (to reproduce, on a machine that has it, what another machine runs).
+pub fn int_kernel_available() -> bool {
+    static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *AVAILABLE.get_or_init(|| {
+        if std::env::var_os("VSERVO_NO_VNNI").is_some_and(|v| v != "0") {
+            return false;
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512bw")
+                && std::arch::is_x86_feature_detected!("avx512vnni")
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        false
+    })
+}
+
+/// [`ncc_many_int`]'s dot products and window sums, with AVX-512 VNNI when the CPU has it.
+pub(super) fn int_dots(
+    templates: &[&NccTemplateInt],
+    size: usize,
+    window: &[u8],
+    stride: usize,
+) -> ([i32; 4], i32, i32) {
+    #[cfg(target_arch = "x86_64")]
+    if int_kernel_available() {
+        let t = |k: usize| templates[k.min(templates.len() - 1)].values();
+        let mut dots = [0i32; 4];
+        // SAFETY: the CPU supports the features; the bounds are asserted inside.
+        let (s, q) = unsafe {
+            match templates.len() {
+                1 => widen_int(&mut dots, int_dots_avx512([t(0)], size, window, stride)),
+                2 => widen_int(
+                    &mut dots,
+                    int_dots_avx512([t(0), t(1)], size, window, stride),
+                ),
+                3 => widen_int(
+                    &mut dots,
+                    int_dots_avx512([t(0), t(1), t(2)], size, window, stride),
+                ),
+                _ => widen_int(
+                    &mut dots,
+                    int_dots_avx512([t(0), t(1), t(2), t(3)], size, window, stride),
+                ),
+            }
+        };
+        return (dots, s, q);
+    }
+    int_dots_portable(templates, size, window, stride)
+}
+
+fn widen_int<const K: usize>(dots: &mut [i32; 4], (d, s, q): ([i32; K], i32, i32)) -> (i32, i32) {
+    dots[..K].copy_from_slice(&d);
+    (s, q)
+}
+
+/// Portable [`int_dots`].
+pub(super) fn int_dots_portable(
+    templates: &[&NccTemplateInt],
+    size: usize,
+    window: &[u8],
+    stride: usize,
+) -> ([i32; 4], i32, i32) {
+    let (mut dots, mut s, mut q) = ([0i32; 4], 0i32, 0i32);
+    for r in 0..size {
+        let row = &window[r * stride..r * stride + size];
+        for &p in row {
+            let p = i32::from(p);
+            s += p;
+            q += p * p;
+        }
+        for (d, t) in dots.iter_mut().zip(templates) {
+            let tr = &t.values()[r * 32..r * 32 + size];
+            *d += tr
+                .iter()
+                .zip(row)
+                .map(|(&a, &p)| i32::from(a) * i32::from(p))
+                .sum::<i32>();
+        }
+    }
+    (dots, s, q)
+}

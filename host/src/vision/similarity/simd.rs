@@ -1,0 +1,203 @@
+//! The x86-64 SIMD kernels (AVX2 + FMA, AVX-512F, AVX-512 VNNI). Each is `unsafe` because it
+//! is compiled for CPU features the caller must have checked at run time; the portable
+//! versions beside their callers give the same results (the tests compare them).
+
+/// [`quantise_row`] 16 pixels at a time; returns how many it did (a multiple of 16).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+pub(super) unsafe fn quantise_avx512(row: &[f32], out: &mut [u8]) -> usize {
+    use std::arch::x86_64::*;
+    let n = row.len().min(out.len()) / 16 * 16;
+    let (half, zero) = (_mm512_set1_ps(0.5), _mm512_setzero_ps());
+    for i in (0..n).step_by(16) {
+        // SAFETY: i + 16 <= n <= the length of both slices.
+        unsafe {
+            // max(NaN, 0) is 0, like the scalar cast; truncating a non-negative value is floor
+            let p = _mm512_max_ps(
+                _mm512_add_ps(_mm512_loadu_ps(row.as_ptr().add(i)), half),
+                zero,
+            );
+            // values past i32 saturate to i32::MIN, which the unsigned pack would take to 0:
+            // clamp to 255 first
+            let p = _mm512_min_ps(p, _mm512_set1_ps(255.0));
+            let q = _mm512_cvtusepi32_epi8(_mm512_cvttps_epi32(p));
+            _mm_storeu_si128(out.as_mut_ptr().add(i).cast(), q);
+        }
+    }
+    n
+}
+
+/// AVX-512 kernel of [`int_dots`]: per window row, 32 grey levels widened to `i16` (masked
+/// to the window's width) and `vpdpwssd` into two accumulators per quantity (row parity).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+pub(super) unsafe fn int_dots_avx512<const K: usize>(
+    t: [&[i16]; K],
+    size: usize,
+    img: &[u8],
+    stride: usize,
+) -> ([i32; K], i32, i32) {
+    use std::arch::x86_64::*;
+    // every load below stays inside these bounds
+    assert!((1..=32).contains(&size));
+    assert!(t.iter().all(|t| t.len() >= size * 32));
+    assert!(img.len() >= (size - 1) * stride + 32);
+    let mask: __mmask32 = (u64::MAX >> (64 - size)) as u32;
+    let ones = _mm512_set1_epi16(1);
+    let zero = _mm512_setzero_si512();
+    let (mut acc, mut sum, mut sq) = ([[zero; 2]; K], [zero; 2], [zero; 2]);
+    let ip = img.as_ptr();
+    let tp = t.map(|t| t.as_ptr());
+    macro_rules! row {
+        ($r:expr, $p:literal) => {
+            // SAFETY: r * stride + 32 <= img.len() and r * 32 + 32 <= t.len(), asserted above.
+            unsafe {
+                let p8 = _mm256_loadu_si256(ip.add($r * stride).cast());
+                let p = _mm512_maskz_cvtepu8_epi16(mask, p8);
+                sum[$p] = _mm512_dpwssd_epi32(sum[$p], p, ones);
+                sq[$p] = _mm512_dpwssd_epi32(sq[$p], p, p);
+                for k in 0..K {
+                    let tr = _mm512_loadu_si512(tp[k].add($r * 32).cast());
+                    acc[k][$p] = _mm512_dpwssd_epi32(acc[k][$p], p, tr);
+                }
+            }
+        };
+    }
+    let mut r = 0;
+    while r + 1 < size {
+        row!(r, 0);
+        row!(r + 1, 1);
+        r += 2;
+    }
+    if r < size {
+        row!(r, 0);
+    }
+    let reduce = |a: [__m512i; 2]| _mm512_reduce_add_epi32(_mm512_add_epi32(a[0], a[1]));
+    (acc.map(reduce), reduce(sum), reduce(sq))
+}
+
+/// AVX-512F kernel of [`ncc_many`] for rows of 32 floats (templates of 17 to 32 px): K
+/// templates against one image window. Each window row (two 16-float chunks) is loaded once
+/// and feeds 2 K fused multiply-adds, into four accumulators per template (row parity x chunk)
+/// so that consecutive FMAs do not wait on each other; all indices are constants, so the
+/// accumulators stay in registers.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+pub(super) unsafe fn dots32_avx512<const K: usize>(
+    t: [&[f32]; K],
+    rows: usize,
+    img: &[f32],
+    img_stride: usize,
+) -> [f32; K] {
+    use std::arch::x86_64::*;
+    const STRIDE: usize = 32;
+    if rows == 0 {
+        return [0.0; K];
+    }
+    // every load below stays inside these bounds
+    assert!(t.iter().all(|t| t.len() >= rows * STRIDE));
+    assert!(img.len() >= (rows - 1) * img_stride + STRIDE);
+    let ip = img.as_ptr();
+    let tp = t.map(|t| t.as_ptr());
+    let mut acc = [[_mm512_setzero_ps(); 4]; K];
+    let mut r = 0;
+    while r < rows {
+        let pairs = if r + 1 < rows { 2 } else { 1 };
+        for p in 0..2 {
+            if p == pairs {
+                break;
+            }
+            // SAFETY: (r + p) * STRIDE + 32 <= rows * STRIDE <= t.len() and
+            // (r + p) * img_stride + 32 <= img.len() by the assertions.
+            unsafe {
+                let row = ip.add((r + p) * img_stride);
+                let (w0, w1) = (_mm512_loadu_ps(row), _mm512_loadu_ps(row.add(16)));
+                for k in 0..K {
+                    let tr = tp[k].add((r + p) * STRIDE);
+                    acc[k][2 * p] = _mm512_fmadd_ps(_mm512_loadu_ps(tr), w0, acc[k][2 * p]);
+                    acc[k][2 * p + 1] =
+                        _mm512_fmadd_ps(_mm512_loadu_ps(tr.add(16)), w1, acc[k][2 * p + 1]);
+                }
+            }
+        }
+        r += 2;
+    }
+    acc.map(|a| {
+        _mm512_reduce_add_ps(_mm512_add_ps(
+            _mm512_add_ps(a[0], a[1]),
+            _mm512_add_ps(a[2], a[3]),
+        ))
+    })
+}
+
+/// AVX2 + FMA kernel: four independent 8-lane accumulators kept in registers (each row's
+/// 32-float chunk feeds all four), so consecutive fused multiply-adds do not wait on each other.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn dot_padded_avx2(
+    t: &[f32],
+    stride: usize,
+    rows: usize,
+    img: &[f32],
+    img_stride: usize,
+) -> f32 {
+    use std::arch::x86_64::*;
+    if rows == 0 {
+        return 0.0;
+    }
+    // every load below stays inside these bounds
+    assert!(t.len() >= rows * stride && img.len() >= (rows - 1) * img_stride + stride);
+    let chunks = stride / 8;
+    let (tp, ip) = (t.as_ptr(), img.as_ptr());
+    let (mut a0, mut a1, mut a2, mut a3) = (
+        _mm256_setzero_ps(),
+        _mm256_setzero_ps(),
+        _mm256_setzero_ps(),
+        _mm256_setzero_ps(),
+    );
+    for r in 0..rows {
+        // SAFETY: r * stride + 8 * chunks <= t.len() and
+        // r * img_stride + 8 * chunks <= img.len() by the assertion.
+        unsafe {
+            let tr = tp.add(r * stride);
+            let ir = ip.add(r * img_stride);
+            let mut j = 0;
+            while j + 4 <= chunks {
+                a0 = _mm256_fmadd_ps(
+                    _mm256_loadu_ps(tr.add(8 * j)),
+                    _mm256_loadu_ps(ir.add(8 * j)),
+                    a0,
+                );
+                a1 = _mm256_fmadd_ps(
+                    _mm256_loadu_ps(tr.add(8 * j + 8)),
+                    _mm256_loadu_ps(ir.add(8 * j + 8)),
+                    a1,
+                );
+                a2 = _mm256_fmadd_ps(
+                    _mm256_loadu_ps(tr.add(8 * j + 16)),
+                    _mm256_loadu_ps(ir.add(8 * j + 16)),
+                    a2,
+                );
+                a3 = _mm256_fmadd_ps(
+                    _mm256_loadu_ps(tr.add(8 * j + 24)),
+                    _mm256_loadu_ps(ir.add(8 * j + 24)),
+                    a3,
+                );
+                j += 4;
+            }
+            while j < chunks {
+                a0 = _mm256_fmadd_ps(
+                    _mm256_loadu_ps(tr.add(8 * j)),
+                    _mm256_loadu_ps(ir.add(8 * j)),
+                    a0,
+                );
+                j += 1;
+            }
+        }
+    }
+    let s = _mm256_add_ps(_mm256_add_ps(a0, a1), _mm256_add_ps(a2, a3));
+    let mut lanes = [0.0f32; 8];
+    // SAFETY: lanes holds 8 floats.
+    unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), s) };
+    lanes.iter().sum()
+}
