@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Builds the legacy PIC18F1220 firmware (build/joint-link{1..6}.hex, with .cod and .lst) and
-# the gpsim bridge module (build/libgpsim-bridge.so) used by tests/src/gpsim.rs.
+# the gpsim bridge module (build/libgpsim-bridge.so) used by tests/src/gpsim/.
 #
 #   legacy-pic-asm/build.sh               build (incremental), logs on stderr
 #   legacy-pic-asm/build.sh --print-env   the same, then print on stdout the environment the
