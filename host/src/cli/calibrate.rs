@@ -5,7 +5,15 @@
 //! vservo calibrate --correspondences points.csv [--json]        # columns X,Y,Z,u,v
 //! vservo calibrate --checkerboard 'shots/*.png' --squares 7x7 --square-size 2.75cm [--json]
 //! ```
-//! `--squares CxR` counts the board's *inner corners* (the reference's 7x7 = 49 corners).
+//! `--squares CxR` counts the board's *inner corners* (the reference's 7x7 = 49 corners): C
+//! along the board's X axis, which should run across the image (left to right), R along its Y
+//! axis (down the image). The board frame's origin is the inner corner nearest the image's
+//! top-left, so the printed poses depend on this order; a board whose X axis runs down the
+//! image in most views is warned about (it was probably given as RxC).
+//!
+//! A view whose image cannot be read or whose corners are not all found is skipped and named
+//! with its reason; every used view is reported with its own reprojection error. Fewer than 3
+//! usable views is an error that lists every view.
 
 use std::path::{Path, PathBuf};
 
@@ -19,20 +27,19 @@ use crate::vision::GreyImage;
 /// Arguments of `vservo calibrate`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// CSV of 3D-2D correspondences, columns X,Y,Z,u,v (a header line is allowed).
-    #[arg(
-        long,
-        conflicts_with = "checkerboard",
-        required_unless_present = "checkerboard"
-    )]
+    /// CSV of 3D-2D correspondences, columns X,Y,Z,u,v (DLT; a first line naming the columns
+    /// is allowed).
+    #[arg(long, conflicts_with = "checkerboard")]
     pub correspondences: Option<PathBuf>,
-    /// Checkerboard images: a directory or a glob (at least 3 views).
+    /// Checkerboard images: a directory or a glob (Zhang; at least 3 usable views).
     #[arg(long)]
     pub checkerboard: Option<String>,
-    /// Inner corners of the board, CxR (the reference: 7x7 = 49 corners).
+    /// Inner corners of the board, CxR: C along the board's X axis, which should run across
+    /// the image (left to right), R along Y, down the image (the reference: 7x7 = 49 corners).
     #[arg(long, default_value = "7x7", value_parser = parse_grid)]
     pub squares: (usize, usize),
-    /// Side of a square with its unit (m, cm or mm); t is printed in metres.
+    /// Side of a square with its unit: 27.5mm, 2.75cm or 0.0275m (a bare number is refused,
+    /// so that millimetres are never read as metres); t is printed in metres.
     #[arg(long, default_value = "2.75cm", value_parser = parse_length)]
     pub square_size: f64,
     /// Print JSON instead of text.
@@ -58,7 +65,9 @@ fn parse_grid(s: &str) -> Result<(usize, usize), String> {
     Ok((c, r))
 }
 
-/// A length in metres from "2.75cm", "27.5mm", "0.0275m" or a bare number (metres).
+/// A length in metres from "2.75cm", "27.5mm" or "0.0275m". A bare number is an error: a
+/// board's square is printed in millimetres, and "27.5" read as metres would put every view
+/// hundreds of metres away without any other sign of the mistake.
 fn parse_length(s: &str) -> Result<f64, String> {
     let s = s.trim();
     let (num, scale) = if let Some(n) = s.strip_suffix("mm") {
@@ -67,6 +76,10 @@ fn parse_length(s: &str) -> Result<f64, String> {
         (n, 1e-2)
     } else if let Some(n) = s.strip_suffix('m') {
         (n, 1.0)
+    } else if s.parse::<f64>().is_ok() {
+        return Err(format!(
+            "'{s}' has no unit: give the square's side as e.g. {s}mm, {s}cm or {s}m"
+        ));
     } else {
         (s, 1.0)
     };
@@ -103,9 +116,15 @@ pub struct Report {
     pub rms: f64,
     /// Number of points used.
     pub points: usize,
-    /// Per-view poses (checkerboard): file, R, t.
+    /// Per-view poses and errors (checkerboard): file, R, t, RMS.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub views: Vec<ViewPose>,
+    /// Views left out (checkerboard), each with its reason.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub skipped: Vec<SkippedView>,
+    /// Doubts about the input that did not stop the calibration.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub warnings: Vec<String>,
 }
 
 /// Pose of one checkerboard view.
@@ -117,6 +136,17 @@ pub struct ViewPose {
     pub r: [[f64; 3]; 3],
     /// Translation, metres.
     pub t: [f64; 3],
+    /// RMS reprojection error of this view's corners, pixels.
+    pub rms: f64,
+}
+
+/// A checkerboard view that was not used.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SkippedView {
+    /// Image file.
+    pub file: String,
+    /// Why it was left out.
+    pub reason: String,
 }
 
 fn rows(m: &nalgebra::Matrix3<f64>) -> [[f64; 3]; 3] {
@@ -142,17 +172,22 @@ fn report(
         rms,
         points,
         views,
+        skipped: Vec::new(),
+        warnings: Vec::new(),
     }
 }
 
 /// World points and their pixels, in matching order.
 pub type Correspondences = (Vec<Vector3<f64>>, Vec<Vector2<f64>>);
 
-/// Reads X,Y,Z,u,v rows; errors name the file and line.
+/// Reads X,Y,Z,u,v rows; blank lines and `#` comments are skipped. The first other line may
+/// be a header only if it names five columns, none of them a number: a data line with a typo
+/// must not vanish silently as a "header". Errors name the file and line.
 pub fn read_correspondences(path: &Path) -> anyhow::Result<Correspondences> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let (mut world, mut image) = (Vec::new(), Vec::new());
+    let mut first = true;
     for (n, line) in text.lines().enumerate() {
         let line = line.trim();
         if line.is_empty() || line.starts_with('#') {
@@ -160,20 +195,34 @@ pub fn read_correspondences(path: &Path) -> anyhow::Result<Correspondences> {
         }
         let f: Vec<&str> = line.split(',').map(str::trim).collect();
         let nums: Result<Vec<f64>, _> = f.iter().map(|x| x.parse::<f64>()).collect();
+        let was_first = std::mem::replace(&mut first, false);
         match nums {
             Ok(v) if v.len() == 5 && v.iter().all(|x| x.is_finite()) => {
                 world.push(Vector3::new(v[0], v[1], v[2]));
                 image.push(Vector2::new(v[3], v[4]));
             }
-            _ if n == 0 => {} // header
+            _ if was_first && is_header(&f) => {}
             _ => bail!(
-                "{}: line {}: expected 5 numbers X,Y,Z,u,v, got '{line}'",
+                "{}: line {}: expected 5 numbers X,Y,Z,u,v, got '{line}'{}",
                 path.display(),
-                n + 1
+                n + 1,
+                if was_first {
+                    " (a header line must name the 5 columns, e.g. X,Y,Z,u,v)"
+                } else {
+                    ""
+                }
             ),
         }
     }
     Ok((world, image))
+}
+
+/// A header of column names: five non-empty fields, none of which reads as a number.
+fn is_header(fields: &[&str]) -> bool {
+    fields.len() == 5
+        && fields
+            .iter()
+            .all(|f| !f.is_empty() && f.parse::<f64>().is_err())
 }
 
 /// Calibrates as `args` asks and returns the report (no printing).
@@ -185,45 +234,106 @@ pub fn calibrate(args: &Args) -> anyhow::Result<Report> {
         let rms = reprojection_rms(&cam, &world, &image);
         return Ok(report("dlt", &cam, rms, world.len(), Vec::new()));
     }
-    let spec = args
-        .checkerboard
-        .as_deref()
-        .ok_or_else(|| anyhow!("give --correspondences <CSV> or --checkerboard <IMAGES>"))?;
+    let spec = args.checkerboard.as_deref().ok_or_else(|| {
+        anyhow!(
+            "no input: give --correspondences <CSV> (3D-2D points X,Y,Z,u,v; DLT) or \
+             --checkerboard <DIR|glob> (images of a checkerboard; Zhang)"
+        )
+    })?;
     let files = list_frames(spec)?;
     let (cols, rows_) = args.squares;
     let s = args.square_size;
     let mut views = Vec::new();
+    let mut used = Vec::new();
+    let mut skipped = Vec::new();
+    // every view's fate, in file order, for the error when too few are usable
+    let mut list = String::new();
     for f in &files {
-        let img = GreyImage::load(f)?;
-        let corners =
-            checkerboard::detect(&img, cols, rows_).with_context(|| format!("{}", f.display()))?;
-        let plane = (0..cols * rows_)
-            .map(|j| Vector2::new((j % cols) as f64 * s, (j / cols) as f64 * s))
-            .collect();
-        views.push(zhang::View {
-            plane,
-            image: corners,
-        });
+        let corners = GreyImage::load(f)
+            .map_err(|e| format!("cannot read the image: {e:#}"))
+            .and_then(|img| checkerboard::detect(&img, cols, rows_).map_err(|e| e.to_string()));
+        match corners {
+            Ok(corners) => {
+                let plane = (0..cols * rows_)
+                    .map(|j| Vector2::new((j % cols) as f64 * s, (j / cols) as f64 * s))
+                    .collect();
+                views.push(zhang::View {
+                    plane,
+                    image: corners,
+                });
+                used.push(f.display().to_string());
+                list.push_str(&format!("\n  {}: usable", f.display()));
+            }
+            Err(reason) => {
+                list.push_str(&format!("\n  {}: {reason}", f.display()));
+                skipped.push(SkippedView {
+                    file: f.display().to_string(),
+                    reason,
+                });
+            }
+        }
+    }
+    if views.len() < 3 {
+        bail!(
+            "{} usable checkerboard view(s) of {} ({cols}x{rows_} inner corners), need at least 3:{list}",
+            views.len(),
+            files.len()
+        );
     }
     let cal = zhang::calibrate(&views)
-        .with_context(|| format!("calibrating from {} checkerboard images", files.len()))?;
+        .with_context(|| format!("calibrating from {} checkerboard images", views.len()))?;
     let poses = cal
         .cameras
         .iter()
-        .zip(&files)
-        .map(|(c, f)| ViewPose {
-            file: f.display().to_string(),
-            r: rows(&c.r),
-            t: [c.t.x, c.t.y, c.t.z],
+        .zip(&used)
+        .zip(&views)
+        .map(|((c, f), v)| {
+            let world: Vec<_> = v
+                .plane
+                .iter()
+                .map(|p| Vector3::new(p.x, p.y, 0.0))
+                .collect();
+            ViewPose {
+                file: f.clone(),
+                r: rows(&c.r),
+                t: [c.t.x, c.t.y, c.t.z],
+                rms: reprojection_rms(c, &world, &v.image),
+            }
         })
         .collect();
-    Ok(report(
+    let mut r = report(
         "zhang",
         &cal.cameras[0],
         cal.rms,
-        cols * rows_ * files.len(),
+        cols * rows_ * views.len(),
         poses,
-    ))
+    );
+    r.skipped = skipped;
+    r.warnings.extend(orientation_warning(&views, cols, rows_));
+    Ok(r)
+}
+
+/// A warning when the board's X axis (the C of `--squares CxR`) runs down rather than across
+/// the image in most views, the sign of a board given as RxC. A square board cannot tell.
+fn orientation_warning(views: &[zhang::View], cols: usize, rows: usize) -> Option<String> {
+    if cols == rows {
+        return None;
+    }
+    let down = views
+        .iter()
+        .filter(|v| {
+            let x = v.image[cols - 1] - v.image[0];
+            x.y.abs() > x.x.abs()
+        })
+        .count();
+    (2 * down > views.len()).then(|| {
+        format!(
+            "the board's X axis ({cols} corners, the first number of --squares) runs down the \
+             image in {down} of {} views: --squares counts the corners across the image first; \
+             is the board {rows}x{cols}? (the intrinsics do not change, the poses' axes do)",
+            views.len()
+        )
+    })
 }
 
 /// Runs `vservo calibrate`.
@@ -251,6 +361,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     println!("t {:.6} {:.6} {:.6}", r.t[0], r.t[1], r.t[2]);
     println!("reprojection RMS {:.4} px", r.rms);
+    for v in &r.views {
+        println!("view {}: RMS {:.4} px", v.file, v.rms);
+    }
+    for v in &r.skipped {
+        println!("skipped {}: {}", v.file, v.reason);
+    }
+    for w in &r.warnings {
+        eprintln!("warning: {w}");
+    }
     Ok(())
 }
 
