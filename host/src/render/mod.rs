@@ -16,6 +16,7 @@
 //!
 //! Rows are rendered in parallel (rayon); the result does not depend on the thread count.
 
+pub mod lens;
 pub mod scene;
 pub mod sensor;
 pub mod targets;
@@ -25,10 +26,11 @@ pub use scene::{Attachment, Light, Marker, MarkerShape, Material, Object, Patter
 pub use sensor::{Lighting, LightingChange, OptionError, RenderOptions};
 pub use targets::{scenario_scene, TargetError};
 
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::Isometry3;
 use rayon::prelude::*;
 
 use crate::robot::camera::Intrinsics;
+use crate::vision::calib::Distortion;
 use crate::vision::GreyImage;
 use trace::Prepared;
 
@@ -56,6 +58,17 @@ pub fn radiance(
     k: &Intrinsics,
     opts: &RenderOptions,
 ) -> GreyImage {
+    radiance_through(scene, camera_pose, k, &Distortion::default(), opts)
+}
+
+/// [`radiance`] through a lens with distortion `lens` ([`lens`]).
+pub(crate) fn radiance_through(
+    scene: &Scene,
+    camera_pose: &Isometry3<f64>,
+    k: &Intrinsics,
+    lens: &Distortion,
+    opts: &RenderOptions,
+) -> GreyImage {
     let (w, h) = (k.width as usize, k.height as usize);
     let bg = opts.background;
     let usable = k.fx.is_finite() && k.fy.is_finite() && k.fx > 0.0 && k.fy > 0.0;
@@ -67,6 +80,7 @@ pub fn radiance(
     let tracer = Tracer {
         prepared: &prepared,
         k,
+        lens,
         background: bg,
     };
 
@@ -117,6 +131,7 @@ pub fn radiance(
 struct Tracer<'a, 'b> {
     prepared: &'a [Prepared<'b>],
     k: &'a Intrinsics,
+    lens: &'a Distortion,
     background: f32,
 }
 
@@ -124,11 +139,9 @@ impl Tracer<'_, '_> {
     /// Radiance and surface id (0: nothing; else 8 * (object + 1) + face) at real pixel (u, v).
     #[inline]
     fn sample(&self, u: f64, v: f64) -> (f32, u32) {
-        let d = Vector3::new(
-            (u - self.k.u0) / self.k.fx,
-            (v - self.k.v0) / self.k.fy,
-            1.0,
-        );
+        let Some(d) = lens::ray(self.k, self.lens, u, v) else {
+            return (self.background, 0);
+        };
         let mut best: Option<(usize, trace::Hit)> = None;
         for (i, p) in self.prepared.iter().enumerate() {
             if let Some(hit) = p.intersect(&d) {

@@ -1,10 +1,14 @@
-//! Checkerboard corner detection for Zhang's calibration: Harris corners, kept only where the
-//! neighbourhood looks like a checkerboard X-junction, ordered into the `cols x rows` grid of
-//! inner corners through a homography, and refined to sub-pixel accuracy.
+//! Checkerboard corner detection for Zhang's calibration: saddle points of the smoothed image
+//! ([`super::saddle`]), kept only where the neighbourhood looks like a checkerboard
+//! X-junction, ordered into the `cols x rows` grid of inner corners through a homography, and
+//! refined to sub-pixel accuracy.
 //!
-//! X-junction test: on a circle of radius r around the candidate the grey level crosses its
-//! mean exactly 4 times (dark, light, dark, light). The board's outer corners against the white
-//! margin (L-corners, 2 crossings) and texture blobs fail it.
+//! X-junction test: on circles of radius 4 and 6 px around the candidate (each sample the mean
+//! of three radii, against sensor noise) the grey level runs dark, light, dark, light: exactly
+//! 4 runs, a sample counting only when it is clearly on one side of the mid-level (a band of
+//! ±15 % of the contrast around it, so noise near the mid-level cannot add runs), and the
+//! profile nearly repeats half a turn on (a junction is point-symmetric). The board's outer
+//! corners against the white margin (L-corners, 2 runs) and texture blobs fail it.
 //!
 //! Grid ordering: the four extreme corners of the grid are the convex-hull points spanning the
 //! largest quadrilateral; a homography from the ideal grid to them predicts every inner
@@ -15,8 +19,9 @@
 
 use nalgebra::{Matrix3, Vector2};
 
+use super::saddle::saddle_points;
 use super::zhang::homography;
-use crate::vision::features::{gaussian_blur, harris_corners, refine_corner};
+use crate::vision::features::{gaussian_blur, refine_corner};
 use crate::vision::image::GreyImage;
 use crate::vision::VisionError;
 
@@ -29,11 +34,11 @@ pub fn detect(img: &GreyImage, cols: usize, rows: usize) -> Result<Vec<Vector2<f
         ));
     }
     let smooth = gaussian_blur(img, 1.0);
-    let candidates = harris_corners(&smooth, 1.5, 4, 0.02, 8 * n + 50);
+    let candidates = saddle_points(img, 1.5, 3, 0.03, 10 * n + 100);
     let mut x: Vec<(Vector2<f64>, f32)> = candidates
         .iter()
-        .filter(|c| is_x_junction(&smooth, c.u, c.v))
-        .map(|c| (Vector2::new(f64::from(c.u), f64::from(c.v)), c.response))
+        .filter(|c| is_x_junction(&smooth, c.p.x as f32, c.p.y as f32))
+        .map(|c| (c.p, c.response))
         .collect();
     if x.len() < n {
         return Err(VisionError::Calibration(format!(
@@ -63,25 +68,45 @@ pub fn detect(img: &GreyImage, cols: usize, rows: usize) -> Result<Vec<Vector2<f
 }
 
 fn is_x_junction(img: &GreyImage, u: f32, v: f32) -> bool {
+    const N: usize = 32;
     for r in [4.0f32, 6.0] {
-        const N: usize = 32;
         let s: Vec<f32> = (0..N)
             .map(|k| {
                 let a = std::f32::consts::TAU * k as f32 / N as f32;
-                img.sample(u + r * a.cos(), v + r * a.sin())
+                let (c, sn) = (a.cos(), a.sin());
+                [r - 1.0, r, r + 1.0]
+                    .iter()
+                    .map(|&q| img.sample(u + q * c, v + q * sn))
+                    .sum::<f32>()
+                    / 3.0
             })
             .collect();
         let (lo, hi) = s
             .iter()
             .fold((f32::MAX, f32::MIN), |(l, h), &p| (l.min(p), h.max(p)));
-        if hi - lo < 30.0 {
+        let contrast = hi - lo;
+        if contrast < 30.0 {
             return false;
         }
         let mid = 0.5 * (lo + hi);
-        let crossings = (0..N)
-            .filter(|&k| (s[k] > mid) != (s[(k + 1) % N] > mid))
+        let band = 0.15 * contrast;
+        // the sides of the clearly dark or light samples, in order round the circle
+        let sides: Vec<bool> = s
+            .iter()
+            .filter(|&&p| (p - mid).abs() > band)
+            .map(|&p| p > mid)
+            .collect();
+        let runs = (0..sides.len())
+            .filter(|&k| sides[k] != sides[(k + 1) % sides.len()])
             .count();
-        if crossings != 4 {
+        if runs != 4 {
+            return false;
+        }
+        let asym = (0..N)
+            .map(|k| (s[k] - s[(k + N / 2) % N]).abs())
+            .sum::<f32>()
+            / N as f32;
+        if asym > 0.25 * contrast {
             return false;
         }
     }

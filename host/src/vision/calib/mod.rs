@@ -4,14 +4,18 @@
 //! detection.
 //!
 //! Conventions: camera point `P = R Pw + t` [3.3]; pixel `(u, v, 1) ~ K P` with
-//! `K = [[fx, skew, u0], [0, fy, v0], [0, 0, 1]]` [3.4]; no lens distortion is modelled (the
-//! reference modelled none).
+//! `K = [[fx, skew, u0], [0, fy, v0], [0, 0, 1]]` [3.4]. The reference modelled no lens
+//! distortion; Zhang's calibration here also estimates OpenCV's five Brown–Conrady
+//! coefficients ([`distortion`]), the DLT does not.
 
 pub mod checkerboard;
+pub mod distortion;
 pub mod dlt;
 pub mod lm;
+pub mod saddle;
 pub mod zhang;
 
+pub use distortion::{undistort_points, Distortion};
 pub use zhang::PlanarCalibration;
 
 use nalgebra::{Matrix3, Matrix3x4, Rotation3, Vector2, Vector3};
