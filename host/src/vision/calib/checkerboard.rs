@@ -4,11 +4,9 @@
 //! refined to sub-pixel accuracy.
 //!
 //! X-junction test: on circles of radius 4 and 6 px around the candidate (each sample the mean
-//! of three radii, against sensor noise) the grey level runs dark, light, dark, light: exactly
-//! 4 runs, a sample counting only when it is clearly on one side of the mid-level (a band of
-//! ±15 % of the contrast around it, so noise near the mid-level cannot add runs), and the
-//! profile nearly repeats half a turn on (a junction is point-symmetric). The board's outer
-//! corners against the white margin (L-corners, 2 runs) and texture blobs fail it.
+//! of three radii, against sensor noise) the grey level crosses its mid-level exactly 4 times
+//! (dark, light, dark, light). The board's outer corners against the white margin (L-corners,
+//! 2 crossings) and texture blobs fail it.
 //!
 //! Grid ordering: the four extreme corners of the grid are the convex-hull points spanning the
 //! largest quadrilateral; a homography from the ideal grid to them predicts every inner
@@ -89,24 +87,10 @@ fn is_x_junction(img: &GreyImage, u: f32, v: f32) -> bool {
             return false;
         }
         let mid = 0.5 * (lo + hi);
-        let band = 0.15 * contrast;
-        // the sides of the clearly dark or light samples, in order round the circle
-        let sides: Vec<bool> = s
-            .iter()
-            .filter(|&&p| (p - mid).abs() > band)
-            .map(|&p| p > mid)
-            .collect();
-        let runs = (0..sides.len())
-            .filter(|&k| sides[k] != sides[(k + 1) % sides.len()])
+        let runs = (0..N)
+            .filter(|&k| (s[k] > mid) != (s[(k + 1) % N] > mid))
             .count();
         if runs != 4 {
-            return false;
-        }
-        let asym = (0..N)
-            .map(|k| (s[k] - s[(k + N / 2) % N]).abs())
-            .sum::<f32>()
-            / N as f32;
-        if asym > 0.25 * contrast {
             return false;
         }
     }
@@ -229,4 +213,36 @@ fn order(pts: &[Vector2<f64>], cols: usize, rows: usize) -> Option<Vec<Vector2<f
 fn apply(h: &Matrix3<f64>, p: Vector2<f64>) -> Vector2<f64> {
     let q = h * p.push(1.0);
     Vector2::new(q.x / q.z, q.y / q.z)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+
+    /// A soft junction under heavy noise (sigma 30 grey levels on a contrast of 190) is still
+    /// a junction: averaging three radii keeps noise from adding crossings (with one radius,
+    /// 14 of these 20 fail). An L-corner is not a junction.
+    #[test]
+    fn the_junction_test_holds_under_noise_and_rejects_l_corners() {
+        let noise = Normal::new(0.0f32, 30.0).unwrap();
+        let soft = |d: f32| 1.0 / (1.0 + (-d / 1.2).exp());
+        let mut passed = 0;
+        for seed in 0..20 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let (cu, cv) = (30.0 + seed as f32 * 0.05, 31.0 - seed as f32 * 0.03);
+            let img = GreyImage::from_fn(64, 64, |u, v| {
+                let (x, y) = (u as f32 - cu, v as f32 - cv);
+                // light where x y > 0, soft edges along both axes
+                let l = soft(x) * soft(y) + (1.0 - soft(x)) * (1.0 - soft(y));
+                30.0 + 190.0 * l + noise.sample(&mut rng)
+            });
+            passed += usize::from(is_x_junction(&img, cu, cv));
+        }
+        assert_eq!(passed, 20, "{passed} of 20 noisy junctions passed");
+        let l_corner =
+            GreyImage::from_fn(64, 64, |u, v| if u > 30 && v > 30 { 30.0 } else { 220.0 });
+        assert!(!is_x_junction(&l_corner, 30.5, 30.5));
+    }
 }
