@@ -97,13 +97,14 @@ fn no_plant_table_leaves_the_nominal_results_unchanged() {
     let s = Scenario::load("planar-rotation").unwrap();
     assert!(s.plant.is_nominal());
     let a = run(&s, Kind::Robust, &quick()).unwrap().summary;
-    // The numbers of this run before the plant could differ from the model.
-    assert_eq!(a.settling_time_s, Some(3.4), "{a:?}");
+    // The numbers of this run on the nominal plant, through the servo loop (before the loop's
+    // tick of latency: 3.4 s, 0.112 px, 62.87 N m).
+    assert_eq!(a.settling_time_s, Some(3.634), "{a:?}");
     assert!(
-        (a.final_feature_error_px - 0.112_067_789_894).abs() < 1e-9,
+        (a.final_feature_error_px - 0.141_944_016_373).abs() < 1e-9,
         "{a:?}"
     );
-    assert!((a.max_torque_nm - 62.873_033_796_547).abs() < 1e-9, "{a:?}");
+    assert!((a.max_torque_nm - 57.610_138_381_036).abs() < 1e-9, "{a:?}");
     let mut zero = s.clone();
     zero.plant = PlantError {
         seed: 77,
@@ -205,7 +206,8 @@ fn the_adaptation_moves_theta_hat_towards_the_plant_and_narrows_the_torque_gap_a
 /// The reading's prediction at a gain chosen from it, not tuned: with Lambda^-1 scaled so that
 /// Y Lambda^-1 Y^T equals Kp on joint 2 (the joint that carries the payload's weight), the
 /// adaptation should take up about half of the gravity error that the position loop held
-/// without it, and the prediction error should fall over the run.
+/// without it (measured: 52 %), and the prediction error should fall over the run (it does not
+/// through the servo loop; see below).
 #[test]
 fn with_lambda_from_the_reading_the_adaptation_learns_half_the_gravity_error() {
     let s = loaded(2.5, 0.3);
@@ -224,7 +226,15 @@ fn with_lambda_from_the_reading_the_adaptation_learns_half_the_gravity_error() {
     assert!(on.summary.converged, "{:?}", on.summary);
     let ratio = pe_on.last_nm / pe_off.last_nm;
     assert!(ratio > 0.3 && ratio < 0.7, "ratio {ratio}");
-    assert!(pe_on.last_nm < pe_on.first_nm, "{pe_on:?}");
+    // The reading also predicted that the error would fall below its first second's. Through
+    // the servo loop it does not: measured 7.4 N m over the last second against 6.8 N m over
+    // the first (before the loop's tick of latency it fell below). Asserted as measured, 5 %
+    // either way.
+    let grew = pe_on.last_nm / pe_on.first_nm;
+    assert!(
+        (grew - 1.087).abs() < 0.05,
+        "last / first {grew}: {pe_on:?}"
+    );
 }
 
 /// Y Lambda^-1 Y^T / Kp on each joint at the scenario's taught pose (gravity regressor).

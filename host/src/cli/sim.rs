@@ -471,7 +471,8 @@ fn print_summary(m: &crate::sim::Summary) {
     );
 }
 
-/// The exact-feature study: drives and encoders modelled directly, control at 1 kHz.
+/// The exact-feature study: the servo loop at `--rate` (1 kHz by default) on the simulated arm,
+/// drives and encoders modelled directly.
 fn run_direct(args: &Args, s: &Scenario, out: &Path, plot_dir: &Path) -> anyhow::Result<()> {
     anyhow::ensure!(
         args.features == FeatureMode::Exact,
@@ -481,9 +482,15 @@ fn run_direct(args: &Args, s: &Scenario, out: &Path, plot_dir: &Path) -> anyhow:
         args.faults.is_empty(),
         "--fault needs the mock bus (--bus v2 or legacy)"
     );
+    anyhow::ensure!(
+        args.rate.is_finite() && (50.0..=5000.0).contains(&args.rate),
+        "the control rate must be in [50, 5000] Hz, got {}",
+        args.rate
+    );
     let opts = RunOptions {
         duration_s: args.duration,
         stop_when_settled_s: (!args.full).then_some(3.0),
+        rate_hz: args.rate,
         ..Default::default()
     };
     let r = crate::sim::run(s, args.controller, &opts)?;

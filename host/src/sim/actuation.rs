@@ -1,125 +1,129 @@
-//! From controller torques to the arm, and from the arm to measured joint states.
+//! The simulated motors: the joints the servo loop drives when the simulation models the drives
+//! directly (no bus). The loop's volts (its torques turned into volts by [5.3] with the host's
+//! model of the drives) become H-bridge duties of the arm's own drives, which turn them into
+//! torque through back-EMF and the current limit; the joint angles come back through the
+//! quantised encoders. With a motor error the torque applied is therefore not the torque the
+//! controller asked for, as on a real arm.
 
-use crate::robot::{Arm, Drive, Drives, JointState};
+use crate::bus::BusStats;
+use crate::robot::{Arm, Drive};
+use crate::servo::{JointBus, JointReading};
 use nalgebra::Vector6;
 
-/// The path between controller and arm. Implementations decide how torques become drive
-/// commands (volts by [5.3], duties, bus frames) and how joint states are measured.
-pub trait Actuation {
-    /// Sets the torques the controller asked for; they act until the next call.
-    fn command(&mut self, arm: &Arm, tau: &Vector6<f64>, measured: &JointState);
-    /// Advances the arm by one plant step of dt.
-    fn step(&mut self, arm: &mut Arm, dt: f64);
-    /// The joint state as the controller sees it.
-    fn measure(&mut self, arm: &Arm, dt: f64) -> JointState;
-}
-
-/// Torques to volts by [5.3] (with the measured velocity), volts to quantised H-bridge duties,
-/// and back through back-EMF and the current limit; joint angles from quantised encoders and
-/// velocities as a filtered difference of them (what a joint board reports).
+/// The arm's drives and encoders as a [`JointBus`]; the arm itself is integrated by the
+/// backend between ticks ([`SimDrives::step`]) on the duty of the latest exchange.
 #[derive(Debug, Clone)]
-pub struct DirectDrives {
-    /// The drives the host believes it has, which turn torques into volts; None: the arm's own
-    /// (the host's model of the drives is exact).
-    model: Option<Drives>,
+pub struct SimDrives {
+    /// The simulated arm.
+    pub arm: Arm,
     duty: Vector6<f64>,
-    last_q: Option<Vector6<f64>>,
-    vel: Vector6<f64>,
-    /// Time constant of the velocity filter (s).
-    pub velocity_filter_s: f64,
+    cycles: u64,
 }
 
-impl Default for DirectDrives {
-    fn default() -> Self {
-        DirectDrives {
-            model: None,
+impl SimDrives {
+    /// The drives of `arm`, at rest (duty 0).
+    pub fn new(arm: Arm) -> SimDrives {
+        SimDrives {
+            arm,
             duty: Vector6::zeros(),
-            last_q: None,
-            vel: Vector6::zeros(),
-            velocity_filter_s: 0.002,
+            cycles: 0,
+        }
+    }
+
+    /// The duty applied now (fractions of full scale).
+    pub fn duty(&self) -> Vector6<f64> {
+        self.duty
+    }
+
+    /// Advances the arm by `dt` on the applied duty.
+    pub fn step(&mut self, dt: f64) {
+        self.arm.step(dt, &Drive::Duty(self.duty));
+    }
+
+    fn reading(&self) -> JointReading {
+        JointReading {
+            q: self.arm.drives.quantise(&self.arm.state.q),
+            answered: [true; 6],
+            latched_fault: None,
+            board_reset: None,
+            errors: 0,
         }
     }
 }
 
-impl DirectDrives {
-    /// Drives whose torques become volts by the host's model `model` of them ([5.3] with its
-    /// torque constants), while the arm's own drives turn the volts into torque: with a motor
-    /// error the torque applied is not the torque asked for, as on a real arm.
-    pub fn with_model(model: Drives) -> DirectDrives {
-        DirectDrives {
-            model: Some(model),
-            ..DirectDrives::default()
+impl JointBus for SimDrives {
+    fn describe(&self) -> String {
+        "simulated drives (H-bridges and encoders modelled directly)".into()
+    }
+
+    fn len(&self) -> usize {
+        6
+    }
+
+    /// The arm is where the simulation put it: `home` is where it already is.
+    fn start(
+        &mut self,
+        _watchdog_ms: u16,
+        _home: Option<&Vector6<f64>>,
+    ) -> Result<JointReading, crate::servo::joints::JointError> {
+        self.duty = Vector6::zeros();
+        Ok(self.reading())
+    }
+
+    fn exchange(
+        &mut self,
+        volts: &Vector6<f64>,
+    ) -> Result<JointReading, crate::servo::joints::JointError> {
+        // A non-finite volt stops its joint, as a board's duty clamp would.
+        let v = volts.map(|v| if v.is_finite() { v } else { 0.0 });
+        self.duty = self.arm.drives.duty(&v);
+        self.cycles += 1;
+        Ok(self.reading())
+    }
+
+    fn stop(&mut self, _hard: bool) -> Result<(), crate::servo::joints::JointError> {
+        self.duty = Vector6::zeros();
+        Ok(())
+    }
+
+    fn stats(&self) -> BusStats {
+        BusStats {
+            cycles: self.cycles,
+            ..BusStats::default()
         }
     }
-}
 
-impl Actuation for DirectDrives {
-    fn command(&mut self, arm: &Arm, tau: &Vector6<f64>, measured: &JointState) {
-        let d = self.model.as_ref().unwrap_or(&arm.drives);
-        self.duty = d.duty(&d.torque_to_volts(&measured.qd, tau));
-    }
-
-    fn step(&mut self, arm: &mut Arm, dt: f64) {
-        arm.step(dt, &Drive::Duty(self.duty));
-    }
-
-    fn measure(&mut self, arm: &Arm, dt: f64) -> JointState {
-        let q = arm.drives.quantise(&arm.state.q);
-        if let Some(prev) = self.last_q {
-            let raw = (q - prev) / dt;
-            let a = dt / (self.velocity_filter_s + dt);
-            self.vel += (raw - self.vel) * a;
-        }
-        self.last_q = Some(q);
-        JointState { q, qd: self.vel }
-    }
-}
-
-/// Torques straight into the arm and exact joint states (for checking a controller without the
-/// drives in the way).
-#[derive(Debug, Clone, Default)]
-pub struct IdealTorque {
-    tau: Vector6<f64>,
-}
-
-impl Actuation for IdealTorque {
-    fn command(&mut self, _arm: &Arm, tau: &Vector6<f64>, _measured: &JointState) {
-        self.tau = *tau;
-    }
-
-    fn step(&mut self, arm: &mut Arm, dt: f64) {
-        arm.step(dt, &Drive::Torque(self.tau));
-    }
-
-    fn measure(&mut self, arm: &Arm, _dt: f64) -> JointState {
-        arm.state
+    fn port(&self) -> String {
+        "simulated drives".into()
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::robot::Robot;
+    use crate::robot::{Drives, Robot};
 
-    /// With the host's model of the drives, a motor whose torque constant is 20 % high gives 20 %
-    /// more torque than asked; with the arm's own drives (no model) the error would cancel.
+    /// The host turns torques into volts with its model of the drives; a motor whose torque
+    /// constant is 20 % high then gives 20 % more torque than asked. With the arm's own drives
+    /// as the model the error would cancel.
     #[test]
     fn torques_become_volts_by_the_hosts_model_of_the_drives() {
         let robot = Robot::puma560();
         let nominal = Drives::puma(&robot);
         let mut arm = Arm::new(robot, Vector6::zeros());
         arm.drives.ke *= 1.2;
+        let own = arm.drives.clone();
+        let mut joints = SimDrives::new(arm);
         let tau = Vector6::new(20.0, 30.0, 15.0, 2.0, 2.0, 1.0);
-        let still = JointState {
-            q: Vector6::zeros(),
-            qd: Vector6::zeros(),
+        let still = Vector6::zeros();
+        let mut produced = |model: &Drives| {
+            joints
+                .exchange(&model.torque_to_volts(&still, &tau))
+                .unwrap();
+            joints.arm.drives.torque(&joints.duty(), &still)
         };
-        let produced = |act: &mut DirectDrives| {
-            act.command(&arm, &tau, &still);
-            arm.drives.torque(&act.duty, &still.qd)
-        };
-        let with_model = produced(&mut DirectDrives::with_model(nominal));
-        let exact = produced(&mut DirectDrives::default());
+        let with_model = produced(&nominal);
+        let exact = produced(&own);
         for i in 0..6 {
             // PWM quantisation: about 0.3 N m on the large joints, 0.05 N m on the wrists.
             assert!(
@@ -129,5 +133,19 @@ mod tests {
             );
             assert!((exact[i] - tau[i]).abs() < 0.4, "joint {}", i + 1);
         }
+    }
+
+    /// A stop sets every duty to 0, and a non-finite volt drives nothing.
+    #[test]
+    fn stop_and_bad_volts_leave_the_motors_unpowered() {
+        let mut joints = SimDrives::new(Arm::new(Robot::puma560(), Vector6::zeros()));
+        joints.exchange(&Vector6::repeat(10.0)).unwrap();
+        assert!(joints.duty().iter().all(|d| *d > 0.0));
+        joints.stop(false).unwrap();
+        assert_eq!(joints.duty(), Vector6::zeros());
+        let mut v = Vector6::repeat(10.0);
+        v[2] = f64::NAN;
+        joints.exchange(&v).unwrap();
+        assert_eq!(joints.duty()[2], 0.0);
     }
 }

@@ -678,6 +678,13 @@ pub fn run_chain<'h>(
     if report.end.is_fault() && !matches!(report.end, EndReason::FeaturesLost) {
         summary.converged = false;
     }
+    summary.ran_through(
+        &format!(
+            "servo::run, whole chain ({:?} features, {:?} bus)",
+            opts.features, opts.bus
+        ),
+        &report,
+    );
     let trace = std::mem::take(&mut backend.eval.trace);
     drop(backend);
     Ok(ChainResult {

@@ -200,6 +200,9 @@ impl Evaluator {
             max_torque_nm: self.max_tau,
             sim_time_s: sim_time,
             wall_time_s,
+            backend: String::new(),
+            loop_ticks: 0,
+            loop_end: String::new(),
         }
     }
 }

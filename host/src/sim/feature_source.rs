@@ -22,6 +22,9 @@ pub struct SceneView<'a> {
 pub trait FeatureSource {
     /// Features available at `view.t`, if a new measurement arrived.
     fn poll(&mut self, view: &SceneView) -> Option<Vec<Feature>>;
+    /// Delay from a frame's exposure to its delivery (s): the loop dates each measurement by
+    /// its exposure, to predict from the joints at that instant [4.20].
+    fn latency_s(&self) -> f64;
 }
 
 /// Exact projection of the target points by the true camera, sampled at the frame rate,
@@ -102,6 +105,10 @@ impl ExactProjection {
 }
 
 impl FeatureSource for ExactProjection {
+    fn latency_s(&self) -> f64 {
+        self.latency_s
+    }
+
     fn poll(&mut self, view: &SceneView) -> Option<Vec<Feature>> {
         if view.t + 1e-9 >= self.next_exposure {
             let f = self.expose(view);

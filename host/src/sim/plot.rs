@@ -682,6 +682,7 @@ mod tests {
                 max_torque_nm: 10.0,
                 sim_time_s: 2.0,
                 wall_time_s: 0.1,
+                ..Default::default()
             },
             trace,
             desired_px: desired,

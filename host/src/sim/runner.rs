@@ -1,23 +1,22 @@
-//! The simulation loop and its summary.
+//! A simulated run: its settings, the controllers' model of a scenario, and the summary.
 //!
-//! Rates: the arm at `plant_dt` (1 kHz, RK4), the controller every `control_every` plant steps
-//! (1 kHz by default; the loop accepts anything down to 200 Hz), the camera at the scenario's
-//! frame rate with one frame of latency. The error that counts is the true one: the mean pixel
-//! distance of the (noise-free) projected features from the desired ones.
+//! Every run goes through the servo loop ([`crate::servo::run`]) with the simulator as its
+//! backend ([`super::exact_backend`]). Rates: the arm at `plant_dt` (1 kHz, RK4), the loop at
+//! `rate_hz` (1 kHz by default: the whole chain's default and the rate of every exact-feature
+//! table; the scenarios name no control rate), the camera at the scenario's frame rate with one
+//! frame of latency. The error that counts is the true one: the mean pixel distance of the
+//! (noise-free) projected features from the desired ones.
 
-use super::actuation::{Actuation, DirectDrives};
-use super::evaluate::Evaluator;
-use super::feature_source::{ExactProjection, FeatureSource, SceneView};
+use super::feature_source::ExactProjection;
 use super::plant_error::SimArm;
 use super::scenario::{DepthChoice, Scenario};
 use super::world::World;
 use crate::control::depth::DepthSource;
 use crate::control::{
-    proportional, quasi_newton, robust, Adaptation, ControlInput, Controller, Feature, Kind,
-    VisualModel,
+    proportional, quasi_newton, robust, Adaptation, Controller, Kind, VisualModel,
 };
 use crate::robot::camera::Camera;
-use crate::robot::{fkine, Robot};
+use crate::robot::Robot;
 use nalgebra::Vector2;
 use serde::Serialize;
 
@@ -26,8 +25,8 @@ use serde::Serialize;
 pub struct RunOptions {
     /// Arm integration step (s).
     pub plant_dt: f64,
-    /// Controller period in plant steps.
-    pub control_every: usize,
+    /// The servo loop's rate (Hz).
+    pub rate_hz: f64,
     /// Overrides the scenario's duration (s).
     pub duration_s: Option<f64>,
     /// End a static-target run once the error has stayed under the settling band this long (s).
@@ -40,13 +39,18 @@ impl Default for RunOptions {
     fn default() -> Self {
         RunOptions {
             plant_dt: 1e-3,
-            control_every: 1,
+            rate_hz: DEFAULT_RATE_HZ,
             duration_s: None,
             stop_when_settled_s: Some(3.0),
             trace_every_frames: 1,
         }
     }
 }
+
+/// The loop rate of a simulated run (Hz): the whole chain's default, at which every
+/// exact-feature table of docs/reproduction.md is stated. The live loop's default is 200 Hz
+/// (`vservo sim --rate 200` runs a scenario there).
+pub const DEFAULT_RATE_HZ: f64 = 1000.0;
 
 /// Features closer than this to the desired ones (mean, px) count as converged.
 pub const CONVERGED_PX: f64 = 2.0;
@@ -56,7 +60,7 @@ pub const SETTLING_FRACTION: f64 = 0.02;
 pub const WRONG_POSE_CM: f64 = 1.0;
 
 /// The JSON summary of a run.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, PartialEq, Default)]
 pub struct Summary {
     /// Scenario name.
     pub scenario: String,
@@ -92,6 +96,25 @@ pub struct Summary {
     pub sim_time_s: f64,
     /// Wall-clock time (s).
     pub wall_time_s: f64,
+    /// Which loop and backend ran (the servo loop with the exact-feature simulator, or the
+    /// whole chain).
+    pub backend: String,
+    /// Ticks the servo loop ran.
+    pub loop_ticks: u64,
+    /// Why the servo loop ended (its `EndReason`, kebab-case).
+    pub loop_end: String,
+}
+
+impl Summary {
+    /// Records which loop ran the run and how it ended.
+    pub fn ran_through(&mut self, backend: &str, report: &crate::servo::LoopReport) {
+        self.backend = backend.to_string();
+        self.loop_ticks = report.ticks;
+        self.loop_end = serde_json::to_value(&report.end)
+            .ok()
+            .and_then(|v| v.get("kind").and_then(|k| k.as_str().map(String::from)))
+            .unwrap_or_default();
+    }
 }
 
 /// One trace sample (per recorded camera frame).
@@ -249,8 +272,9 @@ pub fn run(s: &Scenario, kind: Kind, opts: &RunOptions) -> Result<SimResult, Run
     Ok(run_controller(s, &world, &plant, ctrl.as_mut(), opts))
 }
 
-/// Runs scenario `s` on `plant` with any controller, exact features and the drives modelled
-/// directly (the host converting torques to volts with the nominal drives).
+/// Runs scenario `s` on `plant` with any controller (built on [`controller_model`]), the
+/// scenario's exact features and the drives modelled directly, through the servo loop
+/// ([`super::exact_backend`]).
 pub fn run_controller(
     s: &Scenario,
     world: &World,
@@ -258,91 +282,7 @@ pub fn run_controller(
     ctrl: &mut dyn Controller,
     opts: &RunOptions,
 ) -> SimResult {
+    let model = controller_model(s, world, &model_robot(s));
     let mut source = ExactProjection::for_scenario(s, world);
-    run_with(
-        s,
-        world,
-        plant,
-        ctrl,
-        &mut source,
-        &mut DirectDrives::with_model(plant.model_drives()),
-        opts,
-    )
-}
-
-/// The loop, with any controller, feature source and actuation, on the simulated arm `plant`.
-pub fn run_with(
-    s: &Scenario,
-    world: &World,
-    plant: &SimArm,
-    ctrl: &mut dyn Controller,
-    source: &mut dyn FeatureSource,
-    act: &mut dyn Actuation,
-    opts: &RunOptions,
-) -> SimResult {
-    let wall = std::time::Instant::now();
-    let duration = opts.duration_s.unwrap_or(s.duration_s);
-    let mut arm = plant.arm(world.q_start);
-    let dt = opts.plant_dt;
-    let ctrl_dt = dt * opts.control_every as f64;
-    let mut measured = act.measure(&arm, dt);
-    ctrl.reset(&measured.q);
-    let mut features: Vec<Feature> = vec![];
-    let mut new_frame = false;
-    let mut eval = Evaluator::new(
-        s,
-        duration,
-        opts.stop_when_settled_s,
-        opts.trace_every_frames,
-    );
-    let mut stopped = false;
-    let steps = (duration / dt).round() as usize;
-    for step in 0..steps {
-        let t = step as f64 * dt;
-        let cam = world.camera.pose(&fkine(&arm.robot, &arm.state.q));
-        let pts = world.points_at(t);
-        if let Some(f) = source.poll(&SceneView {
-            t,
-            camera_pose: &cam,
-            points: &pts,
-        }) {
-            features = f;
-            new_frame = true;
-        }
-        if step % opts.control_every == 0 && !features.is_empty() {
-            let desired = &world.desired_px;
-            let out = ctrl.step(&ControlInput {
-                features: &features,
-                new_frame,
-                desired,
-                q: measured.q,
-                qd: measured.qd,
-                dt: ctrl_dt,
-            });
-            new_frame = false;
-            eval.control(t, &out.tau, out.stopped);
-            eval.adapt(ctrl.adaptation());
-            stopped = out.stopped;
-            act.command(&arm, &out.tau, &measured);
-        } else if features.is_empty() {
-            // Before the first frame arrives the arm holds still under gravity compensation (the
-            // host's, from the nominal model).
-            let g = crate::robot::gravload(&plant.model, &measured.q);
-            act.command(&arm, &g, &measured);
-        }
-        if eval.sample(world, t, &cam, &pts, &arm.state.q, stopped) {
-            break;
-        }
-        act.step(&mut arm, dt);
-        measured = act.measure(&arm, dt);
-    }
-    let cam = world.camera.pose(&fkine(&arm.robot, &arm.state.q));
-    let summary = eval.finish(s, world, ctrl.name(), &cam, wall.elapsed().as_secs_f64());
-    SimResult {
-        summary,
-        trace: eval.trace,
-        desired_px: world.desired_px.clone(),
-        q_desired: world.q_desired.into(),
-        desired_camera_xyz: world.desired_camera.translation.vector.into(),
-    }
+    super::exact_backend::run(s, world, plant, ctrl, &model, &mut source, opts).0
 }
