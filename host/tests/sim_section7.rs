@@ -102,13 +102,35 @@ fn table_4_1_with_25_percent_error_in_every_entry_of_j_converges_within_30_s() {
     }
 }
 
+/// The 3D scene with one depth for every point, the taught 100 cm, as the live arm has it:
+/// IBVS on one depth has a spurious equilibrium about 70 cm from the goal in this scene. P
+/// settles there (it ends 70 cm from the pose, features kept); the robust law heads there too
+/// and loses a feature on the way; quasi-Newton, whose Broyden update learns the Jacobian from
+/// the measured motion instead, converges. The reference's outcome (P fails, robust converges)
+/// does not reproduce for the robust law (`reference_scene_3d_robust_converges`, ignored;
+/// docs/reproduction.md).
 #[test]
-fn scene_3d_proportional_loses_the_features_and_robust_converges() {
+fn scene_3d_with_one_taught_depth_p_stops_at_the_spurious_equilibrium_robust_loses_the_view() {
     let s = named("scene-3d");
     let p = go(&s, Kind::Proportional);
-    assert!(!p.converged && p.features_lost, "{p:?}");
+    assert!(!p.converged && !p.features_lost, "{p:?}");
+    assert!((p.final_pose_error_cm - 70.0).abs() < 5.0, "{p:?}");
+    let r = go(&s, Kind::Robust);
+    assert!(!r.converged && r.features_lost, "{r:?}");
     // The controlled stop: bounded torque (the drives' stall torque is at most 224 N m).
-    assert!(p.max_torque_nm <= 225.0);
+    assert!(r.max_torque_nm <= 225.0, "{r:?}");
+    let q = go(&s, Kind::QuasiNewton);
+    assert!(q.converged && q.final_pose_error_cm < 1.0, "{q:?}");
+}
+
+/// The reference's 3D scene: the robust law converges (and P fails). With one taught depth it
+/// does not (above).
+#[test]
+#[ignore = "does not reproduce with one taught depth: robust loses the view (docs/reproduction.md)"]
+fn reference_scene_3d_robust_converges() {
+    let s = named("scene-3d");
+    let p = go(&s, Kind::Proportional);
+    assert!(!p.converged, "{p:?}");
     let r = go(&s, Kind::Robust);
     assert!(r.converged && r.final_pose_error_cm < 1.0, "{r:?}");
 }
@@ -196,14 +218,40 @@ fn target_positions_robust_settles_before_quasi_newton_everywhere() {
     }
 }
 
+/// The moving rows: 30 x 20 cm at 80 cm is about 490 x 330 px of target motion. The robust
+/// law, with its target-velocity estimate (on by default for a moving target), follows at a
+/// mean error of a few pixels: measured 3.4 px (rectangle) and 4.4 px (ellipse), against
+/// 35.2 and 54.3 px without the estimate. It does not stay inside the 5 px tracking band, chosen
+/// before these runs: the error leaves it at the rectangle's corners and along the ellipse
+/// (7-11 px at worst), so neither row counts as converged and neither has a settling time
+/// (docs/reproduction.md). Asserted as measured, 1 px either way with the estimate, 5 px
+/// without.
 #[test]
-fn moving_rectangle_and_ellipse_are_followed_without_losing_features() {
-    for n in ["moving-rectangle", "moving-ellipse"] {
-        let r = go(&named(n), Kind::Robust);
-        assert!(r.converged && !r.features_lost, "{n}: {r:?}");
-        // 30 x 20 cm at 80 cm is about 490 x 330 px of target motion; with the target-velocity
-        // estimate the robust controller stays within a few tens of pixels.
-        assert!(r.mean_feature_error_px < 25.0, "{n}: {r:?}");
+fn moving_rectangle_and_ellipse_are_followed_with_the_velocity_estimate_but_not_inside_5_px() {
+    for (n, with_px, without_px) in [
+        ("moving-rectangle", 3.38, 35.15),
+        ("moving-ellipse", 4.37, 54.25),
+    ] {
+        let s = named(n);
+        assert!(s.uses_target_velocity_estimate());
+        let r = go(&s, Kind::Robust);
+        let mut off = s.clone();
+        off.target_velocity_estimate = Some(false);
+        let o = go(&off, Kind::Robust);
+        println!("{n}: with the estimate {r:?}\n{n}: without {o:?}");
+        assert_eq!(r.band_px, vservo::sim::runner::TRACKING_BAND_PX);
+        assert!(!r.features_lost && !o.features_lost, "{n}: {r:?}\n{o:?}");
+        assert!(
+            (r.mean_feature_error_px - with_px).abs() < 1.0,
+            "{n}: {r:?}"
+        );
+        assert!(
+            (o.mean_feature_error_px - without_px).abs() < 5.0,
+            "{n}: {o:?}"
+        );
+        assert!(!r.converged && r.settling_time_s.is_none(), "{n}: {r:?}");
+        let lag = r.lag_s.expect("a moving target's lag");
+        assert!((0.0..0.5).contains(&lag), "{n}: {r:?}");
     }
 }
 
@@ -234,9 +282,7 @@ fn arms_converged(s: &Scenario, k: Kind) -> usize {
 
 /// The three on-robot rows on those arms rank the laws as the reference found them: on
 /// translation + rotation the P law fails on most arms while quasi-Newton and the robust law
-/// converge; on the 3D scene the robust law converges most often.
-/// Measured: translation P 7, QN 8, robust 10; translation + rotation P 4, QN 9, robust 10;
-/// 3D scene P 1, QN 3, robust 5 (of 10).
+/// converge; on the 3D scene P fails on almost every arm.
 #[test]
 fn robot_rows_on_arms_with_a_model_error_p_fails_on_translation_and_rotation_qn_and_robust_converge(
 ) {
@@ -268,8 +314,14 @@ fn robot_rows_on_arms_with_a_model_error_p_fails_on_translation_and_rotation_qn_
         p <= 5 && q >= 8 && r == 10,
         "translation + rotation: P {p}, QN {q}, robust {r}"
     );
+    // The 3D scene with one taught depth: measured P 1, quasi-Newton 4, robust 4 of 10 (with
+    // each point's true depth the robust law led: P 1, QN 3, robust 5). Asserted as measured,
+    // one arm either way.
     let [p, q, r] = ok(3.0);
-    assert!(r > p && r > q, "3D scene: P {p}, QN {q}, robust {r} of 10");
+    assert!(
+        p <= 2 && (3..=5).contains(&q) && (3..=5).contains(&r),
+        "3D scene: P {p}, QN {q}, robust {r} of 10"
+    );
 }
 
 /// The initial-rotation row on the same arms: the reference's P failed at 30 deg and its

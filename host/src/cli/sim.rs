@@ -439,8 +439,20 @@ fn print_summary(m: &crate::sim::Summary) {
     );
     println!("  converged          {}", m.converged);
     match m.settling_time_s {
-        Some(t) => println!("  settling time      {t:.2} s"),
-        None => println!("  settling time      - (did not settle)"),
+        Some(t) => println!(
+            "  settling time      {t:.2} s (error inside {:.1} px from then on)",
+            m.band_px
+        ),
+        None => println!(
+            "  settling time      - (did not end inside {:.1} px)",
+            m.band_px
+        ),
+    }
+    if let Some(rms) = m.rms_after_settling_px {
+        println!("  after settling     RMS error {rms:.2} px");
+    }
+    if let Some(lag) = m.lag_s {
+        println!("  tracking lag       {lag:.3} s behind the moving target");
     }
     println!(
         "  feature error      initial {:.1} px, final {:.2} px, mean {:.2} px",

@@ -3,7 +3,9 @@
 //! features, tracked features, predictions). One evaluator serves the exact-feature runner and
 //! the whole chain, so their summaries compare like with like.
 
-use super::runner::{Summary, TraceSample, CONVERGED_PX, SETTLING_FRACTION, WRONG_POSE_CM};
+use super::runner::{
+    Summary, TraceSample, CONVERGED_PX, SETTLING_FRACTION, TRACKING_BAND_PX, WRONG_POSE_CM,
+};
 use super::scenario::{MotionKind, Scenario};
 use super::world::World;
 use crate::control::Adaptation;
@@ -43,7 +45,14 @@ pub struct Evaluator {
     pub trace: Vec<TraceSample>,
     last_t: f64,
     adaptation: Option<Adaptation>,
+    /// (t, true error px, camera position, desired camera position) at every frame, for the
+    /// error after settling and a moving target's lag.
+    frames_seen: Vec<(f64, f64, [f64; 3], [f64; 3])>,
 }
+
+/// Longest lag searched for (s): a few frames of latency and the loop's response are well
+/// inside it.
+const MAX_LAG_S: f64 = 2.0;
 
 impl Evaluator {
     /// An evaluator for scenario `s` over `duration` s; it asks to stop `stop_when_settled_s`
@@ -72,6 +81,17 @@ impl Evaluator {
             trace: Vec::new(),
             last_t: 0.0,
             adaptation: None,
+            frames_seen: Vec::new(),
+        }
+    }
+
+    /// The band the error must enter and stay in: for a static target max(CONVERGED_PX,
+    /// SETTLING_FRACTION x the initial error); for a moving one TRACKING_BAND_PX.
+    fn band(&self, e0: f64) -> f64 {
+        if self.moving {
+            TRACKING_BAND_PX
+        } else {
+            CONVERGED_PX.max(SETTLING_FRACTION * e0)
         }
     }
 
@@ -112,7 +132,13 @@ impl Evaluator {
         self.err2_sum += e * e;
         self.frames += 1;
         self.last_err = e;
-        let band = CONVERGED_PX.max(SETTLING_FRACTION * e0);
+        let band = self.band(e0);
+        self.frames_seen.push((
+            t,
+            e,
+            cam.translation.vector.into(),
+            world.desired_camera_at(t).translation.vector.into(),
+        ));
         if e > band {
             self.last_out_of_band = t;
         }
@@ -137,6 +163,51 @@ impl Evaluator {
         settled_long || hold_done || !q.iter().all(|x| x.is_finite())
     }
 
+    /// RMS of the true error over the frames after `ts` (None if there are none).
+    fn rms_after(&self, ts: f64) -> Option<f64> {
+        let after: Vec<f64> = self
+            .frames_seen
+            .iter()
+            .filter(|f| f.0 > ts)
+            .map(|f| f.1)
+            .collect();
+        (!after.is_empty())
+            .then(|| (after.iter().map(|e| e * e).sum::<f64>() / after.len() as f64).sqrt())
+    }
+
+    /// How far the camera trails the pose that sees the moving target as desired, after `ts`:
+    /// the delay tau (a whole number of frames, up to MAX_LAG_S) that brings the camera's path
+    /// closest to the desired camera's path delayed by tau, in the mean distance over the
+    /// frames whose delayed time is still after `ts`. None when too few frames follow `ts`.
+    fn lag_after(&self, ts: f64) -> Option<f64> {
+        let period = 1.0 / self.fps;
+        let idx: Vec<usize> = (0..self.frames_seen.len())
+            .filter(|&i| self.frames_seen[i].0 > ts)
+            .collect();
+        let first = *idx.first()?;
+        let max_shift = (MAX_LAG_S / period).round() as usize;
+        let dist = |a: &[f64; 3], b: &[f64; 3]| {
+            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+        };
+        let mut best: Option<(f64, usize)> = None;
+        for shift in 0..=max_shift {
+            let pairs: Vec<f64> = idx
+                .iter()
+                .filter(|&&i| i >= first + shift)
+                .map(|&i| dist(&self.frames_seen[i].2, &self.frames_seen[i - shift].3))
+                .collect();
+            // Half the window at least, so a long shift is not judged on a few frames.
+            if pairs.len() < (idx.len() / 2).max(2) {
+                break;
+            }
+            let mean = pairs.iter().sum::<f64>() / pairs.len() as f64;
+            if best.is_none_or(|(m, _)| mean < m) {
+                best = Some((mean, shift));
+            }
+        }
+        best.map(|(_, shift)| shift as f64 * period)
+    }
+
     /// The summary at the end of the run, with the arm's final camera pose `cam`.
     pub fn finish(
         &self,
@@ -148,7 +219,7 @@ impl Evaluator {
     ) -> Summary {
         let sim_time = self.last_t;
         let e0 = self.initial.unwrap_or(0.0);
-        let band = CONVERGED_PX.max(SETTLING_FRACTION * e0);
+        let band = self.band(e0);
         let lost = self.lost_at.is_some();
         let last_err = self.last_err;
         let want = world.desired_camera_at(sim_time);
@@ -170,18 +241,15 @@ impl Evaluator {
             self.frames as f64 + rest,
         );
         let mean = if frames > 0.0 { err_sum / frames } else { 0.0 };
-        let converged = !lost
-            && if self.moving {
-                mean < 100.0
-            } else {
-                last_err < band
-            };
+        // Converged: the error entered the band and stayed in it to the end, for a static and
+        // a moving target alike.
+        let converged = !lost && last_err < band && self.frames > 0;
+        let settling = converged.then_some(self.last_out_of_band);
         Summary {
             scenario: s.name.clone(),
             controller: controller.to_string(),
             converged,
-            settling_time_s: (!lost && last_err < band && !self.moving)
-                .then_some(self.last_out_of_band),
+            settling_time_s: settling,
             final_feature_error_px: last_err,
             mean_feature_error_px: mean,
             rms_feature_error_px: if frames > 0.0 {
@@ -200,6 +268,13 @@ impl Evaluator {
             max_torque_nm: self.max_tau,
             sim_time_s: sim_time,
             wall_time_s,
+            band_px: band,
+            rms_after_settling_px: settling.and_then(|ts| self.rms_after(ts)),
+            // After settling, or over the run's second half when the error did not stay in
+            // the band (a lag is still measurable).
+            lag_s: (self.moving && !lost)
+                .then(|| settling.unwrap_or(0.5 * sim_time))
+                .and_then(|ts| self.lag_after(ts)),
             backend: String::new(),
             loop_ticks: 0,
             loop_end: String::new(),

@@ -56,6 +56,12 @@ pub const DEFAULT_RATE_HZ: f64 = 1000.0;
 pub const CONVERGED_PX: f64 = 2.0;
 /// Settling band: within max(CONVERGED_PX, this fraction of the initial error).
 pub const SETTLING_FRACTION: f64 = 0.02;
+/// The band a moving target's tracking error (mean, px) must enter and stay in to count as
+/// followed. Chosen before measuring: the target's path (490 x 330 px at 80 cm, one lap in
+/// 23-45 s) moves the features by about 1.2 px per camera frame, and a loop that trails it by
+/// a few frames (the frame of latency, the tick's) is then 3-5 px behind; 5 px is that lag, a
+/// fifth of the tracker's 25 px window.
+pub const TRACKING_BAND_PX: f64 = 5.0;
 /// A camera further than this from the desired pose at "convergence" settled at a wrong pose.
 pub const WRONG_POSE_CM: f64 = 1.0;
 
@@ -66,10 +72,12 @@ pub struct Summary {
     pub scenario: String,
     /// Controller name.
     pub controller: String,
-    /// Features reached the desired ones (static target) or followed it (moving target) without
-    /// any being lost.
+    /// The error entered the band (`band_px`) and stayed in it to the end, without a feature
+    /// being lost: the features reached the desired ones (static target) or followed them
+    /// (moving target).
     pub converged: bool,
-    /// Time after which the error stayed in the settling band (None if it never did).
+    /// Time after which the error stayed in the band (`band_px`) to the end, for a static or a
+    /// moving target (None if it did not end in the band).
     pub settling_time_s: Option<f64>,
     /// Mean feature error at the end (px).
     pub final_feature_error_px: f64,
@@ -96,6 +104,15 @@ pub struct Summary {
     pub sim_time_s: f64,
     /// Wall-clock time (s).
     pub wall_time_s: f64,
+    /// The band (px) of `converged` and `settling_time_s`: max(2 px, 2 % of the initial error)
+    /// for a static target, [`TRACKING_BAND_PX`] for a moving one.
+    pub band_px: f64,
+    /// RMS of the mean feature error after the settling time (px; None if it did not settle).
+    pub rms_after_settling_px: Option<f64>,
+    /// A moving target: how far the camera trails the pose that sees the target as desired
+    /// (s, in whole camera frames), after settling or, if the error did not stay in the band,
+    /// over the run's second half; None for a static target or a lost feature.
+    pub lag_s: Option<f64>,
     /// Which loop and backend ran (the servo loop with the exact-feature simulator, or the
     /// whole chain).
     pub backend: String,
@@ -174,8 +191,20 @@ pub fn controller_model(s: &Scenario, world: &World, robot: &Robot) -> VisualMod
         (None, DepthChoice::Average) => DepthSource::Average,
         (None, DepthChoice::Online) => DepthSource::Online,
     };
-    VisualModel::new(robot.clone(), camera, world.desired_depths.clone(), depth)
-        .with_jacobian_error(s.jacobian_error, s.seed, s.jacobian_error_mode)
+    VisualModel::new(robot.clone(), camera, taught_depths(s, world), depth).with_jacobian_error(
+        s.jacobian_error,
+        s.seed,
+        s.jacobian_error_mode,
+    )
+}
+
+/// The depths the controller is given for the desired pose: the scenario's taught depth of the
+/// target centre (`desired_depth_cm`) for every point, as the live arm gets its configured
+/// `controller.desired_depth_cm` for every point (`vservo servo`). The true per-point depths of
+/// the world (`World::desired_depths`) are the simulator's, not the controller's: the live arm
+/// has no way to measure them.
+pub fn taught_depths(s: &Scenario, world: &World) -> Vec<f64> {
+    vec![s.desired_depth_cm / 100.0; world.desired_px.len()]
 }
 
 /// The scenario's error of the controller's camera mounting: a rotation by up to
@@ -223,7 +252,7 @@ pub fn robust_gains(s: &Scenario) -> robust::Gains {
         robust::Gains::default()
     };
     robust::Gains {
-        target_velocity: s.target_velocity_estimate,
+        target_velocity: s.uses_target_velocity_estimate(),
         max_joint_speed: s.max_joint_speed_rad_s.unwrap_or(base.max_joint_speed),
         damping: s.pinv_damping.unwrap_or(0.0),
         ..base

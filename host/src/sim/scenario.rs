@@ -92,12 +92,14 @@ pub struct CameraOffset {
 }
 
 /// Where the depths of the image Jacobian come from, when `jacobian_depth_cm` is not given.
+/// The controller is told one depth for the desired pose, the taught depth of the target centre
+/// (`desired_depth_cm`), for every point, as the live arm is (`sim::runner::taught_depths`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum DepthChoice {
-    /// Each point's depth at the desired pose.
+    /// The taught depth for every point.
     Desired,
-    /// Their average.
+    /// Their average: the same one depth (kept so that scenario files naming it still load).
     Average,
     /// Estimated online from the camera motion.
     Online,
@@ -180,9 +182,10 @@ pub struct Scenario {
     #[serde(default = "default_seed")]
     pub seed: u64,
     /// Let the robust controller estimate and feed forward the target's motion (beyond the
-    /// reference).
+    /// reference); unset: on for a moving target, off for a static one
+    /// ([`Scenario::uses_target_velocity_estimate`]).
     #[serde(default)]
-    pub target_velocity_estimate: bool,
+    pub target_velocity_estimate: Option<bool>,
     /// Cap on the joint speeds the controller's joint reference may ask for (rad/s); unset:
     /// the controllers' default of 1 rad/s. The reference names no cap; the P and quasi-Newton
     /// outcomes of §7 depend on it (README, "§7 in simulation").
@@ -253,6 +256,14 @@ pub enum ScenarioError {
 }
 
 impl Scenario {
+    /// Whether the robust law estimates the target's motion: as the scenario says, or, unset,
+    /// when the target moves (with exact features it takes the robust law's tracking error on
+    /// the moving rows from tens of pixels to a few: docs/reproduction.md).
+    pub fn uses_target_velocity_estimate(&self) -> bool {
+        self.target_velocity_estimate
+            .unwrap_or(self.target_motion.kind != MotionKind::None)
+    }
+
     /// A scenario with defaults for everything but target and depth.
     pub fn new(name: &str, target: TargetKind, desired_depth_cm: f64) -> Scenario {
         Scenario {
@@ -278,7 +289,7 @@ impl Scenario {
             target_motion: TargetMotion::default(),
             rigid_body_arm: false,
             seed: default_seed(),
-            target_velocity_estimate: false,
+            target_velocity_estimate: None,
             max_joint_speed_rad_s: None,
             pinv_damping: None,
             plant: PlantError::default(),
@@ -679,10 +690,9 @@ pub fn builtin(name: &str) -> Option<Scenario> {
                 [10.0, -5.0, -20.0],
                 [-10.0, 0.0, -5.0],
             );
-            // Each point's own desired depth Z*, not their average (which the reference used):
-            // with this scene's 20 cm of relief at 1 m, IBVS on one average depth has a
-            // spurious equilibrium 70 cm from the goal, whatever the controller's dynamics
-            // (a kinematic IBVS run ends there too); with the points' own depths it has none.
+            // One depth for every point, the taught 100 cm, as the live arm has it (the
+            // reference used their average). With this scene's 20 cm of relief at 1 m, IBVS on
+            // one depth has a spurious equilibrium 70 cm from the goal (docs/reproduction.md).
             s.depth_source = DepthChoice::Desired;
             s
         }
@@ -715,7 +725,6 @@ pub fn builtin(name: &str) -> Option<Scenario> {
                 period_s: if rect { 45.0 } else { 23.0 },
             };
             s.duration_s = if rect { 45.0 } else { 23.0 };
-            s.target_velocity_estimate = true;
             s
         }
         _ => {
