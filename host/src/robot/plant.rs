@@ -120,9 +120,14 @@ impl Arm {
         // torque over the joint's apparent inertia (the others free), times dt. Applied after
         // the smooth dynamics' step, as an impulse: a friction torque inside RK4 would chatter
         // about zero speed instead of sticking.
-        let hinv = inertia(&self.robot, &q)
-            .try_inverse()
-            .map_or(Vector6::zeros(), |h| h.diagonal());
+        // Only an engaged brake needs the inertia (a fifth of a step's cost otherwise).
+        let hinv = if (0..6).any(|i| self.brakes.acting(i)) {
+            inertia(&self.robot, &q)
+                .try_inverse()
+                .map_or(Vector6::zeros(), |h| h.diagonal())
+        } else {
+            Vector6::zeros()
+        };
         let grip: Vector6<f64> = Vector6::from_fn(|i, _| {
             if self.brakes.acting(i) {
                 self.brakes.torque_nm[i] * hinv[i] * dt
