@@ -158,7 +158,7 @@ fn initial_rotation_robust_converges_from_65_degrees_where_the_others_lose_the_v
 /// The initial-depth row (the camera starts closer): P loses the view at 52.5 cm, as on the
 /// reference's arm, and converges from 30 cm; the robust law converges from every step and
 /// settles before quasi-Newton above 28 cm. Measured: P lost at 37.5, 45 and 52.5 cm; robust
-/// 1.7-3.4 s at every step; quasi-Newton 6.0 s at 30 cm, lost at 52.5.
+/// 1.7-3.5 s at every step; quasi-Newton 6.3 s at 30 cm, lost from 37.5 cm.
 #[test]
 fn initial_depth_proportional_loses_the_view_at_52_5_cm_and_robust_converges_from_every_step() {
     let step = |k: u32| initial_depth(7.5 * k as f64);
