@@ -149,6 +149,13 @@ fn bad_views_are_skipped_with_their_reasons_and_every_view_has_its_error() {
     }
     assert!((r.fx / 800.0 - 1.0).abs() < 0.01, "fx {}", r.fx);
     assert!(r.warnings.is_empty(), "{:?}", r.warnings);
+    // a pinhole's boards: the distortion is estimated and small, and in the JSON
+    let d = r
+        .distortion
+        .expect("the checkerboard mode estimates distortion");
+    assert!(d.k1.abs() < 0.05 && d.p1.abs() < 0.005, "{d:?}");
+    let json = serde_json::to_value(&r).unwrap();
+    assert!(json["distortion"]["k3"].is_number(), "{json}");
 }
 
 #[test]

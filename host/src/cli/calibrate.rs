@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, bail, Context};
 use nalgebra::{Vector2, Vector3};
 
-use crate::vision::calib::{checkerboard, dlt, reprojection_rms, zhang, Camera};
+use crate::vision::calib::{checkerboard, dlt, reprojection_rms, zhang, Camera, Distortion};
 use crate::vision::frames::list_frames;
 use crate::vision::GreyImage;
 
@@ -114,6 +114,11 @@ pub struct Report {
     pub t: [f64; 3],
     /// RMS reprojection error, pixels.
     pub rms: f64,
+    /// Lens distortion, OpenCV's k1, k2, p1, p2, k3 (checkerboard); null for the DLT, which
+    /// does not model it.
+    pub distortion: Option<Distortion>,
+    /// What the distortion model is, or that there is none.
+    pub distortion_model: &'static str,
     /// Number of points used.
     pub points: usize,
     /// Per-view poses and errors (checkerboard): file, R, t, RMS.
@@ -170,12 +175,20 @@ fn report(
         r: rows(&c.r),
         t: [c.t.x, c.t.y, c.t.z],
         rms,
+        distortion: None,
+        distortion_model: DLT_MODEL,
         points,
         views,
         skipped: Vec::new(),
         warnings: Vec::new(),
     }
 }
+
+/// The DLT's distortion model: none.
+const DLT_MODEL: &str =
+    "none: the DLT does not model lens distortion (use --checkerboard to estimate it)";
+/// Zhang's distortion model.
+const ZHANG_MODEL: &str = "Brown-Conrady k1 k2 p1 p2 k3 (OpenCV)";
 
 /// World points and their pixels, in matching order.
 pub type Correspondences = (Vec<Vector3<f64>>, Vec<Vector2<f64>>);
@@ -308,6 +321,8 @@ pub fn calibrate(args: &Args) -> anyhow::Result<Report> {
         cols * rows_ * views.len(),
         poses,
     );
+    r.distortion = Some(cal.distortion);
+    r.distortion_model = ZHANG_MODEL;
     r.skipped = skipped;
     r.warnings.extend(orientation_warning(&views, cols, rows_));
     Ok(r)
@@ -360,6 +375,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("  {:9.6} {:9.6} {:9.6}", row[0], row[1], row[2]);
     }
     println!("t {:.6} {:.6} {:.6}", r.t[0], r.t[1], r.t[2]);
+    match &r.distortion {
+        Some(d) => println!(
+            "distortion: {{k1: {:.6}, k2: {:.6}, p1: {:.6}, p2: {:.6}, k3: {:.6}}}",
+            d.k1, d.k2, d.p1, d.p2, d.k3
+        ),
+        None => println!("distortion: {}", r.distortion_model),
+    }
     println!("reprojection RMS {:.4} px", r.rms);
     for v in &r.views {
         println!("view {}: RMS {:.4} px", v.file, v.rms);
@@ -418,6 +440,10 @@ mod tests {
         };
         let r = calibrate(&args).unwrap();
         assert!((r.fx - 800.0).abs() < 1e-3 && (r.fy - 810.0).abs() < 1e-3 && r.rms < 1e-6);
+        // the DLT says it models no distortion, in the JSON too
+        assert!(r.distortion.is_none() && r.distortion_model.contains("does not model"));
+        let json = serde_json::to_string(&r).unwrap();
+        assert!(json.contains("\"distortion\":null") && json.contains("does not model"));
         std::fs::write(&f, format!("{csv}1,2,3,oops,5\n")).unwrap();
         let err = format!("{:#}", calibrate(&args).unwrap_err());
         assert!(

@@ -22,6 +22,7 @@ use super::toml_file::{read, ConfigError, TomlDoc};
 use crate::bus::{MockProtocol, PortSpec};
 use crate::control::Kind;
 use crate::robot::camera::Intrinsics;
+use crate::vision::calib::Distortion;
 
 /// The whole arm configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -248,6 +249,7 @@ pub struct CameraConfig {
 }
 
 /// The fields of `vservo calibrate --json` that make the intrinsics (the rest is ignored).
+/// `distortion` is absent or null in a DLT calibration, which does not model it.
 #[derive(Debug, Deserialize)]
 struct CalibrationJson {
     fx: f64,
@@ -255,22 +257,28 @@ struct CalibrationJson {
     u0: f64,
     v0: f64,
     skew: f64,
+    #[serde(default)]
+    distortion: Option<Distortion>,
 }
 
-/// Intrinsics with the skew the pinhole model of [`Intrinsics`] leaves out.
+/// Intrinsics with the skew and the lens distortion the pinhole model of [`Intrinsics`]
+/// leaves out.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CameraIntrinsics {
     /// fx, fy, u0, v0 and the image size.
     pub intrinsics: Intrinsics,
     /// Skew (px).
     pub skew: f64,
+    /// Lens distortion from the intrinsics file (all zero when it has none or the intrinsics
+    /// are inline).
+    pub distortion: Distortion,
 }
 
 impl CameraConfig {
     /// The intrinsics, inline or read from `intrinsics_file` (a relative path is taken from
     /// the current directory; [`ArmConfig::load`] makes it relative to the config file).
     pub fn intrinsics(&self) -> Result<CameraIntrinsics, ConfigError> {
-        let (fx, fy, u0, v0, skew) =
+        let (fx, fy, u0, v0, skew, distortion) =
             match (&self.intrinsics_file, self.fx, self.fy, self.u0, self.v0) {
                 (Some(file), ..) => {
                     let text = read(file)?;
@@ -280,11 +288,17 @@ impl CameraConfig {
                             format!("not the JSON of `vservo calibrate --json`: {e}"),
                         )
                     })?;
-                    (j.fx, j.fy, j.u0, j.v0, j.skew)
+                    let d = j.distortion.unwrap_or_default();
+                    (j.fx, j.fy, j.u0, j.v0, j.skew, d)
                 }
-                (None, Some(fx), Some(fy), Some(u0), Some(v0)) => {
-                    (fx, fy, u0, v0, self.skew.unwrap_or(0.0))
-                }
+                (None, Some(fx), Some(fy), Some(u0), Some(v0)) => (
+                    fx,
+                    fy,
+                    u0,
+                    v0,
+                    self.skew.unwrap_or(0.0),
+                    Distortion::default(),
+                ),
                 _ => {
                     return Err(ConfigError::Io {
                         file: PathBuf::from("[camera]"),
@@ -302,6 +316,7 @@ impl CameraConfig {
                 height: self.height,
             },
             skew,
+            distortion,
         })
     }
 }

@@ -222,6 +222,17 @@ fn intrinsics_from_the_calibrate_json() {
         (1290.5, 240.5, 0.25)
     );
     assert_eq!((k.intrinsics.width, k.intrinsics.height), (640, 480));
+    // no distortion in the file (a DLT calibration): a pinhole
+    assert!(k.distortion.is_zero());
+    // a checkerboard calibration's coefficients are carried
+    let with = json.replace(
+        "\"rms\":0.2",
+        "\"distortion\":{\"k1\":-0.12,\"k2\":0.05,\"p1\":0.001,\"p2\":-0.0008,\"k3\":0.0},\"rms\":0.2",
+    );
+    assert_ne!(with, json);
+    std::fs::write(dir.path().join("camera.json"), with).unwrap();
+    let k = ArmConfig::load(&path).unwrap().camera.intrinsics().unwrap();
+    assert_eq!(k.distortion.to_array(), [-0.12, 0.05, 0.001, -0.0008, 0.0]);
     // A broken JSON file is reported at the key, naming the JSON file.
     std::fs::write(dir.path().join("camera.json"), "{\"fx\": 1}").unwrap();
     let e = ArmConfig::load(&path).unwrap_err().to_string();

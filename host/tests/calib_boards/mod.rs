@@ -39,6 +39,7 @@ pub fn lab_lens() -> Distortion {
 /// One view: tilt (deg), the tilt axis's direction in the board plane (deg), in-plane turn
 /// (deg), distance of the board centre (m), and its offset across the view (fractions of the
 /// half-frame at that distance, so boards reach the frame's corners).
+#[derive(Debug, Clone, Copy)]
 pub struct Pose {
     pub tilt: f64,
     pub axis: f64,
@@ -47,8 +48,52 @@ pub struct Pose {
     pub off: (f64, f64),
 }
 
-/// The 14 views; 3 and 4 are the steep near ones.
+/// The 14 views; 3 and 4 are the steep near ones. A view with an offset is pushed along it
+/// until its nearest inner corner is [`EDGE_PX`] from the frame's edge, so that the set
+/// covers the frame out to its corners, as a calibration of a lens's distortion must.
 pub fn poses() -> Vec<Pose> {
+    let k = camera();
+    base_poses()
+        .into_iter()
+        .map(|p| {
+            if p.off == (0.0, 0.0) || p.tilt >= 37.0 && p.z <= 0.7 {
+                return p;
+            }
+            let at = |s: f64| Pose {
+                off: (p.off.0 * s, p.off.1 * s),
+                ..p
+            };
+            let (mut lo, mut hi) = (1.0, 4.0);
+            for _ in 0..40 {
+                let mid = 0.5 * (lo + hi);
+                if edge_distance(&at(mid), &k) > EDGE_PX {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            at(lo)
+        })
+        .collect()
+}
+
+/// How close a view's inner corners come to the frame's edge (px).
+pub const EDGE_PX: f64 = 25.0;
+
+/// The nearest any inner corner of view `p` comes to the frame's edge (px).
+pub fn edge_distance(p: &Pose, k: &Intrinsics) -> f64 {
+    true_corners(p, &lab_lens())
+        .iter()
+        .map(|q| {
+            q.x.min(q.y)
+                .min(f64::from(k.width) - 1.0 - q.x)
+                .min(f64::from(k.height) - 1.0 - q.y)
+        })
+        .fold(f64::MAX, f64::min)
+}
+
+/// The views as first chosen: tilt, tilt axis, turn, distance, offset direction.
+fn base_poses() -> Vec<Pose> {
     let p = |tilt, axis, turn, z, ox, oy| Pose {
         tilt,
         axis,

@@ -135,22 +135,35 @@ impl Distortion {
         self.undistort(Vector2::new(xd, yd))
     }
 
-    /// Largest shift (px) this distortion gives any pixel centre of a `width x height` frame
-    /// relative to `other`, both under intrinsics `k`: how far a point seen through one lens
-    /// model lands from where the other puts it. Each pixel is undistorted with `self` and
-    /// re-distorted with `other`; pixels either model cannot invert are skipped.
-    pub fn max_shift(&self, other: &Distortion, k: &Matrix3<f64>, width: u32, height: u32) -> f64 {
-        let mut worst: f64 = 0.0;
-        for v in 0..height {
-            for u in 0..width {
-                let px = Vector2::new(f64::from(u), f64::from(v));
-                if let Some(p) = self.normalised(k, px) {
-                    worst = worst.max((other.pixel(k, p) - px).norm());
-                }
-            }
-        }
-        worst
+    /// The distortion's shift at raw pixel `px` under intrinsics `k`: `px` less the pinhole
+    /// pixel of the same ray. None where the model cannot be inverted.
+    pub fn shift(&self, k: &Matrix3<f64>, px: Vector2<f64>) -> Option<Vector2<f64>> {
+        self.normalised(k, px)
+            .map(|p| px - Distortion::default().pixel(k, p))
     }
+}
+
+/// Largest difference (px) over the pixel centres of a `width x height` frame between the
+/// distortion shifts ([`Distortion::shift`]) of two calibrations (`ka`, `da`) and (`kb`,
+/// `db`): how far apart the two would put an undistorted feature. Pixels either cannot invert
+/// count as infinitely far apart.
+pub fn max_shift_difference(
+    (ka, da): (&Matrix3<f64>, &Distortion),
+    (kb, db): (&Matrix3<f64>, &Distortion),
+    width: u32,
+    height: u32,
+) -> f64 {
+    let mut worst: f64 = 0.0;
+    for v in 0..height {
+        for u in 0..width {
+            let px = Vector2::new(f64::from(u), f64::from(v));
+            worst = match (da.shift(ka, px), db.shift(kb, px)) {
+                (Some(a), Some(b)) => worst.max((a - b).norm()),
+                _ => f64::INFINITY,
+            };
+        }
+    }
+    worst
 }
 
 /// Ideal (undistorted) pixels of raw pixels: each raw pixel's ideal normalised point, put back

@@ -1,14 +1,21 @@
 //! Zhang's planar calibration (Zhang 2000): a homography per view of a plane, the closed-form
 //! intrinsics from the image of the absolute conic, per-view extrinsics, and a joint
-//! Levenberg-Marquardt refinement of all reprojection errors. Needs >= 3 views in general
-//! position (the reference calibrated from a checkerboard of 49 corners).
+//! Levenberg-Marquardt refinement of all reprojection errors over the intrinsics, OpenCV's
+//! five distortion coefficients ([`Distortion`]) and every view's pose. The closed form
+//! assumes a pinhole; the distortion starts at zero and the refinement finds it, as in
+//! Zhang's paper (§3.3) and OpenCV's `calibrateCamera`. Needs >= 3 views in general position
+//! (the reference calibrated from a checkerboard of 49 corners).
+//!
+//! The refinement uses the crate's own [`lm`] rather than the `levenberg-marquardt` crate:
+//! that crate is built on nalgebra 0.34 and this one on 0.35, so it would bring in a second
+//! nalgebra and a conversion at every call.
 
 use nalgebra::{DMatrix, DVector, Matrix3, Vector2, Vector3};
 
 use super::dlt::smallest_right_singular_vector;
 use super::{
     intrinsics, lm, nearest_rotation, normalise_2d, rotation_from_vector, rotation_to_vector,
-    Camera,
+    Camera, Distortion,
 };
 use crate::vision::VisionError;
 
@@ -24,10 +31,32 @@ pub struct View {
 /// Result of a planar calibration.
 #[derive(Debug, Clone)]
 pub struct PlanarCalibration {
-    /// Intrinsics and the pose of the first view.
+    /// Intrinsics and each view's pose, in the order of the views.
     pub cameras: Vec<Camera>,
+    /// Lens distortion (shared by all views).
+    pub distortion: Distortion,
     /// RMS reprojection error over all views, pixels.
     pub rms: f64,
+}
+
+/// Pixel of plane point `q` (Z = 0) seen by `cam` through `d`; None behind the camera.
+pub fn project_distorted(cam: &Camera, d: &Distortion, q: &Vector2<f64>) -> Option<Vector2<f64>> {
+    let pc = cam.r * Vector3::new(q.x, q.y, 0.0) + cam.t;
+    (pc.z > 1e-12).then(|| d.pixel(&cam.k, Vector2::new(pc.x / pc.z, pc.y / pc.z)))
+}
+
+/// RMS reprojection error (px) of one view through `d`.
+pub fn view_rms(cam: &Camera, d: &Distortion, view: &View) -> f64 {
+    if view.plane.is_empty() {
+        return 0.0;
+    }
+    let sum: f64 = view
+        .plane
+        .iter()
+        .zip(&view.image)
+        .map(|(q, m)| project_distorted(cam, d, q).map_or(1e12, |p| (p - m).norm_squared()))
+        .sum();
+    (sum / view.plane.len() as f64).sqrt()
 }
 
 /// Homography `image ~ H (X, Y, 1)` from >= 4 correspondences (normalised DLT).
@@ -130,26 +159,40 @@ pub fn extrinsics(k: &Matrix3<f64>, h: &Matrix3<f64>) -> (Matrix3<f64>, Vector3<
     (r, s * h3)
 }
 
-/// Calibrates from >= 3 views: closed form, then joint refinement of the 5 intrinsics and
-/// 6 pose parameters per view.
+/// Calibrates from >= 3 views: closed form, then joint refinement of the 5 intrinsics, the
+/// 5 distortion coefficients and 6 pose parameters per view.
 pub fn calibrate(views: &[View]) -> Result<PlanarCalibration, VisionError> {
+    calibrate_with(views, true)
+}
+
+/// As [`calibrate`]; `distortion` false holds the lens a pinhole (all coefficients 0).
+pub fn calibrate_with(views: &[View], distortion: bool) -> Result<PlanarCalibration, VisionError> {
     let hs = views
         .iter()
         .map(|v| homography(&v.plane, &v.image))
         .collect::<Result<Vec<_>, _>>()?;
     let k0 = intrinsics_from_homographies(&hs)?;
     let mut p = vec![k0[(0, 0)], k0[(1, 1)], k0[(0, 1)], k0[(0, 2)], k0[(1, 2)]];
+    p.extend_from_slice(&[0.0; 5]);
     for h in &hs {
         let (r, t) = extrinsics(&k0, h);
         let w = rotation_to_vector(&r);
         p.extend_from_slice(&[w.x, w.y, w.z, t.x, t.y, t.z]);
     }
+    const POSES: usize = 10;
     let total: usize = views.iter().map(|v| v.plane.len()).sum();
+    let lens = |p: &DVector<f64>| {
+        if distortion {
+            Distortion::from_array([p[5], p[6], p[7], p[8], p[9]])
+        } else {
+            Distortion::default()
+        }
+    };
     let unpack = |p: &DVector<f64>| -> Vec<Camera> {
         let k = intrinsics(p[0], p[1], p[2], p[3], p[4]);
         (0..views.len())
             .map(|i| {
-                let o = 5 + 6 * i;
+                let o = POSES + 6 * i;
                 Camera {
                     k,
                     r: rotation_from_vector(&Vector3::new(p[o], p[o + 1], p[o + 2])),
@@ -160,13 +203,12 @@ pub fn calibrate(views: &[View]) -> Result<PlanarCalibration, VisionError> {
     };
     let res = |p: &DVector<f64>| {
         let cams = unpack(p);
+        let d = lens(p);
         let mut r = DVector::zeros(2 * total);
         let mut i = 0;
         for (cam, view) in cams.iter().zip(views) {
             for (q, m) in view.plane.iter().zip(&view.image) {
-                let pr = cam
-                    .project(&Vector3::new(q.x, q.y, 0.0))
-                    .unwrap_or(Vector2::new(1e6, 1e6));
+                let pr = project_distorted(cam, &d, q).unwrap_or(Vector2::new(1e6, 1e6));
                 r[i] = pr.x - m.x;
                 r[i + 1] = pr.y - m.y;
                 i += 2;
@@ -177,6 +219,7 @@ pub fn calibrate(views: &[View]) -> Result<PlanarCalibration, VisionError> {
     let (p, cost) = lm::minimise(DVector::from_vec(p), res, 200);
     Ok(PlanarCalibration {
         cameras: unpack(&p),
+        distortion: lens(&p),
         rms: (cost / total as f64).sqrt(),
     })
 }
