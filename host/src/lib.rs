@@ -20,4 +20,5 @@ pub mod render;
 pub mod robot;
 pub mod servo;
 pub mod sim;
+pub mod station;
 pub mod vision;

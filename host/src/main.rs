@@ -30,6 +30,8 @@ enum Command {
     Robot(cli::robot::Args),
     /// The live servo loop on a real arm and camera: teach, run, jog, play.
     Servo(cli::servo::Args),
+    /// The operator's station: a web page to watch and drive the arm (loopback by default).
+    Station(cli::station::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -43,6 +45,7 @@ fn main() -> std::process::ExitCode {
         Command::Calibrate(a) => cli::calibrate::run(a),
         Command::Robot(a) => cli::robot::run(a),
         Command::Servo(a) => cli::servo::run(a),
+        Command::Station(a) => cli::station::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

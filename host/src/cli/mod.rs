@@ -7,5 +7,6 @@ pub mod mock_bus;
 pub mod robot;
 pub mod servo;
 pub mod sim;
+pub mod station;
 pub mod sweep;
 pub mod track;

@@ -15,12 +15,13 @@ use crate::control::{proportional, quasi_newton, robust, Controller, Kind, Visua
 use crate::robot::camera::Camera;
 use crate::robot::Robot;
 use crate::servo::faults;
-use crate::servo::live::{LiveBackend, StopFlag};
+use crate::servo::live::{Hooks, LiveBackend, StopFlag};
 use crate::servo::run::Backend;
 use crate::servo::{self, JointBus, JointScale, LegacyJoints, LoopConfig, LoopReport, V2Joints};
 use crate::vision::{GreyImage, Tracker, TrackerConfig};
 use anyhow::{bail, Context};
 use nalgebra::{Vector2, Vector6};
+use std::ops::Deref;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -136,6 +137,88 @@ fn parse_uv(s: &str) -> Result<(f64, f64), String> {
     Ok((p(u)?, p(v)?))
 }
 
+/// An arm configuration and what every connection a process opens to it shares: on
+/// `port = "mock"`, one set of simulated boards (so the pose a command reads is the pose its
+/// run starts from, and the station's jog is still in place for its next run), and the hooks
+/// of an operator front end. Reads as its [`ArmConfig`].
+#[derive(Clone)]
+pub struct Arm {
+    cfg: ArmConfig,
+    mock: Option<crate::bus::MockBus>,
+    /// What an operator front end attaches to every run (none for the CLI).
+    pub hooks: Hooks,
+}
+
+impl Deref for Arm {
+    type Target = ArmConfig;
+    fn deref(&self) -> &ArmConfig {
+        &self.cfg
+    }
+}
+
+impl Arm {
+    /// The arm of `cfg`; for `port = "mock"`, its simulated boards, at the configured
+    /// addresses, counting as the configured encoders.
+    pub fn new(cfg: ArmConfig) -> anyhow::Result<Arm> {
+        let mock = match crate::bus::PortSpec::parse(&cfg.bus.port)? {
+            crate::bus::PortSpec::Mock => {
+                let joints: Vec<(u8, u32)> = board_ids(&cfg)?
+                    .into_iter()
+                    .zip(&cfg.joints)
+                    .map(|(a, j)| (a, j.counts_per_rev))
+                    .collect();
+                Some(crate::bus::MockBus::for_joints(
+                    cfg.bus.protocol.mock(),
+                    cfg.bus.baud,
+                    &joints,
+                ))
+            }
+            _ => None,
+        };
+        Ok(Arm {
+            cfg,
+            mock,
+            hooks: Hooks::default(),
+        })
+    }
+
+    /// Loads the configuration at `path`.
+    pub fn load(path: &Path) -> anyhow::Result<Arm> {
+        Arm::new(ArmConfig::load(path)?)
+    }
+
+    /// The simulated boards of a `port = "mock"` arm (their applied duties, positions, faults).
+    pub fn mock_bus(&self) -> Option<&crate::bus::MockBus> {
+        self.mock.as_ref()
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ArmConfig {
+        &self.cfg
+    }
+
+    /// Opens the configured bus and its joints.
+    pub fn open_joints(&self) -> anyhow::Result<Box<dyn JointBus>> {
+        let j = open_joints_on(&self.cfg, self.mock.as_ref())?;
+        Ok(match &self.hooks.joints {
+            Some(wrap) => wrap(j),
+            None => j,
+        })
+    }
+}
+
+fn board_ids(cfg: &ArmConfig) -> anyhow::Result<Vec<u8>> {
+    cfg.joints
+        .iter()
+        .enumerate()
+        .map(|(i, j)| {
+            j.address
+                .or(j.link)
+                .ok_or_else(|| anyhow::anyhow!("joint[{i}] has neither an address nor a link"))
+        })
+        .collect()
+}
+
 /// Runs `vservo servo`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     match args.command {
@@ -191,8 +274,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
 }
 
-fn load(path: &Path) -> anyhow::Result<ArmConfig> {
-    Ok(ArmConfig::load(path)?)
+fn load(path: &Path) -> anyhow::Result<Arm> {
+    Arm::load(path)
 }
 
 /// The per-joint scales of the configuration, padded to six joints.
@@ -214,8 +297,17 @@ pub fn scales(cfg: &ArmConfig) -> Vec<JointScale> {
         .collect()
 }
 
-/// Opens the configured bus and its joints.
+/// Opens the configured bus and its joints (on `port = "mock"`, fresh simulated boards;
+/// [`Arm::open_joints`] keeps one set for the process).
 pub fn open_joints(cfg: &ArmConfig) -> anyhow::Result<Box<dyn JointBus>> {
+    open_joints_on(cfg, None)
+}
+
+/// Opens the joints; a `mock` port talks to `mock`'s boards when given.
+fn open_joints_on(
+    cfg: &ArmConfig,
+    mock: Option<&crate::bus::MockBus>,
+) -> anyhow::Result<Box<dyn JointBus>> {
     let opts = crate::bus::OpenOptions {
         baud: cfg.bus.baud,
         protocol: cfg.bus.protocol.mock(),
@@ -225,25 +317,16 @@ pub fn open_joints(cfg: &ArmConfig) -> anyhow::Result<Box<dyn JointBus>> {
             .latency_ms
             .map(|ms| std::time::Duration::from_secs_f64(ms / 1000.0)),
     };
-    let ids: Vec<u8> = cfg
-        .joints
-        .iter()
-        .enumerate()
-        .map(|(i, j)| {
-            j.address
-                .or(j.link)
-                .ok_or_else(|| anyhow::anyhow!("joint[{i}] has neither an address nor a link"))
-        })
-        .collect::<anyhow::Result<_>>()?;
+    let ids = board_ids(cfg)?;
     let t = match crate::bus::PortSpec::parse(&cfg.bus.port)? {
         // simulated boards at the configured addresses, counting as the configured encoders
         crate::bus::PortSpec::Mock => {
-            let joints: Vec<(u8, u32)> = ids
-                .iter()
-                .zip(&cfg.joints)
-                .map(|(&a, j)| (a, j.counts_per_rev))
-                .collect();
-            let bus = crate::bus::MockBus::for_joints(opts.protocol, opts.baud, &joints);
+            let bus = match mock {
+                Some(b) => b.clone(),
+                None => Arm::new(cfg.clone())?
+                    .mock
+                    .expect("a mock port has mock boards"),
+            };
             Box::new(bus.paced_port()) as Box<dyn crate::bus::Transport>
         }
         _ => crate::bus::open_port(&cfg.bus.port, &opts)?,
@@ -330,7 +413,10 @@ fn camera(cfg: &ArmConfig) -> anyhow::Result<Camera> {
 }
 
 /// Opens the configured camera; a `render` camera renders the configured scene from `joints`.
-fn open_camera(cfg: &ArmConfig, joints: &SharedJoints) -> anyhow::Result<Box<dyn CameraSource>> {
+pub fn open_camera(
+    cfg: &ArmConfig,
+    joints: &SharedJoints,
+) -> anyhow::Result<Box<dyn CameraSource>> {
     if cfg.camera.source != CameraKind::Render {
         return Ok(open_configured(&cfg.camera)?);
     }
@@ -351,18 +437,24 @@ fn open_camera(cfg: &ArmConfig, joints: &SharedJoints) -> anyhow::Result<Box<dyn
 
 /// Reads every board's faults before anything moves ([`faults::gate`]): a latched fault stops
 /// the command unless `clear` (the operator's `--clear-faults`); prints what was cleared.
-fn check_faults(cfg: &ArmConfig, clear: bool) -> anyhow::Result<()> {
-    let mut j = open_joints(cfg)?;
+fn check_faults(cfg: &Arm, clear: bool) -> anyhow::Result<()> {
+    for line in gate_faults(cfg, clear)? {
+        println!("{line}");
+    }
+    Ok(())
+}
+
+/// [`check_faults`] for a front end: the lines saying what was cleared, or the error naming
+/// every board whose latch blocks the start.
+pub fn gate_faults(cfg: &Arm, clear: bool) -> anyhow::Result<Vec<String>> {
+    let mut j = cfg.open_joints()?;
     let names: Vec<String> = cfg.joints.iter().map(|j| j.name.clone()).collect();
     let hint = format!(
         "`vservo bus --port {} --baud {} clear --all`, or rerun with --clear-faults",
         cfg.bus.port, cfg.bus.baud
     );
     let ledger = faults::StopLedger::default_location();
-    for line in faults::gate(j.as_mut(), &names, ledger.as_ref(), clear, &hint)? {
-        println!("{line}");
-    }
-    Ok(())
+    faults::gate(j.as_mut(), &names, ledger.as_ref(), clear, &hint)
 }
 
 /// After a run that ended with every joint stopped normally: records the boards' state, so
@@ -374,8 +466,8 @@ fn record_clean_stop(joints: &mut dyn JointBus, report: Option<&LoopReport>) {
 }
 
 /// Starts the joints (watchdogs, limits), reads the pose, stops them again.
-fn read_pose(cfg: &ArmConfig) -> anyhow::Result<Vector6<f64>> {
-    let mut j = open_joints(cfg)?;
+pub fn read_pose(cfg: &Arm) -> anyhow::Result<Vector6<f64>> {
+    let mut j = cfg.open_joints()?;
     let r = j
         .start(cfg.safety.watchdog_ms.clamp(1, 10_000) as u16, None)
         .with_context(|| format!("starting the joints on {}", j.describe()))?;
@@ -392,59 +484,14 @@ fn read_pose(cfg: &ArmConfig) -> anyhow::Result<Vector6<f64>> {
     Ok(r.q)
 }
 
-fn teach(cfg: &ArmConfig, out: &Path, given: &[(f64, f64)], corners: usize) -> anyhow::Result<()> {
-    let q = read_pose(cfg)?;
-    let shared: SharedJoints = Arc::new(Mutex::new(q));
-    let mut cam = open_camera(cfg, &shared)?;
-    let frame = cam.grab()?;
-    let tracker_cfg = TrackerConfig::default();
+fn teach(cfg: &Arm, out: &Path, given: &[(f64, f64)], corners: usize) -> anyhow::Result<()> {
+    let (q, frame) = view(cfg)?;
     let picked: Vec<(f64, f64)> = if given.is_empty() {
-        let margin = tracker_cfg.size as f32;
-        crate::vision::features::harris_corners(&frame.image, 1.5, 60, 0.05, 64)
-            .into_iter()
-            .filter(|c| {
-                c.u > margin
-                    && c.v > margin
-                    && c.u < frame.image.width() as f32 - margin
-                    && c.v < frame.image.height() as f32 - margin
-            })
-            .take(corners)
-            .map(|c| (c.u as f64, c.v as f64))
-            .collect()
+        suggest_features(&frame, corners)
     } else {
         given.to_vec()
     };
-    if picked.len() < 3 {
-        bail!(
-            "only {} usable features in the image (need at least 3): point the camera at a \
-             textured target or give --feature U,V",
-            picked.len()
-        );
-    }
-    // The tracker must be able to start on them (windows inside the frame).
-    let seeds: Vec<(f32, f32)> = picked.iter().map(|&(u, v)| (u as f32, v as f32)).collect();
-    Tracker::new(&frame.image, &seeds, tracker_cfg.clone())?;
-    let image_name = format!(
-        "{}.png",
-        out.file_stem().and_then(|s| s.to_str()).unwrap_or("goal")
-    );
-    let dir = out
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    frame.image.save(&dir.join(&image_name))?;
-    let goal = Goal {
-        taught_at: utc_datetime(std::time::SystemTime::now()),
-        image: image_name,
-        joints_deg: q
-            .iter()
-            .take(cfg.joints.len())
-            .map(|x| x.to_degrees())
-            .collect(),
-        features_px: picked.iter().map(|&(u, v)| [u, v]).collect(),
-        tracker: TrackerSettings::of(&tracker_cfg),
-    };
-    goal.save(out)?;
+    let goal = save_goal(cfg, &q, &frame, &picked, out)?;
     println!(
         "taught {} features at joints {:?} deg; wrote {}",
         goal.features_px.len(),
@@ -457,6 +504,80 @@ fn teach(cfg: &ArmConfig, out: &Path, given: &[(f64, f64)], corners: usize) -> a
     Ok(())
 }
 
+/// The arm's pose and one camera frame taken there.
+pub fn view(cfg: &Arm) -> anyhow::Result<(Vector6<f64>, GreyImage)> {
+    let q = read_pose(cfg)?;
+    let shared: SharedJoints = Arc::new(Mutex::new(q));
+    let mut cam = open_camera(cfg, &shared)?;
+    Ok((q, cam.grab()?.image))
+}
+
+/// The `n` strongest corners of `frame` whose tracker windows fit inside it.
+///
+/// The corner response is smoothed over 4 px (the Harris sigma), so that a small dot, the
+/// usual fiducial, answers at its centre rather than on its rim: at 1.5 px the rehearsal
+/// arm's 7 px dots gave corners 5 px off their centres, on the dots' edges, where the
+/// tracker's windows slid as the view turned, and a run from 51 px away hunted to a joint
+/// limit instead of coming back.
+pub fn suggest_features(frame: &GreyImage, n: usize) -> Vec<(f64, f64)> {
+    let margin = TrackerConfig::default().size as f32;
+    crate::vision::features::harris_corners(frame, 4.0, 60, 0.05, 64)
+        .into_iter()
+        .filter(|c| {
+            c.u > margin
+                && c.v > margin
+                && c.u < frame.width() as f32 - margin
+                && c.v < frame.height() as f32 - margin
+        })
+        .take(n)
+        .map(|c| (c.u as f64, c.v as f64))
+        .collect()
+}
+
+/// Writes the goal of `picked` features in `frame`, taken at joints `q`, to `out` (the image
+/// beside it, as a PNG). Refuses fewer than three features, or one the tracker cannot start on.
+pub fn save_goal(
+    cfg: &ArmConfig,
+    q: &Vector6<f64>,
+    frame: &GreyImage,
+    picked: &[(f64, f64)],
+    out: &Path,
+) -> anyhow::Result<Goal> {
+    if picked.len() < 3 {
+        bail!(
+            "only {} usable features in the image (need at least 3): point the camera at a \
+             textured target or give --feature U,V",
+            picked.len()
+        );
+    }
+    let tracker_cfg = TrackerConfig::default();
+    // The tracker must be able to start on them (windows inside the frame).
+    let seeds: Vec<(f32, f32)> = picked.iter().map(|&(u, v)| (u as f32, v as f32)).collect();
+    Tracker::new(frame, &seeds, tracker_cfg.clone())?;
+    let image_name = format!(
+        "{}.png",
+        out.file_stem().and_then(|s| s.to_str()).unwrap_or("goal")
+    );
+    let dir = out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    frame.save(&dir.join(&image_name))?;
+    let goal = Goal {
+        taught_at: utc_datetime(std::time::SystemTime::now()),
+        image: image_name,
+        joints_deg: q
+            .iter()
+            .take(cfg.joints.len())
+            .map(|x| x.to_degrees())
+            .collect(),
+        features_px: picked.iter().map(|&(u, v)| [u, v]).collect(),
+        tracker: TrackerSettings::of(&tracker_cfg),
+    };
+    goal.save(out)?;
+    Ok(goal)
+}
+
 fn controller(cfg: &ArmConfig, model: VisualModel) -> Box<dyn Controller> {
     let g = &cfg.controller.gains;
     match cfg.controller.kind {
@@ -467,19 +588,55 @@ fn controller(cfg: &ArmConfig, model: VisualModel) -> Box<dyn Controller> {
 }
 
 /// The faults `servo run` can rehearse on the bench.
-struct Rehearsal {
-    occlude: Option<crate::camera::cover::CoverWindow>,
-    stall: Option<crate::camera::cover::CoverWindow>,
+#[derive(Debug, Default)]
+pub struct Rehearsal {
+    /// Black frames from T s for D s (`--occlude`).
+    pub occlude: Option<crate::camera::cover::CoverWindow>,
+    /// No frames from T s for D s (`--stall`).
+    pub stall: Option<crate::camera::cover::CoverWindow>,
+}
+
+/// How a run through the loop ended.
+pub struct Outcome {
+    /// The loop's report.
+    pub report: LoopReport,
+    /// Frames the tracker was too busy to take.
+    pub frames_dropped: u64,
+    /// The run log, when one was written.
+    pub log: Option<PathBuf>,
 }
 
 fn servo_run(
-    cfg: &ArmConfig,
+    cfg: &Arm,
     goal_path: &Path,
     duration: f64,
     log: &Path,
     json: bool,
     rehearse: Rehearsal,
 ) -> anyhow::Result<()> {
+    let out = servo_to_goal(cfg, goal_path, duration, log, rehearse)?;
+    print_report(&out, json)?;
+    if let Some(p) = &out.log {
+        println!("run log {}", p.display());
+    }
+    if out.report.end.is_fault() {
+        bail!(
+            "the run ended on {:?}; every joint was stopped",
+            out.report.end
+        );
+    }
+    Ok(())
+}
+
+/// Servos back to the goal at `goal_path` through the loop (at most `duration` s), logging to
+/// `log`; every ending stops every joint.
+pub fn servo_to_goal(
+    cfg: &Arm,
+    goal_path: &Path,
+    duration: f64,
+    log: &Path,
+    rehearse: Rehearsal,
+) -> anyhow::Result<Outcome> {
     let goal = Goal::load(goal_path)?;
     let img_path = goal.image_path(goal_path);
     let goal_img = GreyImage::load(&img_path)?;
@@ -507,11 +664,13 @@ fn servo_run(
     // The render camera needs the pose before the loop's first tick (read on a connection of
     // its own, closed before the loop's: a bus has one host).
     let shared: SharedJoints = Arc::new(Mutex::new(read_pose(cfg)?));
-    let joints = open_joints(cfg)?;
+    let joints = cfg.open_joints()?;
     let mut camera = open_camera(cfg, &shared)?;
     let first = camera.grab()?;
     let tracker = acquire(&goal_img, &desired, &first.image, tcfg)?;
-    let backend = LiveBackend::new(joints, stop_flag()).publish_joints(shared);
+    let backend = LiveBackend::new(joints, stop_flag())
+        .publish_joints(shared)
+        .with_hooks(cfg.hooks.clone());
     // The cover window counts on the loop's clock, so `--occlude T` and the report's
     // `lost_at_s` share one origin however long the acquisition above took.
     if let Some(w) = rehearse.occlude {
@@ -542,12 +701,11 @@ fn servo_run(
     record_clean_stop(backend.joints(), Some(&report));
     warn_unbraked(cfg);
     let log_path = runlog.finish()?;
-    print_report(&report, &backend, json)?;
-    println!("run log {}", log_path.display());
-    if report.end.is_fault() {
-        bail!("the run ended on {:?}; every joint was stopped", report.end);
-    }
-    Ok(())
+    Ok(Outcome {
+        report,
+        frames_dropped: backend.pipeline().dropped.load(Ordering::Relaxed),
+        log: Some(log_path),
+    })
 }
 
 /// Finds the goal's features in the first live frame, jointly ([`servo::acquire`]), and starts
@@ -587,9 +745,9 @@ fn warn_unbraked(cfg: &ArmConfig) {
     }
 }
 
-fn print_report(r: &LoopReport, b: &LiveBackend, json: bool) -> anyhow::Result<()> {
-    let p = b.pipeline();
-    let dropped = p.dropped.load(Ordering::Relaxed);
+fn print_report(out: &Outcome, json: bool) -> anyhow::Result<()> {
+    let r = &out.report;
+    let dropped = out.frames_dropped;
     if json {
         let mut v = serde_json::to_value(r)?;
         v["frames_dropped"] = dropped.into();
@@ -634,13 +792,40 @@ fn print_report(r: &LoopReport, b: &LiveBackend, json: bool) -> anyhow::Result<(
 
 /// Runs a joint move through the loop; ends when the joints have followed it to its end.
 fn run_move(
-    cfg: &ArmConfig,
+    cfg: &Arm,
     mv: JointMove,
     end_target: Vector6<f64>,
     duration: f64,
     json: bool,
     log: Option<&Path>,
 ) -> anyhow::Result<()> {
+    let out = move_joints(cfg, mv, end_target, duration, log)?;
+    print_report(&out, json)?;
+    if let Some(p) = &out.log {
+        println!("run log {}", p.display());
+    }
+    let report = out.report;
+    if report.end.is_fault() {
+        bail!(
+            "the move ended on {:?}; every joint was stopped",
+            report.end
+        );
+    }
+    if report.end != servo::EndReason::Finished {
+        bail!("the joints did not reach the target within {duration:.1} s");
+    }
+    Ok(())
+}
+
+/// Runs a joint move through the loop; ends ([`servo::EndReason::Finished`]) when the joints
+/// have followed it to `end_target` and stay there, or at the latest after `duration` s.
+pub fn move_joints(
+    cfg: &Arm,
+    mv: JointMove,
+    end_target: Vector6<f64>,
+    duration: f64,
+    log: Option<&Path>,
+) -> anyhow::Result<Outcome> {
     let robot = robot();
     let drives = cfg.drives(&robot);
     let model = VisualModel::new(robot, camera(cfg)?, vec![], DepthSource::Desired);
@@ -659,7 +844,9 @@ fn run_move(
             false
         }
     };
-    let mut backend = LiveBackend::new(open_joints(cfg)?, stop_flag()).end_when(backend_end);
+    let mut backend = LiveBackend::new(cfg.open_joints()?, stop_flag())
+        .end_when(backend_end)
+        .with_hooks(cfg.hooks.clone());
     let mut mv = mv;
     let lc = LoopConfig {
         vision: false,
@@ -679,31 +866,43 @@ fn run_move(
     record_clean_stop(backend.joints(), Some(&report));
     warn_unbraked(cfg);
     let log_path = runlog.map(|l| l.finish()).transpose()?;
-    print_report(&report, &backend, json)?;
-    if let Some(p) = log_path {
-        println!("run log {}", p.display());
-    }
-    if report.end.is_fault() {
-        bail!(
-            "the move ended on {:?}; every joint was stopped",
-            report.end
-        );
-    }
-    if report.end != servo::EndReason::Finished {
-        bail!("the joints did not reach the target within {duration:.1} s");
-    }
-    Ok(())
+    Ok(Outcome {
+        report,
+        frames_dropped: backend.pipeline().dropped.load(Ordering::Relaxed),
+        log: log_path,
+    })
 }
 
 fn jog(
-    cfg: &ArmConfig,
+    cfg: &Arm,
     joint: usize,
     value: f64,
     by: bool,
     json: bool,
     log: Option<&Path>,
 ) -> anyhow::Result<()> {
+    let j = plan_jog(cfg, joint, value, by)?;
+    run_move(cfg, j.motion, j.target, j.duration_s, json, log)
+}
+
+/// A jog, checked and planned: the move, where it ends, and how long it may take.
+pub struct Jog {
+    /// The joint move.
+    pub motion: JointMove,
+    /// The pose it ends at (rad).
+    pub target: Vector6<f64>,
+    /// Longest run (s).
+    pub duration_s: f64,
+}
+
+/// Plans a move of joint `joint` (1-based) to `value` deg, or by it when `by`, from where the
+/// arm is; refuses an unknown joint or a target outside the joint's limits before anything
+/// moves.
+pub fn plan_jog(cfg: &Arm, joint: usize, value: f64, by: bool) -> anyhow::Result<Jog> {
     let n = cfg.joints.len();
+    if !value.is_finite() {
+        bail!("the jog's angle must be a finite number of degrees, got {value}");
+    }
     if joint == 0 || joint > n {
         bail!("--joint must be 1..={n} (the configuration has {n} joints), got {joint}");
     }
@@ -728,10 +927,14 @@ fn jog(
     let gains = cfg.controller.gains.proportional().pid;
     let mv = JointMove::straight(from, to, speed, gains, &drives);
     let duration = (to - from).amax() / speed + 10.0;
-    run_move(cfg, mv, to, duration, json, log)
+    Ok(Jog {
+        motion: mv,
+        target: to,
+        duration_s: duration,
+    })
 }
 
-fn play(cfg: &ArmConfig, path: &Path, json: bool, log: Option<&Path>) -> anyhow::Result<()> {
+fn play(cfg: &Arm, path: &Path, json: bool, log: Option<&Path>) -> anyhow::Result<()> {
     let p = JointPath::load(path)?;
     p.check(path, cfg)?;
     let from = read_pose(cfg)?;

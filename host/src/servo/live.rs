@@ -62,6 +62,31 @@ type SharedHints = Arc<Mutex<Hints>>;
 /// A caller's end condition.
 type EndWhen = Box<dyn FnMut(&Tick) -> bool>;
 
+/// A reason to stop, asked on every tick.
+pub type StopHook = Arc<dyn Fn() -> Option<String> + Send + Sync>;
+/// Called with every tick.
+pub type TickHook = Arc<dyn Fn(&Tick) + Send + Sync>;
+/// Called with every frame grabbed.
+pub type FrameHook = Arc<dyn Fn(&Frame) + Send + Sync>;
+/// Wraps every connection to the joints (to watch the bus's health).
+pub type JointsHook = Arc<dyn Fn(Box<dyn JointBus>) -> Box<dyn JointBus> + Send + Sync>;
+
+/// What an operator's front end (the station's page) attaches to a run, beside the CLI's
+/// Ctrl-C: each hook is called from the loop's own thread or the capture thread, so it must
+/// return at once (copy the data out, decide from shared flags).
+#[derive(Clone, Default)]
+pub struct Hooks {
+    /// Asked on every tick: a reason to stop (an e-stop pressed, a page gone silent) ends the
+    /// run as an operator stop with that reason, every joint stopped.
+    pub stop: Option<StopHook>,
+    /// Every tick, as the loop saw it (joints, features, volts, error).
+    pub tick: Option<TickHook>,
+    /// Every frame the capture thread grabbed, before the tracker sees it.
+    pub frame: Option<FrameHook>,
+    /// Every connection to the joints a command opens goes through this.
+    pub joints: Option<JointsHook>,
+}
+
 /// Counters of the vision pipeline.
 #[derive(Debug, Default)]
 pub struct PipelineStats {
@@ -87,6 +112,7 @@ pub struct LiveBackend {
     stats: Arc<PipelineStats>,
     vision_error: Option<String>,
     end_when: Option<EndWhen>,
+    hooks: Hooks,
 }
 
 impl LiveBackend {
@@ -103,6 +129,7 @@ impl LiveBackend {
             stats: Arc::new(PipelineStats::default()),
             vision_error: None,
             end_when: None,
+            hooks: Hooks::default(),
         }
     }
 
@@ -124,6 +151,13 @@ impl LiveBackend {
         self
     }
 
+    /// Attaches an operator front end's hooks (before [`LiveBackend::with_vision`], which
+    /// hands the frame hook to the capture thread).
+    pub fn with_hooks(mut self, hooks: Hooks) -> Self {
+        self.hooks = hooks;
+        self
+    }
+
     /// Starts the capture and tracking threads.
     pub fn with_vision(mut self, mut camera: Box<dyn CameraSource>, mut tracker: Tracker) -> Self {
         let (frame_tx, frame_rx) = sync_channel::<Frame>(1);
@@ -131,6 +165,7 @@ impl LiveBackend {
         let halt = self.halt_vision.clone();
         let stats = self.stats.clone();
         let err_tx = meas_tx.clone();
+        let tap = self.hooks.frame.clone();
         std::thread::Builder::new()
             .name("capture".into())
             .spawn(move || {
@@ -142,6 +177,9 @@ impl LiveBackend {
                             stats
                                 .capture_us
                                 .fetch_add(t0.elapsed().as_micros() as u64, Ordering::Relaxed);
+                            if let Some(tap) = &tap {
+                                tap(&f);
+                            }
                             match frame_tx.try_send(f) {
                                 Ok(()) => {}
                                 Err(TrySendError::Full(_)) => {
@@ -276,6 +314,9 @@ impl Backend for LiveBackend {
         if self.stop.load(Ordering::Relaxed) {
             return Some("operator stop (Ctrl-C)".into());
         }
+        if let Some(why) = self.hooks.stop.as_ref().and_then(|f| f()) {
+            return Some(why);
+        }
         self.vision_error
             .as_ref()
             .map(|e| format!("vision pipeline failed: {e}"))
@@ -286,6 +327,9 @@ impl Backend for LiveBackend {
             if let Ok(mut s) = q.lock() {
                 *s = tick.q;
             }
+        }
+        if let Some(f) = &self.hooks.tick {
+            f(tick);
         }
         self.end_when.as_mut().is_some_and(|f| f(tick))
     }
