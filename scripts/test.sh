@@ -15,7 +15,9 @@ step() { printf '\n==> %s\n' "$*"; }
 die() { printf 'error: %s\n' "$*" >&2; exit 1; }
 
 # --- tools -------------------------------------------------------------------------------
-APT_PACKAGES=(qemu-system-arm gputils gpsim gpsim-dev libglib2.0-dev g++ make pkg-config)
+# chromium and chromium-driver: the station's page is tested in a headless browser.
+APT_PACKAGES=(qemu-system-arm gputils gpsim gpsim-dev libglib2.0-dev g++ make pkg-config chromium
+  chromium-driver)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
@@ -26,9 +28,9 @@ if ((${#missing[@]})); then
   [ "$(id -u)" -eq 0 ] || sudo_="sudo"
   $sudo_ apt-get update -qq || die "apt-get update failed; cannot install ${missing[*]}"
   DEBIAN_FRONTEND=noninteractive $sudo_ apt-get install -y -qq "${missing[@]}" \
-    || die "could not install ${missing[*]} (needed by the QEMU and gpsim system tests)"
+    || die "could not install ${missing[*]} (needed by the QEMU, gpsim and browser tests)"
 fi
-for t in qemu-system-arm gpasm gpsim g++ make pkg-config mkfifo; do
+for t in qemu-system-arm gpasm gpsim g++ make pkg-config mkfifo chromium chromedriver; do
   command -v "$t" >/dev/null || die "$t not found after installing packages"
 done
 if ! rustup target list --installed | grep -qx thumbv7em-none-eabihf; then
