@@ -38,7 +38,10 @@ function say(text, bad) {
 function cmd(path, extra) { return post(path, Object.assign({ session: session || '' }, extra || {})); }
 
 // The emergency stop: always there, also on Space and Esc; from any page.
-function estop() { post('api/estop', {}); }
+function estop() {
+  window.station.estopAt = Date.now();   // when the operator pressed it (the tests time from it)
+  post('api/estop', {});
+}
 document.getElementById('estop').addEventListener('click', estop);
 document.addEventListener('keydown', (e) => {
   if (e.code === 'Space' || e.key === ' ' || e.key === 'Escape') {
