@@ -60,14 +60,14 @@ fn every_target_and_error_mode_is_spelled_as_documented() {
         )
         .unwrap();
         assert_eq!(s.target, kind);
-        assert_eq!(s.jacobian_error_mode, ErrorMode::PerFrame);
+        assert_eq!(s.jacobian_error_mode, ErrorMode::Fixed);
     }
     let s = Scenario::from_toml(
-        "target = \"planar-square\"\ndesired_depth_cm = 100\njacobian_error_mode = \"fixed\"\n",
+        "target = \"planar-square\"\ndesired_depth_cm = 100\njacobian_error_mode = \"per-frame\"\n",
         "t.toml",
     )
     .unwrap();
-    assert_eq!(s.jacobian_error_mode, ErrorMode::Fixed);
+    assert_eq!(s.jacobian_error_mode, ErrorMode::PerFrame);
 }
 
 fn err(text: &str) -> String {

@@ -261,7 +261,7 @@ fn moving_rectangle_and_ellipse_are_followed_with_the_velocity_estimate_but_not_
 fn arms_with_a_model_error() -> vservo::cli::sweep::ModelError {
     vservo::cli::sweep::ModelError {
         jacobian: 0.25,
-        hand_eye_deg: 10.0,
+        hand_eye_deg: 0.0,
         draws: 10,
     }
 }

@@ -17,7 +17,7 @@ use rayon::prelude::*;
 pub enum Sweep {
     /// Depth used in J, 50..150 cm (true 100 cm); the reference tried 80..120.
     JacobianDepth,
-    /// Initial depth error 7.5..52.5 cm in 7.5 cm steps (the camera starts closer; Z = 120 cm).
+    /// Initial depth error 7.5..52.5 cm in 7.5 cm steps (the camera starts farther; Z* = 100 cm).
     InitialDepth,
     /// Initial rotation about the vertical 7.5..67.5 deg in 7.5 deg steps (Z = 85 cm).
     InitialRotation,

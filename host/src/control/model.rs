@@ -23,12 +23,12 @@ pub enum JacobianAt {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ErrorMode {
-    /// Drawn anew at every camera frame: a noisy model whose mean is right. The reading of the
-    /// reference's "random error in every entry of J" under which its Table 4.1 run converges in
-    /// about 30 s (a kinematic IBVS with a fixed 25 % error diverges for most seeds).
-    #[default]
+    /// Drawn anew at every camera frame: zero-mean noise on J whose mean is right (a study).
     PerFrame,
-    /// Drawn once: a consistently wrong model (harder; beyond the reference).
+    /// Drawn once for the run: a consistently wrong model, the reading of the reference's
+    /// "random error in every entry of J" (docs/readings.md: Assumption 2 bounds a fixed
+    /// model error).
+    #[default]
     Fixed,
 }
 

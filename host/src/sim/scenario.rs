@@ -131,8 +131,8 @@ pub struct Scenario {
     /// Largest relative error injected into each image-Jacobian entry (0.25 = 25 %).
     #[serde(default)]
     pub jacobian_error: f64,
-    /// Whether that error is drawn anew at every frame (`per-frame`, the default: the
-    /// reference's reading) or once (`fixed`).
+    /// Whether that error is drawn once for the run (`fixed`, the default: the reference's
+    /// reading, docs/readings.md) or anew at every frame (`per-frame`, a study).
     #[serde(default)]
     pub jacobian_error_mode: ErrorMode,
     /// Relative error of the controller's focal lengths (its principal point is off by the same
@@ -579,36 +579,19 @@ fn fmt_step(x: f64) -> String {
     }
 }
 
-/// Desired depth of the initial-depth row (cm): the smallest 10 cm step at which the 52.5 cm
-/// start still has every feature in the view with the tracker's 12 px margin (the desired
-/// square spans +-125 px, so the start's spans 125 Z* / (Z* - 52.5) px; about 117 cm is the
-/// least).
-pub const INITIAL_DEPTH_DESIRED_CM: f64 = 120.0;
-/// Height of the initial-depth row's taught camera above the base frame (cm): the lowest 5 cm
-/// step from which the arm reaches the 52.5 cm start with every joint 10 deg or more inside its
-/// limits (from the default 30 cm it reaches 30 cm down, then joint 2 stops it).
-pub const INITIAL_DEPTH_TAUGHT_Z_CM: f64 = 55.0;
-
-/// Initial-depth scenario: the camera starts `dz_cm` closer to the target than taught, along
-/// its optical axis. *Reading*: the reference does not say which way. Closer is the way that
-/// makes a large step hard (the features spread towards the edges of the image and the P law's
-/// speed, proportional to the error, is largest there); starting farther, the error in pixels
-/// shrinks and every law converges from every step (README, "§7 in simulation").
+/// Initial-depth scenario: the camera starts `dz_cm` farther from the target than taught, along
+/// its optical axis, on the planar rows' 100 cm taught pose. *Reading* (docs/readings.md): the
+/// reference's "initial depth error 7.5..52.5 cm" is a positive error Z(0) − Z*, and 52.5 cm
+/// closer to a target 100 cm away would start with the square outside the image.
 pub fn initial_depth(dz_cm: f64) -> Scenario {
-    let mut s = sc(
+    sc(
         &format!("initial-depth-{}", fmt_step(dz_cm)),
-        "§7 initial depth error: the camera starts closer along its optical axis (Z = 120 cm)",
+        "§7 initial depth error: the camera starts farther along its optical axis (Z* = 100 cm)",
         TargetKind::PlanarSquare,
-        INITIAL_DEPTH_DESIRED_CM,
-        [0.0, 0.0, dz_cm],
+        100.0,
+        [0.0, 0.0, -dz_cm],
         [0.0; 3],
-    );
-    s.taught_camera_cm = Some([
-        crate::sim::world::DESIRED_CAMERA_XY[0] * 100.0,
-        crate::sim::world::DESIRED_CAMERA_XY[1] * 100.0,
-        INITIAL_DEPTH_TAUGHT_Z_CM,
-    ]);
-    s
+    )
 }
 
 /// Initial-rotation scenario: the camera starts turned `deg` about the vertical (its optical
