@@ -353,3 +353,40 @@ fn after_a_stop_braked_joints_hold_and_unbraked_ones_sag() {
         "the unbraked shoulder sagged only {sag:?} deg"
     );
 }
+
+/// The first frame the chain's camera delivers (the arm still at the start pose).
+fn first_frame(s: &Scenario) -> vservo::vision::GreyImage {
+    let mut first = None;
+    let mut hook = |_t: f64, img: &vservo::vision::GreyImage, _f: &[vservo::control::Feature]| {
+        first.get_or_insert_with(|| img.clone());
+    };
+    let opts = ChainOptions {
+        duration_s: Some(0.05),
+        ..ChainOptions::default()
+    };
+    run_chain(s, Kind::Robust, &opts, None, Some(&mut hook)).expect("chain runs");
+    first.expect("a frame")
+}
+
+/// The chain renders through the realistic camera unless the scenario asks for an ideal one:
+/// the default's first frame differs from the ideal one by the camera's noise (1-2 grey levels
+/// around mid-grey, plus the defocus at edges), and the ideal one is the clean render.
+#[test]
+fn the_chain_camera_is_realistic_by_default_and_ideal_on_request() {
+    let real = scenario("planar-rotation");
+    let mut ideal = real.clone();
+    ideal.camera_model.ideal = true;
+    let (a, b) = (first_frame(&real), first_frame(&ideal));
+    let n = a.data().len() as f64;
+    let d: Vec<f64> = a
+        .data()
+        .iter()
+        .zip(b.data())
+        .map(|(x, y)| f64::from(x - y))
+        .collect();
+    let mean = d.iter().sum::<f64>() / n;
+    let sd = (d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
+    assert!((1.0..4.0).contains(&sd), "realistic - ideal: sd {sd:.2}");
+    // The ideal camera is the clean, deterministic render.
+    assert_eq!(b.data(), first_frame(&ideal).data());
+}

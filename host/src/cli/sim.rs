@@ -69,6 +69,10 @@ pub struct Args {
     /// plant.motor_error; 0..0.9)
     #[arg(long, value_name = "FRACTION")]
     pub motor_error: Option<f64>,
+    /// Render clean frames (the scenario's `[camera_model] ideal = true`): no noise, blur,
+    /// drift or change of light.
+    #[arg(long)]
+    pub ideal_camera: bool,
     /// Features from rendered frames tracked by the AIS tracker, or the exact projections.
     #[arg(long, value_enum, default_value_t = FeatureMode::Tracked)]
     pub features: FeatureMode,
@@ -193,6 +197,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         s.validate().context("--pinv-damping")?;
     }
     apply_plant_flags(&mut s, &args)?;
+    s.camera_model.ideal |= args.ideal_camera;
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("sim-out").join(format!("{}-{}", s.name, args.controller.name()))
     });

@@ -12,15 +12,19 @@
 //! - [`scene`]: objects, shapes, materials, light;
 //! - [`targets`]: the scenes of the three scenario targets of [`crate::sim::world`], with
 //!   their markers and texture features at the world's target points;
-//! - [`sensor`]: render options and the camera's exposure model.
+//! - [`sensor`]: render options and the camera's exposure model;
+//! - [`camera_model`]: a real camera's imperfections frame by frame (noise, motion blur,
+//!   defocus, drift, light), the simulation's default camera.
 //!
 //! Rows are rendered in parallel (rayon); the result does not depend on the thread count.
 
+pub mod camera_model;
 pub mod scene;
 pub mod sensor;
 pub mod targets;
 mod trace;
 
+pub use camera_model::{CameraModel, CameraRun, Exposure};
 pub use scene::{Attachment, Light, Marker, MarkerShape, Material, Object, Pattern, Scene, Shape};
 pub use sensor::{Lighting, LightingChange, OptionError, RenderOptions};
 pub use targets::{scenario_scene, TargetError};
@@ -46,6 +50,35 @@ pub fn render(
     let seed: u64 = rng.random();
     let mut img = radiance(scene, camera_pose, k, opts);
     sensor::expose(&mut img, opts, seed);
+    img
+}
+
+/// Renders one exposure during which the camera moves: the mean radiance of the views from
+/// `poses` (the camera at the middles of equal parts of the exposure; one pose: no motion
+/// blur), then the sensor model of `opts` with pixel noise from stream `noise_seed`. The scene
+/// itself is taken as still during the exposure. No poses: the background.
+pub fn render_exposure(
+    scene: &Scene,
+    poses: &[Isometry3<f64>],
+    k: &Intrinsics,
+    opts: &RenderOptions,
+    noise_seed: u64,
+) -> GreyImage {
+    let mut views = poses.iter().map(|p| radiance(scene, p, k, opts));
+    let mut img = views
+        .next()
+        .unwrap_or_else(|| GreyImage::new(k.width as usize, k.height as usize, opts.background));
+    let mut n = 1.0f32;
+    for v in views {
+        for (a, b) in img.data_mut().iter_mut().zip(v.data()) {
+            *a += *b;
+        }
+        n += 1.0;
+    }
+    if n > 1.0 {
+        img.data_mut().iter_mut().for_each(|a| *a /= n);
+    }
+    sensor::expose(&mut img, opts, noise_seed);
     img
 }
 

@@ -1,12 +1,13 @@
 //! What happens between the scene's radiance and the frame grabber's bytes: illumination
 //! gain and offset, lens blur, sensor noise, 8-bit quantisation.
 //!
-//! Order: radiance -> gain/offset -> blur -> + noise -> round and clamp to 0..255. Gain and
-//! offset commute with the (normalised) blur, so they are applied with the noise in one pass.
+//! Order: radiance -> gain/offset -> blur -> + shot noise + read noise -> round and clamp to
+//! 0..255. Gain and offset commute with the (normalised) blur, so they are applied with the
+//! noise in one pass.
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
+use rand_distr::{Distribution, Normal, StandardNormal};
 use rayon::prelude::*;
 
 use crate::vision::features::gaussian_blur;
@@ -103,8 +104,12 @@ pub struct RenderOptions {
     pub edge_samples: usize,
     /// Lens blur: Gaussian standard deviation (px); 0 = sharp.
     pub blur_sigma_px: f32,
-    /// Sensor noise: Gaussian standard deviation (grey levels); 0 = none.
+    /// Sensor read noise: Gaussian standard deviation (grey levels); 0 = none.
     pub noise_sigma: f32,
+    /// Electrons at full scale (255 grey levels), for photon shot noise of standard deviation
+    /// sqrt(grey * 255 / full_well_e) grey levels (the Gaussian limit of the Poisson count);
+    /// 0 = none.
+    pub full_well_e: f32,
     /// Round to whole grey levels and clamp to 0..255, as an 8-bit frame grabber delivers.
     pub quantise: bool,
     /// Illumination gain and offset of this frame.
@@ -118,6 +123,7 @@ impl Default for RenderOptions {
             edge_samples: 4,
             blur_sigma_px: 0.0,
             noise_sigma: 0.0,
+            full_well_e: 0.0,
             quantise: true,
             lighting: Lighting::default(),
         }
@@ -165,6 +171,17 @@ impl RenderOptions {
                 format!("must be in 0..100 grey levels, got {}", self.noise_sigma),
             );
         }
+        if !(self.full_well_e == 0.0
+            || (self.full_well_e.is_finite() && (500.0..=1e6).contains(&self.full_well_e)))
+        {
+            return bad(
+                "full_well_e",
+                format!(
+                    "must be 0 or in 500..1000000 electrons, got {}",
+                    self.full_well_e
+                ),
+            );
+        }
         if !(self.lighting.gain.is_finite() && self.lighting.gain >= 0.0) {
             return bad(
                 "lighting.gain",
@@ -191,8 +208,11 @@ pub(crate) fn expose(img: &mut GreyImage, opts: &RenderOptions, seed: u64) {
     let Lighting { gain, offset } = opts.lighting;
     let noise = (opts.noise_sigma > 0.0 && opts.noise_sigma.is_finite())
         .then(|| Normal::new(0.0f32, opts.noise_sigma).expect("sigma is positive and finite"));
+    // grey levels per electron: a signal of g grey levels counted g / per_e electrons
+    let per_e =
+        (opts.full_well_e > 0.0 && opts.full_well_e.is_finite()).then(|| 255.0 / opts.full_well_e);
     let identity = gain == 1.0 && offset == 0.0;
-    if identity && noise.is_none() && !opts.quantise {
+    if identity && noise.is_none() && per_e.is_none() && !opts.quantise {
         return;
     }
     let w = img.width().max(1);
@@ -205,6 +225,10 @@ pub(crate) fn expose(img: &mut GreyImage, opts: &RenderOptions, seed: u64) {
             rng.set_stream(row as u64);
             for p in px {
                 let mut g = gain * *p + offset;
+                if let Some(per_e) = per_e {
+                    let z: f32 = StandardNormal.sample(&mut rng);
+                    g += z * (g.max(0.0) * per_e).sqrt();
+                }
                 if let Some(n) = &noise {
                     g += n.sample(&mut rng);
                 }

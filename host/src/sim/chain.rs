@@ -18,13 +18,12 @@ use crate::bus::mock::{JointHandle, LineFaults, MockBus};
 use crate::bus::v2::V2Client;
 use crate::bus::BusStats;
 use crate::control::{Adaptation, Controller, Feature, Kind, Recorder};
-use crate::render::{self, RenderOptions, Scene};
+use crate::render::{self, CameraRun, RenderOptions, Scene};
 use crate::robot::{fkine, Arm, Drive};
 use crate::servo::{self, Backend, EndReason, JointBus, JointScale, LoopConfig, Measurement};
 use crate::servo::{LoopReport, Prediction, Stage, Tick};
 use crate::vision::{GreyImage, Tracker, TrackerConfig};
 use nalgebra::Vector6;
-use rand::SeedableRng;
 use std::collections::VecDeque;
 use std::time::Instant;
 
@@ -236,6 +235,8 @@ pub type FrameHook<'h> = &'h mut dyn FnMut(f64, &GreyImage, &[Feature]);
 /// Called with the simulated time at every tick (a progress bar).
 pub type ProgressHook<'h> = &'h mut dyn FnMut(f64);
 
+/// One per run, so the size of its variants does not matter.
+#[allow(clippy::large_enum_variant)]
 enum Vision {
     Exact(ExactProjection),
     Tracked {
@@ -244,9 +245,16 @@ enum Vision {
         next_exposure: f64,
         period: f64,
         pending: VecDeque<(f64, Measurement)>,
-        rng: rand_chacha::ChaCha8Rng,
+        camera: CameraRun,
     },
 }
+
+/// How long the joint history for motion blur reaches back (s): longer than any exposure.
+const HISTORY_S: f64 = 0.15;
+/// Largest image motion of a feature between two sub-views of a blurred exposure (px).
+const BLUR_STEP_PX: f64 = 1.0;
+/// Most sub-views of one exposure.
+const BLUR_MAX_VIEWS: usize = 8;
 
 struct SimChain<'a, 'h> {
     world: &'a World,
@@ -266,6 +274,9 @@ struct SimChain<'a, 'h> {
     progress: Option<ProgressHook<'h>>,
     frame_hook: Option<FrameHook<'h>>,
     adaptation: std::sync::Arc<std::sync::Mutex<Option<Adaptation>>>,
+    /// The arm's joint angles at every plant step of the last [`HISTORY_S`], for the camera's
+    /// motion during an exposure.
+    history: VecDeque<(f64, Vector6<f64>)>,
 }
 
 impl SimChain<'_, '_> {
@@ -323,6 +334,56 @@ impl SimChain<'_, '_> {
     }
 }
 
+/// The joint angles at time `t`, linearly between the recorded plant steps (before the
+/// history: its oldest sample; after it: `now`).
+fn joints_at(history: &VecDeque<(f64, Vector6<f64>)>, now: &Vector6<f64>, t: f64) -> Vector6<f64> {
+    let i = history.partition_point(|(th, _)| *th < t);
+    match (
+        i.checked_sub(1).and_then(|j| history.get(j)),
+        history.get(i),
+    ) {
+        (Some((ta, qa)), Some((tb, qb))) if tb > ta => qa + (qb - qa) * ((t - ta) / (tb - ta)),
+        (_, Some((_, q))) | (Some((_, q)), None) => *q,
+        (None, None) => *now,
+    }
+}
+
+/// The camera poses of an exposure of `exposure_s` ending at `t`: the middles of as many equal
+/// parts as keep every target point's image motion between two of them within
+/// [`BLUR_STEP_PX`] (at most [`BLUR_MAX_VIEWS`]; a still camera: one view).
+fn exposure_poses(
+    world: &World,
+    robot: &crate::robot::Robot,
+    history: &VecDeque<(f64, Vector6<f64>)>,
+    now: &Vector6<f64>,
+    t: f64,
+    exposure_s: f64,
+    points: &[nalgebra::Point3<f64>],
+) -> Vec<nalgebra::Isometry3<f64>> {
+    let pose = |tq: f64| {
+        world
+            .camera
+            .pose(&fkine(robot, &joints_at(history, now, tq)))
+    };
+    if exposure_s <= 0.0 {
+        return vec![pose(t)];
+    }
+    let (a, b) = (pose(t - exposure_s), pose(t));
+    let (pa, pb) = (
+        world.camera.project_world(&a, points),
+        world.camera.project_world(&b, points),
+    );
+    let travel = pa
+        .iter()
+        .zip(&pb)
+        .filter_map(|(x, y)| Some((x.as_ref()? - y.as_ref()?).norm()))
+        .fold(0.0f64, f64::max);
+    let n = ((travel / BLUR_STEP_PX).ceil() as usize).clamp(1, BLUR_MAX_VIEWS);
+    (0..n)
+        .map(|i| pose(t - exposure_s + (i as f64 + 0.5) * exposure_s / n as f64))
+        .collect()
+}
+
 /// Paints a flat occluder (a hand, a cable) over the features it hides.
 fn occlude(img: &mut GreyImage, centres: &[nalgebra::Vector2<f64>], half: isize) {
     let (w, h) = (img.width() as isize, img.height() as isize);
@@ -355,6 +416,14 @@ impl Backend for SimChain<'_, '_> {
             }
             self.arm.step(self.plant_dt, &Drive::Duty(duty));
             self.plant_t += self.plant_dt;
+            self.history.push_back((self.plant_t, self.arm.state.q));
+            while self
+                .history
+                .front()
+                .is_some_and(|(th, _)| *th < self.plant_t - HISTORY_S)
+            {
+                self.history.pop_front();
+            }
             self.feed_encoders();
             let tb = std::time::Duration::from_secs_f64(self.plant_t);
             if self.bus.now() < tb {
@@ -412,15 +481,29 @@ impl Backend for SimChain<'_, '_> {
                 next_exposure,
                 period,
                 pending,
-                rng,
+                camera,
             } => {
                 if t + 1e-9 >= *next_exposure {
-                    let exposure = *next_exposure;
+                    let shutter = *next_exposure;
                     *next_exposure += *period;
                     let wall = Instant::now();
-                    scene.follow(self.world, t);
+                    let frame = camera.frame(t, &self.opts.render);
+                    // The image is timed at the middle of its exposure.
+                    let exposure = shutter - frame.exposure_s / 2.0;
+                    scene.follow(self.world, exposure);
                     let k = self.world.camera.intrinsics;
-                    let mut img = render::render(scene, &cam, &k, &self.opts.render, rng);
+                    let q_now = self.arm.state.q;
+                    let poses = exposure_poses(
+                        self.world,
+                        &self.arm.robot,
+                        &self.history,
+                        &q_now,
+                        t,
+                        frame.exposure_s,
+                        &pts,
+                    );
+                    let mut img =
+                        render::render_exposure(scene, &poses, &k, &frame.opts, frame.noise_seed);
                     if !occluded.is_empty() {
                         let px = self.world.camera.project_world(&cam, &pts);
                         let hidden: Vec<_> = px
@@ -461,7 +544,7 @@ impl Backend for SimChain<'_, '_> {
                         hook(exposure, &img, &features);
                     }
                     pending.push_back((
-                        exposure + *period,
+                        shutter + *period,
                         Measurement {
                             features,
                             exposure_t: exposure,
@@ -510,12 +593,17 @@ fn teach(
     scene: &mut Scene,
     opts: &ChainOptions,
     robot: &crate::robot::Robot,
-    rng: &mut rand_chacha::ChaCha8Rng,
+    camera: &mut CameraRun,
 ) -> Result<(Tracker, Vec<nalgebra::Vector2<f64>>), ChainError> {
     scene.follow(world, 0.0);
     let k = world.camera.intrinsics;
+    // The arm stands still for both pictures: one view each, no motion blur.
+    let mut still = |pose: &nalgebra::Isometry3<f64>| {
+        let f = camera.frame(0.0, &opts.render);
+        render::render_exposure(scene, std::slice::from_ref(pose), &k, &f.opts, f.noise_seed)
+    };
     let start = world.camera.pose(&fkine(robot, &world.q_start));
-    let first = render::render(scene, &start, &k, &opts.render, rng);
+    let first = still(&start);
     let seeds: Vec<(f32, f32)> = world
         .camera
         .project_world(&start, &world.points_at(0.0))
@@ -525,7 +613,7 @@ fn teach(
     let tracker =
         Tracker::new(&first, &seeds, opts.tracker.clone()).map_err(ChainError::Tracker)?;
     let goal = world.camera.pose(&fkine(robot, &world.q_desired));
-    let desired_img = render::render(scene, &goal, &k, &opts.render, rng);
+    let desired_img = still(&goal);
     let hints: Vec<Option<(f32, f32)>> = world
         .desired_px
         .iter()
@@ -571,13 +659,13 @@ pub fn run_chain<'h>(
     let world = World::new(s, &robot)?;
     let mut ctrl = build_controller(kind, s, &world);
     let model = controller_model(s, &world, &robot);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(s.seed.wrapping_add(11));
     let mut desired = world.desired_px.clone();
     let vision = match opts.features {
         FeatureMode::Exact => Vision::Exact(ExactProjection::for_scenario(s, &world)),
         FeatureMode::Tracked => {
             let mut scene = render::scenario_scene(s.target, &world, s.seed)?;
-            let (tracker, taught) = teach(&world, &mut scene, opts, &robot, &mut rng)?;
+            let mut camera = s.camera_model.start(s.seed.wrapping_add(11));
+            let (tracker, taught) = teach(&world, &mut scene, opts, &robot, &mut camera)?;
             desired = taught;
             Vision::Tracked {
                 tracker,
@@ -585,7 +673,7 @@ pub fn run_chain<'h>(
                 next_exposure: 0.0,
                 period: 1.0 / s.camera_fps,
                 pending: VecDeque::new(),
-                rng,
+                camera,
             }
         }
     };
@@ -639,6 +727,7 @@ pub fn run_chain<'h>(
         progress,
         frame_hook,
         adaptation,
+        history: VecDeque::new(),
     };
     backend.feed_encoders();
     let cfg = LoopConfig {

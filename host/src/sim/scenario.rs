@@ -4,6 +4,7 @@
 
 use super::plant_error::PlantError;
 use crate::control::model::ErrorMode;
+use crate::render::CameraModel;
 use serde::{Deserialize, Serialize};
 
 /// The target in front of the camera.
@@ -197,6 +198,11 @@ pub struct Scenario {
     /// mass, friction and motor errors; [`PlantError`]). Omitted: the plant is the model.
     #[serde(default)]
     pub plant: PlantError,
+    /// The rendered camera's imperfections in whole-chain runs (noise, motion blur, defocus,
+    /// drift, light; [`CameraModel`]). Omitted: the realistic default; `ideal = true`: clean
+    /// frames.
+    #[serde(default)]
+    pub camera_model: CameraModel,
 }
 
 fn default_depth_source() -> DepthChoice {
@@ -282,6 +288,7 @@ impl Scenario {
             max_joint_speed_rad_s: None,
             pinv_damping: None,
             plant: PlantError::default(),
+            camera_model: CameraModel::default(),
         }
     }
 
@@ -465,6 +472,9 @@ impl Scenario {
             return bad("target_yaw_deg", "must be within +-180 deg".into());
         }
         if let Err((key, problem)) = self.plant.validate() {
+            return bad(key, problem);
+        }
+        if let Err((key, problem)) = self.camera_model.validate() {
             return bad(key, problem);
         }
         let m = &self.target_motion;
