@@ -291,6 +291,14 @@ fn fault_specs_parse_and_bad_ones_say_why() {
         })
     );
     assert_eq!(
+        Fault::parse("occlude:2@teach"),
+        Ok(Fault::TeachOcclusion { feature: Some(2) })
+    );
+    assert_eq!(
+        Fault::parse("occlude@teach"),
+        Ok(Fault::TeachOcclusion { feature: None })
+    );
+    assert_eq!(
         Fault::parse("reset:2@1.5"),
         Ok(Fault::BoardReset {
             joint: 2,
@@ -311,6 +319,8 @@ fn fault_specs_parse_and_bad_ones_say_why() {
         "flood@1",
         "silent:1",
         "occlude@-1",
+        "silent:1@teach",
+        "occlude:x@teach",
     ] {
         let e = Fault::parse(bad).unwrap_err();
         assert!(e.contains(bad), "{e}");
@@ -389,4 +399,31 @@ fn the_chain_camera_is_realistic_by_default_and_ideal_on_request() {
     assert!((1.0..4.0).contains(&sd), "realistic - ideal: sd {sd:.2}");
     // The ideal camera is the clean, deterministic render.
     assert_eq!(b.data(), first_frame(&ideal).data());
+}
+
+/// Teach never falls back to the exact projection: a feature covered in the desired image is
+/// an error that names it (1-based), as in the live teach, and no run starts. The same teach
+/// without the cover starts.
+#[test]
+fn a_feature_hidden_in_the_desired_image_fails_the_teach_naming_it() {
+    for name in ["planar-translation", "planar-rotation"] {
+        let opts = ChainOptions {
+            faults: vec![Fault::parse("occlude:2@teach").unwrap()],
+            duration_s: Some(0.05),
+            ..ChainOptions::default()
+        };
+        let e = run_chain(&scenario(name), Kind::Robust, &opts, None, None)
+            .err()
+            .unwrap_or_else(|| panic!("{name}: the teach must fail"))
+            .to_string();
+        assert!(
+            e.contains("feature 3") && e.contains("desired image"),
+            "{name}: {e}"
+        );
+        let clean = ChainOptions {
+            duration_s: Some(0.05),
+            ..ChainOptions::default()
+        };
+        run_chain(&scenario(name), Kind::Robust, &clean, None, None).expect("uncovered teach");
+    }
 }

@@ -86,7 +86,8 @@ pub struct Args {
     #[arg(long, default_value_t = 1000.0)]
     pub rate: f64,
     /// Inject a fault: silent:JOINT@S (a board falls silent), reset:JOINT@S (a board resets),
-    /// ber:RATE@S (bit errors on the line), occlude[:FEATURE]@S[+DURATION] (features hidden).
+    /// ber:RATE@S (bit errors on the line), occlude[:FEATURE]@S[+DURATION] (features hidden),
+    /// occlude[:FEATURE]@teach (hidden in the desired image: the teach fails).
     /// Repeatable.
     #[arg(long = "fault", value_parser = Fault::parse)]
     pub faults: Vec<Fault>,

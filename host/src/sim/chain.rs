@@ -81,19 +81,35 @@ pub enum Fault {
         /// For (s).
         for_s: f64,
     },
+    /// Something covers the features in the desired image while the goal is taught (a bad
+    /// teach to rehearse): the teach must fail.
+    TeachOcclusion {
+        /// The feature (0-based), or every feature.
+        feature: Option<usize>,
+    },
 }
 
 impl Fault {
     /// Parses `silent:J@T`, `reset:J@T`, `ber:RATE@T`, `occlude[:F]@T[+D]` (D defaults to
-    /// 5 s).
+    /// 5 s) and `occlude[:F]@teach`.
     pub fn parse(s: &str) -> Result<Fault, String> {
         let bad = || {
             format!(
                 "bad fault {s:?}: expected silent:JOINT@SECONDS, reset:JOINT@SECONDS, \
-                 ber:RATE@SECONDS or occlude[:FEATURE]@SECONDS[+DURATION]"
+                 ber:RATE@SECONDS, occlude[:FEATURE]@SECONDS[+DURATION] or \
+                 occlude[:FEATURE]@teach"
             )
         };
         let (what, when) = s.split_once('@').ok_or_else(bad)?;
+        if when.trim() == "teach" {
+            return match what.split_once(':') {
+                None if what == "occlude" => Ok(Fault::TeachOcclusion { feature: None }),
+                Some(("occlude", f)) => Ok(Fault::TeachOcclusion {
+                    feature: Some(f.trim().parse::<usize>().map_err(|_| bad())?),
+                }),
+                _ => Err(bad()),
+            };
+        }
         let (at, dur) = match when.split_once('+') {
             Some((a, d)) => (a, Some(d)),
             None => (when, None),
@@ -208,6 +224,20 @@ pub enum ChainError {
     /// The tracker cannot start on the first frame.
     #[error("the tracker cannot start on the first rendered frame: {0}")]
     Tracker(crate::vision::VisionError),
+    /// The tracker cannot find a feature in the desired image: the teach fails, as the live
+    /// `vservo servo teach` does, rather than hand the controller a goal nobody measured.
+    #[error(
+        "teach: the tracker cannot find feature {feature} in the desired image (near \
+         {u:.0},{v:.0}): it is covered, out of view, or changed since the first frame"
+    )]
+    Teach {
+        /// The feature (1-based).
+        feature: usize,
+        /// Where the exact projection puts it (px).
+        u: f64,
+        /// See `u`.
+        v: f64,
+    },
     /// Bad option.
     #[error("{0}")]
     Option(String),
@@ -587,7 +617,9 @@ impl Backend for SimChain<'_, '_> {
 /// pose (the target points' projections, as a user would click them), and the tracker takes its
 /// templates there; the desired features are where that tracker finds them in the desired image,
 /// rendered with the arm at the desired pose. So at the goal the controller asks for what the
-/// tracker will measure there, not for exact projections it cannot see.
+/// tracker will measure there, not for exact projections it cannot see. A feature the tracker
+/// cannot find there is an error ([`ChainError::Teach`]): no exact projection stands in for it.
+/// Occlusions of the run do not apply to the teach, except [`Fault::TeachOcclusion`].
 fn teach(
     world: &World,
     scene: &mut Scene,
@@ -613,7 +645,19 @@ fn teach(
     let tracker =
         Tracker::new(&first, &seeds, opts.tracker.clone()).map_err(ChainError::Tracker)?;
     let goal = world.camera.pose(&fkine(robot, &world.q_desired));
-    let desired_img = still(&goal);
+    let mut desired_img = still(&goal);
+    let hidden: Vec<_> = world
+        .desired_px
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| {
+            opts.faults.iter().any(|f| {
+                matches!(f, Fault::TeachOcclusion { feature } if feature.is_none_or(|k| k == *i))
+            })
+        })
+        .map(|(_, p)| *p)
+        .collect();
+    occlude(&mut desired_img, &hidden, 30);
     let hints: Vec<Option<(f32, f32)>> = world
         .desired_px
         .iter()
@@ -626,15 +670,19 @@ fn teach(
     let desired = taught
         .iter()
         .zip(&world.desired_px)
-        .map(|(s, exact)| {
-            // A feature the tracker cannot find in the desired image keeps the user's click.
-            if s.lost {
-                *exact
+        .enumerate()
+        .map(|(i, (s, exact))| {
+            if s.lost || !k.in_view(&nalgebra::Vector2::new(s.u as f64, s.v as f64), 12.0) {
+                Err(ChainError::Teach {
+                    feature: i + 1,
+                    u: exact.x,
+                    v: exact.y,
+                })
             } else {
-                nalgebra::Vector2::new(s.u as f64, s.v as f64)
+                Ok(nalgebra::Vector2::new(s.u as f64, s.v as f64))
             }
         })
-        .collect();
+        .collect::<Result<Vec<_>, _>>()?;
     Ok((tracker, desired))
 }
 
