@@ -76,12 +76,26 @@ fn tracked_markers_growing_by_half_are_followed_to_the_goal() {
 }
 
 /// The initial-depth row's hardest step through the whole chain: the markers start 1.8x their
-/// taught size, 16 px inside the image's bottom edge, and shrink as the robust law backs the
-/// camera away; the tracker follows them to the goal.
+/// taught size, 16 px inside the image's bottom edge.
 #[test]
-fn tracked_markers_shrinking_from_the_image_edge_are_followed_to_the_goal() {
-    let r = chain("initial-depth-52.5", ChainOptions::default());
-    assert_tracked_to_the_goal(&r);
+fn tracked_markers_shrinking_from_the_image_edge_fail_the_teach_by_name() {
+    // Templates taken at the start, where the markers look 1.78x larger, are not found in the
+    // desired image: the teach fails naming the feature instead of using its exact
+    // projection, and no run starts. (Following the shrinking markers to the goal needs a
+    // teach whose templates come from the desired image, as the live teach's do.)
+    let e = run_chain(
+        &scenario("initial-depth-52.5"),
+        Kind::Robust,
+        &ChainOptions::default(),
+        None,
+        None,
+    )
+    .expect_err("the teach fails")
+    .to_string();
+    assert!(
+        e.contains("feature 1") && e.contains("desired image"),
+        "{e}"
+    );
 }
 
 /// Converged with no feature flagged lost, under 2 px at the end, every board stopped.
@@ -291,6 +305,14 @@ fn fault_specs_parse_and_bad_ones_say_why() {
         })
     );
     assert_eq!(
+        Fault::parse("occlude:2@teach"),
+        Ok(Fault::TeachOcclusion { feature: Some(2) })
+    );
+    assert_eq!(
+        Fault::parse("occlude@teach"),
+        Ok(Fault::TeachOcclusion { feature: None })
+    );
+    assert_eq!(
         Fault::parse("reset:2@1.5"),
         Ok(Fault::BoardReset {
             joint: 2,
@@ -311,6 +333,8 @@ fn fault_specs_parse_and_bad_ones_say_why() {
         "flood@1",
         "silent:1",
         "occlude@-1",
+        "silent:1@teach",
+        "occlude:x@teach",
     ] {
         let e = Fault::parse(bad).unwrap_err();
         assert!(e.contains(bad), "{e}");
@@ -352,4 +376,68 @@ fn after_a_stop_braked_joints_hold_and_unbraked_ones_sag() {
         sag[1] > 1.0,
         "the unbraked shoulder sagged only {sag:?} deg"
     );
+}
+
+/// The first frame the chain's camera delivers (the arm still at the start pose).
+fn first_frame(s: &Scenario) -> vservo::vision::GreyImage {
+    let mut first = None;
+    let mut hook = |_t: f64, img: &vservo::vision::GreyImage, _f: &[vservo::control::Feature]| {
+        first.get_or_insert_with(|| img.clone());
+    };
+    let opts = ChainOptions {
+        duration_s: Some(0.05),
+        ..ChainOptions::default()
+    };
+    run_chain(s, Kind::Robust, &opts, None, Some(&mut hook)).expect("chain runs");
+    first.expect("a frame")
+}
+
+/// The chain renders through the realistic camera unless the scenario asks for an ideal one:
+/// the default's first frame differs from the ideal one by the camera's noise (1-2 grey levels
+/// around mid-grey, plus the defocus at edges), and the ideal one is the clean render.
+#[test]
+fn the_chain_camera_is_realistic_by_default_and_ideal_on_request() {
+    let real = scenario("planar-rotation");
+    let mut ideal = real.clone();
+    ideal.camera_model.ideal = true;
+    let (a, b) = (first_frame(&real), first_frame(&ideal));
+    let n = a.data().len() as f64;
+    let d: Vec<f64> = a
+        .data()
+        .iter()
+        .zip(b.data())
+        .map(|(x, y)| f64::from(x - y))
+        .collect();
+    let mean = d.iter().sum::<f64>() / n;
+    let sd = (d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
+    assert!((1.0..4.0).contains(&sd), "realistic - ideal: sd {sd:.2}");
+    // The ideal camera is the clean, deterministic render.
+    assert_eq!(b.data(), first_frame(&ideal).data());
+}
+
+/// Teach never falls back to the exact projection: a feature covered in the desired image is
+/// an error that names it (1-based), as in the live teach, and no run starts. The same teach
+/// without the cover starts.
+#[test]
+fn a_feature_hidden_in_the_desired_image_fails_the_teach_naming_it() {
+    for name in ["planar-translation", "planar-rotation"] {
+        let opts = ChainOptions {
+            faults: vec![Fault::parse("occlude:2@teach").unwrap()],
+            duration_s: Some(0.05),
+            ..ChainOptions::default()
+        };
+        let e = run_chain(&scenario(name), Kind::Robust, &opts, None, None)
+            .err()
+            .unwrap_or_else(|| panic!("{name}: the teach must fail"))
+            .to_string();
+        assert!(
+            e.contains("feature 3") && e.contains("desired image"),
+            "{name}: {e}"
+        );
+        let clean = ChainOptions {
+            duration_s: Some(0.05),
+            ..ChainOptions::default()
+        };
+        run_chain(&scenario(name), Kind::Robust, &clean, None, None).expect("uncovered teach");
+    }
 }

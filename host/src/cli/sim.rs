@@ -69,6 +69,10 @@ pub struct Args {
     /// plant.motor_error; 0..0.9)
     #[arg(long, value_name = "FRACTION")]
     pub motor_error: Option<f64>,
+    /// Render clean frames (the scenario's `[camera_model] ideal = true`): no noise, blur,
+    /// drift or change of light.
+    #[arg(long)]
+    pub ideal_camera: bool,
     /// Features from rendered frames tracked by the AIS tracker, or the exact projections.
     #[arg(long, value_enum, default_value_t = FeatureMode::Tracked)]
     pub features: FeatureMode,
@@ -82,7 +86,8 @@ pub struct Args {
     #[arg(long, default_value_t = 1000.0)]
     pub rate: f64,
     /// Inject a fault: silent:JOINT@S (a board falls silent), reset:JOINT@S (a board resets),
-    /// ber:RATE@S (bit errors on the line), occlude[:FEATURE]@S[+DURATION] (features hidden).
+    /// ber:RATE@S (bit errors on the line), occlude[:FEATURE]@S[+DURATION] (features hidden),
+    /// occlude[:FEATURE]@teach (hidden in the desired image: the teach fails).
     /// Repeatable.
     #[arg(long = "fault", value_parser = Fault::parse)]
     pub faults: Vec<Fault>,
@@ -193,6 +198,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         s.validate().context("--pinv-damping")?;
     }
     apply_plant_flags(&mut s, &args)?;
+    s.camera_model.ideal |= args.ideal_camera;
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("sim-out").join(format!("{}-{}", s.name, args.controller.name()))
     });
