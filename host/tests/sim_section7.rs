@@ -85,21 +85,36 @@ fn planar_translation_and_rotation_quasi_newton_and_robust_converge() {
     );
 }
 
+/// Table 4.1 with its 25 % error in every entry of J drawn once per run (the reading of
+/// docs/readings.md), on ten draws (seeds 1..=10): how many runs of each law converge within
+/// the reference's 30 s. The reference: "converges within about 30 s".
+fn table_4_1_rates() -> [(Kind, usize); 3] {
+    Kind::ALL.map(|k| {
+        let ok = (1..=10u64)
+            .filter(|&seed| {
+                let mut s = named("table-4-1");
+                s.seed = seed;
+                let m = go(&s, k);
+                println!("{k} seed {seed}: {m:?}");
+                m.converged && !m.features_lost && m.settling_time_s.is_some_and(|t| t < 30.0)
+            })
+            .count();
+        (k, ok)
+    })
+}
+
+/// Measured: P 5, quasi-Newton 9, robust 6 of 10 (95 % Wilson intervals 24–76 %, 60–98 %,
+/// 31–83 %). The reference's one run converged; with a fixed error the robust law does so on
+/// six draws of ten, so the row reproduces only in part (docs/reproduction.md). Asserted
+/// within one draw either way.
 #[test]
-fn table_4_1_with_25_percent_error_in_every_entry_of_j_converges_within_30_s() {
-    // The error is drawn anew at every frame (the scenario's default reading).
-    // Final errors through the servo loop: P 2.8, quasi-Newton 3.6, robust 2.7 px (inside
-    // each run's settling band of 2 % of the 437 px initial error).
-    let s = named("table-4-1");
-    let runs = Kind::ALL.map(|k| go(&s, k));
-    for m in &runs {
-        println!("{}: {m:?}", m.controller);
-    }
-    for m in &runs {
-        assert!(m.converged && !m.features_lost, "{m:?}");
-        assert!(m.settling_time_s.unwrap() < 30.0, "{m:?}");
-        assert!(m.final_feature_error_px < 4.0, "{m:?}");
-    }
+fn table_4_1_with_a_fixed_25_percent_error_in_j_rates_over_ten_draws() {
+    let rates = table_4_1_rates();
+    println!("{rates:?}");
+    let [(_, p), (_, q), (_, r)] = rates;
+    assert!((4..=6).contains(&p), "P {p} of 10");
+    assert!((8..=10).contains(&q), "quasi-Newton {q} of 10");
+    assert!((5..=7).contains(&r), "robust {r} of 10");
 }
 
 /// The 3D scene with one depth for every point, the taught 100 cm, as the live arm has it:
@@ -155,51 +170,51 @@ fn initial_rotation_robust_converges_from_65_degrees_where_the_others_lose_the_v
     }
 }
 
-/// The initial-depth row (the camera starts closer): P loses the view at 52.5 cm, as on the
-/// reference's arm, and converges from 30 cm; the robust law converges from every step and
-/// settles before quasi-Newton above 28 cm. Measured: P lost at 37.5, 45 and 52.5 cm; robust
-/// 1.7-3.5 s at every step; quasi-Newton 6.3 s at 30 cm, lost from 37.5 cm.
+/// The initial-depth row, the camera starting 7.5..52.5 cm farther than taught (the reading of
+/// docs/readings.md). With the default 1 rad/s cap every law converges from every step and the
+/// robust law settles first at every step: "robust better above 28 cm" holds, "P fails at
+/// 52.5" and "quasi-Newton better below 28 cm" do not reproduce. Measured: P 4.5-5.7 s,
+/// quasi-Newton 4.8-10.6 s, robust 1.8-3.7 s.
 #[test]
-fn initial_depth_proportional_loses_the_view_at_52_5_cm_and_robust_converges_from_every_step() {
+fn initial_depth_farther_every_law_converges_capped_and_robust_settles_first() {
     let step = |k: u32| initial_depth(7.5 * k as f64);
-    let p30 = go(&step(4), Kind::Proportional);
-    assert!(p30.converged && !p30.features_lost, "30 cm: {p30:?}");
-    let p = go(&step(7), Kind::Proportional);
-    assert!(!p.converged && p.features_lost, "52.5 cm: {p:?}");
-    // The controlled stop holds with bounded torque (the drives' stall torque is 224 N m).
-    assert!(p.max_torque_nm <= 225.0, "{p:?}");
     for k in 1..=7 {
-        let r = go(&step(k), Kind::Robust);
+        let runs = Kind::ALL.map(|kind| go(&step(k), kind));
+        for m in &runs {
+            assert!(
+                m.converged && !m.features_lost,
+                "{} cm {}: {m:?}",
+                7.5 * k as f64,
+                m.controller
+            );
+        }
+        let [p, q, r] = runs.map(|m| m.settling_time_s.unwrap());
         assert!(
-            r.converged && !r.features_lost,
-            "{} cm: {r:?}",
+            r < p && r < q,
+            "{} cm: P {p}, QN {q}, robust {r}",
             7.5 * k as f64
         );
-        if k >= 4 {
-            let q = go(&step(k), Kind::QuasiNewton);
-            if let Some(tq) = q.settling_time_s {
-                assert!(
-                    r.settling_time_s.unwrap() < tq,
-                    "{} cm: {r:?}\n{q:?}",
-                    7.5 * k as f64
-                );
-            }
-        }
     }
 }
 
-/// The P law's failure on the initial-depth row moves with the cap on joint reference speeds,
-/// which the reference does not give: capped at 1 rad/s (the default) P converges from 30 cm;
-/// uncapped it loses the features there. Measured uncapped: P and quasi-Newton lost from
-/// 22.5 cm, robust from 45 cm.
+/// Without the cap on joint reference speeds (which the reference does not give), the row
+/// comes out as the reference's: P converges up to 45 cm and loses the view at 52.5 cm, the
+/// robust law converges from every step. Quasi-Newton loses it from 37.5 cm.
 #[test]
-fn initial_depth_30_proportional_loses_the_view_without_the_joint_speed_cap() {
-    let mut s = initial_depth(30.0);
-    s.max_joint_speed_rad_s = Some(10.0);
-    let p = go(&s, Kind::Proportional);
-    assert!(!p.converged && p.features_lost, "{p:?}");
-    let r = go(&s, Kind::Robust);
-    assert!(r.converged, "{r:?}");
+fn initial_depth_uncapped_proportional_loses_the_view_at_52_5_cm_only() {
+    let uncapped = |dz: f64| {
+        let mut s = initial_depth(dz);
+        s.max_joint_speed_rad_s = Some(10.0);
+        s
+    };
+    let p45 = go(&uncapped(45.0), Kind::Proportional);
+    assert!(p45.converged && !p45.features_lost, "45 cm: {p45:?}");
+    let p = go(&uncapped(52.5), Kind::Proportional);
+    assert!(!p.converged && p.features_lost, "52.5 cm: {p:?}");
+    let q = go(&uncapped(37.5), Kind::QuasiNewton);
+    assert!(!q.converged && q.features_lost, "37.5 cm: {q:?}");
+    let r = go(&uncapped(52.5), Kind::Robust);
+    assert!(r.converged && !r.features_lost, "52.5 cm: {r:?}");
 }
 
 #[test]
@@ -280,9 +295,11 @@ fn arms_converged(s: &Scenario, k: Kind) -> usize {
         .count()
 }
 
-/// The three on-robot rows on those arms rank the laws as the reference found them: on
-/// translation + rotation the P law fails on most arms while quasi-Newton and the robust law
-/// converge; on the 3D scene P fails on almost every arm.
+/// The three on-robot rows on those arms (a fixed 25 % error in every entry of J; no camera-mount
+/// error, docs/readings.md): on translation + rotation the P law fails on half the arms while
+/// quasi-Newton and the robust law converge on most or all; on the 3D scene P fails on every
+/// arm. Measured: translation P 8, QN 8, robust 10; translation + rotation P 5, QN 8, robust
+/// 10; 3D scene P 0, QN 1, robust 4.
 #[test]
 fn robot_rows_on_arms_with_a_model_error_p_fails_on_translation_and_rotation_qn_and_robust_converge(
 ) {
@@ -314,48 +331,50 @@ fn robot_rows_on_arms_with_a_model_error_p_fails_on_translation_and_rotation_qn_
         p <= 5 && q >= 8 && r == 10,
         "translation + rotation: P {p}, QN {q}, robust {r}"
     );
-    // The 3D scene with one taught depth: measured P 1, quasi-Newton 4, robust 4 of 10 (with
-    // each point's true depth the robust law led: P 1, QN 3, robust 5). Asserted as measured,
-    // one arm either way.
+    // The 3D scene with one taught depth: asserted as measured, one arm either way.
     let [p, q, r] = ok(3.0);
     assert!(
-        p <= 2 && (3..=5).contains(&q) && (3..=5).contains(&r),
+        p <= 1 && q <= 2 && (3..=5).contains(&r),
         "3D scene: P {p}, QN {q}, robust {r} of 10"
     );
 }
 
 /// The initial-rotation row on the same arms: the reference's P failed at 30 deg and its
-/// quasi-Newton at 45 deg. Through the servo loop P converges on 6 arms of 10 at 30 deg (4
-/// before the loop's tick of latency), so P's failure there reproduces on 4 arms, not on most
-/// (docs/reproduction.md); quasi-Newton fails on most arms at 45 deg, and the robust law
-/// converges on every arm at both. Measured: P 6/10 at 30 deg, quasi-Newton at 45 deg below.
+/// quasi-Newton at 45 deg. Here P converges on every arm at 30 deg and quasi-Newton on 8 of 10
+/// at 45 deg, so neither failure reproduces there; both fail on most arms only from 52.5 deg
+/// (P 2, QN 5 of 10), where the robust law converges on every arm (docs/reproduction.md).
+/// Asserted as measured, one arm either way.
 #[test]
-fn initial_rotation_on_arms_with_a_model_error_p_fails_at_30_deg_and_qn_at_45() {
+fn initial_rotation_on_arms_with_a_model_error_p_and_qn_fail_only_from_52_5_deg() {
     let converged = |deg: f64, k: Kind| arms_converged(&initial_rotation(deg), k);
-    let (p30, r30, q45, r45) = std::thread::scope(|t| {
+    let (p30, q45, p52, q52, r52) = std::thread::scope(|t| {
         let p30 = t.spawn(|| converged(30.0, Kind::Proportional));
         let q45 = t.spawn(|| converged(45.0, Kind::QuasiNewton));
-        let r30 = converged(30.0, Kind::Robust);
-        let r45 = converged(45.0, Kind::Robust);
-        (p30.join().unwrap(), r30, q45.join().unwrap(), r45)
+        let p52 = t.spawn(|| converged(52.5, Kind::Proportional));
+        let q52 = converged(52.5, Kind::QuasiNewton);
+        let r52 = converged(52.5, Kind::Robust);
+        (
+            p30.join().unwrap(),
+            q45.join().unwrap(),
+            p52.join().unwrap(),
+            q52,
+            r52,
+        )
     });
-    println!("30 deg: P {p30}, robust {r30}; 45 deg: QN {q45}, robust {r45} of 10");
-    // The measured count, within one arm either way.
+    println!("30 deg: P {p30}; 45 deg: QN {q45}; 52.5 deg: P {p52}, QN {q52}, robust {r52} of 10");
+    assert!(p30 >= 9, "30 deg: P {p30} of 10");
+    assert!((7..=9).contains(&q45), "45 deg: QN {q45} of 10");
     assert!(
-        (5..=7).contains(&p30) && r30 == 10,
-        "30 deg: P {p30}, robust {r30} of 10"
-    );
-    assert!(
-        q45 <= 5 && r45 == 10,
-        "45 deg: QN {q45}, robust {r45} of 10"
+        p52 <= 3 && (4..=6).contains(&q52) && r52 == 10,
+        "52.5 deg: P {p52}, QN {q52}, robust {r52} of 10"
     );
 }
 
-/// The initial-depth row on the same arms: P converges on most arms from a small step and on
-/// almost none from 52.5 cm, while the robust law converges on most arms there.
-/// Measured: P 7/10 at 22.5 cm and 0/10 at 52.5 cm; robust 7/10 at 52.5 cm.
+/// The initial-depth row on the same arms, the camera starting farther: P converges on 5-7
+/// arms of 10 at every step, 7 at 52.5 cm, so "P fails at 52.5" does not reproduce; the robust
+/// law converges on every arm at every step. Asserted as measured, one arm either way.
 #[test]
-fn initial_depth_on_arms_with_a_model_error_p_fails_at_52_5_cm_and_robust_converges() {
+fn initial_depth_on_arms_with_a_model_error_p_converges_on_most_arms_at_every_step() {
     let converged = |dz: f64, k: Kind| arms_converged(&initial_depth(dz), k);
     let (p22, p52, r52) = std::thread::scope(|t| {
         let p22 = t.spawn(|| converged(22.5, Kind::Proportional));
@@ -363,6 +382,9 @@ fn initial_depth_on_arms_with_a_model_error_p_fails_at_52_5_cm_and_robust_conver
         let r52 = converged(52.5, Kind::Robust);
         (p22.join().unwrap(), p52, r52)
     });
-    assert!(p22 >= 6, "22.5 cm: P {p22} of 10");
-    assert!(p52 <= 1 && r52 >= 6, "52.5 cm: P {p52}, robust {r52} of 10");
+    assert!((5..=7).contains(&p22), "22.5 cm: P {p22} of 10");
+    assert!(
+        (6..=8).contains(&p52) && r52 == 10,
+        "52.5 cm: P {p52}, robust {r52} of 10"
+    );
 }
