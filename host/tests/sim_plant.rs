@@ -4,7 +4,7 @@
 
 use vservo::control::{robust, Controller, Kind};
 use vservo::sim::adaptation::prediction_error;
-use vservo::sim::plant_error::PlantError;
+use vservo::robot::perturbed::PlantError;
 use vservo::sim::runner::{
     build_controller, controller_model, model_robot, robust_gains, run_controller, sim_arm,
 };

@@ -8,7 +8,7 @@
 use crate::control::Kind;
 use crate::servo::Stage;
 use crate::sim::chain::{self, BusKind, ChainOptions, ChainResult, Fault, FeatureMode};
-use crate::sim::plant_error::{AppliedPlant, PlantError};
+use crate::robot::perturbed::{AppliedPlant, PlantError};
 use crate::sim::plot;
 use crate::sim::scenario::{builtin, builtin_names};
 use crate::sim::{RunOptions, Scenario, SimResult};

@@ -10,6 +10,7 @@ pub mod camera;
 pub mod dynamics;
 pub mod kinematics;
 pub mod motor;
+pub mod perturbed;
 pub mod plant;
 pub mod puma560;
 pub mod regressor;

@@ -10,7 +10,7 @@
 //!
 //! Runs are independent and seeded, so the table does not depend on how many threads ran them.
 
-use super::plant_error::{PlantError, SimArm, RATED_PAYLOAD_KG};
+use crate::robot::perturbed::{PlantError, SimArm, RATED_PAYLOAD_KG};
 use super::runner::{
     build_controller, controller_model, model_robot, robust_gains, run_controller, RunOptions,
     Summary,
@@ -209,7 +209,7 @@ pub fn run(
     }
     jobs.into_par_iter()
         .map(|(s, k, law)| {
-            let plant = SimArm::new(&s, model_robot(&s));
+            let plant = SimArm::new(model_robot(&s), &s.plant);
             let world = World::new(&s, &plant.model)
                 .map_err(|e| anyhow::anyhow!("ablation row {}: {e}", s.name))?;
             let mut ctrl = law.build(&s, &world);

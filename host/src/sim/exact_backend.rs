@@ -15,7 +15,7 @@
 use super::actuation::SimDrives;
 use super::evaluate::Evaluator;
 use super::feature_source::{FeatureSource, SceneView};
-use super::plant_error::SimArm;
+use crate::robot::perturbed::SimArm;
 use super::runner::{RunOptions, SimResult};
 use super::scenario::Scenario;
 use super::world::World;

@@ -13,7 +13,6 @@ pub mod chain;
 pub mod evaluate;
 pub mod exact_backend;
 pub mod feature_source;
-pub mod plant_error;
 pub mod plot;
 pub mod runner;
 pub mod scenario;

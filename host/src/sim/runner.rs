@@ -8,7 +8,7 @@
 //! (noise-free) projected features from the desired ones.
 
 use super::feature_source::ExactProjection;
-use super::plant_error::SimArm;
+use crate::robot::perturbed::SimArm;
 use super::scenario::{DepthChoice, Scenario};
 use super::world::World;
 use crate::control::depth::DepthSource;
@@ -239,7 +239,7 @@ pub fn model_robot(s: &Scenario) -> Robot {
 
 /// The simulated arm of a scenario: the nominal model perturbed by its `[plant]` table.
 pub fn sim_arm(s: &Scenario) -> SimArm {
-    SimArm::new(s, model_robot(s))
+    SimArm::new(model_robot(s), &s.plant)
 }
 
 /// The robust law's gains for scenario `s`: the reference's simulation gains on the rigid-body

@@ -1,13 +1,13 @@
-//! The plant is not the model: the scenario's `[plant]` table makes the simulated arm (and the
-//! drives it is driven through) differ from the nominal PUMA 560 every controller is built on.
+//! The plant is not the model: a scenario's `[plant]` table (and an arm configuration's
+//! `[simulated_arm]`) makes the simulated arm, and the drives it is driven through, differ from
+//! the nominal PUMA 560 every controller is built on.
 //!
 //! A payload at the flange, and per-link mass, per-joint friction and per-motor errors, each a
 //! factor drawn uniformly in [1 - e, 1 + e] from the table's own seed. The controllers never see
 //! these numbers: they start from the nominal parameters (`sim::runner::model_robot`), and the
 //! robust law's adaptation [4.32] is the only part of any law that can learn them.
 
-use super::scenario::Scenario;
-use crate::robot::{Arm, Drives, Robot};
+use super::{Arm, Drives, Robot};
 use nalgebra::{Matrix3, Vector3, Vector6};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -156,9 +156,9 @@ pub struct SimArm {
 }
 
 impl SimArm {
-    /// The plant of scenario `s` around the nominal model `model`.
-    pub fn new(s: &Scenario, model: Robot) -> SimArm {
-        let p = s.plant;
+    /// The arm `p` makes of the nominal model `model`.
+    pub fn new(model: Robot, p: &PlantError) -> SimArm {
+        let p = *p;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(p.seed);
         // A stream of its own: the other draws of a scenario seed the same generator type.
         rng.set_stream(0x0070_6c61_6e74); // "plant" in ASCII
@@ -254,7 +254,7 @@ impl SimArm {
 /// has no inertia about its own centre. The regressor's parameters of the link (m, m c, the
 /// inertia about the frame origin) then equal those of link and payload summed, which is what
 /// makes a payload exactly learnable by [4.32].
-pub fn add_point_mass(link: &mut crate::robot::Link, m: f64, p: &Vector3<f64>) {
+pub fn add_point_mass(link: &mut super::Link, m: f64, p: &Vector3<f64>) {
     if m <= 0.0 {
         return;
     }
@@ -273,12 +273,6 @@ mod tests {
     use super::*;
     use crate::robot::{rne, theta_nominal};
 
-    fn scenario(p: PlantError) -> Scenario {
-        let mut s = Scenario::new("t", super::super::scenario::TargetKind::PlanarSquare, 100.0);
-        s.plant = p;
-        s
-    }
-
     #[test]
     fn a_payload_adds_its_mass_and_first_moment_to_link_6() {
         let p = PlantError {
@@ -286,7 +280,7 @@ mod tests {
             payload_offset_cm: [1.0, -2.0, 10.0],
             ..PlantError::default()
         };
-        let a = SimArm::new(&scenario(p), Robot::puma560());
+        let a = SimArm::new(Robot::puma560(), &p);
         let (t0, t1) = (theta_nominal(&a.model), theta_nominal(&a.robot));
         let pm = Vector3::new(0.01, -0.02, 0.10);
         assert!((t1[50] - t0[50] - 2.5).abs() < 1e-12);
@@ -321,7 +315,7 @@ mod tests {
             seed: 7,
             ..PlantError::default()
         };
-        let a = SimArm::new(&scenario(p), Robot::puma560());
+        let a = SimArm::new(Robot::puma560(), &p);
         let within = |f: &[f64; 6], e: f64| f.iter().all(|x| (x - 1.0).abs() <= e);
         assert!(within(&a.applied.mass_factors, 0.3));
         assert!(within(&a.applied.friction_factors, 0.5));
@@ -341,13 +335,10 @@ mod tests {
         assert!(
             (0..6).all(|i| (a.drives.ke[i] / d0.ke[i] - a.applied.motor_factors[i]).abs() < 1e-12)
         );
-        // The scenario's own seed does not change the plant; the plant seed does.
-        let mut s = scenario(p);
-        s.seed = 99;
-        assert_eq!(SimArm::new(&s, Robot::puma560()).applied, a.applied);
+        // The plant seed changes the plant (the table is all a plant is drawn from).
         let other = PlantError { seed: 8, ..p };
         assert_ne!(
-            SimArm::new(&scenario(other), Robot::puma560()).applied,
+            SimArm::new(Robot::puma560(), &other).applied,
             a.applied
         );
         // The mass draws do not depend on the size of the friction error.
@@ -355,13 +346,13 @@ mod tests {
             friction_error: 0.0,
             ..p
         };
-        let b = SimArm::new(&scenario(less), Robot::puma560());
+        let b = SimArm::new(Robot::puma560(), &less);
         assert_eq!(b.applied.mass_factors, a.applied.mass_factors);
     }
 
     #[test]
     fn no_table_is_the_nominal_arm() {
-        let a = SimArm::new(&scenario(PlantError::default()), Robot::puma560());
+        let a = SimArm::new(Robot::puma560(), &PlantError::default());
         assert_eq!(a.robot, a.model);
         assert_eq!(a.drives, a.model_drives());
         assert!(a.applied.nominal);
