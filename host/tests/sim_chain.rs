@@ -5,7 +5,6 @@
 use vservo::control::Kind;
 use vservo::servo::EndReason;
 use vservo::sim::chain::{run_chain, BusKind, ChainOptions, ChainResult, Fault, FeatureMode};
-use vservo::sim::scenario::TargetKind;
 use vservo::sim::{RunOptions, Scenario};
 
 fn scenario(name: &str) -> Scenario {
@@ -64,38 +63,16 @@ fn exact_features_through_the_bus_behave_like_the_direct_model() {
     assert!(b.final_pose_error_cm < 0.5, "{b:?}");
 }
 
-/// The tracker follows markers that grow 1.5x as the camera comes 52.5 cm closer (a start
-/// 52.5 cm farther than a 100 cm taught pose), and reaches the goal without flagging any of
-/// them lost (a looser drift-correction fit once lost one there, at 1.9 px from the goal).
+/// The initial-depth row's hardest step through the whole chain: the camera starts 52.5 cm
+/// farther than the 100 cm taught pose (docs/readings.md), so the markers grow 1.5x on the way.
+/// The tracker follows them and reaches the goal without flagging any of them lost (a looser
+/// drift-correction fit once lost one there, at 1.9 px from the goal).
 #[test]
-fn tracked_markers_growing_by_half_are_followed_to_the_goal() {
-    let mut s = Scenario::new("farther-52.5", TargetKind::PlanarSquare, 100.0);
-    s.camera_offset.translation_cm = [0.0, 0.0, -52.5];
+fn the_initial_depth_rows_farthest_start_is_tracked_to_the_goal() {
+    let s = scenario("initial-depth-52.5");
+    assert_eq!(s.camera_offset.translation_cm, [0.0, 0.0, -52.5], "{s:?}");
     let r = run_chain(&s, Kind::Robust, &ChainOptions::default(), None, None).expect("chain runs");
     assert_tracked_to_the_goal(&r);
-}
-
-/// The initial-depth row's hardest step through the whole chain: the markers start 1.8x their
-/// taught size, 16 px inside the image's bottom edge.
-#[test]
-fn tracked_markers_shrinking_from_the_image_edge_fail_the_teach_by_name() {
-    // Templates taken at the start, where the markers look 1.78x larger, are not found in the
-    // desired image: the teach fails naming the feature instead of using its exact
-    // projection, and no run starts. (Following the shrinking markers to the goal needs a
-    // teach whose templates come from the desired image, as the live teach's do.)
-    let e = run_chain(
-        &scenario("initial-depth-52.5"),
-        Kind::Robust,
-        &ChainOptions::default(),
-        None,
-        None,
-    )
-    .expect_err("the teach fails")
-    .to_string();
-    assert!(
-        e.contains("feature 1") && e.contains("desired image"),
-        "{e}"
-    );
 }
 
 /// Converged with no feature flagged lost, under 2 px at the end, every board stopped.

@@ -3,8 +3,8 @@
 //! starts from the nominal PUMA 560, and the robust law's adaptation [4.32] is seen at work.
 
 use vservo::control::{robust, Controller, Kind};
-use vservo::sim::adaptation::prediction_error;
 use vservo::robot::perturbed::PlantError;
+use vservo::sim::adaptation::prediction_error;
 use vservo::sim::runner::{
     build_controller, controller_model, model_robot, robust_gains, run_controller, sim_arm,
 };

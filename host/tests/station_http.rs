@@ -271,9 +271,11 @@ fn the_estop_from_a_watching_page_stops_every_joint_and_latches() {
         s["last_end"]["what"], "emergency stop from the station",
         "{s}"
     );
-    // Latched: the next jog is refused by the fault check, naming the e-stop.
+    // Latched: the next jog is refused by the fault check (409, before anything moves),
+    // naming the e-stop and how to clear it; the page's status says the same.
     std::thread::sleep(std::time::Duration::from_millis(300));
-    assert_eq!(post(h.addr, "/api/jog", &jog).status, 200);
+    let (status, e) = refused(&post(h.addr, "/api/jog", &jog));
+    assert!(status == 409 && e.contains("estop"), "{status} {e}");
     let s = wait_idle(h.addr, &me, 10.0);
     assert!(
         s["message"].as_str().unwrap().contains("estop"),

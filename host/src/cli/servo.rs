@@ -167,11 +167,13 @@ impl Arm {
                     .zip(&cfg.joints)
                     .map(|(a, j)| (a, j.counts_per_rev))
                     .collect();
-                Some(crate::bus::MockBus::for_joints(
-                    cfg.bus.protocol.mock(),
-                    cfg.bus.baud,
-                    &joints,
-                ))
+                let bus =
+                    crate::bus::MockBus::for_joints(cfg.bus.protocol.mock(), cfg.bus.baud, &joints);
+                // `[simulated_arm]`: the boards drive a simulated PUMA, not their bare motors.
+                if let Some(arm) = crate::sim::coupled_arm::CoupledArm::for_config(&cfg, &bus) {
+                    bus.attach_plant(Box::new(arm));
+                }
+                Some(bus)
             }
             _ => None,
         };
@@ -278,25 +280,6 @@ fn load(path: &Path) -> anyhow::Result<Arm> {
     Arm::load(path)
 }
 
-/// The per-joint scales of the configuration, padded to six joints.
-pub fn scales(cfg: &ArmConfig) -> Vec<JointScale> {
-    let full = cfg.bus.protocol.duty_full_scale() as f64;
-    cfg.joints
-        .iter()
-        .map(|j| {
-            let (lo, hi) = j.limits_rad();
-            JointScale {
-                counts_per_rad: j.sign as f64 * j.counts_per_rev as f64 * j.gear_ratio
-                    / std::f64::consts::TAU,
-                offset_rad: j.home_offset_deg.to_radians(),
-                volts_full_scale: j.volts_per_duty * full,
-                limits_rad: (lo, hi),
-                brake: j.brake,
-            }
-        })
-        .collect()
-}
-
 /// Opens the configured bus and its joints (on `port = "mock"`, fresh simulated boards;
 /// [`Arm::open_joints`] keeps one set for the process).
 pub fn open_joints(cfg: &ArmConfig) -> anyhow::Result<Box<dyn JointBus>> {
@@ -331,7 +314,7 @@ fn open_joints_on(
         }
         _ => crate::bus::open_port(&cfg.bus.port, &opts)?,
     };
-    let s = scales(cfg);
+    let s = JointScale::for_config(cfg);
     Ok(match cfg.bus.protocol {
         Protocol::V2 => {
             let j = V2Joints::new(crate::bus::v2::V2Client::new(t), &s);
@@ -482,6 +465,13 @@ pub fn read_pose(cfg: &Arm) -> anyhow::Result<Vector6<f64>> {
     }
     record_clean_stop(j.as_mut(), None);
     Ok(r.q)
+}
+
+/// Right before the loop drives: records that this host holds the boards, so that if it dies
+/// mid-motion the next start does not take its watchdog latch for the last clean stop's
+/// ([`faults::record_start`]).
+fn record_start(joints: &mut dyn JointBus) -> anyhow::Result<()> {
+    faults::record_start(joints, faults::StopLedger::default_location().as_ref())
 }
 
 fn teach(cfg: &Arm, out: &Path, given: &[(f64, f64)], corners: usize) -> anyhow::Result<()> {
@@ -728,6 +718,7 @@ pub fn servo_to_goal(
     }
     let mut backend = backend.with_vision(camera, tracker);
     let mut runlog = servo::log::RunLog::create(log, desired.len())?;
+    record_start(backend.joints())?;
     let report = servo::run(
         &mut backend,
         ctrl.as_mut(),
@@ -893,6 +884,7 @@ pub fn move_joints(
         ..loop_config(cfg, move_time)
     };
     let mut runlog = log.map(|p| servo::log::RunLog::create(p, 0)).transpose()?;
+    record_start(backend.joints())?;
     let report = servo::run(
         &mut backend,
         &mut mv,
@@ -964,7 +956,7 @@ pub fn plan_jog(cfg: &Arm, joint: usize, value: f64, by: bool) -> anyhow::Result
     let speed = j.max_velocity_deg_s.to_radians() * 0.5;
     let drives = cfg.drives(&robot());
     let gains = cfg.controller.gains.proportional().pid;
-    let mv = JointMove::straight(from, to, speed, gains, &drives);
+    let mv = JointMove::straight(from, to, speed, gains, &drives).with_gravity(robot());
     let duration = (to - from).amax() / speed + 10.0;
     Ok(Jog {
         motion: mv,
@@ -1008,6 +1000,7 @@ fn play(cfg: &Arm, path: &Path, json: bool, log: Option<&Path>) -> anyhow::Resul
         }),
         gains,
         &drives,
-    );
+    )
+    .with_gravity(robot());
     run_move(cfg, mv, end_v, t1 - t0 + 10.0, json, log)
 }

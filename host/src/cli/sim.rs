@@ -6,9 +6,9 @@
 //! at 1 kHz), which is what `vservo sweep` and the §7 table use.
 
 use crate::control::Kind;
+use crate::robot::perturbed::{AppliedPlant, PlantError};
 use crate::servo::Stage;
 use crate::sim::chain::{self, BusKind, ChainOptions, ChainResult, Fault, FeatureMode};
-use crate::robot::perturbed::{AppliedPlant, PlantError};
 use crate::sim::plot;
 use crate::sim::scenario::{builtin, builtin_names};
 use crate::sim::{RunOptions, Scenario, SimResult};

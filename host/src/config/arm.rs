@@ -44,6 +44,14 @@ pub struct ArmConfig {
     /// When to stop.
     #[serde(default)]
     pub safety: SafetyConfig,
+    /// `[simulated_arm]`, for `port = "mock"` only: the simulated boards drive a simulated
+    /// PUMA 560 (its dynamics, gravity, friction, drives and brakes, RK4 at 1 kHz) instead of
+    /// their bare motors, and it differs from the nominal model every controller is built on
+    /// as this table says (payload, mass, friction and motor errors: the keys of a scenario's
+    /// `[plant]`). The joints must then be the PUMA's: six of them, `sign` x `gear_ratio` its
+    /// gears, its 24 V bridges. Absent: the boards' bare motors.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub simulated_arm: Option<crate::robot::perturbed::PlantError>,
 }
 
 /// `[bus]`.
@@ -682,6 +690,71 @@ impl ArmConfig {
         d
     }
 
+    /// `[simulated_arm]` is only for the mock bus, whose boards it can drive, and only for joints
+    /// wired as the simulated PUMA's: the key at fault and what is wrong.
+    fn check_simulated_arm(
+        &self,
+        p: &crate::robot::perturbed::PlantError,
+    ) -> Result<(), (String, String)> {
+        if !matches!(PortSpec::parse(&self.bus.port), Ok(PortSpec::Mock)) {
+            return Err((
+                "simulated_arm".into(),
+                format!(
+                    "a simulated arm drives simulated boards: it needs port = \"mock\", not {:?}",
+                    self.bus.port
+                ),
+            ));
+        }
+        if let Err((key, msg)) = p.validate() {
+            let key = key.replacen("plant.", "simulated_arm.", 1);
+            return Err((key, msg));
+        }
+        if self.joints.len() != 6 {
+            return Err((
+                "simulated_arm".into(),
+                format!(
+                    "the simulated PUMA 560 has six joints; {} [[joint]] tables given",
+                    self.joints.len()
+                ),
+            ));
+        }
+        let robot = crate::robot::Robot::puma560();
+        let gears = robot.gears();
+        let supply = crate::robot::Drives::puma(&robot).supply_v;
+        let full = f64::from(self.bus.protocol.duty_full_scale());
+        for (i, j) in self.joints.iter().enumerate() {
+            let wired = f64::from(j.sign) * j.gear_ratio;
+            if (wired - gears[i]).abs() > 1e-6 * gears[i].abs() {
+                return Err((
+                    format!("joint[{i}].gear_ratio"),
+                    format!(
+                        "the simulated PUMA's joint {} turns its motor {} times per turn \
+                         (sign {}, gear_ratio {}); this joint says sign {} x {}",
+                        i + 1,
+                        gears[i],
+                        gears[i].signum(),
+                        gears[i].abs(),
+                        j.sign,
+                        j.gear_ratio
+                    ),
+                ));
+            }
+            let volts = j.volts_per_duty * full;
+            if (volts - supply).abs() > 1e-6 * supply {
+                return Err((
+                    format!("joint[{i}].volts_per_duty"),
+                    format!(
+                        "the simulated PUMA's bridges run at {supply} V: volts_per_duty must be \
+                         {} for this protocol, not {}",
+                        supply / full,
+                        j.volts_per_duty
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// The first joint of `q` (rad) outside its soft limits.
     pub fn check_limits(&self, q: &[f64]) -> Result<(), LimitError> {
         for (i, (j, &q)) in self.joints.iter().zip(q).enumerate() {
@@ -808,6 +881,11 @@ impl ArmConfig {
                         24.0 / f64::from(self.bus.protocol.duty_full_scale())
                     ),
                 );
+            }
+        }
+        if let Some(p) = &self.simulated_arm {
+            if let Err((key, msg)) = self.check_simulated_arm(p) {
+                return err(&key, msg);
             }
         }
         let c = &self.camera;
@@ -975,6 +1053,7 @@ impl ArmConfig {
             tool_to_camera: ToolToCamera::default(),
             controller: ControllerConfig::default(),
             safety: SafetyConfig::default(),
+            simulated_arm: None,
         }
     }
 
@@ -1038,6 +1117,7 @@ impl ArmConfig {
                 ..ControllerConfig::default()
             },
             safety: SafetyConfig::default(),
+            simulated_arm: None,
         }
     }
 }

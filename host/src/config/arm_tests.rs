@@ -408,3 +408,48 @@ fn safety_keys_are_checked_at_their_line() {
     let cfg = ArmConfig::from_toml(Path::new("arm.toml"), &text).unwrap();
     assert_eq!(cfg.safety.frame_age_limit_s(30.0), 0.25);
 }
+
+/// `[simulated_arm]` (the rehearsal arm) checks its keys, and is only for the mock bus and
+/// joints wired as the simulated PUMA's.
+#[test]
+fn a_simulated_arm_is_checked_at_its_keys() {
+    let text = std::fs::read_to_string(example("sim-arm.toml")).unwrap();
+    let cfg = ArmConfig::from_toml(Path::new("arm.toml"), &text).unwrap_or_else(|e| panic!("{e}"));
+    assert!(cfg.simulated_arm.is_some_and(|p| p.payload_kg == 1.0));
+    for (from, to, key, what) in [
+        (
+            "mass_error = 0.2 ",
+            "mass_error = 2.0 ",
+            "simulated_arm.mass_error",
+            "fraction",
+        ),
+        (
+            "payload_kg = 1.0 ",
+            "payload_kg = -1.0 ",
+            "simulated_arm.payload_kg",
+            "kg",
+        ),
+        (
+            "[bus]\nport = \"mock\"",
+            "[bus]\nport = \"tcp://127.0.0.1:7000\"",
+            "simulated_arm",
+            "mock",
+        ),
+        ("sign = -1", "sign = 1", "joint[0].gear_ratio", "-62.6111"),
+        (
+            "volts_per_duty = 0.024\nhome_offset_deg = -3.2",
+            "volts_per_duty = 0.04\nhome_offset_deg = -3.2",
+            "joint[0].volts_per_duty",
+            "24 V",
+        ),
+    ] {
+        assert!(text.contains(from), "{from}");
+        let e = ArmConfig::from_toml(Path::new("arm.toml"), &text.replacen(from, to, 1))
+            .expect_err(to)
+            .to_string();
+        assert!(
+            e.contains(&format!("`{key}`")) && e.contains(what),
+            "{to}: {e}"
+        );
+    }
+}

@@ -1,10 +1,16 @@
 //! Joint-space moves for `vservo servo jog` and `play`: a joint path q_d(t) tracked by the joint
 //! PID of the P control [5.2] (no image), through the same servo loop and safety checks as the
 //! visual controllers.
+//!
+//! Beyond the reference: with [`JointMove::with_gravity`], the gravity torque of the nominal
+//! model is fed forward, as the controlled stop's hold does ([`super::hold`]). The reference's
+//! PID alone lets a loaded joint sag by tau_g / KP (1.7 deg on the shoulder of a PUMA with 1 kg
+//! at the flange) and takes the sag out through its integral over tens of seconds: a 3 deg
+//! shoulder jog on the simulated PUMA was still 1.2 deg short after 10 s.
 
 use super::pid::{JointPid, PidGains};
 use super::{ControlInput, ControlOutput, Controller};
-use crate::robot::Drives;
+use crate::robot::{gravload, Drives, Robot};
 use nalgebra::Vector6;
 
 /// A joint path: the desired joint angles at time t (s) from the start of the move.
@@ -16,6 +22,8 @@ pub struct JointMove {
     pid: JointPid,
     t: f64,
     dt_diff: f64,
+    /// The model whose gravity torque is fed forward, if any.
+    gravity: Option<Robot>,
 }
 
 impl JointMove {
@@ -31,7 +39,14 @@ impl JointMove {
             pid: JointPid::new(gains, drives),
             t: 0.0,
             dt_diff: 1e-3,
+            gravity: None,
         }
+    }
+
+    /// Feeds the gravity torque of `robot` (the nominal model) forward at the measured angles.
+    pub fn with_gravity(mut self, robot: Robot) -> JointMove {
+        self.gravity = Some(robot);
+        self
     }
 
     /// A straight move from `from` to `to` with every joint at most `speed` rad/s (all joints
@@ -74,8 +89,12 @@ impl Controller for JointMove {
         let qd_rate = ((self.path)(self.t + self.dt_diff) - qd_des) / self.dt_diff;
         let e = qd_des - inp.q;
         let ed = qd_rate - inp.qd;
+        let g = self
+            .gravity
+            .as_ref()
+            .map_or(Vector6::zeros(), |r| gravload(r, &inp.q));
         ControlOutput {
-            tau: self.pid.torque(&e, &ed, inp.dt),
+            tau: self.pid.torque(&e, &ed, inp.dt) + g,
             stopped: false,
         }
     }

@@ -337,10 +337,7 @@ mod tests {
         );
         // The plant seed changes the plant (the table is all a plant is drawn from).
         let other = PlantError { seed: 8, ..p };
-        assert_ne!(
-            SimArm::new(Robot::puma560(), &other).applied,
-            a.applied
-        );
+        assert_ne!(SimArm::new(Robot::puma560(), &other).applied, a.applied);
         // The mass draws do not depend on the size of the friction error.
         let less = PlantError {
             friction_error: 0.0,

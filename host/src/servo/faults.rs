@@ -62,8 +62,9 @@ fn watchdog_only(f: Faults) -> bool {
     }
 }
 
-/// A board as the last clean stop left it.
+/// A board as the last clean stop left it, or as the last host to start found it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct StopRecord {
     /// Bus address.
     pub address: u8,
@@ -73,26 +74,38 @@ pub struct StopRecord {
     pub uptime_ms: u32,
     /// Its watchdog trips at the stop.
     pub watchdog_trips: u32,
-    /// Whether its watchdog had already latched when the stop was recorded.
-    pub watchdog_latched: bool,
+    /// Whether the stop left its watchdog running, so that the pause after it may trip it once
+    /// more (it does not when the next host feeds the board within the watchdog period).
+    pub pause_trip: bool,
 }
 
 impl StopRecord {
+    /// The record of a clean stop.
     fn of(s: &BoardStatus) -> StopRecord {
         StopRecord {
             address: s.address,
             board_id: s.board_id,
             uptime_ms: s.uptime_ms,
             watchdog_trips: s.watchdog_trips,
-            watchdog_latched: s.faults.contains(Faults::WATCHDOG),
+            pause_trip: !s.faults.contains(Faults::WATCHDOG),
+        }
+    }
+
+    /// The record of a board a host has just started on: no trip from now on is explained
+    /// until that host stops cleanly. Without it, when a host started within the watchdog
+    /// period after a clean stop (so the pause never tripped), the trip of that host dying
+    /// mid-motion passed for the pause's.
+    fn claimed(s: &BoardStatus) -> StopRecord {
+        StopRecord {
+            pause_trip: false,
+            ..StopRecord::of(s)
         }
     }
 
     /// Whether `now`'s watchdog latch is the one this stop was bound to leave: same board, not
-    /// reset since, and no trip since the record but the one the stop's pause leaves (none
-    /// when it had already latched: reads neither feed nor arm the watchdog).
+    /// reset since, and no trip since the record but the one the stop's pause may leave.
     fn explains(&self, now: &BoardStatus) -> bool {
-        let expected = self.watchdog_trips + u32::from(!self.watchdog_latched);
+        let expected = self.watchdog_trips + u32::from(self.pause_trip);
         self.board_id == now.board_id
             && now.uptime_ms >= self.uptime_ms
             && now.watchdog_trips <= expected
@@ -143,12 +156,25 @@ impl StopLedger {
 
     /// Records a clean stop of `boards` on `port` (the port's other boards keep their record).
     pub fn record(&self, port: &str, boards: &[BoardStatus]) -> anyhow::Result<()> {
+        self.write(port, &boards.iter().map(StopRecord::of).collect::<Vec<_>>())
+    }
+
+    /// Records that a host has started on `boards` (after clearing their latches): until it
+    /// stops cleanly, a watchdog trip on them is that host's, never a clean stop's.
+    pub fn claim(&self, port: &str, boards: &[BoardStatus]) -> anyhow::Result<()> {
+        self.write(
+            port,
+            &boards.iter().map(StopRecord::claimed).collect::<Vec<_>>(),
+        )
+    }
+
+    fn write(&self, port: &str, boards: &[StopRecord]) -> anyhow::Result<()> {
         use anyhow::Context;
         std::fs::create_dir_all(&self.dir)
             .with_context(|| format!("cannot create {}", self.dir.display()))?;
         let mut kept = self.last(port);
         kept.retain(|r| boards.iter().all(|b| b.address != r.address));
-        kept.extend(boards.iter().map(StopRecord::of));
+        kept.extend(boards.iter().copied());
         kept.sort_by_key(|r| r.address);
         let f = LedgerFile {
             port: port.to_string(),
@@ -270,6 +296,20 @@ pub fn gate(
     Ok(lines)
 }
 
+/// Right before a host drives the boards: records their state with no trip to come, so that
+/// until this host stops cleanly ([`record_clean_stop`]) a watchdog latch on them is its own:
+/// if it dies mid-motion, the next start names the latch instead of clearing it. Unrecorded,
+/// the last clean stop's record would excuse that trip: refused.
+pub fn record_start(joints: &mut dyn JointBus, ledger: Option<&StopLedger>) -> anyhow::Result<()> {
+    let Some(ledger) = ledger else { return Ok(()) };
+    let port = joints.port();
+    joints
+        .board_status()
+        .map_err(anyhow::Error::from)
+        .and_then(|s| ledger.claim(&port, &s))
+        .map_err(|e| e.context(format!("{port}: cannot record the start; nothing moved")))
+}
+
 /// After a clean stop: records every board's state so that the watchdog latch the stop leaves
 /// does not block the next start. A failure only warns: the next start then asks for a clear.
 pub fn record_clean_stop(joints: &mut dyn JointBus, ledger: Option<&StopLedger>) {
@@ -321,6 +361,11 @@ mod tests {
         // A second trip since (another host drove the board, or one died mid-motion): not.
         let f = findings(&[board(Faults::WATCHDOG, 5000, 4)], &stop);
         assert!(!f[0].expected);
+        // A host started since (claimed the board) and its watchdog ran out: not the stop's,
+        // even though the pause after the stop never tripped it.
+        let claimed = [StopRecord::claimed(&board(Faults::NONE, 1050, 2))];
+        let f = findings(&[board(Faults::WATCHDOG, 5000, 3)], &claimed);
+        assert!(!f[0].expected, "{f:?}");
         // The board reset since (uptime went back): not the stop's latch.
         let f = findings(&[board(Faults::WATCHDOG, 500, 3)], &stop);
         assert!(!f[0].expected);

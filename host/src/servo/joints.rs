@@ -44,6 +44,23 @@ impl JointScale {
         })
     }
 
+    /// The joints of an arm configuration, as its convention states (`config::arm`): signed
+    /// counts per radian, home offset, bridge volts at full duty, limits and brake.
+    pub fn for_config(cfg: &crate::config::ArmConfig) -> Vec<JointScale> {
+        let full = cfg.bus.protocol.duty_full_scale() as f64;
+        cfg.joints
+            .iter()
+            .map(|j| JointScale {
+                counts_per_rad: j.sign as f64 * j.counts_per_rev as f64 * j.gear_ratio
+                    / std::f64::consts::TAU,
+                offset_rad: j.home_offset_deg.to_radians(),
+                volts_full_scale: j.volts_per_duty * full,
+                limits_rad: j.limits_rad(),
+                brake: j.brake,
+            })
+            .collect()
+    }
+
     /// Joint angle (rad) of a board position.
     pub fn angle(&self, counts: i64) -> f64 {
         self.offset_rad + counts as f64 / self.counts_per_rad

@@ -10,7 +10,6 @@
 //!
 //! Runs are independent and seeded, so the table does not depend on how many threads ran them.
 
-use crate::robot::perturbed::{PlantError, SimArm, RATED_PAYLOAD_KG};
 use super::runner::{
     build_controller, controller_model, model_robot, robust_gains, run_controller, RunOptions,
     Summary,
@@ -18,6 +17,7 @@ use super::runner::{
 use super::scenario::{builtin, initial_rotation, Scenario};
 use super::world::World;
 use crate::control::{robust, Controller, Kind};
+use crate::robot::perturbed::{PlantError, SimArm, RATED_PAYLOAD_KG};
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 

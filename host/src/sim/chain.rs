@@ -8,6 +8,7 @@
 //! result one frame period after the exposure. Faults (a silent board, bit errors, occluded
 //! features) are injected at set times; the loop's safety checks decide what happens.
 
+use super::coupled_arm::{CoupledArm, PLANT_DT_S};
 use super::evaluate::Evaluator;
 use super::feature_source::{ExactProjection, FeatureSource, SceneView};
 use super::runner::{build_controller, controller_model, model_robot, sim_arm, SimResult};
@@ -19,7 +20,7 @@ use crate::bus::v2::V2Client;
 use crate::bus::BusStats;
 use crate::control::{Adaptation, Controller, Feature, Kind, Recorder};
 use crate::render::{self, CameraRun, RenderOptions, Scene};
-use crate::robot::{fkine, Arm, Drive};
+use crate::robot::fkine;
 use crate::servo::{self, Backend, EndReason, JointBus, JointScale, LoopConfig, Measurement};
 use crate::servo::{LoopReport, Prediction, Stage, Tick};
 use crate::vision::{GreyImage, Tracker, TrackerConfig};
@@ -289,12 +290,10 @@ const BLUR_MAX_VIEWS: usize = 8;
 struct SimChain<'a, 'h> {
     world: &'a World,
     opts: &'a ChainOptions,
-    arm: Arm,
+    /// The simulated arm wired to the boards.
+    plant: CoupledArm,
     bus: MockBus,
-    handles: Vec<JointHandle>,
     joints: Box<dyn JointBus>,
-    plant_t: f64,
-    plant_dt: f64,
     vision: Vision,
     eval: Evaluator,
     faults: Vec<(Fault, bool)>,
@@ -310,13 +309,6 @@ struct SimChain<'a, 'h> {
 }
 
 impl SimChain<'_, '_> {
-    fn feed_encoders(&mut self) {
-        let c = self.arm.drives.encoder_counts(&self.arm.state.q);
-        for (h, c) in self.handles.iter().zip(c) {
-            h.set_external_counts(c);
-        }
-    }
-
     fn inject_faults(&mut self, t: f64) {
         for (f, done) in self.faults.iter_mut() {
             if *done {
@@ -360,7 +352,7 @@ impl SimChain<'_, '_> {
     fn camera_pose(&self) -> nalgebra::Isometry3<f64> {
         self.world
             .camera
-            .pose(&fkine(&self.arm.robot, &self.arm.state.q))
+            .pose(&fkine(&self.plant.arm.robot, &self.plant.arm.state.q))
     }
 }
 
@@ -434,33 +426,22 @@ impl Backend for SimChain<'_, '_> {
 
     fn wait_until(&mut self, t: f64) {
         let wall = Instant::now();
-        while self.plant_t + self.plant_dt <= t + 1e-12 {
-            let duty = Vector6::from_fn(|i, _| {
-                self.handles
-                    .get(i)
-                    .map_or(0.0, |h| h.duty() as f64 / 1000.0)
-            });
-            // A board's brake output drives the joint's brake.
-            for (i, h) in self.handles.iter().enumerate().take(6) {
-                self.arm.brakes.engaged[i] = !h.brake_released();
+        while self.plant.time() + PLANT_DT_S <= t + 1e-12 {
+            if !self.plant.step() {
+                break;
             }
-            self.arm.step(self.plant_dt, &Drive::Duty(duty));
-            self.plant_t += self.plant_dt;
-            self.history.push_back((self.plant_t, self.arm.state.q));
+            let tp = self.plant.time();
+            self.history.push_back((tp, self.plant.arm.state.q));
             while self
                 .history
                 .front()
-                .is_some_and(|(th, _)| *th < self.plant_t - HISTORY_S)
+                .is_some_and(|(th, _)| *th < tp - HISTORY_S)
             {
                 self.history.pop_front();
             }
-            self.feed_encoders();
-            let tb = std::time::Duration::from_secs_f64(self.plant_t);
+            let tb = std::time::Duration::from_secs_f64(tp);
             if self.bus.now() < tb {
                 self.bus.advance_to(tb);
-            }
-            if !self.arm.state.q.iter().all(|x| x.is_finite()) {
-                break;
             }
         }
         let tb = std::time::Duration::from_secs_f64(t.max(0.0));
@@ -522,10 +503,10 @@ impl Backend for SimChain<'_, '_> {
                     let exposure = shutter - frame.exposure_s / 2.0;
                     scene.follow(self.world, exposure);
                     let k = self.world.camera.intrinsics;
-                    let q_now = self.arm.state.q;
+                    let q_now = self.plant.arm.state.q;
                     let poses = exposure_poses(
                         self.world,
-                        &self.arm.robot,
+                        &self.plant.arm.robot,
                         &self.history,
                         &q_now,
                         t,
@@ -596,7 +577,7 @@ impl Backend for SimChain<'_, '_> {
             .adapt(self.adaptation.lock().ok().and_then(|a| *a));
         let cam = self.camera_pose();
         let pts = self.world.points_at(tick.t);
-        let q = self.arm.state.q;
+        let q = self.plant.arm.state.q;
         let done = self
             .eval
             .sample(self.world, tick.t, &cam, &pts, &q, tick.holding);
@@ -755,12 +736,9 @@ pub fn run_chain<'h>(
     let mut backend = SimChain {
         world: &world,
         opts,
-        arm,
+        plant: CoupledArm::new(arm, handles, scale.to_vec()),
         bus: bus.clone(),
-        handles,
         joints,
-        plant_t: 0.0,
-        plant_dt: 1e-3,
         vision,
         eval: Evaluator::new(
             s,
@@ -777,7 +755,6 @@ pub fn run_chain<'h>(
         adaptation,
         history: VecDeque::new(),
     };
-    backend.feed_encoders();
     let cfg = LoopConfig {
         rate_hz: opts.rate_hz,
         duration_s: duration,
@@ -797,12 +774,12 @@ pub fn run_chain<'h>(
         &cfg,
         None,
     );
-    let boards_stopped = backend.handles.iter().all(|h| h.duty() == 0);
+    let boards_stopped = backend.plant.boards_stopped();
     let sag_deg = (opts.after_stop_s > 0.0).then(|| {
-        let q0 = backend.arm.state.q;
+        let q0 = backend.plant.arm.state.q;
         let t = backend.now() + opts.after_stop_s;
         backend.wait_until(t);
-        let d = (backend.arm.state.q - q0).abs();
+        let d = (backend.plant.arm.state.q - q0).abs();
         std::array::from_fn(|i| d[i].to_degrees())
     });
     let bus_stats = backend.joints.stats();

@@ -15,12 +15,12 @@
 use super::actuation::SimDrives;
 use super::evaluate::Evaluator;
 use super::feature_source::{FeatureSource, SceneView};
-use crate::robot::perturbed::SimArm;
 use super::runner::{RunOptions, SimResult};
 use super::scenario::Scenario;
 use super::world::World;
 use crate::control::{Adaptation, Controller, Recorder, VisualModel};
 use crate::robot::fkine;
+use crate::robot::perturbed::SimArm;
 use crate::servo::{self, Backend, EndReason, JointBus, LoopConfig, LoopReport, Measurement};
 use crate::servo::{Prediction, Stage, Tick};
 use nalgebra::Vector6;

@@ -8,7 +8,6 @@
 //! (noise-free) projected features from the desired ones.
 
 use super::feature_source::ExactProjection;
-use crate::robot::perturbed::SimArm;
 use super::scenario::{DepthChoice, Scenario};
 use super::world::World;
 use crate::control::depth::DepthSource;
@@ -16,6 +15,7 @@ use crate::control::{
     proportional, quasi_newton, robust, Adaptation, Controller, Kind, VisualModel,
 };
 use crate::robot::camera::Camera;
+use crate::robot::perturbed::SimArm;
 use crate::robot::Robot;
 use nalgebra::Vector2;
 use serde::Serialize;

@@ -2,9 +2,9 @@
 //! They are TOML files (documented in `host/scenarios/example.toml`) or built-ins named after
 //! the rows of docs/reference.md §7. Unknown keys and bad values are errors that name the key.
 
-use crate::robot::perturbed::PlantError;
 use crate::control::model::ErrorMode;
 use crate::render::CameraModel;
+use crate::robot::perturbed::PlantError;
 use serde::{Deserialize, Serialize};
 
 /// The target in front of the camera.

@@ -79,24 +79,37 @@ fn json_end(e: &crate::servo::EndReason) -> String {
     serde_json::to_string(e).unwrap_or_default()
 }
 
-/// Runs `motion` on its own thread: the boards' faults gated first (a latch refuses it), the
-/// bus held throughout.
+/// Runs `motion` on its own thread, the bus held throughout. The boards' faults are gated
+/// first, before the request is answered: a latch refuses it (409, naming every board and how
+/// to clear it) and nothing moves.
 fn spawn_motion(
     st: &Arc<Station>,
     name: &str,
     motion: impl FnOnce(&cli::Arm) -> anyhow::Result<Outcome> + Send + 'static,
-) {
+) -> Result<(), Refused> {
+    let gated = {
+        let _bus = lock(&st.shared.bus);
+        cli::gate_faults(&st.arm, false)
+    };
+    if let Err(e) = gated {
+        let mut v = lock(&st.shared.view);
+        v.activity = Activity::Idle;
+        v.message = format!("refused: {e:#}");
+        st.shared.vision_active.store(false, Ordering::Relaxed);
+        return Err(Refused::conflict(format!("{e:#}")));
+    }
     let s = st.clone();
     std::thread::Builder::new()
         .name(format!("station-{name}"))
         .spawn(move || {
             let result = {
                 let _bus = lock(&s.shared.bus);
-                cli::gate_faults(&s.arm, false).and_then(|_| motion(&s.arm))
+                motion(&s.arm)
             };
             end(&s, result);
         })
         .expect("spawn a motion thread");
+    Ok(())
 }
 
 /// Jogs joint `joint` (1-based) by `by_deg`. Refused before anything moves: an unknown joint,
@@ -130,7 +143,7 @@ pub fn jog(st: &Arc<Station>, joint: i64, by_deg: f64) -> Result<String, Refused
     spawn_motion(st, "jog", move |arm| {
         let p = cli::plan_jog(arm, joint as usize, by_deg, true)?;
         cli::move_joints(arm, p.motion, p.target, p.duration_s, Some(&log))
-    });
+    })?;
     Ok(format!("jogging joint {joint} by {by_deg} deg"))
 }
 
@@ -151,7 +164,7 @@ pub fn run(st: &Arc<Station>, duration_s: f64) -> Result<String, Refused> {
     let (goal, log) = (st.opts.goal.clone(), st.opts.log.clone());
     spawn_motion(st, "run", move |arm| {
         cli::servo_to_goal(arm, &goal, duration_s, &log, Rehearsal::default())
-    });
+    })?;
     Ok(format!("servoing to the goal for at most {duration_s} s"))
 }
 

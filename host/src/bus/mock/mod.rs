@@ -10,6 +10,7 @@ mod faults;
 mod fw;
 mod joint;
 mod pic;
+mod plant;
 mod serve;
 mod wire;
 
@@ -18,6 +19,7 @@ pub use faults::{BoardFaults, LineFaults, WireCounters};
 pub use fw::FwBoard;
 pub use joint::{JointHandle, JointState, SimHardware};
 pub use pic::PicBoard;
+pub use plant::CoupledPlant;
 pub use serve::{serve_stream, ServeStats};
 pub use wire::{RxByte, Wire};
 
@@ -193,6 +195,12 @@ impl MockBus {
     pub fn joint(&self, address: u8) -> Option<JointHandle> {
         let i = self.index(address)?;
         Some(self.lock().boards()[i].joint().clone())
+    }
+
+    /// Couples a mechanical model to the boards (a whole simulated arm driving their
+    /// encoders): the wire advances it with virtual time from now on.
+    pub fn attach_plant(&self, plant: Box<dyn CoupledPlant>) {
+        self.lock().attach_plant(plant);
     }
 
     /// Line faults (bit errors, lost bytes) from now on.

@@ -17,6 +17,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::board::SimBoard;
 use super::faults::{BoardFaults, LineFaults, WireCounters};
+use super::plant::CoupledPlant;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Talker {
@@ -60,6 +61,8 @@ pub struct Wire {
     host_rx: VecDeque<RxByte>,
     counters: WireCounters,
     scratch: Vec<u8>,
+    /// The model that drives the boards' encoders, if one is attached.
+    plant: Option<Box<dyn CoupledPlant>>,
 }
 
 impl Wire {
@@ -80,6 +83,7 @@ impl Wire {
             host_rx: VecDeque::new(),
             counters: WireCounters::default(),
             scratch: Vec::new(),
+            plant: None,
         }
     }
 
@@ -116,6 +120,22 @@ impl Wire {
     /// Ground-truth counters.
     pub fn counters(&self) -> WireCounters {
         self.counters
+    }
+    /// Couples `plant` to the boards: from now on it is advanced before time moves on.
+    pub fn attach_plant(&mut self, mut plant: Box<dyn CoupledPlant>) {
+        plant.advance_to(self.now);
+        self.plant = Some(plant);
+    }
+
+    /// Moves virtual time to `t_ns`, advancing the coupled plant first (the boards then see
+    /// the encoders as they are at `t_ns`).
+    fn move_to(&mut self, t_ns: u64) {
+        if t_ns > self.now {
+            if let Some(p) = self.plant.as_mut() {
+                p.advance_to(t_ns);
+            }
+            self.now = t_ns;
+        }
     }
 
     /// The host starts sending `bytes` at `now` (after anything it is still sending).
@@ -169,7 +189,7 @@ impl Wire {
 
     fn finish_at(&mut self, t_ns: u64) {
         if t_ns > self.now {
-            self.now = t_ns;
+            self.move_to(t_ns);
             for i in 0..self.boards.len() {
                 self.run_board(i);
             }
@@ -235,12 +255,12 @@ impl Wire {
             .min_by_key(|&(_, w)| w);
         match (next_tx, next_wake) {
             (Some((i, end)), w) if end <= limit && w.is_none_or(|(_, w)| end <= w) => {
-                self.now = self.now.max(end);
+                self.move_to(end);
                 self.complete(i);
                 true
             }
             (_, Some((b, w))) if w <= limit => {
-                self.now = w;
+                self.move_to(w);
                 self.run_board(b);
                 true
             }
