@@ -295,3 +295,56 @@ fn the_estop_from_a_watching_page_stops_every_joint_and_latches() {
     let s = wait_idle(h.addr, &me, 30.0);
     assert_eq!(s["last_end"]["kind"], "finished", "{s}");
 }
+
+/// A station opening on boards that a host left latched mid-motion (it died: its watchdog ran
+/// out) changes nothing on them: the page shows the latch, and a jog is refused (409, naming
+/// it) until the operator clears it.
+#[test]
+fn a_station_opening_on_a_dead_hosts_latch_shows_it_and_refuses_to_move() {
+    let _one_at_a_time = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let arm = rehearsal_arm();
+    // A host drives board 1 and dies: its watchdog (100 ms) trips and latches.
+    let bus = arm.mock_bus().unwrap().clone();
+    let mut c = vservo::bus::v2::V2Client::new(bus.port());
+    c.arm_watchdog(1, 100).unwrap();
+    c.set_duty(1, 50).unwrap();
+    bus.advance_to(bus.now() + std::time::Duration::from_millis(300));
+    let st = c.state(1).unwrap();
+    assert!(
+        st.faults.contains(protocol::v2::Faults::WATCHDOG),
+        "{:?}",
+        st.faults
+    );
+    let h = station_on(arm, dir.path(), None);
+    let me = claim(h.addr);
+    // The page's fault column names it (the watcher reads the boards twice a second).
+    let t0 = std::time::Instant::now();
+    loop {
+        let s = request(
+            h.addr,
+            "GET",
+            "/api/status",
+            &[("x-station-session", &me)],
+            "",
+        )
+        .json();
+        if s["joints"][0]["fault"]
+            .as_str()
+            .is_some_and(|f| f.contains("watchdog"))
+        {
+            break;
+        }
+        assert!(t0.elapsed().as_secs_f64() < 5.0, "no fault shown: {s}");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let before = counts(&h);
+    let jog = format!("{{\"session\":\"{me}\",\"joint\":2,\"by_deg\":2}}");
+    let (code, e) = refused(&post(h.addr, "/api/jog", &jog));
+    assert!(
+        code == 409 && e.contains("watchdog") && e.contains("not left by a clean stop"),
+        "{code} {e}"
+    );
+    assert_eq!(counts(&h), before, "nothing moved");
+    assert!(duties(&h).iter().all(|d| *d == 0));
+}

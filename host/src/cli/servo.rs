@@ -467,6 +467,14 @@ pub fn read_pose(cfg: &Arm) -> anyhow::Result<Vector6<f64>> {
     Ok(r.q)
 }
 
+/// Where the arm is, changing nothing on the boards ([`JointBus::read_positions`]): for a
+/// front end opening on an arm, which must not clear what the last host left latched.
+pub fn peek_pose(cfg: &Arm) -> anyhow::Result<Vector6<f64>> {
+    let mut j = cfg.open_joints()?;
+    j.read_positions(cfg.safety.watchdog_ms.clamp(1, 10_000) as u16)
+        .with_context(|| format!("reading the joints on {}", j.describe()))
+}
+
 /// Right before the loop drives: records that this host holds the boards, so that if it dies
 /// mid-motion the next start does not take its watchdog latch for the last clean stop's
 /// ([`faults::record_start`]).

@@ -137,6 +137,14 @@ pub trait JointBus: Send {
     fn clear_faults(&mut self, _joint: usize) -> Result<(), JointError> {
         Ok(())
     }
+    /// Where the joints are, changing nothing on the boards: no configuration, no cleared
+    /// latch, no fed watchdog (a front end opening on an arm must not hide what the last host
+    /// left latched). Boards without a fault latch (legacy) are read by a start and a stop.
+    fn read_positions(&mut self, watchdog_ms: u16) -> Result<Vector6<f64>, JointError> {
+        let q = self.start(watchdog_ms, None)?.q;
+        self.stop(false)?;
+        Ok(q)
+    }
 }
 
 /// Joints on v2 boards at addresses 1..=n, driven by one sync cycle per exchange.
@@ -355,6 +363,14 @@ impl<T: Transport> JointBus for V2Joints<T> {
 
     fn clear_faults(&mut self, joint: usize) -> Result<(), JointError> {
         self.client.clear_faults(joint as u8).map(|_| ())
+    }
+
+    fn read_positions(&mut self, _watchdog_ms: u16) -> Result<Vector6<f64>, JointError> {
+        for (i, sc) in self.scale.clone().iter().enumerate() {
+            let st = self.client.state(i as u8 + 1)?;
+            self.last_q[i] = sc.angle(st.position as i64);
+        }
+        Ok(self.last_q)
     }
 }
 

@@ -106,4 +106,7 @@ impl JointBus for Metered {
     fn clear_faults(&mut self, joint: usize) -> Result<(), JointError> {
         self.inner.clear_faults(joint)
     }
+    fn read_positions(&mut self, watchdog_ms: u16) -> Result<Vector6<f64>, JointError> {
+        self.inner.read_positions(watchdog_ms)
+    }
 }

@@ -125,9 +125,10 @@ pub struct Station {
 }
 
 impl Station {
-    /// The station of `arm`: reads the arm's pose (the boards must answer), installs the hooks.
+    /// The station of `arm`: reads the arm's pose (the boards must answer; nothing on them
+    /// changes, so what the last host left latched shows on the page), installs the hooks.
     pub fn new(mut arm: Arm, opts: Options) -> anyhow::Result<Arc<Station>> {
-        let q = crate::cli::servo::read_pose(&arm)?;
+        let q = crate::cli::servo::peek_pose(&arm)?;
         let shared = Arc::new(Shared {
             view: Mutex::new(View::new(q, arm.joints.len())),
             control: Mutex::new(Control::default()),

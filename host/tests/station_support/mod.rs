@@ -27,11 +27,20 @@ pub fn serial() -> std::sync::MutexGuard<'static, ()> {
 
 /// A station on the rehearsal arm, on a free loopback port, its files in `dir`.
 pub fn station(dir: &Path, token: Option<&str>) -> Handle {
-    // The clean-stop records of this process's runs: not the user's.
+    station_on(rehearsal_arm(), dir, token)
+}
+
+/// The shipped rehearsal arm, its simulated boards powered up (with this process's clean-stop
+/// records, not the user's).
+pub fn rehearsal_arm() -> Arm {
     static STATE: std::sync::OnceLock<tempfile::TempDir> = std::sync::OnceLock::new();
     let state = STATE.get_or_init(|| tempfile::tempdir().unwrap()).path();
     std::env::set_var("VSERVO_STATE_DIR", state);
-    let arm = Arm::load(&shipped()).unwrap();
+    Arm::load(&shipped()).unwrap()
+}
+
+/// A station on `arm`, on a free loopback port, its files in `dir`.
+pub fn station_on(arm: Arm, dir: &Path, token: Option<&str>) -> Handle {
     station::start(
         arm,
         Options {
