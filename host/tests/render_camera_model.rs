@@ -258,9 +258,16 @@ macro_rules! refuses {
         fn $name() {
             $(refused(concat!($key, " = ", $bad), concat!("camera_model.", $key));)+
             // the key's realistic value is accepted
+            #[derive(serde::Serialize)]
+            struct Table {
+                camera_model: CameraModel,
+            }
+            let table = Table {
+                camera_model: CameraModel::REALISTIC,
+            };
             let ok = format!(
-                "target = \"planar-square\"\ndesired_depth_cm = 100\n[camera_model]\n{}\n",
-                toml::to_string(&CameraModel::REALISTIC).unwrap()
+                "target = \"planar-square\"\ndesired_depth_cm = 100\n{}\n",
+                toml::to_string(&table).unwrap()
             );
             Scenario::from_toml(&ok, "ok.toml").unwrap();
         }
@@ -316,4 +323,26 @@ fn switches_take_booleans_and_unknown_keys_are_refused() {
     refused("ideal = 3", "ideal");
     refused("quantise = \"yes\"", "quantise");
     refused("shutter_s = 0.01", "shutter_s");
+}
+
+/// Lens distortion coefficients out of range (or not numbers) are refused, naming the key;
+/// a lens's realistic ones are accepted.
+#[test]
+fn bad_distortion_is_refused() {
+    refused(
+        "distortion = { k1 = -3.0, k2 = 0.0, p1 = 0.0, p2 = 0.0, k3 = 0.0 }",
+        "camera_model.distortion.k1",
+    );
+    refused(
+        "distortion = { k1 = 0.0, k2 = 0.0, p1 = 0.5, p2 = 0.0, k3 = 0.0 }",
+        "camera_model.distortion.p1",
+    );
+    refused(
+        "distortion = { k1 = 0.0, k2 = nan, p1 = 0.0, p2 = 0.0, k3 = 0.0 }",
+        "camera_model.distortion.k2",
+    );
+    let ok = "target = \"planar-square\"\ndesired_depth_cm = 100\n[camera_model]\n\
+              distortion = { k1 = -0.12, k2 = 0.05, p1 = 0.001, p2 = -0.0008, k3 = 0.0 }\n";
+    let s = Scenario::from_toml(ok, "ok.toml").unwrap();
+    assert_eq!(s.camera_model.distortion.k1, -0.12);
 }

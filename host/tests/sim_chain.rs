@@ -418,3 +418,61 @@ fn a_feature_hidden_in_the_desired_image_fails_the_teach_naming_it() {
         run_chain(&scenario(name), Kind::Robust, &clean, None, None).expect("uncovered teach");
     }
 }
+
+/// A lens with the distortion of a 12 mm lens on a small CCD (k1 = -0.12, k2 = 0.05, small
+/// tangential terms): the tracker works on the raw frames, the controller on undistorted
+/// features, and the chain converges as it does through a pinhole lens (measured: settled at
+/// 3.97 s both, 0.09 cm from the taught pose against 0.05 cm). Handed the raw pixels instead,
+/// it ends 3.1 cm and 1.7 deg from the taught pose, slower to close the last pixel (0.82 px at
+/// the end against 0.13 px).
+#[test]
+fn a_distorting_lens_is_undistorted_for_the_controller() {
+    let run = |distortion: [f64; 5], raw: bool| {
+        let mut s = scenario("planar-translation");
+        s.camera_model.distortion = vservo::vision::calib::Distortion::from_array(distortion);
+        let opts = ChainOptions {
+            raw_features: raw,
+            ..ChainOptions::default()
+        };
+        run_chain(&s, Kind::Robust, &opts, None, None).expect("chain runs")
+    };
+    let lens = [-0.12, 0.05, 0.001, -0.0008, 0.0];
+    let pinhole = run([0.0; 5], false);
+    let undistorted = run(lens, false);
+    let raw = run(lens, true);
+    for (name, r) in [
+        ("pinhole", &pinhole),
+        ("undistorted", &undistorted),
+        ("raw", &raw),
+    ] {
+        let m = &r.sim.summary;
+        println!(
+            "{name}: converged {} settling {:?} final {:.3} px pose {:.3} cm {:.3} deg",
+            m.converged,
+            m.settling_time_s,
+            m.final_feature_error_px,
+            m.final_pose_error_cm,
+            m.final_rotation_error_deg
+        );
+    }
+    let (p, u, r) = (
+        &pinhole.sim.summary,
+        &undistorted.sim.summary,
+        &raw.sim.summary,
+    );
+    assert!(p.converged && u.converged, "{p:?}\n{u:?}");
+    let (tp, tu) = (p.settling_time_s.unwrap(), u.settling_time_s.unwrap());
+    assert!(
+        (tu - tp).abs() < 0.1 * tp,
+        "settling {tu} s undistorted, {tp} s pinhole"
+    );
+    assert!(
+        u.final_feature_error_px < 0.5 && u.final_pose_error_cm < 0.3,
+        "{u:?}"
+    );
+    assert!(
+        (1.5..6.0).contains(&r.final_pose_error_cm),
+        "raw pixels: {} cm from the taught pose",
+        r.final_pose_error_cm
+    );
+}

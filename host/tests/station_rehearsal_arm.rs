@@ -39,7 +39,12 @@ fn report(text: &str) -> serde_json::Value {
 /// The shipped configuration with the boards powering up `offset_deg` away from its home
 /// pose on each joint (a `port = "mock"` arm starts every command at its home pose).
 fn started_away(dir: &Path, offset_deg: [f64; 6]) -> PathBuf {
-    let mut cfg = vservo::config::ArmConfig::load(&shipped()).unwrap();
+    started_away_from(&shipped(), dir, offset_deg)
+}
+
+/// [`started_away`] for the configuration at `config`.
+fn started_away_from(config: &Path, dir: &Path, offset_deg: [f64; 6]) -> PathBuf {
+    let mut cfg = vservo::config::ArmConfig::load(config).unwrap();
     for (j, d) in cfg.joints.iter_mut().zip(offset_deg) {
         j.home_offset_deg += d;
     }
@@ -122,4 +127,69 @@ fn the_shipped_rehearsal_arm_teaches_jogs_plays_and_servos_back_with_no_hardware
     assert!(r["initial_error_px"].as_f64().unwrap() > 20.0, "{text}");
     assert!(r["final_error_px"].as_f64().unwrap() < 2.0, "{text}");
     assert_eq!(r["joints_stopped"], true, "{text}");
+}
+
+/// The rehearsal arm seen through a distorting lens, its calibration in an intrinsics file
+/// (k1 = -0.12, k2 = 0.05, small tangential terms): the rendered camera bends the rays as the
+/// file says, the goal keeps raw pixels, and the loop undistorts them and the tracked features
+/// for the controller, which servos back to the goal.
+#[test]
+fn through_a_calibrated_distorting_lens_the_rehearsal_arm_servos_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let state = dir.path().join("state");
+    let mut cfg = vservo::config::ArmConfig::load(&shipped()).unwrap();
+    let k = cfg.camera.intrinsics().unwrap().intrinsics;
+    let json = format!(
+        "{{\"method\":\"zhang\",\"fx\":{},\"fy\":{},\"u0\":{},\"v0\":{},\"skew\":0.0,\
+         \"r\":[[1,0,0],[0,1,0],[0,0,1]],\"t\":[0,0,1],\
+         \"distortion\":{{\"k1\":-0.12,\"k2\":0.05,\"p1\":0.001,\"p2\":-0.0008,\"k3\":0.0}},\
+         \"rms\":0.05,\"points\":196}}",
+        k.fx, k.fy, k.u0, k.v0
+    );
+    std::fs::write(dir.path().join("camera.json"), json).unwrap();
+    cfg.camera.intrinsics_file = Some(dir.path().join("camera.json"));
+    (
+        cfg.camera.fx,
+        cfg.camera.fy,
+        cfg.camera.u0,
+        cfg.camera.v0,
+        cfg.camera.skew,
+    ) = (None, None, None, None, None);
+    let home = dir.path().join("lens.toml");
+    std::fs::write(&home, toml::to_string(&cfg).unwrap()).unwrap();
+    let goal = dir.path().join("goal.toml");
+    let (ok, text) = vservo(
+        &state,
+        &[
+            "servo",
+            "teach",
+            "--config",
+            home.to_str().unwrap(),
+            "--out",
+            goal.to_str().unwrap(),
+        ],
+    );
+    assert!(ok && text.contains("raw image pixels"), "teach:\n{text}");
+    let away = started_away_from(&home, dir.path(), [3.0, 0.0, 0.0, 0.0, -2.0, 0.0]);
+    let (ok, text) = vservo(
+        &state,
+        &[
+            "servo",
+            "run",
+            "--config",
+            away.to_str().unwrap(),
+            "--goal",
+            goal.to_str().unwrap(),
+            "--duration",
+            "40",
+            "--json",
+        ],
+    );
+    println!("{text}");
+    assert!(ok, "run:\n{text}");
+    let r = report(&text);
+    let end = r["end"]["kind"].as_str().unwrap();
+    assert!(end == "settled" || end == "duration", "{text}");
+    assert!(r["initial_error_px"].as_f64().unwrap() > 20.0, "{text}");
+    assert!(r["final_error_px"].as_f64().unwrap() < 2.0, "{text}");
 }

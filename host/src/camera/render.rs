@@ -58,6 +58,12 @@ impl RenderCamera {
         })
     }
 
+    /// Renders through a lens with distortion `d` (the configured camera's calibration).
+    pub fn with_lens(mut self, d: crate::vision::calib::Distortion) -> RenderCamera {
+        self.opts.lens = d;
+        self
+    }
+
     /// Renders the view at joint angles `q` now (no pacing).
     pub fn render_at(&mut self, q: &Vector6<f64>) -> crate::vision::GreyImage {
         let pose = self.camera.pose(&fkine(&self.robot, q));

@@ -395,6 +395,17 @@ fn camera(cfg: &ArmConfig) -> anyhow::Result<Camera> {
     })
 }
 
+/// The configured camera's lens: its intrinsics (with skew) and the distortion of its
+/// intrinsics file (none inline).
+fn lens(cfg: &ArmConfig) -> anyhow::Result<crate::vision::calib::Lens> {
+    let c = cfg.camera.intrinsics()?;
+    let k = c.intrinsics;
+    Ok(crate::vision::calib::Lens::new(
+        crate::vision::calib::intrinsics(k.fx, k.fy, c.skew, k.u0, k.v0),
+        c.distortion,
+    ))
+}
+
 /// Opens the configured camera; a `render` camera renders the configured scene from `joints`.
 pub fn open_camera(
     cfg: &ArmConfig,
@@ -408,14 +419,19 @@ pub fn open_camera(
     let robot = robot();
     let world = crate::sim::world::World::new(&s, &robot)?;
     let scene = crate::render::scenario_scene(s.target, &world, s.seed)?;
-    Ok(Box::new(RenderCamera::new(
-        scene,
-        robot,
-        camera(cfg)?,
-        joints.clone(),
-        cfg.camera.rate_hz,
-        s.seed,
-    )?))
+    // A rendered camera is the configured one, lens included.
+    let distortion = cfg.camera.intrinsics()?.distortion;
+    Ok(Box::new(
+        RenderCamera::new(
+            scene,
+            robot,
+            camera(cfg)?,
+            joints.clone(),
+            cfg.camera.rate_hz,
+            s.seed,
+        )?
+        .with_lens(distortion),
+    ))
 }
 
 /// Reads every board's faults before anything moves ([`faults::gate`]): a latched fault stops
@@ -491,7 +507,7 @@ fn teach(cfg: &Arm, out: &Path, given: &[(f64, f64)], corners: usize) -> anyhow:
     };
     let goal = save_goal(cfg, &q, &frame, &picked, out)?;
     println!(
-        "taught {} features at joints {:?} deg; wrote {}",
+        "taught {} features (raw image pixels) at joints {:?} deg; wrote {}",
         goal.features_px.len(),
         goal.joints_deg
             .iter()
@@ -687,6 +703,20 @@ pub fn servo_to_goal(
     let seeds: Vec<(f32, f32)> = desired.iter().map(|p| (p.x as f32, p.y as f32)).collect();
     Tracker::new(&goal_img, &seeds, tcfg.clone())
         .with_context(|| format!("the goal's features in {}", img_path.display()))?;
+    // The goal holds raw image pixels (where the tracker found the features); the controller
+    // works in ideal (undistorted) ones, with the calibrated lens of the configuration.
+    let lens = lens(cfg)?;
+    let raw_desired = desired;
+    let desired = servo::lens::desired_to_ideal(&lens, &raw_desired).map_err(|i| {
+        anyhow::anyhow!(
+            "{}: feature {} at {:.1},{:.1} px lies where the camera's distortion model cannot \
+             be inverted",
+            goal_path.display(),
+            i + 1,
+            raw_desired[i].x,
+            raw_desired[i].y
+        )
+    })?;
     let robot = robot();
     let cam = camera(cfg)?;
     let z = cfg.controller.desired_depth_cm / 100.0;
@@ -704,7 +734,7 @@ pub fn servo_to_goal(
     let joints = cfg.open_joints()?;
     let mut camera = open_camera(cfg, &shared)?;
     let first = camera.grab()?;
-    let tracker = acquire(&goal_img, &desired, &first.image, tcfg)?;
+    let tracker = acquire(&goal_img, &raw_desired, &first.image, tcfg)?;
     let backend = LiveBackend::new(joints, stop_flag())
         .publish_joints(shared)
         .with_hooks(cfg.hooks.clone());
@@ -724,7 +754,7 @@ pub fn servo_to_goal(
             backend.epoch(),
         ));
     }
-    let mut backend = backend.with_vision(camera, tracker);
+    let mut backend = backend.with_vision(camera, tracker, lens);
     let mut runlog = servo::log::RunLog::create(log, desired.len())?;
     record_start(backend.joints())?;
     let report = servo::run(

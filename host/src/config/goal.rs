@@ -21,7 +21,9 @@ pub struct Goal {
     pub image: String,
     /// Joint angles at teach time (deg), joint 1 first.
     pub joints_deg: Vec<f64>,
-    /// Desired feature pixels [u, v] (column, row; vision's convention).
+    /// Desired feature pixels [u, v] (column, row; vision's convention), in raw image
+    /// coordinates: where the tracker found them in the goal image, before any lens
+    /// undistortion (a run undistorts them with the configured camera's calibration).
     pub features_px: Vec<[f64; 2]>,
     /// The tracker settings the features were taught with.
     pub tracker: TrackerSettings,
@@ -123,7 +125,8 @@ impl Goal {
         let body = toml::to_string(self).map_err(|e| ConfigError::io(path, e))?;
         let text = format!(
             "# Goal taught by `vservo servo teach`; replayed by `vservo servo run`.\n\
-             # features_px: desired feature pixels [u, v]; joints_deg: the arm at teach time.\n\n{body}"
+             # features_px: desired feature pixels [u, v] in the raw image (before lens\n\
+             # undistortion); joints_deg: the arm at teach time.\n\n{body}"
         );
         std::fs::write(path, text).map_err(|e| ConfigError::io(path, e))
     }

@@ -16,6 +16,21 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use super::sensor::{Lighting, RenderOptions};
+use crate::vision::calib::Distortion;
+
+const PINHOLE: Distortion = Distortion {
+    k1: 0.0,
+    k2: 0.0,
+    p1: 0.0,
+    p2: 0.0,
+    k3: 0.0,
+};
+
+/// Largest |k1|, |k2|, |k3| a scenario may give: well past any real lens's (a 12 mm lens on a
+/// small CCD: k1 about -0.1).
+pub const MAX_RADIAL: f64 = 2.0;
+/// Largest |p1|, |p2|.
+pub const MAX_TANGENTIAL: f64 = 0.1;
 
 /// The camera's imperfections (a scenario's `[camera_model]` table).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -46,6 +61,11 @@ pub struct CameraModel {
     pub lighting_period_s: f64,
     /// Round to whole grey levels and clamp to 0..255, as an 8-bit grabber delivers.
     pub quantise: bool,
+    /// Lens distortion (OpenCV's k1, k2, p1, p2, k3, as `vservo calibrate` estimates them),
+    /// applied whether or not the sensor is `ideal`: it is the lens's geometry, not the
+    /// sensor's noise. The controller sees features undistorted with the same coefficients
+    /// (a calibrated lens), the tracker works on the raw image. All zero: a pinhole.
+    pub distortion: Distortion,
 }
 
 impl Default for CameraModel {
@@ -67,6 +87,7 @@ impl CameraModel {
         lighting_amplitude: 0.04,
         lighting_period_s: 120.0,
         quantise: true,
+        distortion: PINHOLE,
     };
 
     /// A camera without imperfections.
@@ -81,6 +102,7 @@ impl CameraModel {
         lighting_amplitude: 0.0,
         lighting_period_s: 120.0,
         quantise: true,
+        distortion: PINHOLE,
     };
 
     /// Checks every value; the error names the key (as `camera_model.KEY`) and the range.
@@ -114,6 +136,16 @@ impl CameraModel {
             5.0,
             " px",
         )?;
+        let d = &self.distortion;
+        for (key, x, bound) in [
+            ("camera_model.distortion.k1", d.k1, MAX_RADIAL),
+            ("camera_model.distortion.k2", d.k2, MAX_RADIAL),
+            ("camera_model.distortion.k3", d.k3, MAX_RADIAL),
+            ("camera_model.distortion.p1", d.p1, MAX_TANGENTIAL),
+            ("camera_model.distortion.p2", d.p2, MAX_TANGENTIAL),
+        ] {
+            within(key, x, -bound, bound, "")?;
+        }
         within(
             "camera_model.gain_drift_per_sqrt_s",
             self.gain_drift_per_sqrt_s.into(),
@@ -201,7 +233,10 @@ impl CameraRun {
         let m = &self.model;
         if m.ideal {
             return Exposure {
-                opts: *base,
+                opts: RenderOptions {
+                    lens: m.distortion,
+                    ..*base
+                },
                 exposure_s: 0.0,
                 noise_seed,
             };
@@ -226,6 +261,7 @@ impl CameraRun {
                     gain: gain * base.lighting.gain,
                     offset: self.black as f32 + base.lighting.offset,
                 },
+                lens: m.distortion,
                 ..*base
             },
             exposure_s: m.exposure_s,

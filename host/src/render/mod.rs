@@ -84,14 +84,15 @@ pub fn render_exposure(
     img
 }
 
-/// The scene's radiance image (before lighting gain, blur, noise and quantisation).
+/// The scene's radiance image (before lighting gain, blur, noise and quantisation), through
+/// the lens of `opts`.
 pub fn radiance(
     scene: &Scene,
     camera_pose: &Isometry3<f64>,
     k: &Intrinsics,
     opts: &RenderOptions,
 ) -> GreyImage {
-    radiance_through(scene, camera_pose, k, &Distortion::default(), opts)
+    radiance_through(scene, camera_pose, k, &opts.lens, opts)
 }
 
 /// [`radiance`] through a lens with distortion `lens` ([`lens`]).

@@ -114,6 +114,9 @@ pub struct RenderOptions {
     pub quantise: bool,
     /// Illumination gain and offset of this frame.
     pub lighting: Lighting,
+    /// Lens distortion the rays leave through ([`super::lens`]); zero: a pinhole.
+    #[serde(default)]
+    pub lens: crate::vision::calib::Distortion,
 }
 
 impl Default for RenderOptions {
@@ -126,6 +129,7 @@ impl Default for RenderOptions {
             full_well_e: 0.0,
             quantise: true,
             lighting: Lighting::default(),
+            lens: crate::vision::calib::Distortion::default(),
         }
     }
 }

@@ -13,6 +13,7 @@ use super::run::{Backend, Measurement, Prediction, Tick};
 use super::stats::Stage;
 use crate::camera::{render::SharedJoints, CameraSource, Frame};
 use crate::control::Feature;
+use crate::vision::calib::Lens;
 use crate::vision::Tracker;
 use nalgebra::{Vector2, Vector6};
 use std::collections::VecDeque;
@@ -158,8 +159,15 @@ impl LiveBackend {
         self
     }
 
-    /// Starts the capture and tracking threads.
-    pub fn with_vision(mut self, mut camera: Box<dyn CameraSource>, mut tracker: Tracker) -> Self {
+    /// Starts the capture and tracking threads. The tracker works on the raw frames; `lens`
+    /// turns its features into the ideal pixels the loop works in, and the loop's predictions
+    /// back into raw search centres ([`super::lens`]).
+    pub fn with_vision(
+        mut self,
+        mut camera: Box<dyn CameraSource>,
+        mut tracker: Tracker,
+        lens: Lens,
+    ) -> Self {
         let (frame_tx, frame_rx) = sync_channel::<Frame>(1);
         let (meas_tx, meas_rx) = sync_channel::<Result<Measurement, String>>(2);
         let halt = self.halt_vision.clone();
@@ -217,21 +225,26 @@ impl LiveBackend {
                         .lock()
                         .map(|h| h.for_exposure(exposure_t))
                         .unwrap_or_default();
+                    let h = super::lens::hints_to_raw(&lens, h);
                     let t0 = Instant::now();
                     let r = tracker.update_with_hints(&frame.image, &h);
                     stats
                         .track_us
                         .fetch_add(t0.elapsed().as_micros() as u64, Ordering::Relaxed);
                     let m = r
-                        .map(|states| Measurement {
-                            features: states
+                        .map(|states| {
+                            let mut features: Vec<Feature> = states
                                 .iter()
                                 .map(|s| Feature {
                                     px: Vector2::new(s.u as f64, s.v as f64),
                                     lost: s.lost,
                                 })
-                                .collect(),
-                            exposure_t,
+                                .collect();
+                            super::lens::to_ideal(&lens, &mut features);
+                            Measurement {
+                                features,
+                                exposure_t,
+                            }
                         })
                         .map_err(|e| format!("tracker: {e}"));
                     if meas_tx.send(m).is_err() {

@@ -1,6 +1,9 @@
 //! The run log: one CSV line per control tick (time, features, joints, commands, lateness),
 //! written through a line buffer so every finished line is on disk, whatever ends the run
 //! (Ctrl-C, a crash, a killed process lose at most the line being written).
+//!
+//! The features (`u{i}`, `v{i}`) are the controller's: ideal pixels, undistorted with the
+//! camera's calibration (raw image pixels when it has no distortion).
 
 use super::run::Tick;
 use std::io::{LineWriter, Write};

@@ -7,6 +7,7 @@ pub mod acquire;
 pub mod faults;
 pub mod hil;
 pub mod joints;
+pub mod lens;
 pub mod live;
 pub mod log;
 pub mod run;

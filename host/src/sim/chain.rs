@@ -23,6 +23,7 @@ use crate::render::{self, CameraRun, RenderOptions, Scene};
 use crate::robot::fkine;
 use crate::servo::{self, Backend, EndReason, JointBus, JointScale, LoopConfig, Measurement};
 use crate::servo::{LoopReport, Prediction, Stage, Tick};
+use crate::vision::calib::{intrinsics, Distortion, Lens};
 use crate::vision::{GreyImage, Tracker, TrackerConfig};
 use nalgebra::Vector6;
 use std::collections::VecDeque;
@@ -192,6 +193,9 @@ pub struct ChainOptions {
     /// After the loop's stop, go on simulating the stopped arm this long and report how far
     /// each joint moved ([`ChainResult::sag_deg`]); 0: not at all.
     pub after_stop_s: f64,
+    /// Hand the controller the raw (distorted) pixels the tracker measures instead of
+    /// undistorting them with the camera's distortion: what undistortion buys, measured.
+    pub raw_features: bool,
 }
 
 impl Default for ChainOptions {
@@ -209,6 +213,7 @@ impl Default for ChainOptions {
             trace_every_frames: 1,
             brakes: [false; 6],
             after_stop_s: 0.0,
+            raw_features: false,
         }
     }
 }
@@ -277,6 +282,8 @@ enum Vision {
         period: f64,
         pending: VecDeque<(f64, Measurement)>,
         camera: CameraRun,
+        /// Raw (tracker) pixels to the controller's ideal ones and back.
+        lens: Lens,
     },
 }
 
@@ -493,6 +500,7 @@ impl Backend for SimChain<'_, '_> {
                 period,
                 pending,
                 camera,
+                lens,
             } => {
                 if t + 1e-9 >= *next_exposure {
                     let shutter = *next_exposure;
@@ -521,14 +529,15 @@ impl Backend for SimChain<'_, '_> {
                             .iter()
                             .enumerate()
                             .filter(|(i, _)| occluded.iter().any(|o| o.is_none_or(|k| k == *i)))
-                            .filter_map(|(_, p)| *p)
+                            .filter_map(|(_, p)| p.map(|p| lens.raw(p)))
                             .collect();
                         occlude(&mut img, &hidden, 30);
                     }
                     self.render_s += wall.elapsed().as_secs_f64();
                     let wall = Instant::now();
                     // The loop's clock is the exposure time here: predict at the joints it read.
-                    let states = tracker.update_with_hints(&img, &prediction.hints_at(q));
+                    let hints = crate::servo::lens::hints_to_raw(lens, prediction.hints_at(q));
+                    let states = tracker.update_with_hints(&img, &hints);
                     self.track_s += wall.elapsed().as_secs_f64();
                     let features: Vec<Feature> = match states {
                         Ok(st) => st
@@ -554,6 +563,8 @@ impl Backend for SimChain<'_, '_> {
                     if let Some(hook) = self.frame_hook.as_deref_mut() {
                         hook(exposure, &img, &features);
                     }
+                    let mut features = features;
+                    crate::servo::lens::to_ideal(lens, &mut features);
                     pending.push_back((
                         shutter + *period,
                         Measurement {
@@ -594,6 +605,18 @@ impl Backend for SimChain<'_, '_> {
     }
 }
 
+/// The lens the controller's features go through: the scenario's camera distortion, as a
+/// calibration would give it, or none with [`ChainOptions::raw_features`].
+fn controller_lens(s: &Scenario, world: &World, opts: &ChainOptions) -> Lens {
+    let k = world.camera.intrinsics;
+    let d = if opts.raw_features {
+        Distortion::default()
+    } else {
+        s.camera_model.distortion
+    };
+    Lens::new(intrinsics(k.fx, k.fy, 0.0, k.u0, k.v0), d)
+}
+
 /// Teaching by showing. The user points the features out in the first frame, at the starting
 /// pose (the target points' projections, as a user would click them), and the tracker takes its
 /// templates there; the desired features are where that tracker finds them in the desired image,
@@ -607,6 +630,7 @@ fn teach(
     opts: &ChainOptions,
     robot: &crate::robot::Robot,
     camera: &mut CameraRun,
+    lens: &Lens,
 ) -> Result<(Tracker, Vec<nalgebra::Vector2<f64>>), ChainError> {
     scene.follow(world, 0.0);
     let k = world.camera.intrinsics;
@@ -621,7 +645,12 @@ fn teach(
         .camera
         .project_world(&start, &world.points_at(0.0))
         .iter()
-        .map(|p| p.map_or((f32::NAN, f32::NAN), |p| (p.x as f32, p.y as f32)))
+        .map(|p| {
+            p.map_or((f32::NAN, f32::NAN), |p| {
+                let r = lens.raw(p);
+                (r.x as f32, r.y as f32)
+            })
+        })
         .collect();
     let tracker =
         Tracker::new(&first, &seeds, opts.tracker.clone()).map_err(ChainError::Tracker)?;
@@ -636,13 +665,16 @@ fn teach(
                 matches!(f, Fault::TeachOcclusion { feature } if feature.is_none_or(|k| k == *i))
             })
         })
-        .map(|(_, p)| *p)
+        .map(|(_, p)| lens.raw(*p))
         .collect();
     occlude(&mut desired_img, &hidden, 30);
     let hints: Vec<Option<(f32, f32)>> = world
         .desired_px
         .iter()
-        .map(|p| Some((p.x as f32, p.y as f32)))
+        .map(|p| {
+            let r = lens.raw(*p);
+            Some((r.x as f32, r.y as f32))
+        })
         .collect();
     let taught = tracker
         .clone()
@@ -653,14 +685,15 @@ fn teach(
         .zip(&world.desired_px)
         .enumerate()
         .map(|(i, (s, exact))| {
-            if s.lost || !k.in_view(&nalgebra::Vector2::new(s.u as f64, s.v as f64), 12.0) {
-                Err(ChainError::Teach {
+            let raw = nalgebra::Vector2::new(s.u as f64, s.v as f64);
+            // The controller's desired features are ideal (undistorted) pixels.
+            match lens.ideal(raw) {
+                Some(ideal) if !s.lost && k.in_view(&raw, 12.0) => Ok(ideal),
+                _ => Err(ChainError::Teach {
                     feature: i + 1,
                     u: exact.x,
                     v: exact.y,
-                })
-            } else {
-                Ok(nalgebra::Vector2::new(s.u as f64, s.v as f64))
+                }),
             }
         })
         .collect::<Result<Vec<_>, _>>()?;
@@ -694,7 +727,8 @@ pub fn run_chain<'h>(
         FeatureMode::Tracked => {
             let mut scene = render::scenario_scene(s.target, &world, s.seed)?;
             let mut camera = s.camera_model.start(s.seed.wrapping_add(11));
-            let (tracker, taught) = teach(&world, &mut scene, opts, &robot, &mut camera)?;
+            let lens = controller_lens(s, &world, opts);
+            let (tracker, taught) = teach(&world, &mut scene, opts, &robot, &mut camera, &lens)?;
             desired = taught;
             Vision::Tracked {
                 tracker,
@@ -703,6 +737,7 @@ pub fn run_chain<'h>(
                 period: 1.0 / s.camera_fps,
                 pending: VecDeque::new(),
                 camera,
+                lens,
             }
         }
     };

@@ -166,6 +166,51 @@ pub fn max_shift_difference(
     worst
 }
 
+/// A camera's lens as the control loop sees it: intrinsics `k` and distortion `d`, mapping the
+/// raw pixels the tracker works in to the ideal (pinhole) pixels the controller's image
+/// Jacobian is written for, and back (for the tracker's search centres). With zero
+/// distortion both maps are the identity.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lens {
+    /// Intrinsic matrix.
+    pub k: Matrix3<f64>,
+    /// Distortion.
+    pub d: Distortion,
+}
+
+impl Lens {
+    /// A lens of intrinsics `k` and distortion `d`.
+    pub fn new(k: Matrix3<f64>, d: Distortion) -> Lens {
+        Lens { k, d }
+    }
+
+    /// Whether it is a pinhole (the maps are the identity).
+    pub fn is_pinhole(&self) -> bool {
+        self.d.is_zero()
+    }
+
+    /// The ideal pixel of a raw pixel; None where the model cannot be inverted.
+    pub fn ideal(&self, raw: Vector2<f64>) -> Option<Vector2<f64>> {
+        if self.is_pinhole() {
+            return Some(raw);
+        }
+        self.d
+            .normalised(&self.k, raw)
+            .map(|p| Distortion::default().pixel(&self.k, p))
+    }
+
+    /// The raw pixel of an ideal pixel (where the lens puts that ray).
+    pub fn raw(&self, ideal: Vector2<f64>) -> Vector2<f64> {
+        if self.is_pinhole() {
+            return ideal;
+        }
+        match Distortion::default().normalised(&self.k, ideal) {
+            Some(p) => self.d.pixel(&self.k, p),
+            None => ideal,
+        }
+    }
+}
+
 /// Ideal (undistorted) pixels of raw pixels: each raw pixel's ideal normalised point, put back
 /// through K without distortion. This is what a pinhole controller needs from a tracker that
 /// runs on the raw image. None for a pixel the model cannot invert (far outside the frame).

@@ -15,7 +15,7 @@ pub mod lm;
 pub mod saddle;
 pub mod zhang;
 
-pub use distortion::{undistort_points, Distortion};
+pub use distortion::{undistort_points, Distortion, Lens};
 pub use zhang::PlanarCalibration;
 
 use nalgebra::{Matrix3, Matrix3x4, Rotation3, Vector2, Vector3};
