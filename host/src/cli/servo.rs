@@ -397,7 +397,7 @@ fn camera(cfg: &ArmConfig) -> anyhow::Result<Camera> {
 
 /// The configured camera's lens: its intrinsics (with skew) and the distortion of its
 /// intrinsics file (none inline).
-fn lens(cfg: &ArmConfig) -> anyhow::Result<crate::vision::calib::Lens> {
+pub fn lens(cfg: &ArmConfig) -> anyhow::Result<crate::vision::calib::Lens> {
     let c = cfg.camera.intrinsics()?;
     let k = c.intrinsics;
     Ok(crate::vision::calib::Lens::new(

@@ -147,11 +147,12 @@ impl Station {
             shared.clone(),
             shared.health.clone(),
         );
+        let lens = crate::cli::servo::lens(&arm)?;
         arm.hooks = Hooks {
             stop: Some(Arc::new(move || s1.stop_reason())),
             tick: Some(Arc::new(move |t| {
                 *lock(&s2.q) = t.q;
-                lock(&s2.view).tick(t);
+                lock(&s2.view).tick(t, &lens);
             })),
             frame: Some(Arc::new(move |f| s3.publish(f.image.clone()))),
             joints: Some(Arc::new(move |j| {

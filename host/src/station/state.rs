@@ -2,6 +2,7 @@
 //! volts), the feature error of the last minute, the run's state and how it ended.
 
 use crate::servo::run::Tick;
+use crate::vision::calib::Lens;
 use nalgebra::Vector6;
 use serde::Serialize;
 use std::collections::VecDeque;
@@ -110,25 +111,21 @@ impl View {
     }
 
     /// Takes in one tick of the loop.
-    pub fn tick(&mut self, t: &Tick) {
-        let px = |f: &crate::control::Feature| Px {
-            u: f.px.x,
-            v: f.px.y,
-            lost: f.lost,
+    pub fn tick(&mut self, t: &Tick, lens: &Lens) {
+        // The loop's features are ideal pixels; the page draws them on the raw frame.
+        let raw = |p: &nalgebra::Vector2<f64>, lost: bool| {
+            let r = lens.raw(*p);
+            Px {
+                u: r.x,
+                v: r.y,
+                lost,
+            }
         };
         self.latest.q = t.q;
         self.latest.qd = t.qd;
         self.latest.volts = t.volts;
-        self.latest.features = t.features.iter().map(px).collect();
-        self.latest.desired = t
-            .desired
-            .iter()
-            .map(|d| Px {
-                u: d.x,
-                v: d.y,
-                lost: false,
-            })
-            .collect();
+        self.latest.features = t.features.iter().map(|f| raw(&f.px, f.lost)).collect();
+        self.latest.desired = t.desired.iter().map(|d| raw(d, false)).collect();
         self.latest.error_px = t.error_px;
         self.latest.holding = t.holding;
         if t.error_px.is_finite() {
