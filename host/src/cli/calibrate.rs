@@ -20,6 +20,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, bail, Context};
 use nalgebra::{Vector2, Vector3};
 
+use crate::vision::calib::coverage::Coverage;
 use crate::vision::calib::{checkerboard, dlt, reprojection_rms, zhang, Camera, Distortion};
 use crate::vision::frames::list_frames;
 use crate::vision::GreyImage;
@@ -45,6 +46,17 @@ pub struct Args {
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Capture aid: grab checkerboard views from the camera of `--config` (V4L2, replay or
+    /// rendered), one per Enter on standard input, showing each view's corners and how well
+    /// the views cover the image; `q` ends the capture and calibrates from the views kept.
+    #[arg(long, requires_all = ["config", "out"], conflicts_with_all = ["correspondences", "checkerboard"])]
+    pub camera: bool,
+    /// The arm configuration whose camera `--camera` grabs from.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Where `--camera` saves the views it keeps (view-01.png, ...).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 fn parse_grid(s: &str) -> Result<(usize, usize), String> {
@@ -300,18 +312,12 @@ pub fn calibrate(args: &Args) -> anyhow::Result<Report> {
         .iter()
         .zip(&used)
         .zip(&views)
-        .map(|((c, f), v)| {
-            let world: Vec<_> = v
-                .plane
-                .iter()
-                .map(|p| Vector3::new(p.x, p.y, 0.0))
-                .collect();
-            ViewPose {
-                file: f.clone(),
-                r: rows(&c.r),
-                t: [c.t.x, c.t.y, c.t.z],
-                rms: reprojection_rms(c, &world, &v.image),
-            }
+        .map(|((c, f), v)| ViewPose {
+            file: f.clone(),
+            r: rows(&c.r),
+            t: [c.t.x, c.t.y, c.t.z],
+            // through the estimated lens, as the overall RMS is
+            rms: zhang::view_rms(c, &cal.distortion, v),
         })
         .collect();
     let mut r = report(
@@ -326,6 +332,69 @@ pub fn calibrate(args: &Args) -> anyhow::Result<Report> {
     r.skipped = skipped;
     r.warnings.extend(orientation_warning(&views, cols, rows_));
     Ok(r)
+}
+
+/// Cells of the capture aid's coverage grid across and down the image.
+const COVERAGE_GRID: (usize, usize) = (4, 3);
+
+/// The capture aid of `--camera`: grabs a frame per Enter on standard input, keeps the views
+/// where the whole board is found (saved in `--out`), and prints each view's corners and the
+/// coverage of the image so far; `q` (or the end of the input) ends it. Returns the directory
+/// of the views.
+fn capture(args: &Args) -> anyhow::Result<PathBuf> {
+    use std::io::BufRead;
+    let (Some(config), Some(out)) = (&args.config, &args.out) else {
+        bail!("--camera needs --config ARM.toml (its camera) and --out DIR (for the views)");
+    };
+    let arm = crate::cli::servo::Arm::load(config)?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    // A rendered camera looks from where the arm is (read without touching the boards).
+    let q = if arm.camera.source == crate::config::arm::CameraKind::Render {
+        crate::cli::servo::peek_pose(&arm)?
+    } else {
+        nalgebra::Vector6::zeros()
+    };
+    let joints = std::sync::Arc::new(std::sync::Mutex::new(q));
+    let mut camera = crate::cli::servo::open_camera(&arm, &joints)?;
+    let (cols, rows) = args.squares;
+    let (gc, gr) = COVERAGE_GRID;
+    let mut coverage = Coverage::new(arm.camera.width, arm.camera.height, gc, gr);
+    let mut kept = 0usize;
+    println!(
+        "capture: Enter grabs a view of the {cols}x{rows}-corner board, q then Enter ends and \
+         calibrates; aim for every cell of the {gc}x{gr} grid, tilted views among them"
+    );
+    for line in std::io::stdin().lock().lines() {
+        let line = line.context("reading standard input")?;
+        match line.trim() {
+            "q" | "Q" => break,
+            "" => {}
+            other => {
+                println!("{other:?}: Enter grabs a view, q ends");
+                continue;
+            }
+        }
+        let frame = camera.grab().context("grabbing a frame")?;
+        match checkerboard::detect(&frame.image, cols, rows) {
+            Ok(corners) => {
+                kept += 1;
+                let path = out.join(format!("view-{kept:02}.png"));
+                frame.image.save(&path)?;
+                coverage.add(&corners);
+                print!(
+                    "view {kept}: {} corners, kept as {}; {} of {} cells covered:\n{}",
+                    corners.len(),
+                    path.display(),
+                    coverage.covered(),
+                    coverage.cells(),
+                    coverage.map()
+                );
+            }
+            Err(e) => println!("frame {}: not kept: {e}", frame.index),
+        }
+    }
+    println!("capture: {kept} view(s) kept in {}", out.display());
+    Ok(out.clone())
 }
 
 /// A warning when the board's X axis (the C of `--squares CxR`) runs down rather than across
@@ -352,7 +421,11 @@ fn orientation_warning(views: &[zhang::View], cols: usize, rows: usize) -> Optio
 }
 
 /// Runs `vservo calibrate`.
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub fn run(mut args: Args) -> anyhow::Result<()> {
+    if args.camera {
+        let out = capture(&args)?;
+        args.checkerboard = Some(out.join("view-*.png").to_string_lossy().into_owned());
+    }
     let r = calibrate(&args)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
@@ -437,6 +510,9 @@ mod tests {
             squares: (7, 7),
             square_size: 0.0275,
             json: true,
+            camera: false,
+            config: None,
+            out: None,
         };
         let r = calibrate(&args).unwrap();
         assert!((r.fx - 800.0).abs() < 1e-3 && (r.fy - 810.0).abs() < 1e-3 && r.rms < 1e-6);

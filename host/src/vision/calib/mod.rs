@@ -9,6 +9,7 @@
 //! coefficients ([`distortion`]), the DLT does not.
 
 pub mod checkerboard;
+pub mod coverage;
 pub mod distortion;
 pub mod dlt;
 pub mod lm;
