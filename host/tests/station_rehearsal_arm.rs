@@ -100,33 +100,38 @@ fn the_shipped_rehearsal_arm_teaches_jogs_plays_and_servos_back_with_no_hardware
     // From 3 deg of waist and -2 deg of wrist bend away, the run servos back to the goal.
     let away_cfg = started_away(dir.path(), [3.0, 0.0, 0.0, 0.0, -2.0, 0.0]);
     let log = dir.path().join("run.csv");
-    let (ok, text) = vservo(
-        &state,
-        &[
-            "servo",
-            "run",
-            "--config",
-            away_cfg.to_str().unwrap(),
-            "--goal",
-            goal,
-            "--duration",
-            "40",
-            "--log",
-            log.to_str().unwrap(),
-            "--json",
-        ],
-    );
+    let r = servos_back(&state, &away_cfg, Path::new(goal), Some(&log));
+    assert_eq!(r["joints_stopped"], true, "{r}");
+}
+
+/// Runs `servo run` from the arm of `config` to `goal` (at most 40 s) and checks that it came
+/// back: settled, or (on a loaded machine, where the real-time loop misses deadlines and the
+/// error crosses the 2 px band now and then) at the goal when the duration ran out, the
+/// criterion of the live-loop tests (servo_live.rs). Returns the run's report.
+fn servos_back(state: &Path, config: &Path, goal: &Path, log: Option<&Path>) -> serde_json::Value {
+    let mut args = vec![
+        "servo",
+        "run",
+        "--config",
+        config.to_str().unwrap(),
+        "--goal",
+        goal.to_str().unwrap(),
+        "--duration",
+        "40",
+        "--json",
+    ];
+    if let Some(log) = log {
+        args.extend(["--log", log.to_str().unwrap()]);
+    }
+    let (ok, text) = vservo(state, &args);
     println!("{text}");
     assert!(ok, "run:\n{text}");
     let r = report(&text);
-    // Settled, or (on a loaded machine, where the real-time loop misses deadlines and the
-    // error crosses the 2 px band now and then) at the goal when the duration ran out: the
-    // criterion of the live-loop tests (servo_live.rs).
     let end = r["end"]["kind"].as_str().unwrap();
     assert!(end == "settled" || end == "duration", "{text}");
     assert!(r["initial_error_px"].as_f64().unwrap() > 20.0, "{text}");
     assert!(r["final_error_px"].as_f64().unwrap() < 2.0, "{text}");
-    assert_eq!(r["joints_stopped"], true, "{text}");
+    r
 }
 
 /// The rehearsal arm seen through a distorting lens, its calibration in an intrinsics file
@@ -171,25 +176,5 @@ fn through_a_calibrated_distorting_lens_the_rehearsal_arm_servos_back() {
     );
     assert!(ok && text.contains("raw image pixels"), "teach:\n{text}");
     let away = started_away_from(&home, dir.path(), [3.0, 0.0, 0.0, 0.0, -2.0, 0.0]);
-    let (ok, text) = vservo(
-        &state,
-        &[
-            "servo",
-            "run",
-            "--config",
-            away.to_str().unwrap(),
-            "--goal",
-            goal.to_str().unwrap(),
-            "--duration",
-            "40",
-            "--json",
-        ],
-    );
-    println!("{text}");
-    assert!(ok, "run:\n{text}");
-    let r = report(&text);
-    let end = r["end"]["kind"].as_str().unwrap();
-    assert!(end == "settled" || end == "duration", "{text}");
-    assert!(r["initial_error_px"].as_f64().unwrap() > 20.0, "{text}");
-    assert!(r["final_error_px"].as_f64().unwrap() < 2.0, "{text}");
+    servos_back(&state, &away, &goal, None);
 }
