@@ -2,8 +2,8 @@
 //! written through a line buffer so every finished line is on disk, whatever ends the run
 //! (Ctrl-C, a crash, a killed process lose at most the line being written).
 //!
-//! The features (`u{i}`, `v{i}`) are the controller's: ideal pixels, undistorted with the
-//! camera's calibration (raw image pixels when it has no distortion).
+//! The features (`u{i}_ideal`, `v{i}_ideal`) are the controller's: ideal pixels, undistorted
+//! with the camera's calibration (the raw image pixels when it has no distortion).
 
 use super::run::Tick;
 use std::io::{LineWriter, Write};
@@ -26,7 +26,7 @@ impl RunLog {
         let mut out = LineWriter::new(file);
         let mut h = String::from("t_s,new_frame,holding,error_px");
         for i in 0..n_features {
-            h += &format!(",u{i},v{i},lost{i}");
+            h += &format!(",u{i}_ideal,v{i}_ideal,lost{i}");
         }
         for j in 1..=6 {
             h += &format!(",q{j}_rad");
