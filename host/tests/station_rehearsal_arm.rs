@@ -100,16 +100,17 @@ fn the_shipped_rehearsal_arm_teaches_jogs_plays_and_servos_back_with_no_hardware
     // From 3 deg of waist and -2 deg of wrist bend away, the run servos back to the goal.
     let away_cfg = started_away(dir.path(), [3.0, 0.0, 0.0, 0.0, -2.0, 0.0]);
     let log = dir.path().join("run.csv");
-    let r = servos_back(&state, &away_cfg, Path::new(goal), Some(&log));
+    let r = servos_back(&state, &away_cfg, Path::new(goal), &log);
     assert_eq!(r["joints_stopped"], true, "{r}");
 }
 
 /// Runs `servo run` from the arm of `config` to `goal` (at most 40 s) and checks that it came
 /// back: settled, or (on a loaded machine, where the real-time loop misses deadlines and the
 /// error crosses the 2 px band now and then) at the goal when the duration ran out, the
-/// criterion of the live-loop tests (servo_live.rs). Returns the run's report.
-fn servos_back(state: &Path, config: &Path, goal: &Path, log: Option<&Path>) -> serde_json::Value {
-    let mut args = vec![
+/// criterion of the live-loop tests (servo_live.rs). The run log goes to `log` (not the
+/// working directory's default). Returns the run's report.
+fn servos_back(state: &Path, config: &Path, goal: &Path, log: &Path) -> serde_json::Value {
+    let args = [
         "servo",
         "run",
         "--config",
@@ -118,11 +119,10 @@ fn servos_back(state: &Path, config: &Path, goal: &Path, log: Option<&Path>) -> 
         goal.to_str().unwrap(),
         "--duration",
         "40",
+        "--log",
+        log.to_str().unwrap(),
         "--json",
     ];
-    if let Some(log) = log {
-        args.extend(["--log", log.to_str().unwrap()]);
-    }
     let (ok, text) = vservo(state, &args);
     println!("{text}");
     assert!(ok, "run:\n{text}");
@@ -137,7 +137,8 @@ fn servos_back(state: &Path, config: &Path, goal: &Path, log: Option<&Path>) -> 
 /// The rehearsal arm seen through a distorting lens, its calibration in an intrinsics file
 /// (k1 = -0.12, k2 = 0.05, small tangential terms): the rendered camera bends the rays as the
 /// file says, the goal keeps raw pixels, and the loop undistorts them and the tracked features
-/// for the controller, which servos back to the goal.
+/// for the controller, which servos back to the goal: the whole path from the configured
+/// calibration to the run works (what undistortion changes is measured in sim_chain).
 #[test]
 fn through_a_calibrated_distorting_lens_the_rehearsal_arm_servos_back() {
     let dir = tempfile::tempdir().unwrap();
@@ -176,5 +177,5 @@ fn through_a_calibrated_distorting_lens_the_rehearsal_arm_servos_back() {
     );
     assert!(ok && text.contains("raw image pixels"), "teach:\n{text}");
     let away = started_away_from(&home, dir.path(), [3.0, 0.0, 0.0, 0.0, -2.0, 0.0]);
-    servos_back(&state, &away, &goal, None);
+    servos_back(&state, &away, &goal, &dir.path().join("run.csv"));
 }
