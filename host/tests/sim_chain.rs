@@ -2,10 +2,12 @@
 //! six simulated boards running the firmware's board core on the mock bus. Faults end in a
 //! controlled stop with every board's duty at zero, and the summary says what happened.
 
+use nalgebra::Vector2;
 use vservo::control::Kind;
 use vservo::servo::EndReason;
 use vservo::sim::chain::{run_chain, BusKind, ChainOptions, ChainResult, Fault, FeatureMode};
 use vservo::sim::{RunOptions, Scenario};
+use vservo::vision::calib::{intrinsics, Distortion, Lens};
 
 fn scenario(name: &str) -> Scenario {
     Scenario::load(name).expect("built-in scenario")
@@ -420,26 +422,33 @@ fn a_feature_hidden_in_the_desired_image_fails_the_teach_naming_it() {
 }
 
 /// A lens with the distortion of a 12 mm lens on a small CCD (k1 = -0.12, k2 = 0.05, small
-/// tangential terms): the tracker works on the raw frames, the controller on undistorted
-/// features, and the chain converges as it does through a pinhole lens (measured: settled at
-/// 3.97 s both, 0.09 cm from the taught pose against 0.05 cm). Handed the raw pixels instead,
-/// it ends 3.1 cm and 1.7 deg from the taught pose, slower to close the last pixel (0.82 px at
-/// the end against 0.13 px).
+/// tangential terms): the tracker works on the raw frames, where the lens has moved the
+/// features, and the lens model takes them back to their pinhole positions for the
+/// controller. Through it the chain converges as through a pinhole lens. On this row the
+/// features lie within 180 px of the image centre, where the lens moves them by only about
+/// 0.4 px, so the raw pixels, taught and measured alike, serve as well (measured: every run
+/// settles at 3.97 s, 0.05-0.09 cm from the taught pose).
 #[test]
 fn a_distorting_lens_is_undistorted_for_the_controller() {
+    let coefficients = [-0.12, 0.05, 0.001, -0.0008, 0.0];
     let run = |distortion: [f64; 5], raw: bool| {
         let mut s = scenario("planar-translation");
-        s.camera_model.distortion = vservo::vision::calib::Distortion::from_array(distortion);
+        s.camera_model.distortion = Distortion::from_array(distortion);
         let opts = ChainOptions {
             raw_features: raw,
             ..ChainOptions::default()
         };
-        run_chain(&s, Kind::Robust, &opts, None, None).expect("chain runs")
+        // the tracker's raw features in the last frame
+        let mut last: Vec<Vector2<f64>> = Vec::new();
+        let mut hook = |_: f64, _: &vservo::vision::GreyImage, f: &[vservo::control::Feature]| {
+            last = f.iter().map(|f| f.px).collect();
+        };
+        let r = run_chain(&s, Kind::Robust, &opts, None, Some(&mut hook)).expect("chain runs");
+        (r, last)
     };
-    let lens = [-0.12, 0.05, 0.001, -0.0008, 0.0];
-    let pinhole = run([0.0; 5], false);
-    let undistorted = run(lens, false);
-    let raw = run(lens, true);
+    let (pinhole, _) = run([0.0; 5], false);
+    let (undistorted, tracked) = run(coefficients, false);
+    let (raw, _) = run(coefficients, true);
     for (name, r) in [
         ("pinhole", &pinhole),
         ("undistorted", &undistorted),
@@ -455,24 +464,51 @@ fn a_distorting_lens_is_undistorted_for_the_controller() {
             m.final_rotation_error_deg
         );
     }
+    // The frames are distorted, and the lens model undoes it: at the end the tracked features
+    // sit where the lens puts the true points, and their ideal pixels where the pinhole does.
+    let s = scenario("planar-translation");
+    let world = vservo::sim::world::World::new(&s, &vservo::robot::Robot::puma560()).unwrap();
+    let k = world.camera.intrinsics;
+    let lens = Lens::new(
+        intrinsics(k.fx, k.fy, 0.0, k.u0, k.v0),
+        Distortion::from_array(coefficients),
+    );
+    let truth = &undistorted.sim.trace.last().unwrap().features;
+    let mean = |f: &dyn Fn(Vector2<f64>) -> Vector2<f64>| {
+        tracked
+            .iter()
+            .zip(truth)
+            .map(|(p, t)| (f(*p) - Vector2::new(t[0], t[1])).norm())
+            .sum::<f64>()
+            / tracked.len() as f64
+    };
+    let (raw_off, ideal_off) = (mean(&|p| p), mean(&|p| lens.ideal(p).unwrap()));
+    println!(
+        "tracked against the true pinhole pixels: raw {raw_off:.3} px, ideal {ideal_off:.3} px"
+    );
+    assert!(
+        raw_off > 0.25 && ideal_off < 0.15,
+        "raw {raw_off} px, ideal {ideal_off} px"
+    );
     let (p, u, r) = (
         &pinhole.sim.summary,
         &undistorted.sim.summary,
         &raw.sim.summary,
     );
-    assert!(p.converged && u.converged, "{p:?}\n{u:?}");
-    let (tp, tu) = (p.settling_time_s.unwrap(), u.settling_time_s.unwrap());
     assert!(
-        (tu - tp).abs() < 0.1 * tp,
-        "settling {tu} s undistorted, {tp} s pinhole"
+        p.converged && u.converged && r.converged,
+        "{p:?}\n{u:?}\n{r:?}"
     );
-    assert!(
-        u.final_feature_error_px < 0.5 && u.final_pose_error_cm < 0.3,
-        "{u:?}"
-    );
-    assert!(
-        (1.5..6.0).contains(&r.final_pose_error_cm),
-        "raw pixels: {} cm from the taught pose",
-        r.final_pose_error_cm
-    );
+    let tp = p.settling_time_s.unwrap();
+    for m in [u, r] {
+        let t = m.settling_time_s.unwrap();
+        assert!(
+            (t - tp).abs() < 0.1 * tp,
+            "settling {t} s, {tp} s through a pinhole"
+        );
+        assert!(
+            m.final_feature_error_px < 0.5 && m.final_pose_error_cm < 0.3,
+            "{m:?}"
+        );
+    }
 }

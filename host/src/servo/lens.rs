@@ -11,9 +11,6 @@ use nalgebra::Vector2;
 /// Features measured on the raw image, made ideal; a feature the lens model cannot invert
 /// (far outside the frame) is lost.
 pub fn to_ideal(lens: &Lens, features: &mut [Feature]) {
-    if lens.is_pinhole() {
-        return;
-    }
     for f in features.iter_mut().filter(|f| !f.lost) {
         match lens.ideal(f.px) {
             Some(p) => f.px = p,
@@ -24,9 +21,6 @@ pub fn to_ideal(lens: &Lens, features: &mut [Feature]) {
 
 /// The tracker's search centres (ideal pixels, from the loop's prediction) on the raw image.
 pub fn hints_to_raw(lens: &Lens, hints: Vec<Option<(f32, f32)>>) -> Vec<Option<(f32, f32)>> {
-    if lens.is_pinhole() {
-        return hints;
-    }
     hints
         .into_iter()
         .map(|h| {

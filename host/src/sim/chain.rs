@@ -282,6 +282,8 @@ enum Vision {
         period: f64,
         pending: VecDeque<(f64, Measurement)>,
         camera: CameraRun,
+        /// Where the camera's lens puts each ray (for the occluder).
+        image_lens: Lens,
         /// Raw (tracker) pixels to the controller's ideal ones and back.
         lens: Lens,
     },
@@ -500,6 +502,7 @@ impl Backend for SimChain<'_, '_> {
                 period,
                 pending,
                 camera,
+                image_lens,
                 lens,
             } => {
                 if t + 1e-9 >= *next_exposure {
@@ -529,7 +532,7 @@ impl Backend for SimChain<'_, '_> {
                             .iter()
                             .enumerate()
                             .filter(|(i, _)| occluded.iter().any(|o| o.is_none_or(|k| k == *i)))
-                            .filter_map(|(_, p)| p.map(|p| lens.raw(p)))
+                            .filter_map(|(_, p)| p.map(|p| image_lens.raw(p)))
                             .collect();
                         occlude(&mut img, &hidden, 30);
                     }
@@ -605,16 +608,23 @@ impl Backend for SimChain<'_, '_> {
     }
 }
 
-/// The lens the controller's features go through: the scenario's camera distortion, as a
-/// calibration would give it, or none with [`ChainOptions::raw_features`].
-fn controller_lens(s: &Scenario, world: &World, opts: &ChainOptions) -> Lens {
+/// The scenario camera's lens: where its frames put each ray (the renderer's distortion).
+fn camera_lens(s: &Scenario, world: &World) -> Lens {
     let k = world.camera.intrinsics;
-    let d = if opts.raw_features {
-        Distortion::default()
+    Lens::new(
+        intrinsics(k.fx, k.fy, 0.0, k.u0, k.v0),
+        s.camera_model.distortion,
+    )
+}
+
+/// The lens the controller's features go through: the camera's, as a calibration would give
+/// it, or none with [`ChainOptions::raw_features`].
+fn controller_lens(camera: &Lens, opts: &ChainOptions) -> Lens {
+    if opts.raw_features {
+        Lens::new(camera.k, Distortion::default())
     } else {
-        s.camera_model.distortion
-    };
-    Lens::new(intrinsics(k.fx, k.fy, 0.0, k.u0, k.v0), d)
+        *camera
+    }
 }
 
 /// Teaching by showing. The user points the features out in the first frame, at the starting
@@ -630,7 +640,7 @@ fn teach(
     opts: &ChainOptions,
     robot: &crate::robot::Robot,
     camera: &mut CameraRun,
-    lens: &Lens,
+    (image_lens, lens): (&Lens, &Lens),
 ) -> Result<(Tracker, Vec<nalgebra::Vector2<f64>>), ChainError> {
     scene.follow(world, 0.0);
     let k = world.camera.intrinsics;
@@ -647,7 +657,7 @@ fn teach(
         .iter()
         .map(|p| {
             p.map_or((f32::NAN, f32::NAN), |p| {
-                let r = lens.raw(p);
+                let r = image_lens.raw(p);
                 (r.x as f32, r.y as f32)
             })
         })
@@ -665,14 +675,14 @@ fn teach(
                 matches!(f, Fault::TeachOcclusion { feature } if feature.is_none_or(|k| k == *i))
             })
         })
-        .map(|(_, p)| lens.raw(*p))
+        .map(|(_, p)| image_lens.raw(*p))
         .collect();
     occlude(&mut desired_img, &hidden, 30);
     let hints: Vec<Option<(f32, f32)>> = world
         .desired_px
         .iter()
         .map(|p| {
-            let r = lens.raw(*p);
+            let r = image_lens.raw(*p);
             Some((r.x as f32, r.y as f32))
         })
         .collect();
@@ -727,8 +737,18 @@ pub fn run_chain<'h>(
         FeatureMode::Tracked => {
             let mut scene = render::scenario_scene(s.target, &world, s.seed)?;
             let mut camera = s.camera_model.start(s.seed.wrapping_add(11));
-            let lens = controller_lens(s, &world, opts);
-            let (tracker, taught) = teach(&world, &mut scene, opts, &robot, &mut camera, &lens)?;
+            // The user clicks (and the occluder covers) the features where the camera's lens
+            // puts them; the controller sees them through its own.
+            let image_lens = camera_lens(s, &world);
+            let lens = controller_lens(&image_lens, opts);
+            let (tracker, taught) = teach(
+                &world,
+                &mut scene,
+                opts,
+                &robot,
+                &mut camera,
+                (&image_lens, &lens),
+            )?;
             desired = taught;
             Vision::Tracked {
                 tracker,
@@ -737,6 +757,7 @@ pub fn run_chain<'h>(
                 period: 1.0 / s.camera_fps,
                 pending: VecDeque::new(),
                 camera,
+                image_lens,
                 lens,
             }
         }

@@ -211,20 +211,17 @@ impl Lens {
     }
 }
 
-/// Ideal (undistorted) pixels of raw pixels: each raw pixel's ideal normalised point, put back
-/// through K without distortion. This is what a pinhole controller needs from a tracker that
-/// runs on the raw image. None for a pixel the model cannot invert (far outside the frame).
+/// Ideal (undistorted) pixels of raw pixels ([`Lens::ideal`] of each): each raw pixel's ideal
+/// normalised point, put back through K without distortion. This is what a pinhole controller
+/// needs from a tracker that runs on the raw image. None for a pixel the model cannot invert
+/// (far outside the frame).
 pub fn undistort_points(
     k: &Matrix3<f64>,
     d: &Distortion,
     raw: &[Vector2<f64>],
 ) -> Vec<Option<Vector2<f64>>> {
-    raw.iter()
-        .map(|&px| {
-            d.normalised(k, px)
-                .map(|p| Distortion::default().pixel(k, p))
-        })
-        .collect()
+    let lens = Lens::new(*k, *d);
+    raw.iter().map(|&px| lens.ideal(px)).collect()
 }
 
 #[cfg(test)]
