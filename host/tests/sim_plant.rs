@@ -2,9 +2,10 @@
 //! runs exactly as before, a perturbed arm is what the simulation drives while every controller
 //! starts from the nominal PUMA 560, and the robust law's adaptation [4.32] is seen at work.
 
-use vservo::control::{robust, Controller, Kind};
+use vservo::control::{robust, Kind};
 use vservo::robot::perturbed::PlantError;
-use vservo::sim::adaptation::prediction_error;
+use vservo::robot::Theta;
+use vservo::sim::adaptation::{gravity_error, prediction_error};
 use vservo::sim::runner::{
     build_controller, controller_model, model_robot, robust_gains, run_controller, sim_arm,
 };
@@ -165,6 +166,14 @@ fn the_plant_carries_the_payload_and_the_controllers_start_from_the_nominal_mode
 }
 
 fn robust_run(s: &Scenario, lambda_inv: Option<f64>) -> vservo::sim::SimResult {
+    robust_run_estimate(s, lambda_inv).0
+}
+
+/// A robust run on the scenario's plant, with the estimate theta_hat at its start and its end.
+fn robust_run_estimate(
+    s: &Scenario,
+    lambda_inv: Option<f64>,
+) -> (vservo::sim::SimResult, Theta, Theta) {
     let plant = sim_arm(s);
     let world = World::new(s, &plant.model).unwrap();
     let g = robust_gains(s);
@@ -172,11 +181,49 @@ fn robust_run(s: &Scenario, lambda_inv: Option<f64>) -> vservo::sim::SimResult {
         lambda_inv: lambda_inv.unwrap_or(g.lambda_inv),
         ..g
     };
-    let mut c: Box<dyn Controller> = Box::new(robust::Robust::new(
-        controller_model(s, &world, &plant.model),
-        gains,
-    ));
-    run_controller(s, &world, &plant, c.as_mut(), &quick())
+    let mut c = robust::Robust::new(controller_model(s, &world, &plant.model), gains);
+    let start = *c.theta();
+    let r = run_controller(s, &world, &plant, &mut c, &quick());
+    (r, start, *c.theta())
+}
+
+/// The estimate's gravity error at the run's first and last pose, with theta_hat(0) and with
+/// theta_hat(T): `[[start pose: theta0, thetaT], [end pose: theta0, thetaT]]` (N m).
+fn gravity_errors(s: &Scenario, lambda_inv: Option<f64>) -> [[f64; 2]; 2] {
+    let (r, start, end) = robust_run_estimate(s, lambda_inv);
+    assert!(r.summary.converged, "{:?}", r.summary);
+    let plant = sim_arm(s);
+    let pose = |t: &vservo::sim::runner::TraceSample| nalgebra::Vector6::from(t.q);
+    [r.trace.first().unwrap(), r.trace.last().unwrap()].map(|t| {
+        [start, end].map(|th| gravity_error(&plant.model, &th, &plant.robot, &pose(t)))
+    })
+}
+
+/// The estimate moves towards the plant: 2.5 kg at the flange and masses off by up to 30 %.
+/// Evaluated at the same pose, the gravity torque theta_hat predicts at the end of the run is
+/// closer to the plant's than the nominal model's was at its start, at the goal pose and at the
+/// starting pose alike. By how much is the reading's prediction (docs/readings.md): about the
+/// share Y Lambda^-1 Y^T / Kp, 7-9 % with the reference's Lambda^-1 = 0.13, and about half with
+/// Lambda^-1 scaled so that the share is 1 on joint 2. Asserted as measured, with a tolerance
+/// either way.
+#[test]
+fn the_estimate_predicts_the_plants_gravity_better_at_the_end_of_the_run() {
+    let s = loaded(2.5, 0.3);
+    let share = adaptation_share(&s)[1];
+    let scaled = robust_gains(&s).lambda_inv / share;
+    // Measured: the gravity error fell by [11.2 %, 9.2 %] (start pose, goal pose) with the
+    // reference's Lambda^-1, and by [55.7 %, 49.1 %] with the scaled one.
+    for (lambda_inv, measured) in [(None, [0.112, 0.092]), (Some(scaled), [0.557, 0.491])] {
+        let e = gravity_errors(&s, lambda_inv);
+        let fell = e.map(|[e0, et]| 1.0 - et / e0);
+        println!(
+            "Lambda^-1 {lambda_inv:?}: gravity error [start, goal pose] x [theta0, thetaT] \
+             {e:.3?} N m, fell by {fell:.3?}"
+        );
+        for (f, m) in fell.iter().zip(measured) {
+            assert!((f - m).abs() < 0.03 + 0.1 * m, "fell {fell:?}, measured {measured:?}");
+        }
+    }
 }
 
 /// 2.5 kg at the flange and masses off by up to 30 %, the reference's Lambda^-1 = 0.13: along
@@ -206,8 +253,8 @@ fn the_adaptation_moves_theta_hat_towards_the_plant_and_narrows_the_torque_gap_a
 /// The reading's prediction at a gain chosen from it, not tuned: with Lambda^-1 scaled so that
 /// Y Lambda^-1 Y^T equals Kp on joint 2 (the joint that carries the payload's weight), the
 /// adaptation should take up about half of the gravity error that the position loop held
-/// without it (measured: 52 %), and the prediction error should fall over the run (it does not
-/// through the servo loop; see below).
+/// without it (measured: 52 %). The same-pose measure of the estimate is
+/// `the_estimate_predicts_the_plants_gravity_better_at_the_end_of_the_run`.
 #[test]
 fn with_lambda_from_the_reading_the_adaptation_learns_half_the_gravity_error() {
     let s = loaded(2.5, 0.3);
@@ -226,10 +273,9 @@ fn with_lambda_from_the_reading_the_adaptation_learns_half_the_gravity_error() {
     assert!(on.summary.converged, "{:?}", on.summary);
     let ratio = pe_on.last_nm / pe_off.last_nm;
     assert!(ratio > 0.3 && ratio < 0.7, "ratio {ratio}");
-    // The reading also predicted that the error would fall below its first second's. Through
-    // the servo loop it does not: measured 7.4 N m over the last second against 6.8 N m over
-    // the first (before the loop's tick of latency it fell below). Asserted as measured, 5 %
-    // either way.
+    // The gap averaged over the last second does not fall below the first second's: measured
+    // 7.4 N m against 6.8 N m. The two windows are at different poses (start and goal), where
+    // the same wrong masses give different gravity errors. Asserted as measured, 5 % either way.
     let grew = pe_on.last_nm / pe_on.first_nm;
     assert!(
         (grew - 1.087).abs() < 0.05,

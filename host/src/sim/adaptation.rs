@@ -81,6 +81,24 @@ pub fn prediction_error(trace: &[TraceSample], window_s: f64) -> Option<Predicti
     })
 }
 
+/// How far an estimate's gravity torque is from the plant's at joint angles `q` (N m):
+/// ||Y(q, 0, 0, 0) theta_hat - G_plant(q)||, with the regressor of the model's geometry.
+///
+/// Why this and not the gap between applied and predicted torque alone: that gap, averaged
+/// over the start and the end of a run, is measured at two different poses, where the same
+/// wrong masses give different gravity errors. Evaluating theta_hat(0) and theta_hat(T) at the
+/// same pose asks only whether the estimate moved towards the plant.
+pub fn gravity_error(
+    model: &crate::robot::Robot,
+    theta_hat: &crate::robot::regressor::Theta,
+    plant: &crate::robot::Robot,
+    q: &nalgebra::Vector6<f64>,
+) -> f64 {
+    let z = nalgebra::Vector6::zeros();
+    let predicted = crate::robot::regressor::regressor(model, q, &z, &z, &z) * theta_hat;
+    (predicted - crate::robot::dynamics::gravload(plant, q)).norm()
+}
+
 /// The trace CSV's adaptation columns (header), after the existing ones.
 pub const CSV_HEADER: &str = ",theta_change,link6_mass_hat_kg,tau_gap_nm,\
 tau_model_1,tau_model_2,tau_model_3,tau_model_4,tau_model_5,tau_model_6,\
