@@ -512,3 +512,61 @@ fn a_distorting_lens_is_undistorted_for_the_controller() {
         );
     }
 }
+
+/// Mean true feature error (px) of a trace from `t0` s to its end.
+fn mean_error_after(r: &ChainResult, t0: f64) -> f64 {
+    let late: Vec<f64> = r
+        .sim
+        .trace
+        .iter()
+        .filter(|t| t.t >= t0)
+        .map(|t| t.error_px)
+        .collect();
+    late.iter().sum::<f64>() / late.len().max(1) as f64
+}
+
+/// Why the P and quasi-Newton laws hunt through the chain (docs/simulation.md): the joints'
+/// Coulomb friction against the PID [5.2], excited by measurements that move by a tenth of a
+/// pixel. With exact features and 0.07 px of white noise (the size of the tracker's
+/// pose-dependent variation), the P law on planar-rotation wanders around the goal (measured:
+/// 2.20 px mean true error after 8 s; it enters the 2 px band for good only at 29.7 s). Fed forward at the joint
+/// reference's velocity, the nominal model's friction (what the robust law's model term
+/// carries) ends it: settled in 1.3 s. Through the whole chain, tracked features and the
+/// loaded, perturbed arm (1 kg, friction +-30 %), P and quasi-Newton then settle too (measured
+/// 1.23 s and 1.27 s; with the PID alone P settled at 29.8 s and quasi-Newton not in 30 s).
+#[test]
+fn p_and_quasi_newton_hunt_on_the_joints_friction_and_settle_with_its_feedforward() {
+    let mut s = scenario("planar-rotation");
+    s.pixel_noise_px = 0.07;
+    let run = |s: &Scenario, kind: Kind, opts: &ChainOptions| {
+        run_chain(s, kind, opts, None, None).expect("chain runs")
+    };
+    let pid_alone = run(&s, Kind::Proportional, &exact());
+    let wander = mean_error_after(&pid_alone, 8.0);
+    assert!(
+        pid_alone.sim.summary.settling_time_s.is_none_or(|t| t > 20.0)
+            && (wander - 2.20).abs() < 0.8,
+        "{wander} px: {:?}",
+        pid_alone.sim.summary
+    );
+    s.joint_friction_feedforward = true;
+    let fed = run(&s, Kind::Proportional, &exact());
+    let settled = fed.sim.summary.settling_time_s;
+    assert!(
+        settled.is_some_and(|t| (t - 1.3).abs() < 0.5),
+        "{:?}",
+        fed.sim.summary
+    );
+    let mut loaded = scenario("planar-rotation-loaded");
+    loaded.joint_friction_feedforward = true;
+    for (kind, measured) in [(Kind::Proportional, 1.23), (Kind::QuasiNewton, 1.27)] {
+        let r = run(&loaded, kind, &ChainOptions::default());
+        let m = &r.sim.summary;
+        assert!(
+            m.converged
+                && m.final_feature_error_px < 2.0
+                && m.settling_time_s.is_some_and(|t| (t - measured).abs() < 0.5),
+            "{kind:?}: {m:?}"
+        );
+    }
+}

@@ -54,6 +54,11 @@ pub struct Args {
     /// scenario's pinv_damping; default 0, the pseudo-inverse)
     #[arg(long, value_name = "MU")]
     pub pinv_damping: Option<f64>,
+    /// The P and quasi-Newton laws' joint servo feeds the nominal model's friction forward at
+    /// the joint reference's velocity (the scenario's joint_friction_feedforward; default off,
+    /// the reference's PID alone).
+    #[arg(long)]
+    pub friction_feedforward: bool,
     /// Payload at the flange, kg (overrides the scenario's plant.payload_kg; 0..10, rated 2.5)
     #[arg(long, value_name = "KG")]
     pub payload: Option<f64>,
@@ -199,6 +204,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     apply_plant_flags(&mut s, &args)?;
     s.camera_model.ideal |= args.ideal_camera;
+    s.joint_friction_feedforward |= args.friction_feedforward;
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("sim-out").join(format!("{}-{}", s.name, args.controller.name()))
     });

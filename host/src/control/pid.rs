@@ -15,9 +15,25 @@
 //! Within [`FRICTION_BAND_RAD`] of the reference it fades out, so encoder quantisation does not
 //! flip it from tick to tick.
 
-use crate::robot::Drives;
+use crate::robot::{dynamics, Drives, Robot};
 
 use nalgebra::Vector6;
+
+/// The nominal model's joint friction at the joint reference's velocity (N m), to add to the
+/// PID's torque: the friction the motion asked for needs, as the robust law's Y_d theta_hat
+/// carries it in its friction columns ([`crate::robot::regressor`]), so a joint whose reference
+/// creeps is not left to its integrator to break free.
+///
+/// Why (docs/simulation.md, "Why P and quasi-Newton hunt in the chain"): with the PID [5.2]
+/// alone, Coulomb friction holds a slowly moving joint until the integrator has wound up
+/// through the friction band, and then lets it slip. Tracked features move by a tenth of a
+/// pixel as the pose changes; along the weak directions of J_img that keeps the reference
+/// creeping, and the joints' slips, joint by joint, show in the image as several pixels of
+/// hunting. A reference at rest asks for none, so the feed-forward never moves a joint the
+/// law wants still.
+pub fn reference_friction(robot: &Robot, qd_ref: &Vector6<f64>) -> Vector6<f64> {
+    dynamics::friction(robot, qd_ref)
+}
 
 /// Joint error (rad) under which the friction feed-forward fades linearly to zero.
 pub const FRICTION_BAND_RAD: f64 = 1e-4;

@@ -29,6 +29,9 @@ pub struct Gains {
     /// Damping mu of the least-squares inverse of J_img (px per m/s or rad/s;
     /// [`dls_solve`]); 0 in the reference, which used the pseudo-inverse.
     pub damping: f64,
+    /// Add the nominal model's friction at the joint reference's velocity to the PID's torque
+    /// ([`super::pid::reference_friction`]); off in the reference, whose PID [5.2] ran alone.
+    pub friction_feedforward: bool,
 }
 
 impl Default for Gains {
@@ -39,6 +42,7 @@ impl Default for Gains {
             jacobian_at: JacobianAt::Desired,
             max_joint_speed: 1.0,
             damping: 0.0,
+            friction_feedforward: false,
         }
     }
 }
@@ -112,8 +116,12 @@ impl Controller for Proportional {
         self.reference.advance(inp.dt);
         let e = self.reference.q - inp.q;
         let ed = self.reference.qd - inp.qd;
+        let mut tau = self.pid.torque(&e, &ed, inp.dt);
+        if self.gains.friction_feedforward {
+            tau += super::pid::reference_friction(&self.model.robot, &self.reference.qd);
+        }
         ControlOutput {
-            tau: self.pid.torque(&e, &ed, inp.dt),
+            tau,
             stopped: false,
         }
     }

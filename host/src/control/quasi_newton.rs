@@ -27,6 +27,9 @@ pub struct Gains {
     pub min_motion: f64,
     /// Joint speed cap (rad/s).
     pub max_joint_speed: f64,
+    /// Add the nominal model's friction at the joint reference's velocity to the PID's torque
+    /// ([`super::pid::reference_friction`]); off in the reference, whose PID [5.2] ran alone.
+    pub friction_feedforward: bool,
     /// Damping of the least-squares inverse of the estimated J_img (as the P control's).
     pub damping: f64,
 }
@@ -40,6 +43,7 @@ impl Default for Gains {
             min_motion: 1e-3,
             max_joint_speed: 1.0,
             damping: 0.0,
+            friction_feedforward: false,
         }
     }
 }
@@ -134,8 +138,12 @@ impl Controller for QuasiNewton {
         self.reference.advance(inp.dt);
         let e = self.reference.q - inp.q;
         let ed = self.reference.qd - inp.qd;
+        let mut tau = self.pid.torque(&e, &ed, inp.dt);
+        if self.gains.friction_feedforward {
+            tau += super::pid::reference_friction(&self.model.robot, &self.reference.qd);
+        }
         ControlOutput {
-            tau: self.pid.torque(&e, &ed, inp.dt),
+            tau,
             stopped: false,
         }
     }

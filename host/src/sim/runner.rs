@@ -275,6 +275,7 @@ pub fn build_controller(kind: Kind, s: &Scenario, world: &World) -> Box<dyn Cont
                 proportional::Gains {
                     max_joint_speed: cap(base.max_joint_speed),
                     damping,
+                    friction_feedforward: s.joint_friction_feedforward,
                     ..base
                 },
             ))
@@ -286,6 +287,7 @@ pub fn build_controller(kind: Kind, s: &Scenario, world: &World) -> Box<dyn Cont
                 quasi_newton::Gains {
                     max_joint_speed: cap(base.max_joint_speed),
                     damping,
+                    friction_feedforward: s.joint_friction_feedforward,
                     ..base
                 },
             ))

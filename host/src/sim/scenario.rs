@@ -197,6 +197,11 @@ pub struct Scenario {
     /// pseudo-inverse.
     #[serde(default)]
     pub pinv_damping: Option<f64>,
+    /// The P and quasi-Newton laws' joint servo adds the nominal model's friction at the joint
+    /// reference's velocity to its PID ([`crate::control::pid::reference_friction`]); false:
+    /// the reference's PID [5.2] alone, as in the §7 tables.
+    #[serde(default)]
+    pub joint_friction_feedforward: bool,
     /// How the simulated arm differs from the nominal model the controllers use (payload,
     /// mass, friction and motor errors; [`PlantError`]). Omitted: the plant is the model.
     #[serde(default)]
@@ -298,6 +303,7 @@ impl Scenario {
             target_velocity_estimate: None,
             max_joint_speed_rad_s: None,
             pinv_damping: None,
+            joint_friction_feedforward: false,
             plant: PlantError::default(),
             camera_model: CameraModel::default(),
         }
