@@ -36,9 +36,9 @@ ratio() { awk -v a="$1" -v b="$2" 'BEGIN { if (b > 0) printf "%.2f", a / b; else
 
 track="track 1 feature, template 25x25, 3 cells x 250 clones"
 ncc="exhaustive zero-mean NCC, 25x25 template over an 80x80 ROI"
-cargo bench -q -p host --bench vision -- "${crit[@]}" "template 25x25, 3 cells|exhaustive" \
+cargo bench -q -p vservo-vision --bench vision -- "${crit[@]}" "template 25x25, 3 cells|exhaustive" \
   >"$log/vision" 2>/dev/null
-VSERVO_NO_VNNI=1 cargo bench -q -p host --bench vision -- "${crit[@]}" \
+VSERVO_NO_VNNI=1 cargo bench -q -p vservo-vision --bench vision -- "${crit[@]}" \
   "template 25x25, 3 cells|exhaustive" >"$log/vision-portable" 2>/dev/null
 cargo bench -q -p host --bench render -- "${crit[@]}" "^render/[a-z0-9-]+$" >"$log/render" 2>/dev/null
 cargo bench -q -p host --bench control -- "${crit[@]}" "control_step" >"$log/control" 2>/dev/null

@@ -21,4 +21,4 @@ pub mod robot;
 pub mod servo;
 pub mod sim;
 pub mod station;
-pub mod vision;
+pub use vservo_vision as vision;

@@ -544,7 +544,11 @@ fn p_and_quasi_newton_hunt_on_the_joints_friction_and_settle_with_its_feedforwar
     let pid_alone = run(&s, Kind::Proportional, &exact());
     let wander = mean_error_after(&pid_alone, 8.0);
     assert!(
-        pid_alone.sim.summary.settling_time_s.is_none_or(|t| t > 20.0)
+        pid_alone
+            .sim
+            .summary
+            .settling_time_s
+            .is_none_or(|t| t > 20.0)
             && (wander - 2.20).abs() < 0.8,
         "{wander} px: {:?}",
         pid_alone.sim.summary
@@ -565,7 +569,8 @@ fn p_and_quasi_newton_hunt_on_the_joints_friction_and_settle_with_its_feedforwar
         assert!(
             m.converged
                 && m.final_feature_error_px < 2.0
-                && m.settling_time_s.is_some_and(|t| (t - measured).abs() < 0.5),
+                && m.settling_time_s
+                    .is_some_and(|t| (t - measured).abs() < 0.5),
             "{kind:?}: {m:?}"
         );
     }

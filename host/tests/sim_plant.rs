@@ -194,9 +194,8 @@ fn gravity_errors(s: &Scenario, lambda_inv: Option<f64>) -> [[f64; 2]; 2] {
     assert!(r.summary.converged, "{:?}", r.summary);
     let plant = sim_arm(s);
     let pose = |t: &vservo::sim::runner::TraceSample| nalgebra::Vector6::from(t.q);
-    [r.trace.first().unwrap(), r.trace.last().unwrap()].map(|t| {
-        [start, end].map(|th| gravity_error(&plant.model, &th, &plant.robot, &pose(t)))
-    })
+    [r.trace.first().unwrap(), r.trace.last().unwrap()]
+        .map(|t| [start, end].map(|th| gravity_error(&plant.model, &th, &plant.robot, &pose(t))))
 }
 
 /// The estimate moves towards the plant: 2.5 kg at the flange and masses off by up to 30 %.
@@ -221,7 +220,10 @@ fn the_estimate_predicts_the_plants_gravity_better_at_the_end_of_the_run() {
              {e:.3?} N m, fell by {fell:.3?}"
         );
         for (f, m) in fell.iter().zip(measured) {
-            assert!((f - m).abs() < 0.03 + 0.1 * m, "fell {fell:?}, measured {measured:?}");
+            assert!(
+                (f - m).abs() < 0.03 + 0.1 * m,
+                "fell {fell:?}, measured {measured:?}"
+            );
         }
     }
 }

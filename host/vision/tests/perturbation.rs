@@ -11,8 +11,8 @@ use std::path::Path;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use vservo::vision::features::Gradients;
-use vservo::vision::{GreyImage, Representation, Tracker, TrackerConfig};
+use vservo_vision::features::Gradients;
+use vservo_vision::{GreyImage, Representation, Tracker, TrackerConfig};
 
 const SIGMAS: [f32; 8] = [0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0];
 const TRIALS: usize = 40;

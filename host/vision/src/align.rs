@@ -353,7 +353,7 @@ fn lane_sum(x: &[f32]) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::vision::synth::{render_target, value_noise};
+    use crate::synth::{render_target, value_noise};
 
     #[test]
     fn vector_warp_equals_per_pixel_bilinear_sampling() {

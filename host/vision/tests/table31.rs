@@ -4,8 +4,8 @@
 //! mean position errors: template 2.5 +- 1.1 px, histogram 6.6 +- 1.7 px. Ours must be at most
 //! 1.0 px (template) and 3 px (histogram).
 
-use vservo::vision::synth::Table31;
-use vservo::vision::{Representation, Tracker, TrackerConfig};
+use vservo_vision::synth::Table31;
+use vservo_vision::{Representation, Tracker, TrackerConfig};
 
 /// Mean and max position error of one run over the whole path, and the lost-frame count.
 fn run(repr: Representation, seed: u64) -> (f32, f32, usize) {

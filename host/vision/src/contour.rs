@@ -66,7 +66,7 @@ impl ContourVector {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::vision::image::GreyImage;
+    use crate::image::GreyImage;
 
     fn disc(cu: f32, cv: f32, r: f32) -> GreyImage {
         GreyImage::from_fn(100, 100, |u, v| {

@@ -19,9 +19,9 @@ use nalgebra::{Matrix3, Vector2};
 
 use super::saddle::saddle_points;
 use super::zhang::homography;
-use crate::vision::features::{gaussian_blur, refine_corner};
-use crate::vision::image::GreyImage;
-use crate::vision::VisionError;
+use crate::features::{gaussian_blur, refine_corner};
+use crate::image::GreyImage;
+use crate::VisionError;
 
 /// Detected inner corners, row-major: index `j * cols + i`.
 pub fn detect(img: &GreyImage, cols: usize, rows: usize) -> Result<Vec<Vector2<f64>>, VisionError> {

@@ -985,7 +985,7 @@ impl Tracker {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::vision::synth::value_noise;
+    use crate::synth::value_noise;
 
     #[test]
     fn both_template_scorers_agree() {

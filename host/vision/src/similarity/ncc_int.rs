@@ -5,7 +5,7 @@
 use super::ncc::NccTemplate;
 #[cfg(target_arch = "x86_64")]
 use super::simd::{int_dots_avx512, quantise_avx512};
-use crate::vision::image::GreyImage;
+use crate::image::GreyImage;
 
 /// A grey-level window region quantised to whole grey levels (`u8`), for [`ncc_many_int`].
 /// Rows are padded by 32 bytes so that a 32-byte load at any column stays inside the buffer.

@@ -1,8 +1,8 @@
 //! AIS tracker behaviour beyond Table 3.1: occlusion (lost flag and recovery), hints from the
 //! control loop, reproducibility, the contour representation, features leaving the frame.
 
-use vservo::vision::synth::{render_target, value_noise};
-use vservo::vision::{GreyImage, Representation, Tracker, TrackerConfig};
+use vservo_vision::synth::{render_target, value_noise};
+use vservo_vision::{GreyImage, Representation, Tracker, TrackerConfig};
 
 fn scene() -> (GreyImage, GreyImage) {
     (value_noise(320, 240, 77), value_noise(101, 101, 78))

@@ -4,10 +4,10 @@ use nalgebra::{Vector2, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
-use vservo::vision::calib::{
+use vservo_vision::calib::{
     checkerboard, dlt, intrinsics, reprojection_rms, rotation_from_vector, zhang, Camera,
 };
-use vservo::vision::synth::render_checkerboard;
+use vservo_vision::synth::render_checkerboard;
 
 /// DLT + LM recovers the focal lengths to 0.5 % from 60 non-coplanar points with 0.5 px noise.
 #[test]
@@ -95,7 +95,7 @@ fn checkerboard_calibration_on_rendered_images() {
         // every detected corner is within 0.3 px of the true projection of some grid corner
         let truth: Vec<Vector2<f64>> = (0..cols * rows)
             .map(|j| {
-                vservo::vision::calib::project(
+                vservo_vision::calib::project(
                     &k,
                     &r,
                     &t,
@@ -140,7 +140,7 @@ fn checkerboard_calibration_on_rendered_images() {
 
 #[test]
 fn a_blank_image_is_a_clear_error() {
-    let img = vservo::vision::GreyImage::new(200, 100, 128.0);
+    let img = vservo_vision::GreyImage::new(200, 100, 128.0);
     let err = checkerboard::detect(&img, 7, 7).unwrap_err().to_string();
     assert!(err.contains("found 0 checkerboard corners"), "{err}");
 }

@@ -4,8 +4,8 @@
 
 #[cfg(target_arch = "x86_64")]
 use super::simd::{dot_padded_avx2, dots32_avx512};
-use crate::vision::image::GreyImage;
-use crate::vision::integral::Integral;
+use crate::image::GreyImage;
+use crate::integral::Integral;
 
 /// A square template prepared for zero-mean NCC: mean removed, unit norm, rows padded with
 /// zeros to `stride` (a multiple of 8), stored from a 64-byte boundary.

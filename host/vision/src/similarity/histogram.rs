@@ -1,6 +1,6 @@
 //! 15-bin grey histograms with the Bhattacharyya [3.12] and Hellinger [3.13] measures.
 
-use crate::vision::image::GreyImage;
+use crate::image::GreyImage;
 
 /// Number of histogram bins (docs/reference.md §4: bin = pixel / 17.05, so 255 falls in bin 14).
 pub const HIST_BINS: usize = 15;

@@ -7,8 +7,8 @@
 
 use nalgebra::Vector2;
 
-use crate::vision::features::gaussian_blur;
-use crate::vision::image::GreyImage;
+use crate::features::gaussian_blur;
+use crate::image::GreyImage;
 
 /// A saddle point and its response.
 #[derive(Debug, Clone, Copy)]

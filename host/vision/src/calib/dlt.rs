@@ -7,7 +7,7 @@ use super::{
     intrinsics, lm, nearest_rotation, normalise_2d, rotation_from_vector, rotation_to_vector,
     Camera,
 };
-use crate::vision::VisionError;
+use crate::VisionError;
 
 /// Solves for M (||m|| = 1) from >= 6 non-coplanar correspondences: each gives the rows
 /// `[X Y Z 1 0 0 0 0 -uX -uY -uZ -u]` and `[0 0 0 0 X Y Z 1 -vX -vY -vZ -v]`, and m is the

@@ -1,6 +1,6 @@
 use super::ncc_int::{int_dots, int_dots_portable, quantise_portable};
-use crate::vision::image::GreyImage;
-use crate::vision::integral::Integral;
+use crate::image::GreyImage;
+use crate::integral::Integral;
 
 use super::*;
 

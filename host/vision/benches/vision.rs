@@ -4,14 +4,14 @@
 //! exhaustive zero-mean NCC over an 80x80 ROI (OpenCV's matchTemplate TM_CCOEFF_NORMED: about
 //! 0.09 ms on this machine).
 //!
-//! `cargo bench -p host --bench vision -- --warm-up-time 1 --measurement-time 3`
+//! `cargo bench -p vservo-vision --bench vision -- --warm-up-time 1 --measurement-time 3`
 
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use vservo::vision::similarity::{ncc_search, NccTemplate};
-use vservo::vision::synth::Table31;
-use vservo::vision::{GreyImage, Representation, Tracker, TrackerConfig};
+use vservo_vision::similarity::{ncc_search, NccTemplate};
+use vservo_vision::synth::Table31;
+use vservo_vision::{GreyImage, Representation, Tracker, TrackerConfig};
 
 /// Frames 0..N of the Table 3.1 sequence, then back (ping-pong), so that a tracker can run
 /// for ever on a short, realistic sequence.

@@ -17,7 +17,7 @@ use super::{
     intrinsics, lm, nearest_rotation, normalise_2d, rotation_from_vector, rotation_to_vector,
     Camera, Distortion,
 };
-use crate::vision::VisionError;
+use crate::VisionError;
 
 /// One view of the plane: plane points (X, Y) (Z = 0) and their pixels.
 #[derive(Debug, Clone)]

@@ -1,8 +1,8 @@
 //! Exhaustive NCC template search over a region (the reference for `cv::matchTemplate`).
 
 use super::ncc::{ncc_many, window_inv_norm, NccTemplate};
-use crate::vision::image::GreyImage;
-use crate::vision::integral::Integral;
+use crate::image::GreyImage;
+use crate::integral::Integral;
 
 /// Result of an exhaustive template search.
 #[derive(Debug, Clone, Copy, PartialEq)]
