@@ -42,7 +42,7 @@ VSERVO_NO_VNNI=1 cargo bench -q -p vservo-vision --bench vision -- "${crit[@]}" 
   "template 25x25, 3 cells|exhaustive" >"$log/vision-portable" 2>/dev/null
 cargo bench -q -p host --bench render -- "${crit[@]}" "^render/[a-z0-9-]+$" >"$log/render" 2>/dev/null
 cargo bench -q -p host --bench control -- "${crit[@]}" "control_step" >"$log/control" 2>/dev/null
-cargo bench -q -p host --bench bus -- "${crit[@]}" "v2_6_boards_1000000" >"$log/bus" 2>/dev/null
+cargo bench -q -p vservo-bus --bench bus -- "${crit[@]}" "v2_6_boards_1000000" >"$log/bus" 2>/dev/null
 target/release/vservo sim --json >"$log/sim.json"
 
 cpu=$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//')

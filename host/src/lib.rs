@@ -11,7 +11,6 @@
 //! - [`sim`] composes all of them; the CLI (`main.rs`, [`cli`]) sits on top and holds no
 //!   algorithm.
 
-pub mod bus;
 pub mod camera;
 pub mod cli;
 pub mod config;
@@ -21,4 +20,5 @@ pub mod robot;
 pub mod servo;
 pub mod sim;
 pub mod station;
+pub use vservo_bus as bus;
 pub use vservo_vision as vision;

@@ -101,8 +101,9 @@ fn vision(c: &mut Criterion) {
     );
 }
 
-// No criterion plots: the workspace's plotters has `ab_glyph` text (for `vservo sim`'s figures),
-// which needs a registered font that criterion does not register; the numbers are what count.
+// No criterion plots. Built alone, this crate's criterion has none; in a workspace-wide build it
+// shares the host's plotters, whose `ab_glyph` text (for `vservo sim`'s figures) needs a
+// registered font that criterion does not register. The numbers are what count.
 criterion_group! {
     name = benches;
     config = Criterion::default().without_plots();

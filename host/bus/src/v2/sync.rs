@@ -7,9 +7,9 @@ use std::time::Duration;
 use protocol::v2::{Address, Frame, Request, Response, Sync, SyncState, MAX_BOARDS};
 
 use super::client::{Rx, V2Client};
-use crate::bus::timing::wire_time;
-use crate::bus::transport::Transport;
-use crate::bus::{BusError, BusResult};
+use crate::timing::wire_time;
+use crate::transport::Transport;
+use crate::{BusError, BusResult};
 
 /// What one sync cycle brought back.
 #[derive(Debug, Clone, PartialEq)]

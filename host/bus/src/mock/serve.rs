@@ -36,7 +36,7 @@ impl TimedStream for TcpStream {
     fn read_for(&mut self, buf: &mut [u8], timeout: Duration) -> std::io::Result<usize> {
         // Not `set_read_timeout`: Linux rounds a socket timeout up to a scheduler tick, which
         // made every sync cycle through this server cost 5 ms and more at any baud rate.
-        if !crate::bus::transport::tcp::wait_readable(self, timeout)? {
+        if !crate::transport::tcp::wait_readable(self, timeout)? {
             return Ok(0);
         }
         match self.read(buf) {

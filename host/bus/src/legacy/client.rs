@@ -12,9 +12,9 @@ use protocol::legacy::{self as codec, MAX_LINK};
 use serde::Serialize;
 
 use super::unwrap::Unwrapper;
-use crate::bus::timing::{wire_time, Timing};
-use crate::bus::transport::{RxBuffer, Transport};
-use crate::bus::{BusError, BusResult, BusStats};
+use crate::timing::{wire_time, Timing};
+use crate::transport::{RxBuffer, Transport};
+use crate::{BusError, BusResult, BusStats};
 
 /// One position read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]

@@ -6,7 +6,7 @@ use std::net::{TcpStream, ToSocketAddrs};
 use std::time::{Duration, Instant};
 
 use super::{check_baud, Transport};
-use crate::bus::{BusError, BusResult};
+use crate::{BusError, BusResult};
 
 /// A connected TCP stream, no Nagle delay.
 pub struct TcpTransport {

@@ -3,8 +3,8 @@
 use std::time::{Duration, Instant};
 
 use super::Transport;
-use crate::bus::mock::MockBus;
-use crate::bus::BusResult;
+use crate::mock::MockBus;
+use crate::BusResult;
 
 /// A [`Transport`] onto a [`MockBus`]. Its clock is the bus's virtual time. A paced port keeps
 /// that clock on the wall clock both ways: it sleeps so that virtual time never runs ahead

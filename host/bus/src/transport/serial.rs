@@ -4,7 +4,7 @@ use std::io::{Read, Write};
 use std::time::{Duration, Instant};
 
 use super::{check_baud, Transport};
-use crate::bus::{BusError, BusResult};
+use crate::{BusError, BusResult};
 
 /// A serial port at a fixed baud rate, 8N1, no flow control.
 pub struct SerialTransport {

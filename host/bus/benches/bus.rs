@@ -10,14 +10,14 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use vservo::bus::mock::MockBus;
-use vservo::bus::timing::wire_time;
-use vservo::bus::{LegacyClient, V2Client};
+use vservo_bus::mock::MockBus;
+use vservo_bus::timing::wire_time;
+use vservo_bus::{LegacyClient, V2Client};
 
 const BAUDS: [u32; 3] = [115_200, 1_000_000, 3_000_000];
 
 /// Six configured boards (a board drives nothing until a host has configured it).
-fn configured(bus: &MockBus) -> V2Client<vservo::bus::transport::MockPort> {
+fn configured(bus: &MockBus) -> V2Client<vservo_bus::transport::MockPort> {
     let mut c = V2Client::new(bus.port());
     for a in 1..=6 {
         c.configure(a, protocol::v2::Config::default())
@@ -95,8 +95,9 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-// No criterion plots: the workspace's plotters has `ab_glyph` text (for `vservo sim`'s figures),
-// which needs a registered font that criterion does not register; the numbers are what count.
+// No criterion plots. Built alone, this crate's criterion has none; in a workspace-wide build it
+// shares the host's plotters, whose `ab_glyph` text (for `vservo sim`'s figures) needs a
+// registered font that criterion does not register. The numbers are what count.
 criterion_group! {
     name = benches;
     config = Criterion::default().without_plots();

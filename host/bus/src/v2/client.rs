@@ -14,9 +14,9 @@ use protocol::v2::{
 };
 
 use super::replies::{max_reply_len, reply_matches};
-use crate::bus::timing::{wire_time, Timing};
-use crate::bus::transport::{RxBuffer, Transport};
-use crate::bus::{BusError, BusResult, BusStats};
+use crate::timing::{wire_time, Timing};
+use crate::transport::{RxBuffer, Transport};
+use crate::{BusError, BusResult, BusStats};
 
 /// Host side of a v2 bus.
 pub struct V2Client<T: Transport> {

@@ -1,7 +1,7 @@
 //! The mock bus: simulated boards on one simulated multi-drop wire, in virtual time.
 //!
 //! [`MockBus`] is a cheap, cloneable handle: the client talks to it through a [`MockPort`]
-//! (a [`crate::bus::Transport`]), while a test or the closed-loop simulator reaches into the
+//! (a [`crate::Transport`]), while a test or the closed-loop simulator reaches into the
 //! same bus to inject faults or couple each [`JointHandle`] to its own dynamics. v2 boards run
 //! the firmware's board core (`joint_fw`); legacy boards are a model of the PIC board.
 
@@ -26,7 +26,7 @@ pub use wire::{RxByte, Wire};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
-use crate::bus::transport::MockPort;
+use crate::transport::MockPort;
 
 /// Which protocol the simulated boards speak.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]

@@ -5,8 +5,8 @@ use std::time::Duration;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use vservo::bus::mock::{FwBoard, JointHandle, LineFaults, MockBus, MockProtocol, SimBoard};
-use vservo::bus::{BusError, Transport, V2Client};
+use vservo_bus::mock::{FwBoard, JointHandle, LineFaults, MockBus, MockProtocol, SimBoard};
+use vservo_bus::{BusError, Transport, V2Client};
 
 fn settle<T: Transport>(c: &mut V2Client<T>, ms: u64) {
     let t = c.transport().now() + Duration::from_millis(ms);
@@ -130,7 +130,7 @@ fn a_silent_board_costs_one_slot_and_is_reported_in_that_cycle() {
     let slot = c.timing().sync_slot();
     // Board 4 answers at its slot deadline (3 slots after the request) instead of right
     // after board 3: the cycle is never longer than one with every slot full.
-    let request = vservo::bus::timing::wire_time(healthy.request_bytes, 1_000_000);
+    let request = vservo_bus::timing::wire_time(healthy.request_bytes, 1_000_000);
     let full = request + slot * 6;
     assert!(r.duration > healthy.duration);
     assert!(r.duration <= full, "{:?} vs {full:?}", r.duration);

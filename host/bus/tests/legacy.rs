@@ -2,8 +2,8 @@
 
 use std::time::Duration;
 
-use vservo::bus::mock::MockBus;
-use vservo::bus::{BusError, LegacyClient, Transport};
+use vservo_bus::mock::MockBus;
+use vservo_bus::{BusError, LegacyClient, Transport};
 
 /// Lets `ms` of virtual time pass without traffic.
 fn settle<T: Transport>(c: &mut LegacyClient<T>, ms: u64) {
@@ -152,7 +152,7 @@ fn golden_bytes_reach_the_boards_and_adc_answers() {
 #[test]
 fn lost_bytes_desynchronise_pics_and_the_loop_recovers() {
     let bus = MockBus::pic(6, 115_200).with_seed(11);
-    bus.set_line_faults(vservo::bus::mock::LineFaults {
+    bus.set_line_faults(vservo_bus::mock::LineFaults {
         bit_error_rate: 0.0,
         drop_rate: 0.003,
     });
