@@ -273,8 +273,8 @@ fn moving_rectangle_and_ellipse_are_followed_with_the_velocity_estimate_but_not_
 /// On the reference's arm the model was wrong by some fixed, unknown amount. Ten arms here: each
 /// has its image Jacobian off by up to 25 % in every entry (the reference's own error level) and
 /// its camera mounting off by up to 10 deg about each axis, drawn once per arm.
-fn arms_with_a_model_error() -> vservo::cli::sweep::ModelError {
-    vservo::cli::sweep::ModelError {
+fn arms_with_a_model_error() -> vservo::sim::sweep::ModelError {
+    vservo::sim::sweep::ModelError {
         jacobian: 0.25,
         hand_eye_deg: 0.0,
         draws: 10,
@@ -303,7 +303,7 @@ fn arms_converged(s: &Scenario, k: Kind) -> usize {
 #[test]
 fn robot_rows_on_arms_with_a_model_error_p_fails_on_translation_and_rotation_qn_and_robust_converge(
 ) {
-    use vservo::cli::sweep::{run_sweep, success_rates, Sweep};
+    use vservo::sim::sweep::{run_sweep, success_rates, Sweep};
     let opts = RunOptions {
         trace_every_frames: 0,
         ..Default::default()

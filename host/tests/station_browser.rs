@@ -401,10 +401,19 @@ async fn the_page_watches_teaches_runs_and_stops_the_arm_in_a_real_browser() {
     }
     jog_by(&c, &h, 1, 3.0).await;
     click(&c, "run").await;
-    until(10.0, "the run drives", || {
-        duties(&h).iter().any(|d| *d != 0)
-    })
-    .await;
+    // Polled by hand so that a run that never drives says why: the page's refusal, if any,
+    // and the station's status.
+    let t0 = Instant::now();
+    while !duties(&h).iter().any(|d| *d != 0) {
+        if t0.elapsed() > Duration::from_secs(10) {
+            let e = js(&c, "return window.station.lastError;").await;
+            panic!(
+                "the run drives: not within 10 s; the page's last error {e}; status {}",
+                status(&h)
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
     tokio::time::sleep(Duration::from_millis(300)).await;
     // Still running on the page's heartbeats.
     let s = status(&h);

@@ -2,36 +2,11 @@
 //! table, JSON and an SVG plot, with a progress bar.
 
 use crate::control::Kind;
-use crate::sim::plot::{plot_err, register_font, COLOURS};
-use crate::sim::scenario::{
-    builtin, initial_depth, initial_rotation, jacobian_depth, target_position, Scenario,
+use crate::sim::sweep::{
+    plot_sweep, run_sweep, scenarios, success_rates, ModelError, Point, Success, Sweep,
 };
-use crate::sim::{RunOptions, Summary};
+use crate::sim::RunOptions;
 use anyhow::Context;
-use plotters::prelude::*;
-use rayon::prelude::*;
-
-/// Which sweep.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Sweep {
-    /// Depth used in J, 50..150 cm (true 100 cm); the reference tried 80..120.
-    JacobianDepth,
-    /// Initial depth error 7.5..52.5 cm in 7.5 cm steps (the camera starts farther; Z* = 100 cm).
-    InitialDepth,
-    /// Initial rotation about the vertical 7.5..67.5 deg in 7.5 deg steps (Z = 85 cm).
-    InitialRotation,
-    /// The six target positions of Table 5.3.
-    TargetPosition,
-    /// The three single on-robot rows: 1 planar translation, 2 translation + rotation, 3 the 3D
-    /// scene (for `--model-error`).
-    RobotRows,
-    /// The robust law's terms at work: robust in full, without rho, without adaptation, without
-    /// both, P and quasi-Newton on `--arms` perturbed arms (payload 0..2.5 kg, masses +-30 %,
-    /// friction +-50 %) for the planar translation, rotation, translation + rotation rows and
-    /// the 3D scene; `--out DIR` gets ablation.md, ablation.json and ablation.svg.
-    Ablation,
-}
 
 /// Which controllers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -88,131 +63,31 @@ pub struct Args {
     pub arms: u64,
 }
 
-/// The model-error draws of a sweep: `draws` arms, each with its own fixed errors.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
-pub struct ModelError {
-    /// Largest error of each image-Jacobian entry (fraction).
-    pub jacobian: f64,
-    /// Largest error of the camera mounting about each axis (deg).
-    pub hand_eye_deg: f64,
-    /// Draws per point (seeds 1..=draws).
-    pub draws: u64,
-}
-
-impl ModelError {
-    /// From `--model-error`, `--hand-eye-error` and `--draws`: none without the first two;
-    /// `--draws` alone or out of 1..=1000 is an error.
-    pub fn from_flags(
-        jacobian: Option<f64>,
-        hand_eye_deg: Option<f64>,
-        draws: Option<u64>,
-    ) -> anyhow::Result<Option<Self>> {
-        if jacobian.is_none() && hand_eye_deg.is_none() {
-            anyhow::ensure!(
-                draws.is_none(),
-                "--draws needs --model-error or --hand-eye-error"
-            );
-            return Ok(None);
-        }
-        let draws = draws.unwrap_or(10);
+/// The model error of `--model-error`, `--hand-eye-error` and `--draws`: none without the
+/// first two;
+/// `--draws` alone or out of 1..=1000 is an error.
+pub fn model_error_from_flags(
+    jacobian: Option<f64>,
+    hand_eye_deg: Option<f64>,
+    draws: Option<u64>,
+) -> anyhow::Result<Option<ModelError>> {
+    if jacobian.is_none() && hand_eye_deg.is_none() {
         anyhow::ensure!(
-            (1..=1000).contains(&draws),
-            "--draws must be in 1..=1000, got {draws}"
+            draws.is_none(),
+            "--draws needs --model-error or --hand-eye-error"
         );
-        Ok(Some(ModelError {
-            jacobian: jacobian.unwrap_or(0.0),
-            hand_eye_deg: hand_eye_deg.unwrap_or(0.0),
-            draws,
-        }))
+        return Ok(None);
     }
-}
-
-/// One point of a sweep.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct Point {
-    /// Swept value (cm, deg or position number).
-    pub value: f64,
-    /// Model-error draw (its seed); none without a model error.
-    pub draw: Option<u64>,
-    /// Run summary.
-    pub summary: Summary,
-}
-
-/// The scenarios of a sweep with their swept values.
-pub fn scenarios(sweep: Sweep) -> Vec<(f64, Scenario)> {
-    match sweep {
-        Sweep::JacobianDepth => (0..=10)
-            .map(|k| 50.0 + 10.0 * k as f64)
-            .map(|z| (z, jacobian_depth(z)))
-            .collect(),
-        Sweep::InitialDepth => (1..=7)
-            .map(|k| 7.5 * k as f64)
-            .map(|d| (d, initial_depth(d)))
-            .collect(),
-        Sweep::InitialRotation => (1..=9)
-            .map(|k| 7.5 * k as f64)
-            .map(|d| (d, initial_rotation(d)))
-            .collect(),
-        Sweep::TargetPosition => (1..=6).map(|k| (k as f64, target_position(k))).collect(),
-        Sweep::Ablation => crate::sim::ablation::rows()
-            .into_iter()
-            .enumerate()
-            .map(|(i, s)| ((i + 1) as f64, s))
-            .collect(),
-        Sweep::RobotRows => ["planar-translation", "planar-rotation", "scene-3d"]
-            .iter()
-            .enumerate()
-            .map(|(i, n)| {
-                (
-                    (i + 1) as f64,
-                    builtin(n).expect("the robot rows are built in"),
-                )
-            })
-            .collect(),
-    }
-}
-
-/// Runs a sweep (in parallel) with an optional joint-speed cap and model error, calling `tick`
-/// after each run.
-pub fn run_sweep(
-    sweep: Sweep,
-    kinds: &[Kind],
-    max_joint_speed: Option<f64>,
-    model_error: Option<ModelError>,
-    opts: &RunOptions,
-    tick: &(dyn Fn() + Sync),
-) -> anyhow::Result<Vec<Point>> {
-    let mut points = scenarios(sweep);
-    for (_, s) in &mut points {
-        super::sim::cap_joint_speed(s, max_joint_speed)?;
-    }
-    let mut jobs: Vec<(f64, Option<u64>, Scenario, Kind)> = Vec::new();
-    for (v, s) in points {
-        let draws: Vec<(Option<u64>, Scenario)> = match model_error {
-            None => vec![(None, s)],
-            Some(m) => (1..=m.draws)
-                .map(|d| {
-                    let s = s.clone().with_model_error(m.jacobian, m.hand_eye_deg, d)?;
-                    Ok((Some(d), s))
-                })
-                .collect::<Result<_, crate::sim::scenario::ScenarioError>>()
-                .context("--model-error or --hand-eye-error")?,
-        };
-        for (d, s) in draws {
-            jobs.extend(kinds.iter().map(|k| (v, d, s.clone(), *k)));
-        }
-    }
-    jobs.into_par_iter()
-        .map(|(value, draw, s, k)| {
-            let r = crate::sim::run(&s, k, opts).with_context(|| format!("sweep point {value}"));
-            tick();
-            r.map(|r| Point {
-                value,
-                draw,
-                summary: r.summary,
-            })
-        })
-        .collect()
+    let draws = draws.unwrap_or(10);
+    anyhow::ensure!(
+        (1..=1000).contains(&draws),
+        "--draws must be in 1..=1000, got {draws}"
+    );
+    Ok(Some(ModelError {
+        jacobian: jacobian.unwrap_or(0.0),
+        hand_eye_deg: hand_eye_deg.unwrap_or(0.0),
+        draws,
+    }))
 }
 
 /// Runs `vservo sweep`.
@@ -226,7 +101,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Controllers::Proportional => vec![Kind::Proportional],
         Controllers::QuasiNewton => vec![Kind::QuasiNewton],
     };
-    let model_error = ModelError::from_flags(args.model_error, args.hand_eye_error, args.draws)?;
+    // The flag is checked as the scenarios' own key, and named, before anything runs.
+    if let Some((_, mut s)) = scenarios(args.sweep).into_iter().next() {
+        super::sim::cap_joint_speed(&mut s, args.max_joint_speed)?;
+    }
+    let model_error = model_error_from_flags(args.model_error, args.hand_eye_error, args.draws)?;
     let draws = model_error.map_or(1, |m| m.draws) as usize;
     let n = scenarios(args.sweep).len() * kinds.len() * draws;
     let bar = indicatif::ProgressBar::new(n as u64);
@@ -345,52 +224,6 @@ fn run_ablation(args: &Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// How often one controller converged at one swept value over the model-error draws.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct Success {
-    /// Swept value.
-    pub value: f64,
-    /// Controller.
-    pub controller: &'static str,
-    /// Runs that converged.
-    pub converged: usize,
-    /// Runs.
-    pub runs: usize,
-    /// Median settling time of the runs that converged (s).
-    pub median_settling_time_s: Option<f64>,
-}
-
-/// The success rate of every controller at every swept value, in sweep order.
-pub fn success_rates(points: &[Point], kinds: &[Kind]) -> Vec<Success> {
-    let mut values: Vec<f64> = points.iter().map(|p| p.value).collect();
-    values.sort_by(f64::total_cmp);
-    values.dedup();
-    let mut out = Vec::new();
-    for v in values {
-        for k in kinds {
-            let runs: Vec<&Summary> = points
-                .iter()
-                .filter(|p| p.value == v && p.summary.controller == k.name())
-                .map(|p| &p.summary)
-                .collect();
-            let mut t: Vec<f64> = runs
-                .iter()
-                .filter(|m| m.converged)
-                .filter_map(|m| m.settling_time_s)
-                .collect();
-            t.sort_by(f64::total_cmp);
-            out.push(Success {
-                value: v,
-                controller: k.name(),
-                converged: runs.iter().filter(|m| m.converged).count(),
-                runs: runs.len(),
-                median_settling_time_s: (!t.is_empty()).then(|| t[t.len() / 2]),
-            });
-        }
-    }
-    out
-}
-
 fn print_header(kinds: &[Kind]) {
     print!("{:>8}", "value");
     for k in kinds {
@@ -444,123 +277,4 @@ fn print_success_table(rates: &[Success], kinds: &[Kind]) {
         }
         println!();
     }
-}
-
-/// One controller's curve on a sweep plot: the points drawn and joined, and the swept values
-/// at which it failed (crosses on the axis).
-struct Curve {
-    points: Vec<(f64, f64)>,
-    failed: Vec<f64>,
-}
-
-/// Plot of a sweep: settling time per value and controller, failures drawn on the axis as
-/// crosses; with model-error draws, the share of draws that converged.
-pub fn plot_sweep(
-    sweep: Sweep,
-    points: &[Point],
-    kinds: &[Kind],
-    path: &std::path::Path,
-) -> anyhow::Result<()> {
-    let xmax = points.iter().map(|p| p.value).fold(0.0, f64::max) * 1.05 + 1.0;
-    if points.iter().any(|p| p.draw.is_some()) {
-        let rates = success_rates(points, kinds);
-        let curves = kinds.iter().map(|k| Curve {
-            points: rates
-                .iter()
-                .filter(|r| r.controller == k.name() && r.runs > 0)
-                .map(|r| (r.value, r.converged as f64 / r.runs as f64))
-                .collect(),
-            failed: vec![],
-        });
-        return draw_curves(
-            path,
-            &format!("{sweep:?}: share of model-error draws that converged"),
-            "converged (share of draws)",
-            (xmax, 1.05),
-            kinds.iter().zip(curves),
-        );
-    }
-    let ymax = points
-        .iter()
-        .filter_map(|p| p.summary.settling_time_s)
-        .fold(1.0, f64::max)
-        * 1.1;
-    let curves = kinds.iter().map(|k| {
-        let mine = || points.iter().filter(|p| p.summary.controller == k.name());
-        Curve {
-            points: mine()
-                .filter(|p| p.summary.converged)
-                .filter_map(|p| p.summary.settling_time_s.map(|t| (p.value, t)))
-                .collect(),
-            failed: mine()
-                .filter(|p| !p.summary.converged)
-                .map(|p| p.value)
-                .collect(),
-        }
-    });
-    draw_curves(
-        path,
-        &format!("{sweep:?}: settling time (x on the axis: failed)"),
-        "settling time (s)",
-        (xmax, ymax),
-        kinds.iter().zip(curves),
-    )
-}
-
-/// Draws one curve per controller on axes from 0 to `max` (x: swept value).
-fn draw_curves<'k>(
-    path: &std::path::Path,
-    caption: &str,
-    y_desc: &str,
-    (xmax, ymax): (f64, f64),
-    curves: impl Iterator<Item = (&'k Kind, Curve)>,
-) -> anyhow::Result<()> {
-    register_font()?;
-    let root = SVGBackend::new(path, (800, 500)).into_drawing_area();
-    root.fill(&WHITE).map_err(plot_err)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(caption, ("sans-serif", 20))
-        .margin(15)
-        .x_label_area_size(40)
-        .y_label_area_size(50)
-        .build_cartesian_2d(0.0..xmax, 0.0..ymax)
-        .map_err(plot_err)?;
-    chart
-        .configure_mesh()
-        .x_desc("swept value")
-        .y_desc(y_desc)
-        .draw()
-        .map_err(plot_err)?;
-    for (i, (k, curve)) in curves.enumerate() {
-        let c = COLOURS[i % 3];
-        chart
-            .draw_series(LineSeries::new(curve.points.clone(), c.stroke_width(2)))
-            .map_err(plot_err)?
-            .label(k.name())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
-        chart
-            .draw_series(
-                curve
-                    .points
-                    .iter()
-                    .map(|&(x, y)| Circle::new((x, y), 4, c.filled())),
-            )
-            .map_err(plot_err)?;
-        chart
-            .draw_series(
-                curve
-                    .failed
-                    .iter()
-                    .map(|&x| Cross::new((x, ymax * 0.02 * (i + 1) as f64), 6, c.stroke_width(2))),
-            )
-            .map_err(plot_err)?;
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(plot_err)?;
-    root.present().map_err(plot_err)?;
-    Ok(())
 }

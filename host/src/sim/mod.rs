@@ -17,6 +17,7 @@ pub mod feature_source;
 pub mod plot;
 pub mod runner;
 pub mod scenario;
+pub mod sweep;
 pub mod world;
 
 pub use runner::{run, RunOptions, SimResult, Summary};
