@@ -346,16 +346,16 @@ fn capture(args: &Args) -> anyhow::Result<PathBuf> {
     let (Some(config), Some(out)) = (&args.config, &args.out) else {
         bail!("--camera needs --config ARM.toml (its camera) and --out DIR (for the views)");
     };
-    let arm = crate::cli::servo::Arm::load(config)?;
+    let arm = crate::servo::arm::Arm::load(config)?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     // A rendered camera looks from where the arm is (read without touching the boards).
     let q = if arm.camera.source == crate::config::arm::CameraKind::Render {
-        crate::cli::servo::peek_pose(&arm)?
+        crate::servo::arm::peek_pose(&arm)?
     } else {
         nalgebra::Vector6::zeros()
     };
     let joints = std::sync::Arc::new(std::sync::Mutex::new(q));
-    let mut camera = crate::cli::servo::open_camera(&arm, &joints)?;
+    let mut camera = crate::servo::arm::open_camera(&arm, &joints)?;
     let (cols, rows) = args.squares;
     let (gc, gr) = COVERAGE_GRID;
     let mut coverage = Coverage::new(arm.camera.width, arm.camera.height, gc, gr);

@@ -1,6 +1,6 @@
 //! `vservo station`: the operator's station, a web page for the arm ([`crate::station`]).
 
-use crate::cli::servo::Arm;
+use crate::servo::arm::Arm;
 use crate::station::{self, control::new_session_id, Options};
 use std::net::SocketAddr;
 use std::path::PathBuf;

@@ -4,16 +4,19 @@
 //! under QEMU, a serial port), so the bus code on the arm is the bus code in the simulator.
 
 pub mod acquire;
+pub mod arm;
 pub mod faults;
 pub mod hil;
 pub mod joints;
 pub mod lens;
 pub mod live;
 pub mod log;
+pub mod operate;
 pub mod run;
 #[cfg(test)]
 mod run_tests;
 pub mod stats;
+pub mod teach;
 
 pub use joints::{JointBus, JointReading, JointScale, LegacyJoints, V2Joints};
 pub use run::{run, Backend, EndReason, LoopConfig, LoopReport, Measurement, Prediction, Tick};

@@ -1,11 +1,12 @@
 //! What the page can make the arm do. Every motion runs the servo loop on a thread of its own
-//! (the CLI's own functions: [`crate::cli::servo`]), holding the bus for its whole length; a
-//! request is checked before that thread starts, so a refused one moves nothing.
+//! (the operations the CLI runs too: [`crate::servo::operate`]), holding the bus for its whole
+//! length; a request is checked before that thread starts, so a refused one moves nothing.
 
 use super::state::Activity;
 use super::{lock, Station};
-use crate::cli::servo::{self as cli, Outcome, Rehearsal};
 use crate::servo::faults;
+use crate::servo::operate::{Outcome, Rehearsal};
+use crate::servo::{arm, operate, teach};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
@@ -85,11 +86,11 @@ fn json_end(e: &crate::servo::EndReason) -> String {
 fn spawn_motion(
     st: &Arc<Station>,
     name: &str,
-    motion: impl FnOnce(&cli::Arm) -> anyhow::Result<Outcome> + Send + 'static,
+    motion: impl FnOnce(&arm::Arm) -> anyhow::Result<Outcome> + Send + 'static,
 ) -> Result<(), Refused> {
     let gated = {
         let _bus = lock(&st.shared.bus);
-        cli::gate_faults(&st.arm, false)
+        arm::gate_faults(&st.arm, false)
     };
     if let Err(e) = gated {
         let mut v = lock(&st.shared.view);
@@ -141,8 +142,8 @@ pub fn jog(st: &Arc<Station>, joint: i64, by_deg: f64) -> Result<String, Refused
     begin(st, Activity::Jogging)?;
     let log = st.opts.log.clone();
     spawn_motion(st, "jog", move |arm| {
-        let p = cli::plan_jog(arm, joint as usize, by_deg, true)?;
-        cli::move_joints(arm, p.motion, p.target, p.duration_s, Some(&log))
+        let p = operate::plan_jog(arm, joint as usize, by_deg, true)?;
+        operate::move_joints(arm, p.motion, p.target, p.duration_s, Some(&log))
     })?;
     Ok(format!("jogging joint {joint} by {by_deg} deg"))
 }
@@ -163,7 +164,7 @@ pub fn run(st: &Arc<Station>, duration_s: f64) -> Result<String, Refused> {
     st.shared.vision_active.store(true, Ordering::Relaxed);
     let (goal, log) = (st.opts.goal.clone(), st.opts.log.clone());
     spawn_motion(st, "run", move |arm| {
-        cli::servo_to_goal(arm, &goal, duration_s, &log, Rehearsal::default())
+        operate::servo_to_goal(arm, &goal, duration_s, &log, Rehearsal::default())
     })?;
     Ok(format!("servoing to the goal for at most {duration_s} s"))
 }
@@ -207,13 +208,13 @@ pub fn teach_view(st: &Arc<Station>) -> Result<Vec<(f64, f64)>, Refused> {
     begin(st, Activity::Busy)?;
     let r = {
         let _bus = lock(&st.shared.bus);
-        cli::gate_faults(&st.arm, false).and_then(|_| cli::view(&st.arm))
+        arm::gate_faults(&st.arm, false).and_then(|_| teach::view(&st.arm))
     };
     let mut v = lock(&st.shared.view);
     v.activity = Activity::Idle;
     match r {
         Ok((q, frame)) => {
-            let corners = cli::suggest_features(&frame, 4);
+            let corners = teach::suggest_features(&frame, 4);
             v.suggested = corners.clone();
             v.latest.q = q;
             v.message = format!("view taken: {} features suggested", corners.len());
@@ -261,7 +262,7 @@ pub fn teach_save(st: &Arc<Station>, features: &[[f64; 2]]) -> Result<String, Re
         }
     }
     let picked: Vec<(f64, f64)> = features.iter().map(|p| (p[0], p[1])).collect();
-    let g = cli::save_goal(&st.arm, &q, &frame, &picked, &st.opts.goal)
+    let g = teach::save_goal(&st.arm, &q, &frame, &picked, &st.opts.goal)
         .map_err(|e| Refused::bad(format!("{e:#}")))?;
     let mut v = lock(&st.shared.view);
     v.goal = true;
@@ -278,7 +279,7 @@ pub fn clear_faults(st: &Arc<Station>) -> Result<Vec<String>, Refused> {
     begin(st, Activity::Busy)?;
     let r = {
         let _bus = lock(&st.shared.bus);
-        cli::gate_faults(&st.arm, true)
+        arm::gate_faults(&st.arm, true)
     };
     let mut v = lock(&st.shared.view);
     v.activity = Activity::Idle;

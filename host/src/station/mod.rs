@@ -18,7 +18,7 @@ pub mod preview;
 pub mod state;
 
 use crate::camera::render::SharedJoints;
-use crate::cli::servo::Arm;
+use crate::servo::arm::Arm;
 use crate::servo::live::Hooks;
 use crate::vision::GreyImage;
 use control::{Control, MOTION_HEARTBEAT};
@@ -128,7 +128,7 @@ impl Station {
     /// The station of `arm`: reads the arm's pose (the boards must answer; nothing on them
     /// changes, so what the last host left latched shows on the page), installs the hooks.
     pub fn new(mut arm: Arm, opts: Options) -> anyhow::Result<Arc<Station>> {
-        let q = crate::cli::servo::peek_pose(&arm)?;
+        let q = crate::servo::arm::peek_pose(&arm)?;
         let shared = Arc::new(Shared {
             view: Mutex::new(View::new(q, arm.joints.len())),
             control: Mutex::new(Control::default()),
@@ -147,7 +147,7 @@ impl Station {
             shared.clone(),
             shared.health.clone(),
         );
-        let lens = crate::cli::servo::lens(&arm)?;
+        let lens = crate::servo::arm::lens(&arm)?;
         arm.hooks = Hooks {
             stop: Some(Arc::new(move || s1.stop_reason())),
             tick: Some(Arc::new(move |t| {

@@ -21,7 +21,7 @@ pub fn run(st: &Arc<Station>) {
         }
         let cam = match &mut camera {
             Some(c) => c,
-            None => match crate::cli::servo::open_camera(&st.arm, &st.shared.q) {
+            None => match crate::servo::arm::open_camera(&st.arm, &st.shared.q) {
                 Ok(c) => camera.insert(c),
                 Err(e) => {
                     lock(&st.shared.view).message = format!("camera: {e:#}");

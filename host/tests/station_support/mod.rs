@@ -8,7 +8,7 @@ use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
-use vservo::cli::servo::Arm;
+use vservo::servo::arm::Arm;
 use vservo::station::{self, Handle, Options};
 
 /// The shipped rehearsal arm's configuration.
