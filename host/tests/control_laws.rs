@@ -200,3 +200,54 @@ fn every_controller_makes_a_controlled_stop_when_a_feature_is_lost() {
         );
     }
 }
+
+/// 2 px of feature error along the weakest and along the strongest direction of J_img at
+/// the planar-translation goal: the fastest joint speed the P law asks for (rad/s).
+fn speeds(mu: f64) -> (f64, f64) {
+    let s = vservo::sim::Scenario::load("planar-translation").unwrap();
+    let robot = Robot::puma560();
+    let w = vservo::sim::world::World::new(&s, &robot).unwrap();
+    let model = VisualModel::new(
+        robot,
+        w.camera,
+        w.desired_depths.clone(),
+        DepthSource::Desired,
+    );
+    let l = model.image_jacobian_at(
+        vservo::control::JacobianAt::Desired,
+        &w.desired_px,
+        &w.desired_px,
+    );
+    let svd = l.clone().svd(true, false);
+    let u = svd.u.unwrap();
+    let along = |i: usize| {
+        let e = u.column(i) * 2.0;
+        vservo::control::proportional::joint_velocity_from_twist(
+            &model,
+            &l,
+            3.0,
+            &e,
+            &w.q_desired,
+            mu,
+        )
+        .amax()
+    };
+    (
+        along(svd.singular_values.imin()),
+        along(svd.singular_values.imax()),
+    )
+}
+
+#[test]
+fn damping_keeps_errors_the_image_hardly_sees_from_moving_the_arm() {
+    let (weak, strong) = speeds(0.0);
+    // Undamped, 2 px along the weakest direction asks for deg/s of joint motion.
+    assert!(weak > 5f64.to_radians(), "{} deg/s", weak.to_degrees());
+    let (weak_d, strong_d) = speeds(30.0);
+    assert!(weak_d < weak / 3.0, "{weak_d} vs {weak}");
+    // The directions the image sees well are solved as before.
+    assert!(
+        (strong_d - strong).abs() < 1e-3 * strong,
+        "{strong_d} vs {strong}"
+    );
+}

@@ -259,8 +259,9 @@ pub fn open_camera(
     ))
 }
 
-/// [`check_faults`] for a front end: the lines saying what was cleared, or the error naming
-/// every board whose latch blocks the start.
+/// The fault gate before a motion: with `clear`, clears the boards' latched faults first.
+/// Returns the lines saying what was cleared, or the error naming every board whose latch
+/// blocks the start (the CLI prints the lines; the station shows them).
 pub fn gate_faults(cfg: &Arm, clear: bool) -> anyhow::Result<Vec<String>> {
     let mut j = cfg.open_joints()?;
     let names: Vec<String> = cfg.joints.iter().map(|j| j.name.clone()).collect();

@@ -72,7 +72,7 @@ impl Proportional {
 
 /// [5.1] and the arm's inverse Jacobian: the joint velocity for camera twist -L^+ k s~, with
 /// L^+ damped by `damping` ([`dls_solve`]).
-pub(crate) fn joint_velocity_from_twist(
+pub fn joint_velocity_from_twist(
     model: &VisualModel,
     l: &nalgebra::DMatrix<f64>,
     k: f64,
@@ -124,53 +124,5 @@ impl Controller for Proportional {
             tau,
             stopped: false,
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::control::depth::DepthSource;
-    use crate::robot::Robot;
-    use crate::sim::world::World;
-    use crate::sim::Scenario;
-
-    /// 2 px of feature error along the weakest and along the strongest direction of J_img at
-    /// the planar-translation goal: the fastest joint speed the P law asks for (rad/s).
-    fn speeds(mu: f64) -> (f64, f64) {
-        let s = Scenario::load("planar-translation").unwrap();
-        let robot = Robot::puma560();
-        let w = World::new(&s, &robot).unwrap();
-        let model = VisualModel::new(
-            robot,
-            w.camera,
-            w.desired_depths.clone(),
-            DepthSource::Desired,
-        );
-        let l = model.image_jacobian_at(JacobianAt::Desired, &w.desired_px, &w.desired_px);
-        let svd = l.clone().svd(true, false);
-        let u = svd.u.unwrap();
-        let along = |i: usize| {
-            let e = u.column(i) * 2.0;
-            joint_velocity_from_twist(&model, &l, 3.0, &e, &w.q_desired, mu).amax()
-        };
-        (
-            along(svd.singular_values.imin()),
-            along(svd.singular_values.imax()),
-        )
-    }
-
-    #[test]
-    fn damping_keeps_errors_the_image_hardly_sees_from_moving_the_arm() {
-        let (weak, strong) = speeds(0.0);
-        // Undamped, 2 px along the weakest direction asks for deg/s of joint motion.
-        assert!(weak > 5f64.to_radians(), "{} deg/s", weak.to_degrees());
-        let (weak_d, strong_d) = speeds(30.0);
-        assert!(weak_d < weak / 3.0, "{weak_d} vs {weak}");
-        // The directions the image sees well are solved as before.
-        assert!(
-            (strong_d - strong).abs() < 1e-3 * strong,
-            "{strong_d} vs {strong}"
-        );
     }
 }

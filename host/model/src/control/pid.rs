@@ -148,4 +148,52 @@ mod tests {
         let half = volts(with, FRICTION_BAND_RAD / 2.0) - volts(plain, FRICTION_BAND_RAD / 2.0);
         assert!((half[0].abs() - 1.5).abs() < 1e-9, "{half}");
     }
+
+    // How the drives bound what a sampled loop applies of the reference's gains [5.2]
+    // (`Drives::sampled_damping`, `Drives::sampled_stiffness`).
+
+    #[test]
+    fn damping_a_sampled_loop_cannot_apply_is_halved_to_its_bound() {
+        let d = Drives::puma(&Robot::puma560());
+        // The reference's joint damping [5.2], motor-side KD times |G|.
+        let kd = PidGains::default().kd.component_mul(&d.gear.abs());
+        let a = |kd: &Vector6<f64>, dt: f64, i: usize| kd[i] * dt / d.armature[i];
+        // 1 kHz: a <= 0.84 on every joint, within the bound: applied as asked.
+        assert!((0..6).all(|i| a(&kd, 1e-3, i) < 0.85));
+        assert_eq!(d.sampled_damping(&kd, 1e-3), kd);
+        // 200 Hz: a is about 4 on the wrists; those past the bound end at a = 1/2.
+        let dt = 5e-3;
+        let applied = d.sampled_damping(&kd, dt);
+        for i in 0..6 {
+            if a(&kd, dt, i) >= 1.0 {
+                assert!((a(&applied, dt, i) - 0.5).abs() < 1e-12, "joint {}", i + 1);
+            } else {
+                assert_eq!(applied[i], kd[i], "joint {}", i + 1);
+            }
+        }
+        assert!((3..6).all(|i| a(&kd, dt, i) > 3.5 && applied[i] < kd[i] / 7.0));
+        // Without an armature (a rigid-body model) nothing bounds it.
+        let rigid = Drives {
+            armature: Vector6::zeros(),
+            ..d.clone()
+        };
+        assert_eq!(rigid.sampled_damping(&kd, dt), kd);
+    }
+
+    #[test]
+    fn stiffness_a_sampled_loop_cannot_apply_is_lowered_to_b_one_tenth() {
+        let d = Drives::puma(&Robot::puma560());
+        let kp = PidGains::default().kp.component_mul(&d.gear.abs());
+        let b = |kp: &Vector6<f64>, dt: f64, i: usize| kp[i] * dt * dt / d.armature[i];
+        // 1 kHz and 200 Hz: within the bound on every joint, applied as asked.
+        for dt in [1e-3, 5e-3] {
+            assert_eq!(d.sampled_stiffness(&kp, dt), kp, "dt {dt}");
+        }
+        // 100 Hz: the wrists' b is about 0.6; lowered to 0.1.
+        let dt = 1e-2;
+        let applied = d.sampled_stiffness(&kp, dt);
+        for i in 3..6 {
+            assert!(b(&kp, dt, i) > 0.5 && (b(&applied, dt, i) - 0.1).abs() < 1e-12);
+        }
+    }
 }
