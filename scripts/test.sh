@@ -20,7 +20,7 @@ APT_PACKAGES=(qemu-system-arm gputils gpsim gpsim-dev libglib2.0-dev g++ make pk
   chromium chromium-driver)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
-  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep "install ok installed" >/dev/null || missing+=("$p")
 done
 if ((${#missing[@]})); then
   step "installing Debian packages: ${missing[*]}"
@@ -33,7 +33,7 @@ fi
 for t in qemu-system-arm gpasm gpsim g++ make pkg-config mkfifo readelf chromium chromedriver; do
   command -v "$t" >/dev/null || die "$t not found after installing packages"
 done
-if ! rustup target list --installed | grep -qx thumbv7em-none-eabihf; then
+if ! rustup target list --installed | grep -x thumbv7em-none-eabihf >/dev/null; then
   step "adding the rustup target thumbv7em-none-eabihf"
   rustup target add thumbv7em-none-eabihf || die "rustup could not add thumbv7em-none-eabihf"
 fi
@@ -63,7 +63,9 @@ step "joint firmware (STM32F405): real-board and QEMU builds of one release ELF 
 # overflow faults instead of overwriting state.
 for elf in joint-fw/stm32f405/target/thumbv7em-none-eabihf/release/joint-fw \
            joint-fw/stm32f405/target/qemu/thumbv7em-none-eabihf/release/joint-fw; do
-  readelf -s "$elf" | grep -Eq '^ *[0-9]+: 20000000 .* _stack_end$' \
+  # grep reads the whole table (no -q): a grep that quits at the first match can kill readelf
+  # with SIGPIPE, which pipefail turns into a failed check.
+  readelf -s "$elf" | grep -E '^ *[0-9]+: 20000000 .* _stack_end$' >/dev/null \
     || die "$elf: the stack does not end at the start of SRAM (is flip-link the linker?)"
 done
 export JOINT_FW_QEMU_ELF="$root/joint-fw/stm32f405/target/qemu/thumbv7em-none-eabihf/release/joint-fw"
