@@ -13,6 +13,7 @@ use fantoccini::actions::{
 use fantoccini::{Client, ClientBuilder, Locator};
 use serde_json::Value;
 use station_support::*;
+use std::os::unix::process::CommandExt;
 use std::time::{Duration, Instant};
 use vservo::station::Handle;
 
@@ -40,11 +41,19 @@ fn tools() -> Option<()> {
     None
 }
 
-/// chromedriver on a free port, killed when dropped.
+/// chromedriver on a free port, in a process group of its own, which is killed when dropped:
+/// the browser it started goes too, even when a failed assertion left the session open.
 struct Driver(std::process::Child, u16);
 
 impl Drop for Driver {
     fn drop(&mut self) {
+        if let Ok(pgid) = i32::try_from(self.0.id()) {
+            // SAFETY: kill(2) with a negative pid signals the group chromedriver leads; it
+            // touches no memory of this process.
+            unsafe {
+                libc::kill(-pgid, libc::SIGKILL);
+            }
+        }
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
@@ -57,6 +66,7 @@ fn driver() -> Driver {
         .unwrap()
         .port();
     let child = std::process::Command::new(CHROMEDRIVER)
+        .process_group(0)
         .arg(format!("--port={port}"))
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
