@@ -15,6 +15,7 @@
 //! Within [`FRICTION_BAND_RAD`] of the reference it fades out, so encoder quantisation does not
 //! flip it from tick to tick.
 
+use super::reference::JointReference;
 use crate::robot::{dynamics, Drives, Robot};
 
 use nalgebra::Vector6;
@@ -110,6 +111,25 @@ impl JointPid {
                 * (e[i] / FRICTION_BAND_RAD).clamp(-1.0, 1.0);
             kp[i] * e[i] + kd[i] * e_dot[i] + ki * self.integral[i] + friction
         })
+    }
+
+    /// One tick of the P and quasi-Newton laws' joint servo: advances the joint reference by
+    /// `dt` and gives the PID's torque on its error [5.2], plus, with `friction` (the nominal
+    /// model), the friction at the reference's velocity ([`reference_friction`]).
+    pub fn follow(
+        &mut self,
+        reference: &mut JointReference,
+        q: &Vector6<f64>,
+        qd: &Vector6<f64>,
+        dt: f64,
+        friction: Option<&Robot>,
+    ) -> Vector6<f64> {
+        reference.advance(dt);
+        let tau = self.torque(&(reference.q - q), &(reference.qd - qd), dt);
+        match friction {
+            Some(robot) => tau + reference_friction(robot, &reference.qd),
+            None => tau,
+        }
     }
 }
 

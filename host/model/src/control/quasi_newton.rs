@@ -135,13 +135,10 @@ impl Controller for QuasiNewton {
             let v = joint_velocity_from_twist(&self.model, j, k, &e, &inp.q, self.gains.damping);
             self.reference.set_velocity(&v);
         }
-        self.reference.advance(inp.dt);
-        let e = self.reference.q - inp.q;
-        let ed = self.reference.qd - inp.qd;
-        let mut tau = self.pid.torque(&e, &ed, inp.dt);
-        if self.gains.friction_feedforward {
-            tau += super::pid::reference_friction(&self.model.robot, &self.reference.qd);
-        }
+        let friction = self.gains.friction_feedforward.then_some(&self.model.robot);
+        let tau = self
+            .pid
+            .follow(&mut self.reference, &inp.q, &inp.qd, inp.dt, friction);
         ControlOutput {
             tau,
             stopped: false,
