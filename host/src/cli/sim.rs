@@ -172,15 +172,6 @@ pub(crate) fn apply_plant_flags(s: &mut Scenario, args: &Args) -> anyhow::Result
     Ok(())
 }
 
-/// Applies `--max-joint-speed` to a scenario (checked as its `max_joint_speed_rad_s` key).
-pub(crate) fn cap_joint_speed(s: &mut Scenario, cap: Option<f64>) -> anyhow::Result<()> {
-    if let Some(w) = cap {
-        s.max_joint_speed_rad_s = Some(w);
-        s.validate().context("--max-joint-speed")?;
-    }
-    Ok(())
-}
-
 /// Runs `vservo sim`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     if args.list {
@@ -197,7 +188,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     let mut s = Scenario::load(&args.scenario)?;
-    cap_joint_speed(&mut s, args.max_joint_speed)?;
+    s.cap_joint_speed(args.max_joint_speed)
+        .context("--max-joint-speed")?;
     if let Some(m) = args.pinv_damping {
         s.pinv_damping = Some(m);
         s.validate().context("--pinv-damping")?;

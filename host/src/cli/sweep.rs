@@ -103,7 +103,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     // The flag is checked as the scenarios' own key, and named, before anything runs.
     if let Some((_, mut s)) = scenarios(args.sweep).into_iter().next() {
-        super::sim::cap_joint_speed(&mut s, args.max_joint_speed)?;
+        s.cap_joint_speed(args.max_joint_speed)
+            .context("--max-joint-speed")?;
     }
     let model_error = model_error_from_flags(args.model_error, args.hand_eye_error, args.draws)?;
     let draws = model_error.map_or(1, |m| m.draws) as usize;

@@ -363,6 +363,16 @@ impl Scenario {
         Ok(self)
     }
 
+    /// Caps the controllers' joint reference speeds at `cap` rad/s, checked as the
+    /// `max_joint_speed_rad_s` key; none leaves the scenario as it is.
+    pub fn cap_joint_speed(&mut self, cap: Option<f64>) -> Result<(), ScenarioError> {
+        if let Some(w) = cap {
+            self.max_joint_speed_rad_s = Some(w);
+            self.validate()?;
+        }
+        Ok(())
+    }
+
     /// Checks every value's range.
     pub fn validate(&self) -> Result<(), ScenarioError> {
         let bad = |key: &'static str, problem: String| {

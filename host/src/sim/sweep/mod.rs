@@ -104,10 +104,8 @@ pub fn run_sweep(
 ) -> anyhow::Result<Vec<Point>> {
     let mut points = scenarios(sweep);
     for (_, s) in &mut points {
-        if let Some(w) = max_joint_speed {
-            s.max_joint_speed_rad_s = Some(w);
-            s.validate().context("the joint-speed cap")?;
-        }
+        s.cap_joint_speed(max_joint_speed)
+            .context("the joint-speed cap")?;
     }
     let mut jobs: Vec<(f64, Option<u64>, Scenario, Kind)> = Vec::new();
     for (v, s) in points {
