@@ -6,8 +6,9 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::{Vector2, Vector6};
 use std::hint::black_box;
 use vservo::control::{ControlInput, Feature, Kind};
-use vservo::sim::world::World;
-use vservo::sim::{run, RunOptions, Scenario};
+use vservo::scenario::world::World;
+use vservo::scenario::Scenario;
+use vservo::sim::{run, RunOptions};
 
 fn control_step(c: &mut Criterion) {
     let s = Scenario::load("planar-translation").expect("built-in");

@@ -6,10 +6,11 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
-use vservo::render::{render, scenario_scene, RenderOptions};
+use vservo::render::{render, RenderOptions};
 use vservo::robot::{fkine, Robot};
-use vservo::sim::world::World;
-use vservo::sim::Scenario;
+use vservo::scenario::scenario_scene;
+use vservo::scenario::world::World;
+use vservo::scenario::Scenario;
 
 fn frames(c: &mut Criterion) {
     let robot = Robot::puma560();

@@ -10,11 +10,11 @@
 
 use vservo::vision::frames::list_frames;
 use vservo::vision::synth::Table31;
-use vservo::vision::{GreyImage, Representation, Tracker, TrackerConfig};
+use vservo::vision::{AisTracker, AisTrackerConfig, GreyImage, Representation};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let config = TrackerConfig::new(Representation::Template);
+    let config = AisTrackerConfig::new(Representation::Template);
     if let Some(spec) = args.first() {
         let seeds = args[1..]
             .iter()
@@ -28,7 +28,7 @@ fn main() -> anyhow::Result<()> {
         anyhow::ensure!(!seeds.is_empty(), "give at least one feature as U,V");
         let paths = list_frames(spec)?;
         let first = GreyImage::load(&paths[0])?;
-        let mut tracker = Tracker::new(&first, &seeds, config)?;
+        let mut tracker = AisTracker::new(&first, &seeds, config)?;
         for (k, path) in paths.iter().enumerate().skip(1) {
             let states = tracker.update(&GreyImage::load(path)?)?;
             let cols: Vec<String> = states
@@ -49,7 +49,7 @@ fn main() -> anyhow::Result<()> {
     // 3 px steps along u, grey noise of sigma 2 (the tracker tests' sequence).
     let seq = Table31::new(1, 3.0, 2.0);
     let start = seq.path[0];
-    let mut tracker = Tracker::new(&seq.frame(0), &[(start.u, start.v)], config)?;
+    let mut tracker = AisTracker::new(&seq.frame(0), &[(start.u, start.v)], config)?;
     let (mut worst, mut sum) = (0f32, 0f32);
     for k in 1..seq.len() {
         let s = tracker.update(&seq.frame(k))?[0];

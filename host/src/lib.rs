@@ -18,9 +18,13 @@ pub mod camera;
 pub mod cli;
 pub mod config;
 pub mod render;
+pub mod scenario;
 pub mod servo;
 pub mod sim;
 pub mod station;
+
+#[cfg(test)]
+mod layering_tests;
 pub use vservo_bus as bus;
 pub use vservo_model::{control, robot};
 pub use vservo_vision as vision;

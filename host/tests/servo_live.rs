@@ -15,8 +15,8 @@ use vservo::bus::mock::serve_stream;
 use vservo::bus::MockBus;
 use vservo::config::Protocol;
 use vservo::robot::Robot;
-use vservo::sim::world::World;
-use vservo::sim::Scenario;
+use vservo::scenario::world::World;
+use vservo::scenario::Scenario;
 
 /// The tests here run in real time; one at a time, so they do not starve each other's loops.
 static REAL_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
@@ -95,7 +95,7 @@ impl Drop for Served {
     }
 }
 
-/// The arm configuration of the six simulated boards (`servo::hil::simulated_arm`), written
+/// The arm configuration of the six simulated boards (`sim::hil::simulated_arm`), written
 /// into `dir`.
 fn write_config(dir: &Path, served: &Served, world: &World, s: &Scenario) -> std::path::PathBuf {
     let baud = served.bus.baud();
@@ -106,7 +106,7 @@ fn write_config(dir: &Path, served: &Served, world: &World, s: &Scenario) -> std
         Protocol::Legacy => 100.0,
     };
     let (cfg, w) =
-        vservo::servo::hil::simulated_arm(&served.addr, baud, &s.name, served.protocol, rate_hz)
+        vservo::sim::hil::simulated_arm(&served.addr, baud, &s.name, served.protocol, rate_hz)
             .unwrap();
     assert_eq!(w.q_desired, world.q_desired);
     let path = dir.join("arm.toml");

@@ -132,7 +132,7 @@ fn servo_back_to_a_taught_pose_on_six_qemu_boards() {
     // A v2 sync cycle at 115200 baud is 6-7 ms on the wire, plus the emulators' forwarding:
     // 100 Hz does not fit; 50 Hz does.
     let (mut cfg, world) =
-        vservo::servo::hil::simulated_arm(&port, 115_200, "planar-translation", Protocol::V2, 50.0)
+        vservo::sim::hil::simulated_arm(&port, 115_200, "planar-translation", Protocol::V2, 50.0)
             .unwrap();
     cfg.bus.sync_slot_us = Some(QEMU_SLOT_US);
     // Six emulators share two cores with the host: one can be starved for a good part of 100 ms

@@ -7,11 +7,12 @@
 
 use crate::control::Kind;
 use crate::robot::perturbed::{AppliedPlant, PlantError};
+use crate::scenario::Scenario;
+use crate::scenario::{builtin, builtin_names};
 use crate::servo::Stage;
 use crate::sim::chain::{self, BusKind, ChainOptions, ChainResult, Fault, FeatureMode};
 use crate::sim::plot;
-use crate::sim::scenario::{builtin, builtin_names};
-use crate::sim::{RunOptions, Scenario, SimResult};
+use crate::sim::{RunOptions, SimResult};
 use anyhow::Context;
 use std::path::{Path, PathBuf};
 
@@ -20,7 +21,7 @@ use std::path::{Path, PathBuf};
 /// The §7 translation + rotation row on an arm that differs from the controllers' model (a
 /// payload, mass and friction errors): the default shows the stack on a plant it does not know
 /// exactly, as every real arm is.
-pub const DEFAULT_SCENARIO: &str = crate::sim::scenario::LOADED_ARM;
+pub const DEFAULT_SCENARIO: &str = crate::scenario::LOADED_ARM;
 
 /// How the joints are reached.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -286,7 +287,7 @@ impl FrameOutput {
     fn new(out: &Path, every: Option<usize>, gif: bool, s: &Scenario) -> anyhow::Result<Self> {
         let desired = if every.is_some() || gif {
             let robot = crate::sim::runner::model_robot(s);
-            crate::sim::world::World::new(s, &robot)?.desired_px
+            crate::scenario::world::World::new(s, &robot)?.desired_px
         } else {
             Vec::new()
         };

@@ -17,7 +17,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::vision::ais::Mutation;
 use crate::vision::frames::list_frames;
 use crate::vision::synth::Table31;
-use crate::vision::{FeatureState, GreyImage, Representation, Tracker, TrackerConfig};
+use crate::vision::{AisTracker, AisTrackerConfig, FeatureState, GreyImage, Representation};
 
 /// Arguments of `vservo track`.
 #[derive(Debug, clap::Args)]
@@ -178,7 +178,7 @@ pub struct Summary {
     pub lost: usize,
     /// Time spent reading and decoding frames.
     pub load: Duration,
-    /// Time spent in [`Tracker::update`].
+    /// Time spent in [`AisTracker::update`].
     pub tracking: Duration,
     /// Mean position error against `--truth`, per feature (`None` where no truth was given).
     pub errors: Vec<Option<f64>>,
@@ -210,8 +210,8 @@ impl std::fmt::Display for Summary {
     }
 }
 
-fn config_of(t: &TrackArgs) -> TrackerConfig {
-    let mut c = TrackerConfig::new(t.repr.into());
+fn config_of(t: &TrackArgs) -> AisTrackerConfig {
+    let mut c = AisTrackerConfig::new(t.repr.into());
     c.size = t.size;
     c.clones = t.clones;
     c.cells = t.cells;
@@ -250,7 +250,7 @@ pub fn track(t: &TrackArgs, out: &mut impl Write) -> anyhow::Result<Summary> {
     let started = Instant::now();
     let first = load(&paths[0], 0)?;
     let mut load_time = started.elapsed();
-    let mut tracker = Tracker::new(&first, &t.features, config_of(t))
+    let mut tracker = AisTracker::new(&first, &t.features, config_of(t))
         .with_context(|| format!("starting on {}", paths[0].display()))?;
     writeln!(out, "frame,feature,u,v,score,lost")?;
     let mut errors = vec![(0.0f64, 0usize); t.features.len()];

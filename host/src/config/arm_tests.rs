@@ -44,7 +44,7 @@ fn puma_joints_are_the_simulator_model() {
         );
     }
     let tool = cfg.tool_to_camera.isometry();
-    let sim = crate::sim::world::default_tool_to_camera();
+    let sim = crate::robot::camera::default_tool_to_camera();
     assert!((tool.to_homogeneous() - sim.to_homogeneous()).abs().max() < 1e-12);
 }
 

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use toml::value::{Date, Datetime, Offset, Time};
 
 use super::toml_file::{read, ConfigError, TomlDoc};
-use crate::vision::{Representation, TrackerConfig};
+use crate::vision::{AisTrackerConfig, Representation};
 
 /// A taught goal.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -29,7 +29,7 @@ pub struct Goal {
     pub tracker: TrackerSettings,
 }
 
-/// The tracker settings a goal keeps (the rest are [`TrackerConfig::new`]'s defaults).
+/// The tracker settings a goal keeps (the rest are [`AisTrackerConfig::new`]'s defaults).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrackerSettings {
@@ -79,7 +79,7 @@ impl From<RepresentationName> for Representation {
 
 impl TrackerSettings {
     /// The settings of a tracker configuration.
-    pub fn of(cfg: &TrackerConfig) -> TrackerSettings {
+    pub fn of(cfg: &AisTrackerConfig) -> TrackerSettings {
         TrackerSettings {
             representation: cfg.representation.into(),
             window: cfg.size,
@@ -90,13 +90,13 @@ impl TrackerSettings {
     }
 
     /// A tracker configuration with these settings and the representation's other defaults.
-    pub fn config(&self) -> TrackerConfig {
-        TrackerConfig {
+    pub fn config(&self) -> AisTrackerConfig {
+        AisTrackerConfig {
             size: self.window,
             cells: self.cells,
             clones: self.clones,
             seed: self.seed,
-            ..TrackerConfig::new(self.representation.into())
+            ..AisTrackerConfig::new(self.representation.into())
         }
     }
 }
@@ -228,7 +228,7 @@ mod tests {
                 [445.0, 365.0],
                 [195.0, 365.0],
             ],
-            tracker: TrackerSettings::of(&TrackerConfig::new(Representation::Template)),
+            tracker: TrackerSettings::of(&AisTrackerConfig::new(Representation::Template)),
         }
     }
 
@@ -251,7 +251,7 @@ mod tests {
         g.save(&path).unwrap();
         assert_eq!(Goal::load(&path).unwrap(), g);
         let cfg = g.tracker.config();
-        assert_eq!(cfg, TrackerConfig::new(Representation::Template));
+        assert_eq!(cfg, AisTrackerConfig::new(Representation::Template));
     }
 
     #[test]

@@ -9,9 +9,8 @@
 //! `edge_samples`^2 sub-samples; markers are anti-aliased analytically. Then
 //! [`sensor`] applies lighting, lens blur, noise and 8-bit quantisation.
 //!
-//! - [`scene`]: objects, shapes, materials, light;
-//! - [`targets`]: the scenes of the three scenario targets of [`crate::sim::world`], with
-//!   their markers and texture features at the world's target points;
+//! - [`scene`]: objects, shapes, materials, light (the scenario targets' scenes are built in
+//!   [`crate::scenario::targets`]);
 //! - [`sensor`]: render options and the camera's exposure model;
 //! - [`camera_model`]: a real camera's imperfections frame by frame (noise, motion blur,
 //!   defocus, drift, light), the simulation's default camera.
@@ -22,13 +21,11 @@ pub mod camera_model;
 pub mod lens;
 pub mod scene;
 pub mod sensor;
-pub mod targets;
 mod trace;
 
 pub use camera_model::{CameraModel, CameraRun, Exposure};
 pub use scene::{Attachment, Light, Marker, MarkerShape, Material, Object, Pattern, Scene, Shape};
 pub use sensor::{Lighting, LightingChange, OptionError, RenderOptions};
-pub use targets::{scenario_scene, TargetError};
 
 use nalgebra::Isometry3;
 use rayon::prelude::*;

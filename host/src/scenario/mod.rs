@@ -1,6 +1,11 @@
 //! Scenarios: what the simulated experiment is (target, poses, errors injected, duration).
 //! They are TOML files (documented in `host/scenarios/example.toml`) or built-ins named after
 //! the rows of docs/reference.md §7. Unknown keys and bad values are errors that name the key.
+//!
+//! A scenario is also the simulated world it describes: [`world`] places the target and the
+//! taught camera and solves the taught pose; [`targets`] builds the target's scene for the
+//! renderer. The live arm's rendered camera and the rehearsal arm show these scenes, so this
+//! layer sits below `servo`, and `sim` (which runs the loop) above it.
 
 use crate::control::model::ErrorMode;
 use crate::render::CameraModel;
@@ -8,11 +13,15 @@ use crate::robot::perturbed::PlantError;
 use serde::{Deserialize, Serialize};
 
 mod builtin;
+pub mod targets;
+pub mod world;
 
 pub use builtin::{
     builtin, builtin_names, initial_depth, initial_rotation, jacobian_depth, loaded_arm_plant,
     target_position, LOADED_ARM, TARGET_POSITIONS,
 };
+pub use targets::{scenario_scene, TargetError};
+pub use world::World;
 
 /// The target in front of the camera.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -167,7 +176,7 @@ pub struct Scenario {
     #[serde(default)]
     pub target_yaw_deg: f64,
     /// Where the taught (desired) camera sits in the arm's base frame before `target_place_cm`
-    /// (cm); unset: `sim::world::DESIRED_CAMERA_XY` and `DESIRED_CAMERA_Z`, 30 cm above the base
+    /// (cm); unset: `scenario::world::DESIRED_CAMERA_XY` and `DESIRED_CAMERA_Z`, 30 cm above the base
     /// frame. A row whose start is far below the taught pose needs it higher, or the arm cannot
     /// reach the start.
     #[serde(default)]

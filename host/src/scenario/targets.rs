@@ -17,9 +17,11 @@
 
 use nalgebra::{Isometry3, Translation3, Vector3};
 
-use super::scene::{Attachment, Marker, MarkerShape, Material, Object, Pattern, Scene, Shape};
-use crate::sim::scenario::TargetKind;
-use crate::sim::world::World;
+use super::world::World;
+use super::TargetKind;
+use crate::render::scene::{
+    Attachment, Marker, MarkerShape, Material, Object, Pattern, Scene, Shape,
+};
 use crate::vision::synth::value_noise;
 use crate::vision::GreyImage;
 

@@ -1,23 +1,11 @@
 //! The simulated world of a scenario: the true camera on the tool, the taught (desired) and
 //! starting poses, the target's points and their motion.
 
-use super::scenario::{CameraKind, MotionKind, Scenario, TargetKind};
+use super::{CameraKind, MotionKind, Scenario, TargetKind};
 
-use crate::robot::camera::{Camera, Intrinsics};
+use crate::robot::camera::{default_tool_to_camera, Camera, Intrinsics};
 use crate::robot::{fkine, ikine, Robot};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector2, Vector3, Vector6};
-
-/// The camera mounting on the tool used by every scenario: 6 cm in front of the flange and 3 cm
-/// to the side, tilted -0.55 rad about the tool y axis. With the desired camera below, this rig
-/// keeps the built-in scenarios' poses inside the joint limits and the moving targets' paths
-/// (both towards +x) away from the wrist singularity (found by a search over rigs; the PUMA 560's
-/// elbow and wrist limits are what bind).
-pub fn default_tool_to_camera() -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::new(0.0, 0.03, 0.06),
-        UnitQuaternion::from_euler_angles(0.0, -0.55, 0.0),
-    )
-}
 
 /// Where the desired camera sits in the base frame before the scenario's target placement:
 /// above the table in front of the arm, looking straight down with its x axis towards the base.
@@ -50,7 +38,7 @@ pub struct World {
     pub desired_px: Vec<Vector2<f64>>,
     /// Depths of the points at the desired pose (m).
     pub desired_depths: Vec<f64>,
-    motion: super::scenario::TargetMotion,
+    motion: super::TargetMotion,
 }
 
 /// A scenario that cannot be set up in the arm's workspace.

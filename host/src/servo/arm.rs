@@ -52,7 +52,7 @@ impl Arm {
                 let bus =
                     crate::bus::MockBus::for_joints(cfg.bus.protocol.mock(), cfg.bus.baud, &joints);
                 // `[simulated_arm]`: the boards drive a simulated PUMA, not their bare motors.
-                if let Some(arm) = crate::sim::coupled_arm::CoupledArm::for_config(&cfg, &bus) {
+                if let Some(arm) = crate::servo::coupled_arm::CoupledArm::for_config(&cfg, &bus) {
                     bus.attach_plant(Box::new(arm));
                 }
                 Some(bus)
@@ -240,10 +240,10 @@ pub fn open_camera(
         return Ok(open_configured(&cfg.camera)?);
     }
     let name = cfg.camera.scene.as_deref().unwrap_or("planar-translation");
-    let s = crate::sim::Scenario::load(name)?;
+    let s = crate::scenario::Scenario::load(name)?;
     let robot = robot();
-    let world = crate::sim::world::World::new(&s, &robot)?;
-    let scene = crate::render::scenario_scene(s.target, &world, s.seed)?;
+    let world = crate::scenario::world::World::new(&s, &robot)?;
+    let scene = crate::scenario::scenario_scene(s.target, &world, s.seed)?;
     // A rendered camera is the configured one, lens included.
     let distortion = cfg.camera.intrinsics()?.distortion;
     Ok(Box::new(

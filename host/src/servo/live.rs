@@ -14,7 +14,7 @@ use super::stats::Stage;
 use crate::camera::{render::SharedJoints, CameraSource, Frame};
 use crate::control::Feature;
 use crate::vision::calib::Lens;
-use crate::vision::Tracker;
+use crate::vision::AisTracker;
 use nalgebra::{Vector2, Vector6};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -165,7 +165,7 @@ impl LiveBackend {
     pub fn with_vision(
         mut self,
         mut camera: Box<dyn CameraSource>,
-        mut tracker: Tracker,
+        mut tracker: AisTracker,
         lens: Lens,
     ) -> Self {
         let (frame_tx, frame_rx) = sync_channel::<Frame>(1);

@@ -5,16 +5,14 @@
 
 pub mod acquire;
 pub mod arm;
+pub mod coupled_arm;
 pub mod faults;
-pub mod hil;
 pub mod joints;
 pub mod lens;
 pub mod live;
 pub mod log;
 pub mod operate;
 pub mod run;
-#[cfg(test)]
-mod run_tests;
 pub mod stats;
 pub mod teach;
 

@@ -11,7 +11,7 @@ use crate::control::VisualModel;
 use crate::servo::live::LiveBackend;
 use crate::servo::run::Backend;
 use crate::servo::{self, LoopConfig, LoopReport};
-use crate::vision::{GreyImage, Tracker, TrackerConfig};
+use crate::vision::{AisTracker, AisTrackerConfig, GreyImage};
 use anyhow::{bail, Context};
 use nalgebra::{Vector2, Vector6};
 use std::path::{Path, PathBuf};
@@ -57,7 +57,7 @@ pub fn servo_to_goal(
     let tcfg = goal.tracker.config();
     // The goal's windows must fit its image (a goal file edited by hand may not).
     let seeds: Vec<(f32, f32)> = desired.iter().map(|p| (p.x as f32, p.y as f32)).collect();
-    Tracker::new(&goal_img, &seeds, tcfg.clone())
+    AisTracker::new(&goal_img, &seeds, tcfg.clone())
         .with_context(|| format!("the goal's features in {}", img_path.display()))?;
     // The goal holds raw image pixels (where the tracker found the features); the controller
     // works in ideal (undistorted) ones, with the calibrated lens of the configuration.
@@ -138,8 +138,8 @@ pub fn acquire(
     goal: &GreyImage,
     desired: &[Vector2<f64>],
     frame: &GreyImage,
-    cfg: TrackerConfig,
-) -> anyhow::Result<Tracker> {
+    cfg: AisTrackerConfig,
+) -> anyhow::Result<AisTracker> {
     let found = servo::acquire::acquire(
         goal,
         desired,
@@ -147,7 +147,7 @@ pub fn acquire(
         cfg.size,
         &servo::acquire::AcquireConfig::default(),
     )?;
-    Ok(Tracker::new(frame, &found, cfg)?)
+    Ok(AisTracker::new(frame, &found, cfg)?)
 }
 
 /// Runs a joint move through the loop; ends ([`servo::EndReason::Finished`]) when the joints

@@ -5,7 +5,7 @@ use super::arm::*;
 use crate::camera::render::SharedJoints;
 use crate::config::goal::{utc_datetime, TrackerSettings};
 use crate::config::{ArmConfig, Goal};
-use crate::vision::{GreyImage, Tracker, TrackerConfig};
+use crate::vision::{AisTracker, AisTrackerConfig, GreyImage};
 use anyhow::bail;
 use nalgebra::Vector6;
 use std::path::Path;
@@ -29,7 +29,7 @@ pub fn view(cfg: &Arm) -> anyhow::Result<(Vector6<f64>, GreyImage)> {
 /// of the centres, where a round dot's template matches as well a little turned, and a run
 /// settled near the goal, then drifted away from it to a joint limit.
 pub fn suggest_features(frame: &GreyImage, n: usize) -> Vec<(f64, f64)> {
-    let margin = TrackerConfig::default().size as f32;
+    let margin = AisTrackerConfig::default().size as f32;
     crate::vision::features::harris_corners(frame, 4.0, 60, 0.05, 64)
         .into_iter()
         .map(|c| contrast_centre(frame, c.u as f64, c.v as f64, 12))
@@ -96,10 +96,10 @@ pub fn save_goal(
             picked.len()
         );
     }
-    let tracker_cfg = TrackerConfig::default();
+    let tracker_cfg = AisTrackerConfig::default();
     // The tracker must be able to start on them (windows inside the frame).
     let seeds: Vec<(f32, f32)> = picked.iter().map(|&(u, v)| (u as f32, v as f32)).collect();
-    Tracker::new(frame, &seeds, tracker_cfg.clone())?;
+    AisTracker::new(frame, &seeds, tracker_cfg.clone())?;
     let image_name = format!(
         "{}.png",
         out.file_stem().and_then(|s| s.to_str()).unwrap_or("goal")

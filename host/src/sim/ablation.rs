@@ -14,10 +14,10 @@ use super::runner::{
     build_controller, controller_model, model_robot, robust_gains, run_controller, RunOptions,
     Summary,
 };
-use super::scenario::{builtin, initial_rotation, Scenario};
-use super::world::World;
 use crate::control::{robust, Controller, Kind};
 use crate::robot::perturbed::{PlantError, SimArm, RATED_PAYLOAD_KG};
+use crate::scenario::world::World;
+use crate::scenario::{builtin, initial_rotation, Scenario};
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 

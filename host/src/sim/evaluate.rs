@@ -6,9 +6,9 @@
 use super::runner::{
     Summary, TraceSample, CONVERGED_PX, SETTLING_FRACTION, TRACKING_BAND_PX, WRONG_POSE_CM,
 };
-use super::scenario::{MotionKind, Scenario};
-use super::world::World;
 use crate::control::Adaptation;
+use crate::scenario::world::World;
+use crate::scenario::{MotionKind, Scenario};
 use nalgebra::{Isometry3, Point3, Vector2, Vector6};
 
 /// Mean pixel distance of projected points from the desired ones (a point behind the camera

@@ -69,7 +69,10 @@ impl ExactProjection {
 
     /// The camera of scenario `s` in `world`: its frame rate, one frame of latency, its pixel
     /// noise, and no view margin when the scenario has no view limits.
-    pub fn for_scenario(s: &super::Scenario, world: &super::world::World) -> ExactProjection {
+    pub fn for_scenario(
+        s: &crate::scenario::Scenario,
+        world: &crate::scenario::world::World,
+    ) -> ExactProjection {
         let mut src = ExactProjection::new(
             world.camera,
             s.camera_fps,

@@ -8,8 +8,8 @@ use crate::config::arm::{CameraKind, ControllerConfig, GainOverrides, Protocol, 
 use crate::config::ArmConfig;
 use crate::control::Kind;
 use crate::robot::Robot;
-use crate::sim::world::World;
-use crate::sim::Scenario;
+use crate::scenario::world::World;
+use crate::scenario::Scenario;
 
 /// Gains for the boards' bare motors, for a control loop at `rate_hz`. Joint PID: stiffer
 /// than the PUMA's [5.2] (their Coulomb friction is a larger share of what the gains must

@@ -10,15 +10,12 @@ pub mod ablation;
 pub mod actuation;
 pub mod adaptation;
 pub mod chain;
-pub mod coupled_arm;
 pub mod evaluate;
 pub mod exact_backend;
 pub mod feature_source;
+pub mod hil;
 pub mod plot;
 pub mod runner;
-pub mod scenario;
 pub mod sweep;
-pub mod world;
 
 pub use runner::{run, RunOptions, SimResult, Summary};
-pub use scenario::Scenario;

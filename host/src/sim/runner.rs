@@ -8,8 +8,6 @@
 //! (noise-free) projected features from the desired ones.
 
 use super::feature_source::ExactProjection;
-use super::scenario::{DepthChoice, Scenario};
-use super::world::World;
 use crate::control::depth::DepthSource;
 use crate::control::{
     proportional, quasi_newton, robust, Adaptation, Controller, Kind, VisualModel,
@@ -17,6 +15,8 @@ use crate::control::{
 use crate::robot::camera::Camera;
 use crate::robot::perturbed::SimArm;
 use crate::robot::Robot;
+use crate::scenario::world::World;
+use crate::scenario::{DepthChoice, Scenario};
 use nalgebra::Vector2;
 use serde::Serialize;
 
@@ -170,7 +170,7 @@ pub struct SimResult {
 }
 
 /// Why a run could not start.
-pub type RunError = super::world::WorldError;
+pub type RunError = crate::scenario::world::WorldError;
 
 /// The controller's model for a scenario: nominal robot, estimated camera (with the scenario's
 /// intrinsic and mounting errors), depth source and Jacobian error.

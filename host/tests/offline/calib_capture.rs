@@ -2,9 +2,7 @@
 //! `calib_boards`) replayed as the configured camera, one grabbed per Enter; each view's
 //! corners and the image's coverage are shown, the views kept, and `q` calibrates from them.
 
-mod calib_boards;
-
-use calib_boards::*;
+use crate::calib_boards::*;
 use std::io::Write;
 use std::process::{Command, Stdio};
 

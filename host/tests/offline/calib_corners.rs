@@ -2,9 +2,7 @@
 //! steep near ones included, through a barrel lens, blurred and noisy, are found and ordered,
 //! every corner close to its true pixel.
 
-mod calib_boards;
-
-use calib_boards::*;
+use crate::calib_boards::*;
 use vservo::vision::calib::checkerboard;
 
 /// Detects every view rendered with `blur` and `noise`; returns the worst corner error (px).

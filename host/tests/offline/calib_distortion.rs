@@ -3,9 +3,7 @@
 //! 0.5 %, principal point within 2 px, and the distortion's shift over the whole 640x480 frame
 //! within 0.5 px of the truth. The pinhole fit of the same corners is reported beside it.
 
-mod calib_boards;
-
-use calib_boards::*;
+use crate::calib_boards::*;
 use nalgebra::Vector2;
 use vservo::render::lens::k_matrix;
 use vservo::vision::calib::distortion::max_shift_difference;

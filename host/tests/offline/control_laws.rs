@@ -5,9 +5,10 @@ use vservo::control::depth::{DepthEstimator, DepthSource};
 use vservo::control::gain::AdaptiveGain;
 use vservo::control::quasi_newton::broyden_update;
 use vservo::control::{robust, ControlInput, Feature, Kind, VisualModel};
+use vservo::robot::camera::default_tool_to_camera;
 use vservo::robot::camera::{image_jacobian, Camera, Intrinsics};
 use vservo::robot::{Arm, Drive, Robot};
-use vservo::sim::world::{default_tool_to_camera, IK_SEED};
+use vservo::scenario::world::IK_SEED;
 
 fn model() -> VisualModel {
     let cam = Camera {
@@ -204,9 +205,9 @@ fn every_controller_makes_a_controlled_stop_when_a_feature_is_lost() {
 /// 2 px of feature error along the weakest and along the strongest direction of J_img at
 /// the planar-translation goal: the fastest joint speed the P law asks for (rad/s).
 fn speeds(mu: f64) -> (f64, f64) {
-    let s = vservo::sim::Scenario::load("planar-translation").unwrap();
+    let s = vservo::scenario::Scenario::load("planar-translation").unwrap();
     let robot = Robot::puma560();
-    let w = vservo::sim::world::World::new(&s, &robot).unwrap();
+    let w = vservo::scenario::world::World::new(&s, &robot).unwrap();
     let model = VisualModel::new(
         robot,
         w.camera,

@@ -7,7 +7,7 @@ use vservo::render::{
     Shape,
 };
 use vservo::robot::camera::Intrinsics;
-use vservo::sim::Scenario;
+use vservo::scenario::Scenario;
 use vservo::vision::GreyImage;
 
 /// A camera 1 m above the world point (x, 0, 0) looking straight down.

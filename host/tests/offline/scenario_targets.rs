@@ -3,10 +3,11 @@
 use nalgebra::{Isometry3, Point3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use vservo::render::{render, scenario_scene, RenderOptions, Scene, TargetError};
+use vservo::render::{render, RenderOptions, Scene};
 use vservo::robot::{fkine, Robot};
-use vservo::sim::scenario::{builtin, TargetKind};
-use vservo::sim::world::World;
+use vservo::scenario::world::World;
+use vservo::scenario::{builtin, TargetKind};
+use vservo::scenario::{scenario_scene, TargetError};
 use vservo::vision::GreyImage;
 
 fn setup(name: &str) -> (World, Scene, Isometry3<f64>) {
@@ -78,7 +79,8 @@ fn planar_square_markers_are_centred_on_the_projected_points_at_taught_and_start
         let px = world.camera.project_world(&pose, &world.points_at(0.0));
         for (i, p) in px.iter().enumerate() {
             let p = p.unwrap();
-            let (cu, cv) = dark_centroid(&img, p.x, p.y, 12.0, vservo::render::targets::BOARD_GREY);
+            let (cu, cv) =
+                dark_centroid(&img, p.x, p.y, 12.0, vservo::scenario::targets::BOARD_GREY);
             let err = (cu - p.x).hypot(cv - p.y);
             assert!(err < 0.3, "marker {}: centroid off by {err:.3} px", i + 1);
             // the 25x25 window holds the whole disc and light board around it
@@ -86,7 +88,7 @@ fn planar_square_markers_are_centred_on_the_projected_points_at_taught_and_start
             let corners = [w.get(0, 0), w.get(24, 0), w.get(0, 24), w.get(24, 24)];
             assert!(corners
                 .iter()
-                .all(|&g| g == vservo::render::targets::BOARD_GREY));
+                .all(|&g| g == vservo::scenario::targets::BOARD_GREY));
         }
     }
     // the taught view has each disc at MARKER_RADIUS_PX
@@ -100,11 +102,11 @@ fn planar_square_markers_are_centred_on_the_projected_points_at_taught_and_start
     let p = world.desired_px[0];
     let w = img.crop(p.x.round() as isize - 12, p.y.round() as isize - 12, 25, 25);
     let (b, m) = (
-        vservo::render::targets::BOARD_GREY,
-        vservo::render::targets::MARKER_GREY,
+        vservo::scenario::targets::BOARD_GREY,
+        vservo::scenario::targets::MARKER_GREY,
     );
     let area: f32 = w.data().iter().map(|g| (b - g) / (b - m)).sum();
-    let r = vservo::render::targets::MARKER_RADIUS_PX as f32;
+    let r = vservo::scenario::targets::MARKER_RADIUS_PX as f32;
     assert!((area - std::f32::consts::PI * r * r).abs() < 2.0, "{area}");
 }
 
@@ -127,7 +129,8 @@ fn a_moving_target_carries_its_markers_along_its_path() {
         for (i, p) in px.iter().enumerate() {
             let p = p.unwrap();
             assert!((p - world.desired_px[i]).norm() < 1e-6);
-            let (cu, cv) = dark_centroid(&img, p.x, p.y, 12.0, vservo::render::targets::BOARD_GREY);
+            let (cu, cv) =
+                dark_centroid(&img, p.x, p.y, 12.0, vservo::scenario::targets::BOARD_GREY);
             assert!(
                 (cu - p.x).hypot(cv - p.y) < 0.3,
                 "t = {t}, marker {}",

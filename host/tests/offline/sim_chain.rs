@@ -4,9 +4,10 @@
 
 use nalgebra::Vector2;
 use vservo::control::Kind;
+use vservo::scenario::Scenario;
 use vservo::servo::EndReason;
 use vservo::sim::chain::{run_chain, BusKind, ChainOptions, ChainResult, Fault, FeatureMode};
-use vservo::sim::{RunOptions, Scenario};
+use vservo::sim::RunOptions;
 use vservo::vision::calib::{intrinsics, Distortion, Lens};
 
 fn scenario(name: &str) -> Scenario {
@@ -327,7 +328,7 @@ fn fault_specs_parse_and_bad_ones_say_why() {
 fn after_a_stop_braked_joints_hold_and_unbraked_ones_sag() {
     let s = scenario("planar-rotation");
     let robot = vservo::robot::Robot::puma560();
-    let world = vservo::sim::world::World::new(&s, &robot).unwrap();
+    let world = vservo::scenario::world::World::new(&s, &robot).unwrap();
     let g = vservo::robot::gravload(&robot, &world.q_desired);
     println!("gravity load at the goal: {g:?} N m");
     assert!(
@@ -467,7 +468,7 @@ fn a_distorting_lens_is_undistorted_for_the_controller() {
     // The frames are distorted, and the lens model undoes it: at the end the tracked features
     // sit where the lens puts the true points, and their ideal pixels where the pinhole does.
     let s = scenario("planar-translation");
-    let world = vservo::sim::world::World::new(&s, &vservo::robot::Robot::puma560()).unwrap();
+    let world = vservo::scenario::world::World::new(&s, &vservo::robot::Robot::puma560()).unwrap();
     let k = world.camera.intrinsics;
     let lens = Lens::new(
         intrinsics(k.fx, k.fy, 0.0, k.u0, k.v0),

@@ -5,12 +5,13 @@
 use vservo::control::{robust, Kind};
 use vservo::robot::perturbed::PlantError;
 use vservo::robot::Theta;
+use vservo::scenario::world::World;
+use vservo::scenario::Scenario;
 use vservo::sim::adaptation::{gravity_error, prediction_error};
 use vservo::sim::runner::{
     build_controller, controller_model, model_robot, robust_gains, run_controller, sim_arm,
 };
-use vservo::sim::world::World;
-use vservo::sim::{run, RunOptions, Scenario};
+use vservo::sim::{run, RunOptions};
 
 fn err(text: &str) -> String {
     Scenario::from_toml(text, "bad.toml")

@@ -1,8 +1,8 @@
 //! Scenario files: the documented example parses, every built-in sets up, and bad input is an
 //! error that names the key.
 
-use vservo::sim::scenario::{builtin, builtin_names, Scenario, ScenarioError};
-use vservo::sim::world::World;
+use vservo::scenario::world::World;
+use vservo::scenario::{builtin, builtin_names, Scenario, ScenarioError};
 
 #[test]
 fn the_documented_example_parses() {
@@ -48,7 +48,7 @@ fn the_taught_camera_goes_where_the_scenario_puts_it() {
 #[test]
 fn every_target_and_error_mode_is_spelled_as_documented() {
     use vservo::control::model::ErrorMode;
-    use vservo::sim::scenario::TargetKind;
+    use vservo::scenario::TargetKind;
     for (name, kind) in [
         ("planar-square", TargetKind::PlanarSquare),
         ("planar-texture", TargetKind::PlanarTexture),

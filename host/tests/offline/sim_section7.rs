@@ -5,8 +5,9 @@
 //! 3 s after settling.
 
 use vservo::control::Kind;
-use vservo::sim::scenario::{initial_depth, initial_rotation, jacobian_depth, target_position};
-use vservo::sim::{run, RunOptions, Scenario, Summary};
+use vservo::scenario::Scenario;
+use vservo::scenario::{initial_depth, initial_rotation, jacobian_depth, target_position};
+use vservo::sim::{run, RunOptions, Summary};
 
 fn go(s: &Scenario, k: Kind) -> Summary {
     let opts = RunOptions {

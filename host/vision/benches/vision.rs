@@ -11,7 +11,7 @@ use std::hint::black_box;
 use criterion::{criterion_group, criterion_main, Criterion};
 use vservo_vision::similarity::{ncc_search, NccTemplate};
 use vservo_vision::synth::Table31;
-use vservo_vision::{GreyImage, Representation, Tracker, TrackerConfig};
+use vservo_vision::{AisTracker, AisTrackerConfig, GreyImage, Representation};
 
 /// Frames 0..N of the Table 3.1 sequence, then back (ping-pong), so that a tracker can run
 /// for ever on a short, realistic sequence.
@@ -27,13 +27,13 @@ fn frames() -> (Vec<GreyImage>, Vec<(f32, f32)>) {
     (all, truth)
 }
 
-fn bench_tracker(c: &mut Criterion, name: &str, config: TrackerConfig, offsets: &[(f32, f32)]) {
+fn bench_tracker(c: &mut Criterion, name: &str, config: AisTrackerConfig, offsets: &[(f32, f32)]) {
     let (frames, truth) = frames();
     let seeds: Vec<(f32, f32)> = offsets
         .iter()
         .map(|&(du, dv)| (truth[0].0 + du, truth[0].1 + dv))
         .collect();
-    let mut tracker = Tracker::new(&frames[0], &seeds, config).unwrap();
+    let mut tracker = AisTracker::new(&frames[0], &seeds, config).unwrap();
     let mut k = 0;
     c.bench_function(name, |b| {
         b.iter(|| {
@@ -44,7 +44,7 @@ fn bench_tracker(c: &mut Criterion, name: &str, config: TrackerConfig, offsets: 
 }
 
 fn vision(c: &mut Criterion) {
-    let template = TrackerConfig::new(Representation::Template);
+    let template = AisTrackerConfig::new(Representation::Template);
     bench_tracker(
         c,
         "track 1 feature, template 25x25, 3 cells x 250 clones",
@@ -75,10 +75,10 @@ fn vision(c: &mut Criterion) {
     bench_tracker(
         c,
         "track 1 feature, histogram 15 bins, 3 cells x 250 clones",
-        TrackerConfig::new(Representation::Histogram),
+        AisTrackerConfig::new(Representation::Histogram),
         &[(0.0, 0.0)],
     );
-    let mut contour = TrackerConfig::new(Representation::Contour);
+    let mut contour = AisTrackerConfig::new(Representation::Contour);
     contour.contour_radius = 20.0;
     bench_tracker(
         c,

@@ -26,7 +26,7 @@ pub mod integral;
 pub mod similarity;
 pub mod synth;
 
-pub use ais::{FeatureState, Representation, Tracker, TrackerConfig};
+pub use ais::{AisTracker, AisTrackerConfig, FeatureState, Representation};
 pub use image::GreyImage;
 
 use std::path::PathBuf;

@@ -12,7 +12,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use vservo_vision::features::Gradients;
-use vservo_vision::{GreyImage, Representation, Tracker, TrackerConfig};
+use vservo_vision::{AisTracker, AisTrackerConfig, GreyImage, Representation};
 
 const SIGMAS: [f32; 8] = [0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0];
 const TRIALS: usize = 40;
@@ -29,7 +29,7 @@ fn load(name: &str) -> GreyImage {
 }
 
 /// One trial: converged (error < 1 px)?
-fn trial(img: &GreyImage, config: &TrackerConfig, sigma: f32, rng: &mut ChaCha8Rng) -> bool {
+fn trial(img: &GreyImage, config: &AisTrackerConfig, sigma: f32, rng: &mut ChaCha8Rng) -> bool {
     let half = (SUB / 2) as isize;
     // a location worth tracking (Shi-Tomasi: both eigenvalues of the window's structure
     // tensor large), as a tracker would be seeded; a flat patch or a straight edge has
@@ -80,12 +80,12 @@ fn trial(img: &GreyImage, config: &TrackerConfig, sigma: f32, rng: &mut ChaCha8R
         let sy = (-m10 * px + m00 * py) / det;
         frame0.sample(sx + c, sy + c)
     });
-    let mut tracker = Tracker::new(&frame0, &[(c, c)], config.clone()).unwrap();
+    let mut tracker = AisTracker::new(&frame0, &[(c, c)], config.clone()).unwrap();
     let s = tracker.update(&frame1).unwrap()[0];
     (s.u - (c + d.0)).hypot(s.v - (c + d.1)) < 1.0
 }
 
-fn rates(config: &TrackerConfig) -> Vec<f32> {
+fn rates(config: &AisTrackerConfig) -> Vec<f32> {
     let images = [load("camera.png"), load("coffee_grey.png")];
     SIGMAS
         .iter()
@@ -105,7 +105,7 @@ fn rates(config: &TrackerConfig) -> Vec<f32> {
 
 #[test]
 fn convergence_rate_against_perturbation_sigma() {
-    let template = TrackerConfig::new(Representation::Template);
+    let template = AisTrackerConfig::new(Representation::Template);
     let mut plain = template.clone();
     plain.drift_correction = false;
     let with = rates(&template);

@@ -5,15 +5,15 @@
 //! 1.0 px (template) and 3 px (histogram).
 
 use vservo_vision::synth::Table31;
-use vservo_vision::{Representation, Tracker, TrackerConfig};
+use vservo_vision::{AisTracker, AisTrackerConfig, Representation};
 
 /// Mean and max position error of one run over the whole path, and the lost-frame count.
 fn run(repr: Representation, seed: u64) -> (f32, f32, usize) {
     let seq = Table31::new(seed, 3.0, 2.0);
     let path = &seq.path;
-    let mut config = TrackerConfig::new(repr);
+    let mut config = AisTrackerConfig::new(repr);
     config.seed = seed;
-    let mut tracker = Tracker::new(&seq.frame(0), &[(path[0].u, path[0].v)], config).unwrap();
+    let mut tracker = AisTracker::new(&seq.frame(0), &[(path[0].u, path[0].v)], config).unwrap();
     let (mut sum, mut max, mut lost) = (0.0f32, 0.0f32, 0);
     for (i, p) in path.iter().enumerate().skip(1) {
         let s = tracker.update(&seq.frame(i)).unwrap()[0];

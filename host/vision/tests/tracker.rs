@@ -2,7 +2,7 @@
 //! control loop, reproducibility, the contour representation, features leaving the frame.
 
 use vservo_vision::synth::{render_target, value_noise};
-use vservo_vision::{GreyImage, Representation, Tracker, TrackerConfig};
+use vservo_vision::{AisTracker, AisTrackerConfig, GreyImage, Representation};
 
 fn scene() -> (GreyImage, GreyImage) {
     (value_noise(320, 240, 77), value_noise(101, 101, 78))
@@ -12,10 +12,10 @@ fn scene() -> (GreyImage, GreyImage) {
 fn occlusion_is_flagged_and_the_feature_recovers() {
     let (bg, tex) = scene();
     let pos = |k: usize| (100.0 + 2.0 * k as f32, 120.0);
-    let mut tracker = Tracker::new(
+    let mut tracker = AisTracker::new(
         &render_target(&bg, &tex, 100.0, 120.0, 0.0, 1.0, 0),
         &[pos(0)],
-        TrackerConfig::default(),
+        AisTrackerConfig::default(),
     )
     .unwrap();
     for k in 1..30 {
@@ -48,13 +48,13 @@ fn a_hint_carries_the_feature_across_a_jump_beyond_the_search_region() {
     let f0 = render_target(&bg, &tex, 150.0, 120.0, 0.0, 1.0, 0);
     // the camera moved: the feature jumps 45 px, more than the 20 px search radius
     let f1 = render_target(&bg, &tex, 195.0, 110.0, 0.0, 1.0, 1);
-    let mut plain = Tracker::new(&f0, &[(150.0, 120.0)], TrackerConfig::default()).unwrap();
+    let mut plain = AisTracker::new(&f0, &[(150.0, 120.0)], AisTrackerConfig::default()).unwrap();
     let s = plain.update(&f1).unwrap()[0];
     assert!(
         (s.u - 195.0).hypot(s.v - 110.0) > 5.0,
         "found without a hint? {s:?}"
     );
-    let mut hinted = Tracker::new(&f0, &[(150.0, 120.0)], TrackerConfig::default()).unwrap();
+    let mut hinted = AisTracker::new(&f0, &[(150.0, 120.0)], AisTrackerConfig::default()).unwrap();
     let s = hinted
         .update_with_hints(&f1, &[Some((192.0, 113.0))])
         .unwrap()[0];
@@ -84,14 +84,14 @@ fn same_seed_same_result_and_features_are_independent_of_each_other() {
         (130.0, 140.0),
         (170.0, 100.0),
     ];
-    let run = |config: TrackerConfig, seeds: &[(f32, f32)]| {
-        let mut t = Tracker::new(&frames[0], seeds, config).unwrap();
+    let run = |config: AisTrackerConfig, seeds: &[(f32, f32)]| {
+        let mut t = AisTracker::new(&frames[0], seeds, config).unwrap();
         frames[1..]
             .iter()
             .map(|f| t.update(f).unwrap())
             .collect::<Vec<_>>()
     };
-    let mut c = TrackerConfig::new(Representation::Histogram);
+    let mut c = AisTrackerConfig::new(Representation::Histogram);
     c.seed = 42;
     let a = run(c.clone(), &seeds);
     assert_eq!(a, run(c.clone(), &seeds), "not reproducible");
@@ -115,10 +115,10 @@ fn contour_tracks_a_dark_ball_through_clutter() {
             inside * 25.0 + (1.0 - inside) * (100.0 + 0.6 * clutter.get(u, v))
         })
     };
-    let mut tracker = Tracker::new(
+    let mut tracker = AisTracker::new(
         &ball(80.0, 120.0),
         &[(80.0, 120.0)],
-        TrackerConfig::new(Representation::Contour),
+        AisTrackerConfig::new(Representation::Contour),
     )
     .unwrap();
     let mut worst = 0.0f32;
@@ -134,10 +134,10 @@ fn contour_tracks_a_dark_ball_through_clutter() {
 #[test]
 fn a_feature_leaving_the_frame_is_reported_not_a_panic() {
     let (bg, tex) = scene();
-    let mut tracker = Tracker::new(
+    let mut tracker = AisTracker::new(
         &render_target(&bg, &tex, 250.0, 120.0, 0.0, 1.0, 0),
         &[(250.0, 120.0)],
-        TrackerConfig::default(),
+        AisTrackerConfig::default(),
     )
     .unwrap();
     let mut lost = false;

@@ -7,7 +7,22 @@
 
 use super::kinematics::{skew, Frames};
 use super::Robot;
-use nalgebra::{DMatrix, Isometry3, Matrix6, Point3, Vector2, Vector6};
+use nalgebra::{
+    DMatrix, Isometry3, Matrix6, Point3, Translation3, UnitQuaternion, Vector2, Vector6,
+};
+
+/// The camera mounting on the tool of the simulated arm (every scenario, the rehearsal arm, the
+/// shipped PUMA config): 6 cm in front of the flange and 3 cm to the side, tilted -0.55 rad
+/// about the tool y axis. With the desired camera below, this rig
+/// keeps the built-in scenarios' poses inside the joint limits and the moving targets' paths
+/// (both towards +x) away from the wrist singularity (found by a search over rigs; the PUMA 560's
+/// elbow and wrist limits are what bind).
+pub fn default_tool_to_camera() -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(0.0, 0.03, 0.06),
+        UnitQuaternion::from_euler_angles(0.0, -0.55, 0.0),
+    )
+}
 
 /// Camera intrinsics [3.4] and image size.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -139,7 +139,7 @@ pub struct ToolToCamera {
     pub rotation_deg: [f64; 3],
 }
 impl Default for ToolToCamera {
-    /// The simulator's rig (`sim::world::default_tool_to_camera`).
+    /// The simulator's rig (`robot::camera::default_tool_to_camera`).
     fn default() -> Self {
         ToolToCamera {
             translation_cm: [0.0, 3.0, 6.0],

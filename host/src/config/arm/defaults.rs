@@ -72,7 +72,7 @@ impl ArmConfig {
             tool_to_camera: ToolToCamera::default(),
             controller: ControllerConfig {
                 kind: Kind::Proportional,
-                // a motor on a bench moves no arm: joint 1 of `servo::hil::bench_pid`, the
+                // a motor on a bench moves no arm: joint 1 of `sim::hil::bench_pid`, the
                 // friction feed-forward on this file's 24 V duty scale
                 gains: GainOverrides {
                     pid_kp: Some(vec![100.0]),

@@ -2,13 +2,13 @@
 //! where they are, frames whose exposure and arrival the test chooses): stale measurements
 //! and failed bus cycles in a row.
 
-use super::joints::{JointBus, JointError, JointReading};
-use super::run::{run, Backend, EndReason, LoopConfig, Measurement, Prediction, Tick};
+use super::{run, Backend, EndReason, LoopConfig, Measurement, Prediction, Tick};
 use crate::bus::BusStats;
 use crate::control::depth::DepthSource;
 use crate::control::{ControlInput, ControlOutput, Controller, Feature, VisualModel};
 use crate::robot::camera::{Camera, Intrinsics};
 use crate::robot::{Drives, Robot};
+use crate::servo::joints::{JointBus, JointError, JointReading};
 use nalgebra::{Vector2, Vector6};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -143,7 +143,7 @@ impl Controller for Pushing {
 fn model() -> VisualModel {
     let cam = Camera {
         intrinsics: Intrinsics::reference_camera(),
-        tool_to_camera: crate::sim::world::default_tool_to_camera(),
+        tool_to_camera: crate::robot::camera::default_tool_to_camera(),
     };
     VisualModel::new(Robot::puma560(), cam, vec![1.0; 4], DepthSource::Desired)
 }

@@ -8,7 +8,7 @@ use super::*;
 pub(super) enum Vision {
     Exact(ExactProjection),
     Tracked {
-        tracker: Tracker,
+        tracker: AisTracker,
         scene: Scene,
         next_exposure: f64,
         period: f64,

@@ -8,12 +8,9 @@
 //! result one frame period after the exposure. Faults (a silent board, bit errors, occluded
 //! features) are injected at set times; the loop's safety checks decide what happens.
 
-use super::coupled_arm::{CoupledArm, PLANT_DT_S};
 use super::evaluate::Evaluator;
 use super::feature_source::{ExactProjection, FeatureSource, SceneView};
 use super::runner::{build_controller, controller_model, model_robot, sim_arm, SimResult};
-use super::scenario::Scenario;
-use super::world::World;
 use crate::bus::legacy::LegacyClient;
 use crate::bus::mock::{JointHandle, LineFaults, MockBus};
 use crate::bus::v2::V2Client;
@@ -21,10 +18,13 @@ use crate::bus::BusStats;
 use crate::control::{Adaptation, Controller, Feature, Kind, Recorder};
 use crate::render::{self, CameraRun, RenderOptions, Scene};
 use crate::robot::fkine;
+use crate::scenario::world::World;
+use crate::scenario::Scenario;
+use crate::servo::coupled_arm::{CoupledArm, PLANT_DT_S};
 use crate::servo::{self, Backend, EndReason, JointBus, JointScale, LoopConfig, Measurement};
 use crate::servo::{LoopReport, Prediction, Stage, Tick};
 use crate::vision::calib::{intrinsics, Distortion, Lens};
-use crate::vision::{GreyImage, Tracker, TrackerConfig};
+use crate::vision::{AisTracker, AisTrackerConfig, GreyImage};
 use nalgebra::Vector6;
 use std::collections::VecDeque;
 use std::time::Instant;
@@ -74,8 +74,8 @@ pub struct ChainOptions {
     pub faults: Vec<Fault>,
     /// Renderer settings.
     pub render: RenderOptions,
-    /// Tracker settings.
-    pub tracker: TrackerConfig,
+    /// AisTracker settings.
+    pub tracker: AisTrackerConfig,
     /// Record a trace sample every this many camera frames.
     pub trace_every_frames: usize,
     /// Joints with a power-off brake (the arm's [`crate::robot::plant::Brakes`], engaged while
@@ -99,7 +99,7 @@ impl Default for ChainOptions {
             stop_when_settled_s: Some(3.0),
             faults: Vec::new(),
             render: RenderOptions::default(),
-            tracker: TrackerConfig::default(),
+            tracker: AisTrackerConfig::default(),
             trace_every_frames: 1,
             brakes: [false; 6],
             after_stop_s: 0.0,
@@ -112,13 +112,13 @@ impl Default for ChainOptions {
 pub enum ChainError {
     /// The scenario is out of reach.
     #[error(transparent)]
-    World(#[from] super::world::WorldError),
+    World(#[from] crate::scenario::world::WorldError),
     /// The scene cannot be built.
     #[error(transparent)]
-    Scene(#[from] render::TargetError),
+    Scene(#[from] crate::scenario::TargetError),
     /// The tracker cannot start on the first frame.
     #[error("the tracker cannot start on the first rendered frame: {0}")]
-    Tracker(crate::vision::VisionError),
+    AisTracker(crate::vision::VisionError),
     /// The tracker cannot find a feature in the desired image: the teach fails, as the live
     /// `vservo servo teach` does, rather than hand the controller a goal nobody measured.
     #[error(
@@ -182,7 +182,7 @@ pub fn run_chain<'h>(
     let vision = match opts.features {
         FeatureMode::Exact => Vision::Exact(ExactProjection::for_scenario(s, &world)),
         FeatureMode::Tracked => {
-            let mut scene = render::scenario_scene(s.target, &world, s.seed)?;
+            let mut scene = crate::scenario::scenario_scene(s.target, &world, s.seed)?;
             let mut camera = s.camera_model.start(s.seed.wrapping_add(11));
             // The user clicks (and the occluder covers) the features where the camera's lens
             // puts them; the controller sees them through its own.

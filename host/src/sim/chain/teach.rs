@@ -34,7 +34,7 @@ pub(super) fn teach(
     robot: &crate::robot::Robot,
     camera: &mut CameraRun,
     (image_lens, lens): (&Lens, &Lens),
-) -> Result<(Tracker, Vec<nalgebra::Vector2<f64>>), ChainError> {
+) -> Result<(AisTracker, Vec<nalgebra::Vector2<f64>>), ChainError> {
     scene.follow(world, 0.0);
     let k = world.camera.intrinsics;
     // The arm stands still for both pictures: one view each, no motion blur.
@@ -56,7 +56,7 @@ pub(super) fn teach(
         })
         .collect();
     let tracker =
-        Tracker::new(&first, &seeds, opts.tracker.clone()).map_err(ChainError::Tracker)?;
+        AisTracker::new(&first, &seeds, opts.tracker.clone()).map_err(ChainError::AisTracker)?;
     let goal = world.camera.pose(&fkine(robot, &world.q_desired));
     let mut desired_img = still(&goal);
     let hidden: Vec<_> = world
@@ -82,7 +82,7 @@ pub(super) fn teach(
     let taught = tracker
         .clone()
         .update_with_hints(&desired_img, &hints)
-        .map_err(ChainError::Tracker)?;
+        .map_err(ChainError::AisTracker)?;
     let desired = taught
         .iter()
         .zip(&world.desired_px)

@@ -7,7 +7,7 @@ pub mod plot;
 pub use plot::plot_sweep;
 
 use crate::control::Kind;
-use crate::sim::scenario::{
+use crate::scenario::{
     builtin, initial_depth, initial_rotation, jacobian_depth, target_position, Scenario,
 };
 use crate::sim::{RunOptions, Summary};
@@ -116,7 +116,7 @@ pub fn run_sweep(
                     let s = s.clone().with_model_error(m.jacobian, m.hand_eye_deg, d)?;
                     Ok((Some(d), s))
                 })
-                .collect::<Result<_, crate::sim::scenario::ScenarioError>>()
+                .collect::<Result<_, crate::scenario::ScenarioError>>()
                 .context("--model-error or --hand-eye-error")?,
         };
         for (d, s) in draws {

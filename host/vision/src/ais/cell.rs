@@ -23,7 +23,7 @@ impl BCell {
         frame: &GreyImage,
         u: f32,
         v: f32,
-        config: &TrackerConfig,
+        config: &AisTrackerConfig,
         index: usize,
     ) -> Self {
         let n = config.cells;
@@ -89,7 +89,7 @@ impl BCell {
         &mut self,
         frame: &GreyImage,
         hint: Option<(f32, f32)>,
-        config: &TrackerConfig,
+        config: &AisTrackerConfig,
     ) -> FeatureState {
         let n = config.cells;
         let lost = self.state.lost;
@@ -108,8 +108,8 @@ impl BCell {
         } as isize;
         // Hill-climbing may go this far beyond the ROI.
         const CLIMB: isize = 4;
-        let (vx0, vy0, vx1, vy1) =
-            valid_centres(config, frame.width(), frame.height()).expect("checked in Tracker::new");
+        let (vx0, vy0, vx1, vy1) = valid_centres(config, frame.width(), frame.height())
+            .expect("checked in AisTracker::new");
         let cx = (s_hat.0.round() as isize).clamp(vx0, vx1);
         let cy = (s_hat.1.round() as isize).clamp(vy0, vy1);
         let bx0 = (cx - radius - CLIMB).max(vx0);
@@ -352,7 +352,7 @@ impl BCell {
         frame: &GreyImage,
         sub: (f32, f32),
         int: (isize, isize),
-        config: &TrackerConfig,
+        config: &AisTrackerConfig,
     ) {
         let n = config.cells;
         if n < 2 {

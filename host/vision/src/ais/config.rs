@@ -3,9 +3,9 @@
 
 use super::*;
 
-/// Tracker parameters. [`TrackerConfig::new`] gives the defaults for a representation.
+/// AisTracker parameters. [`AisTrackerConfig::new`] gives the defaults for a representation.
 #[derive(Debug, Clone, PartialEq)]
-pub struct TrackerConfig {
+pub struct AisTrackerConfig {
     /// Cell representation.
     pub representation: Representation,
     /// Window side in pixels (template and histogram).
@@ -36,7 +36,7 @@ pub struct TrackerConfig {
     /// Seed of the clone sampler.
     pub seed: u64,
 }
-impl TrackerConfig {
+impl AisTrackerConfig {
     /// The reference's settings (3 cells, 250 clones, a = 0.15, 25x25 window) with a 20 px
     /// ROI and thresholds suited to each representation's affinity scale.
     pub fn new(representation: Representation) -> Self {
@@ -92,7 +92,7 @@ impl TrackerConfig {
         Ok(())
     }
 }
-impl Default for TrackerConfig {
+impl Default for AisTrackerConfig {
     fn default() -> Self {
         Self::new(Representation::Template)
     }

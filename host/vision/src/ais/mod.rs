@@ -3,10 +3,10 @@
 //! Each tracked feature is a *B-cell*: N memory cells with weights. Cell 1 is the feature as
 //! first seen and never changes; the others start as copies and adapt by somatic mutation, so
 //! the tracker follows slow appearance change (rotation, lighting) while cell 1 anchors it to
-//! what it was asked to track. Per frame and feature ([`Tracker::update`]):
+//! what it was asked to track. Per frame and feature ([`AisTracker::update`]):
 //!
 //! 1. predict the search centre with constant velocity, `s_hat = s(k) + (s(k) - s(k-1))`, or
-//!    take it from the caller ([`Tracker::update_with_hints`]: the control loop knows how the
+//!    take it from the caller ([`AisTracker::update_with_hints`]: the control loop knows how the
 //!    camera moved between frames);
 //! 2. sample L clone positions uniformly in the square ROI of half-side `search_radius` around
 //!    `s_hat` (doubled while the feature is lost, to find it again);
@@ -55,7 +55,7 @@ mod config;
 mod score;
 
 use cell::*;
-pub use config::TrackerConfig;
+pub use config::AisTrackerConfig;
 use score::*;
 
 /// What a memory cell holds and how it is compared with an antigen.
@@ -93,21 +93,23 @@ pub struct FeatureState {
     /// then the best candidate seen, not a confident position.
     pub lost: bool,
 }
-/// Tracks several features through a sequence of equally sized frames.
+
+/// The AIS tracker (docs/reference.md §4): tracks several features through a sequence of
+/// equally sized frames by clonal selection of candidate positions around each prediction.
 #[derive(Debug, Clone)]
-pub struct Tracker {
-    config: TrackerConfig,
+pub struct AisTracker {
+    config: AisTrackerConfig,
     features: Vec<BCell>,
     width: usize,
     height: usize,
 }
-impl Tracker {
+impl AisTracker {
     /// Starts tracking the features centred at `seeds` (u, v) in `frame`. Fails, naming the
     /// feature, if a window does not fit in the frame, or if the configuration is unusable.
     pub fn new(
         frame: &GreyImage,
         seeds: &[(f32, f32)],
-        config: TrackerConfig,
+        config: AisTrackerConfig,
     ) -> Result<Self, VisionError> {
         config.validate()?;
         let (w, h) = (frame.width(), frame.height());
@@ -153,7 +155,7 @@ impl Tracker {
         self.update_with_hints(frame, &[])
     }
 
-    /// Like [`Tracker::update`], but `hints[i]`, when given, replaces feature i's predicted
+    /// Like [`AisTracker::update`], but `hints[i]`, when given, replaces feature i's predicted
     /// search centre (e.g. the controller's prediction from the commanded camera motion).
     /// `hints` may be shorter than the feature list; missing entries mean "no hint".
     pub fn update_with_hints(
@@ -199,7 +201,7 @@ impl Tracker {
     }
 
     /// The configuration.
-    pub fn config(&self) -> &TrackerConfig {
+    pub fn config(&self) -> &AisTrackerConfig {
         &self.config
     }
 

@@ -182,7 +182,7 @@ impl<'s> ScoreCache<'s> {
 /// The integer centres at which a feature's window (template, histogram) or circle centre
 /// (contour) may be placed in a `w x h` frame.
 pub(super) fn valid_centres(
-    config: &TrackerConfig,
+    config: &AisTrackerConfig,
     w: usize,
     h: usize,
 ) -> Option<(isize, isize, isize, isize)> {
