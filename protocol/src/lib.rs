@@ -8,6 +8,13 @@
 //! This crate is the one place that defines every message and byte; everything else uses it.
 //! `no_std`, no allocation: every buffer has a bound given by a constant here.
 //! Byte layouts and worked examples: `protocol/PROTOCOL.md`.
+//!
+//! The `defmt` feature derives `defmt::Format` for the enums a board logs ([`v2::ResetCause`],
+//! [`v2::NackReason`], [`v2::FrameError`], [`v2::EncodeError`], [`v2::Address`]); the
+//! firmware turns it on. The enums are not `#[non_exhaustive]`, on purpose: the firmware and
+//! the host match every request, refusal and drop reason exhaustively, so a new variant is a
+//! compile error at every place that must handle it (a drop reason that no counter counts
+//! cannot ship).
 #![cfg_attr(not(test), no_std)]
 #![deny(missing_docs)]
 

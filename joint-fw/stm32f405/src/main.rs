@@ -141,7 +141,7 @@ fn main() -> ! {
     }
     defmt::info!(
         "joint-fw: reset cause {}, IWDG period {=u32} ms",
-        defmt::Debug2Format(&reset_cause),
+        reset_cause,
         iwdg::PERIOD_MS
     );
     if let Some(r) = record {

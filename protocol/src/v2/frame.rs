@@ -37,6 +37,7 @@ pub enum Frame {
 
 /// Why a frame was dropped. Every kind is counted by [`super::ErrorCounters::record`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum FrameError {
     /// The COBS encoding was invalid (e.g. a zero where a code byte promised data).
     Cobs,
@@ -65,6 +66,7 @@ pub enum FrameError {
 
 /// Why a frame could not be encoded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum EncodeError {
     /// Address outside 1..=15 (or broadcast from a board).
     BadAddress(u8),

@@ -86,6 +86,7 @@ pub enum Response {
 
 /// Why a board refused a request.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum NackReason {
     /// A latched fault holds the duty at 0 until [`Request::ClearFaults`].
     FaultLatched,
@@ -117,6 +118,7 @@ pub struct Identity {
 
 /// Why a board last reset (from the MCU's reset flags).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum ResetCause {
     /// Power on or brown-out.
     PowerOn,

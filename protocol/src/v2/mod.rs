@@ -58,6 +58,7 @@ pub const fn byte_time_ns(baud: u32) -> u64 {
 
 /// Addressing of a frame: who sends it and to whom.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Address {
     /// From the host to every board (address 0).
     Broadcast,
