@@ -20,6 +20,9 @@ enum Command {
     Sweep(cli::sweep::Args),
     /// Talk to joint boards on a bus: scan, read, duty, zero, estop, watch.
     Bus(cli::bus::Args),
+    /// A joint board's configuration word (address, mode, baud rate), printed or written for
+    /// flashing.
+    BoardConfig(cli::board_config::Args),
     /// Serve simulated joint boards (v2 or legacy) on TCP or a pty.
     MockBus(cli::mock_bus::Args),
     /// Track features through a sequence of frames with the AIS tracker.
@@ -41,6 +44,7 @@ fn main() -> std::process::ExitCode {
         Command::Sweep(a) => cli::sweep::run(a),
         Command::Bus(a) => cli::bus::run(a),
         Command::MockBus(a) => cli::mock_bus::run(a),
+        Command::BoardConfig(a) => cli::board_config::run(a),
         Command::Track(a) => cli::track::run(a),
         Command::Calibrate(a) => cli::calibrate::run(a),
         Command::Robot(a) => cli::robot::run(a),
