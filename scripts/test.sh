@@ -78,13 +78,13 @@ eval "$(legacy-pic-asm/build.sh --print-env)"
 step "clippy (benches and tests included)"
 cargo clippy --workspace --all-targets -- -D warnings
 
-step "cargo test: unit, property and integration tests of every crate"
-cargo test --workspace --exclude system-tests --no-fail-fast
-
-# The system tests start six emulated boards each (QEMU or gpsim, paced to real time); one at
-# a time, so their timing is not starved by each other on a 2-core machine.
-step "cargo test -p system-tests: six QEMU boards, six gpsim PIC boards"
-cargo test -p system-tests --no-fail-fast -- --test-threads=1
+# One cargo invocation for every crate, the system tests included: a separate
+# `cargo test -p system-tests` would resolve other dependency features and rebuild most of the
+# workspace (3 minutes on two cores). Cargo runs the test binaries one after another; the
+# system tests (six QEMU boards, six gpsim PIC boards, paced to real time) also take turns
+# inside their binaries (`system_tests::one_at_a_time`), so their timing is not starved.
+step "cargo test: unit, property, integration and system tests of every crate"
+cargo test --workspace --no-fail-fast
 
 echo
 echo "all tests passed"

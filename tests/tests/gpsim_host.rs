@@ -34,6 +34,7 @@ fn handled(bus: &mut LegacyBus, c: &LegacyClient<TcpTransport>, link: u8) {
 
 #[test]
 fn encoders_after_injected_edges_both_ways_and_across_the_wrap() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&ALL).unwrap();
     let mut c = client(&bus);
     for link in ALL {
@@ -87,6 +88,7 @@ fn encoders_after_injected_edges_both_ways_and_across_the_wrap() {
 
 #[test]
 fn pwm_written_across_the_range_with_clamping() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&ALL).unwrap();
     let mut c = client(&bus);
     let mut values: Vec<i32> = (-900..=900).step_by(75).collect();
@@ -117,6 +119,7 @@ fn pwm_written_across_the_range_with_clamping() {
 
 #[test]
 fn adc_at_known_voltages() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&[3, 6]).unwrap();
     let mut c = client(&bus);
     for volts in [0.0, 0.7, 1.65, 2.5, 3.3, 4.2, 5.0] {
@@ -148,6 +151,7 @@ fn assert_silent(c: &mut LegacyClient<TcpTransport>, after: &str) {
 
 #[test]
 fn no_cross_talk_from_data_bytes_that_look_like_commands() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&ALL).unwrap();
     let mut c = client(&bus);
     // PWM 400..=403 to link 1: hi = 0x64 reads as "link 6, op 4"; -256: hi = 0x40 reads as
@@ -185,6 +189,7 @@ fn no_cross_talk_from_data_bytes_that_look_like_commands() {
 
 #[test]
 fn missing_board_reported_and_the_others_unaffected() {
+    let _turn = system_tests::one_at_a_time();
     let present = [1u8, 2, 3, 5, 6];
     let mut bus = LegacyBus::start(&present).unwrap();
     let mut c = client(&bus);
@@ -226,6 +231,7 @@ fn missing_board_reported_and_the_others_unaffected() {
 /// 115200 baud, the simulation paced to real time. Prints the numbers (`-- --nocapture`).
 #[test]
 fn cycle_rate_through_the_host_client() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&ALL).unwrap();
     let mut c = client(&bus);
     let mut lat = Vec::new();

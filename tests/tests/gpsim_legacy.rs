@@ -41,6 +41,7 @@ fn write_then_sync(host: &mut RawHost, link: u8, bytes: &[u8]) {
 
 #[test]
 fn encoders_count_injected_edges_both_ways_per_board() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&ALL).unwrap();
     let mut host = bus.raw_host().unwrap();
     for link in ALL {
@@ -67,6 +68,7 @@ fn encoders_count_injected_edges_both_ways_per_board() {
 
 #[test]
 fn encoder_wraps_modulo_65536_both_ways() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&[1, 2]).unwrap();
     let mut host = bus.raw_host().unwrap();
     write_then_sync(&mut host, 1, &legacy::encode_preset(1, 0xFFF0));
@@ -79,6 +81,7 @@ fn encoder_wraps_modulo_65536_both_ways() {
 
 #[test]
 fn encoder_preset_per_board() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&ALL).unwrap();
     let mut host = bus.raw_host().unwrap();
     let presets = [0x0000u16, 0x1234, 0x8000, 0xABCD, 0xFFFF, 0x6451];
@@ -95,6 +98,7 @@ fn encoder_preset_per_board() {
 
 #[test]
 fn pwm_across_the_range_with_clamping() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&ALL).unwrap();
     let mut host = bus.raw_host().unwrap();
     let values = [
@@ -147,6 +151,7 @@ fn pwm_across_the_range_with_clamping() {
 /// (4 x (PR2 + 1) = 100 %) up to the clamp of 900.
 #[test]
 fn pwm_pin_runs_at_10_khz_with_the_commanded_duty() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&[5]).unwrap();
     let mut host = bus.raw_host().unwrap();
     for v in [
@@ -171,6 +176,7 @@ fn pwm_pin_runs_at_10_khz_with_the_commanded_duty() {
 
 #[test]
 fn adc_reads_an0_left_justified() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&[2, 4]).unwrap();
     let mut host = bus.raw_host().unwrap();
     for volts in [0.0, 0.5, 1.25, 2.5, 3.3, 4.0, 5.0] {
@@ -193,6 +199,7 @@ fn adc_reads_an0_left_justified() {
 
 #[test]
 fn data_bytes_that_look_like_commands_get_no_reply() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&ALL).unwrap();
     let mut host = bus.raw_host().unwrap();
     // PWM +400 for link 1: hi = 0x64 looks like "link 6, op 4" (read ADC).
@@ -239,6 +246,7 @@ fn data_bytes_that_look_like_commands_get_no_reply() {
 
 #[test]
 fn missing_board_is_silent_and_the_others_unaffected() {
+    let _turn = system_tests::one_at_a_time();
     let links = [1u8, 2, 3, 5, 6];
     let mut bus = LegacyBus::start(&links).unwrap();
     let mut host = bus.raw_host().unwrap();
@@ -272,6 +280,7 @@ fn missing_board_is_silent_and_the_others_unaffected() {
 /// transaction drops the partial transaction, so a lost byte costs one transaction.
 #[test]
 fn partial_transaction_is_dropped_after_an_idle_gap() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&[1]).unwrap();
     let mut host = bus.raw_host().unwrap();
     host.send(&[legacy::command(1, Op::WritePwm), 0x20])

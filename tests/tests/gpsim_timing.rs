@@ -20,6 +20,7 @@ const MIN_TRANSACTION: Duration = Duration::from_micros(80 + 85 - 20 - 50);
 
 #[test]
 fn latency_and_six_joint_cycle_rate_at_115200_baud() {
+    let _turn = system_tests::one_at_a_time();
     let links = [1u8, 2, 3, 4, 5, 6];
     let mut bus = LegacyBus::start(&links).unwrap();
     let mut host = bus.raw_host().unwrap();

@@ -109,6 +109,7 @@ fn assert_driven(board: &mut GpsimBoard, value: i32, what: &str) {
 /// before; the next command drives again (nothing is latched) and is timed out in turn.
 #[test]
 fn pwm_stops_one_watchdog_period_after_the_last_command() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&[3]).unwrap();
     let mut wire = Wire::new(&bus);
     for value in [400, -600, 796] {
@@ -129,6 +130,7 @@ fn pwm_stops_one_watchdog_period_after_the_last_command() {
 /// after that one, not after the PWM command.
 #[test]
 fn every_command_for_the_link_restarts_the_period() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&[3]).unwrap();
     let mut wire = Wire::new(&bus);
     let others: [(&str, Vec<u8>, usize); 5] = [
@@ -160,6 +162,7 @@ fn every_command_for_the_link_restarts_the_period() {
 /// when they stop, the drive stops one period after the last.
 #[test]
 fn steady_commands_keep_the_pwm_and_silence_stops_it() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&[3]).unwrap();
     let mut wire = Wire::new(&bus);
     let board = bus.board(3);
@@ -203,6 +206,7 @@ fn steady_commands_keep_the_pwm_and_silence_stops_it() {
 /// do not keep this link's PWM going; that board's own PWM they do.
 #[test]
 fn commands_for_other_links_do_not_keep_the_pwm() {
+    let _turn = system_tests::one_at_a_time();
     let mut bus = LegacyBus::start(&[2, 3]).unwrap();
     let mut wire = Wire::new(&bus);
     let ours = wire.command(bus.board(3), &legacy::encode_pwm(3, 400), 0);
@@ -244,6 +248,7 @@ fn commands_for_other_links_do_not_keep_the_pwm() {
 /// 0 to assemble the watchdog out; anything else is an assembly error, not a wrong period.
 #[test]
 fn the_period_option_is_range_checked_at_assembly() {
+    let _turn = system_tests::one_at_a_time();
     system_tests::gpsim::ensure_built().unwrap(); // names the apt package if gpasm is missing
     let out_dir = std::env::temp_dir().join(format!("vservo-wdt-asm-{}", std::process::id()));
     std::fs::create_dir_all(&out_dir).unwrap();

@@ -88,6 +88,7 @@ fn coast_counts() -> i64 {
 
 #[test]
 fn six_qemu_boards_on_one_bus() {
+    let _turn = system_tests::one_at_a_time();
     let t_start = Instant::now();
     let addresses: Vec<Settings> = (1..=N as u8).map(Settings::v2).collect();
     let mut bus = QemuBus::start(&addresses).expect("start six QEMU boards");

@@ -58,11 +58,13 @@ fn pwm(hub: &Hub, values: [i32; 3]) {
 
 #[test]
 fn legacy_mode_answers_the_pic_codec_on_the_reference_wiring() {
+    let _turn = system_tests::one_at_a_time();
     legacy_mode_answers_the_pic_codec(false);
 }
 
 #[test]
 fn legacy_mode_answers_the_pic_codec_on_a_shared_pair() {
+    let _turn = system_tests::one_at_a_time();
     legacy_mode_answers_the_pic_codec(true);
 }
 

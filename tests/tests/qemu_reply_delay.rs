@@ -17,6 +17,7 @@ const DELAY_US: u16 = 30_000;
 
 #[test]
 fn no_reply_byte_before_the_reply_delay() {
+    let _turn = system_tests::one_at_a_time();
     let settings: Vec<Settings> = (1..=2).map(Settings::v2).collect();
     let bus = QemuBus::start(&settings).expect("start two QEMU boards");
     let mut host = Host::new(&bus.hub);

@@ -214,6 +214,7 @@ fn check_reset_board(
 
 #[test]
 fn a_board_reset_mid_run_is_seen_and_the_board_waits_for_configure() {
+    let _turn = system_tests::one_at_a_time();
     let settings: Vec<Settings> = (1..=N).map(Settings::v2).collect();
     let mut bus = QemuBus::start(&settings).expect("start six QEMU boards");
     let mut host = Host::new(&bus.hub);

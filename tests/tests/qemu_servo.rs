@@ -123,6 +123,7 @@ fn duties(addr: &str) -> Vec<i16> {
 
 #[test]
 fn servo_back_to_a_taught_pose_on_six_qemu_boards() {
+    let _turn = system_tests::one_at_a_time();
     let settings: Vec<Settings> = (1..=N).map(Settings::v2).collect();
     let mut bus = QemuBus::start(&settings).expect("start six QEMU boards");
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
