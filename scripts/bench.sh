@@ -8,7 +8,8 @@
 # - tracker: one feature, 25x25 template, 3 cells x 250 clones, against the exhaustive
 #   zero-mean NCC over an 80x80 ROI (the brute-force search it replaces), on this CPU's own path
 #   and on the portable path (VSERVO_NO_VNNI=1);
-# - renderer: one 640x480 frame of each scene, against the camera's frame period (33.3 ms);
+# - renderer: one 640x480 frame of each scene, against the camera's frame period (33.3 ms),
+#   and its radiance pass against the per-pixel tracer that pass replaces through a pinhole;
 # - chain: `vservo sim`'s simulated seconds per wall second (the real-time factor), against 1;
 # - bus: the simulated 6-board v2 sync cycle against the wire minimum of its bytes;
 # - control: one control step of each law, against the loop's 5 ms tick at 200 Hz.
@@ -40,7 +41,8 @@ cargo bench -q -p vservo-vision --bench vision -- "${crit[@]}" "template 25x25, 
   >"$log/vision" 2>/dev/null
 VSERVO_NO_VNNI=1 cargo bench -q -p vservo-vision --bench vision -- "${crit[@]}" \
   "template 25x25, 3 cells|exhaustive" >"$log/vision-portable" 2>/dev/null
-cargo bench -q -p host --bench render -- "${crit[@]}" "^render/[a-z0-9-]+$" >"$log/render" 2>/dev/null
+cargo bench -q -p host --bench render -- "${crit[@]}" "^(render|radiance|radiance-traced)/[a-z0-9-]+$" \
+  >"$log/render" 2>/dev/null
 cargo bench -q -p host --bench control -- "${crit[@]}" "control_step" >"$log/control" 2>/dev/null
 cargo bench -q -p vservo-bus --bench bus -- "${crit[@]}" "v2_6_boards_1000000" >"$log/bus" 2>/dev/null
 target/release/vservo sim --json >"$log/sim.json"
@@ -59,6 +61,10 @@ echo "| tracker, one feature-frame (portable path) | $(us "$t") | exhaustive NCC
 for scene in planar-translation planar-rotation scene-3d; do
   r=$(ns_of "$log/render" "render/$scene")
   if [ -n "$r" ]; then echo "| renderer, one 640×480 frame, $scene | $(ms "$r") | frame period 33.33 ms | $(ratio "$r" 33333333) |"; fi
+done
+for scene in planar-translation planar-rotation scene-3d; do
+  r=$(ns_of "$log/render" "radiance/$scene"); t=$(ns_of "$log/render" "radiance-traced/$scene")
+  if [ -n "$r" ] && [ -n "$t" ]; then echo "| renderer, radiance pass, $scene | $(ms "$r") | per-pixel tracer $(ms "$t") | $(ratio "$r" "$t") |"; fi
 done
 rtf=$(sed -nE 's/.*"sim_seconds_per_wall_second": *([0-9.eE+-]+).*/\1/p' "$log/sim.json" | head -1)
 echo "| chain, \`vservo sim\` real-time factor | ${rtf:-?}× | real time 1× | ${rtf:-?} |"

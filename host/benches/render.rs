@@ -1,12 +1,13 @@
-//! Speed of the renderer: one 640x480 frame of each scenario target seen from its start pose
-//! (target: well under 10 ms for a planar scene on this machine), and the exposure options
-//! (lens blur, sensor noise) on top of the planar-square frame.
+//! Speed of the renderer: one 640x480 frame of each scenario target seen from its start pose,
+//! the exposure options (lens blur, sensor noise) on top of the planar-square frame, and the
+//! radiance pass alone beside the per-pixel tracer it replaces through a pinhole
+//! (`radiance-traced/...`, the baseline of the same run).
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
-use vservo::render::{render, RenderOptions};
+use vservo::render::{radiance, radiance_traced, render, RenderOptions};
 use vservo::robot::{fkine, Robot};
 use vservo::scenario::scenario_scene;
 use vservo::scenario::world::World;
@@ -24,6 +25,12 @@ fn frames(c: &mut Criterion) {
         let plain = RenderOptions::default();
         c.bench_function(&format!("render/{name}"), |b| {
             b.iter(|| black_box(render(black_box(&scene), &pose, &k, &plain, &mut rng)))
+        });
+        c.bench_function(&format!("radiance/{name}"), |b| {
+            b.iter(|| black_box(radiance(black_box(&scene), &pose, &k, &plain)))
+        });
+        c.bench_function(&format!("radiance-traced/{name}"), |b| {
+            b.iter(|| black_box(radiance_traced(black_box(&scene), &pose, &k, &plain)))
         });
         if name == "planar-translation" {
             let noisy = RenderOptions {

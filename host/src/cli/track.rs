@@ -113,6 +113,10 @@ pub struct TrackArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Print the closing summary as JSON on standard output (the tracking time per
+    /// feature-frame excludes reading and decoding the frames).
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Options of `render-table31`.
@@ -160,7 +164,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let summary = track(&t, &mut w)?;
             w.flush()
                 .with_context(|| format!("writing {}", out.display()))?;
-            eprintln!("{summary}");
+            if t.json {
+                println!("{}", serde_json::to_string_pretty(&summary.to_json())?);
+            } else {
+                eprintln!("{summary}");
+            }
             eprintln!("wrote {}", out.display());
             Ok(())
         }
@@ -182,6 +190,29 @@ pub struct Summary {
     pub tracking: Duration,
     /// Mean position error against `--truth`, per feature (`None` where no truth was given).
     pub errors: Vec<Option<f64>>,
+}
+
+impl Summary {
+    /// Seconds in [`AisTracker::update`] per feature and frame (the first frame only starts
+    /// the tracker).
+    pub fn tracking_s_per_feature_frame(&self) -> f64 {
+        let pairs = self.frames.saturating_sub(1).max(1) * self.features.max(1);
+        self.tracking.as_secs_f64() / pairs as f64
+    }
+
+    /// The summary for `--json`.
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "frames": self.frames,
+            "features": self.features,
+            "lost_pairs": self.lost,
+            "tracking_us_per_feature_frame": 1e6 * self.tracking_s_per_feature_frame(),
+            "tracking_ms_per_frame":
+                1e3 * self.tracking.as_secs_f64() / self.frames.saturating_sub(1).max(1) as f64,
+            "load_ms_per_frame": 1e3 * self.load.as_secs_f64() / self.frames.max(1) as f64,
+            "mean_error_px": self.errors,
+        })
+    }
 }
 
 impl std::fmt::Display for Summary {
@@ -450,6 +481,16 @@ mod tests {
             lines[11]
         );
         assert_eq!(last[5], 0.0);
+        // the JSON summary: the time per feature-frame is the update time over 5 x 2 pairs
+        let j = s.to_json();
+        assert_eq!(j["frames"], 6);
+        assert_eq!(j["features"], 2);
+        let per_pair = j["tracking_us_per_feature_frame"].as_f64().unwrap();
+        assert!(
+            (per_pair - s.tracking.as_secs_f64() * 1e6 / 10.0).abs() < 1e-6,
+            "{j}"
+        );
+        assert!(per_pair > 0.0, "{j}");
     }
 
     #[test]

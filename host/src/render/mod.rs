@@ -19,6 +19,7 @@
 
 pub mod camera_model;
 pub mod lens;
+mod scanline;
 pub mod scene;
 pub mod sensor;
 mod trace;
@@ -92,6 +93,27 @@ pub fn radiance(
     radiance_through(scene, camera_pose, k, &opts.lens, opts)
 }
 
+/// [`radiance`] with every pixel's first ray cast by the tracer, as through a lens, and no
+/// scanline pass: the reference the scanline pass is measured against (its tests, and the
+/// `render` benchmark's baseline).
+pub fn radiance_traced(
+    scene: &Scene,
+    camera_pose: &Isometry3<f64>,
+    k: &Intrinsics,
+    opts: &RenderOptions,
+) -> GreyImage {
+    radiance_with(scene, camera_pose, k, &opts.lens, opts, FirstPass::Traced)
+}
+
+/// How pass 1 casts its rays.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum FirstPass {
+    /// A row at a time through a pinhole ([`scanline`]); pixel by pixel through a lens.
+    Fastest,
+    /// Pixel by pixel.
+    Traced,
+}
+
 /// [`radiance`] through a lens with distortion `lens` ([`lens`]).
 pub(crate) fn radiance_through(
     scene: &Scene,
@@ -99,6 +121,17 @@ pub(crate) fn radiance_through(
     k: &Intrinsics,
     lens: &Distortion,
     opts: &RenderOptions,
+) -> GreyImage {
+    radiance_with(scene, camera_pose, k, lens, opts, FirstPass::Fastest)
+}
+
+fn radiance_with(
+    scene: &Scene,
+    camera_pose: &Isometry3<f64>,
+    k: &Intrinsics,
+    lens: &Distortion,
+    opts: &RenderOptions,
+    first: FirstPass,
 ) -> GreyImage {
     let (w, h) = (k.width as usize, k.height as usize);
     let bg = opts.background;
@@ -108,40 +141,63 @@ pub(crate) fn radiance_through(
         return GreyImage::new(w, h, bg);
     }
     let prepared = Prepared::with_steps(scene, camera_pose, k.fx, k.fy);
+    let fast = lens.is_zero() && first == FirstPass::Fastest;
+    // through a pinhole, the pixels each object can cover (it is not intersected elsewhere)
+    let boxes: Option<Vec<scanline::ScreenBox>> = fast.then(|| {
+        prepared
+            .iter()
+            .map(|p| scanline::screen_box(p, k))
+            .collect()
+    });
     let tracer = Tracer {
         prepared: &prepared,
         k,
         lens,
         background: bg,
+        boxes: boxes.as_deref(),
     };
 
-    // pass 1: one ray per pixel centre, remembering which surface it hit
+    // pass 1: one ray per pixel centre, remembering which surface it hit; through a pinhole
+    // a row at a time ([`scanline`]), through a lens pixel by pixel
     let mut value = vec![0f32; w * h];
     let mut id = vec![0u32; w * h];
-    value
+    let rows = value
         .par_chunks_mut(w)
         .zip(id.par_chunks_mut(w))
-        .enumerate()
-        .for_each(|(v, (vals, ids))| {
+        .enumerate();
+    if fast {
+        let scan = scanline::Scanline::new(&prepared, k, bg);
+        rows.for_each_init(
+            || scanline::RowScratch::new(w),
+            |scratch, (v, (vals, ids))| scan.row(v, vals, ids, scratch),
+        );
+    } else {
+        rows.for_each(|(v, (vals, ids))| {
             for (u, (val, i)) in vals.iter_mut().zip(ids.iter_mut()).enumerate() {
                 (*val, *i) = tracer.sample(u as f64, v as f64);
             }
         });
+    }
 
     // pass 2: pixels on a silhouette or face edge, supersampled
     let n = opts.edge_samples.clamp(1, 16);
     if n > 1 {
         let id = &id;
-        let edge = |u: usize, v: usize| {
-            let c = id[v * w + u];
-            (u > 0 && id[v * w + u - 1] != c)
-                || (u + 1 < w && id[v * w + u + 1] != c)
-                || (v > 0 && id[(v - 1) * w + u] != c)
-                || (v + 1 < h && id[(v + 1) * w + u] != c)
-        };
         value.par_chunks_mut(w).enumerate().for_each(|(v, vals)| {
+            // a pixel is on an edge when a 4-neighbour sees another surface
+            let row = &id[v * w..(v + 1) * w];
+            let up = &id[v.saturating_sub(1) * w..][..w];
+            let down = &id[(v + 1).min(h - 1) * w..][..w];
+            if row == up && row == down && row.windows(2).all(|p| p[0] == p[1]) {
+                return;
+            }
             for (u, val) in vals.iter_mut().enumerate() {
-                if edge(u, v) {
+                let c = row[u];
+                let edge = c != up[u]
+                    || c != down[u]
+                    || (u > 0 && row[u - 1] != c)
+                    || (u + 1 < w && row[u + 1] != c);
+                if edge {
                     let mut acc = 0.0;
                     for a in 0..n {
                         for b in 0..n {
@@ -164,6 +220,9 @@ struct Tracer<'a, 'b> {
     k: &'a Intrinsics,
     lens: &'a Distortion,
     background: f32,
+    /// Through a pinhole: each object's pixels ([`scanline::screen_box`], one pixel wider than
+    /// its projection, so it holds every sample within half a pixel of a centre in it).
+    boxes: Option<&'a [scanline::ScreenBox]>,
 }
 
 impl Tracer<'_, '_> {
@@ -174,7 +233,13 @@ impl Tracer<'_, '_> {
             return (self.background, 0);
         };
         let mut best: Option<(usize, trace::Hit)> = None;
+        let (pu, pv) = (u.round().max(0.0) as usize, v.round().max(0.0) as usize);
         for (i, p) in self.prepared.iter().enumerate() {
+            if let Some(b) = self.boxes.and_then(|b| b.get(i)) {
+                if !(b.u0..b.u1).contains(&pu) || !(b.v0..b.v1).contains(&pv) {
+                    continue;
+                }
+            }
             if let Some(hit) = p.intersect(&d) {
                 if best.as_ref().is_none_or(|(_, b)| hit.t < b.t) {
                     best = Some((i, hit));

@@ -11,7 +11,7 @@ use nalgebra::{Isometry3, Matrix3, Vector3};
 use super::scene::{Attachment, MarkerShape, Object, Pattern, Scene, Shape};
 
 /// Nearest accepted ray parameter: geometry closer than this to the ray origin is not drawn.
-const NEAR: f64 = 1e-6;
+pub(crate) const NEAR: f64 = 1e-6;
 
 /// A ray/object intersection, in the object's local frame.
 #[derive(Debug, Clone, Copy)]
@@ -31,9 +31,9 @@ pub(crate) struct Hit {
 pub(crate) struct Prepared<'a> {
     pub object: &'a Object,
     /// Rotation taking ray-frame vectors into the local frame.
-    rot_t: Matrix3<f64>,
+    pub rot_t: Matrix3<f64>,
     /// Ray origin in the local frame.
-    origin: Vector3<f64>,
+    pub origin: Vector3<f64>,
     /// Light direction in the local frame.
     light: Vector3<f64>,
     ambient: f32,
@@ -171,6 +171,14 @@ impl<'a> Prepared<'a> {
     /// Radiance (grey level) at a hit.
     #[inline]
     pub fn shade(&self, hit: &Hit) -> f32 {
+        self.shade_near_markers(hit, true)
+    }
+
+    /// [`Prepared::shade`]; with `near_markers` false, a marker board's markers are left out
+    /// (for a hit that the caller knows lies farther from every marker than its reach, where
+    /// they add nothing).
+    #[inline]
+    pub fn shade_near_markers(&self, hit: &Hit, near_markers: bool) -> f32 {
         let m = &self.object.material;
         let (albedo, normal) = match &self.object.shape {
             Shape::Quad { .. } => (
@@ -178,7 +186,11 @@ impl<'a> Prepared<'a> {
                 Vector3::new(0.0, 0.0, -hit.dl.z.signum()),
             ),
             Shape::MarkerBoard { markers, .. } => (
-                self.board(hit, &m.pattern, markers),
+                if near_markers {
+                    self.board(hit, &m.pattern, markers)
+                } else {
+                    m.pattern.at(hit.p.x, hit.p.y)
+                },
                 Vector3::new(0.0, 0.0, -hit.dl.z.signum()),
             ),
             Shape::Cuboid { .. } => {
@@ -198,6 +210,14 @@ impl<'a> Prepared<'a> {
         }
     }
 
+    /// d(local hit)/d(pixel) along u and v on the plane z = 0: t (a - dl a_z / dl_z).
+    #[inline]
+    pub fn footprint(&self, hit: &Hit) -> (Vector3<f64>, Vector3<f64>) {
+        let ju = (self.step_u - hit.dl * (self.step_u.z / hit.dl.z)) * hit.t;
+        let jv = (self.step_v - hit.dl * (self.step_v.z / hit.dl.z)) * hit.t;
+        (ju, jv)
+    }
+
     /// A marker board's grey level: the pattern, with each marker blended in by its coverage
     /// of the pixel. Coverage = clamp(1/2 - sd_px, 0, 1), sd_px the signed distance to the
     /// marker edge in pixels (negative inside): the plane's signed distance (m) divided by
@@ -206,12 +226,10 @@ impl<'a> Prepared<'a> {
     /// shift a marker's centroid.
     fn board(&self, hit: &Hit, pattern: &Pattern, markers: &[super::scene::Marker]) -> f32 {
         let mut g = pattern.at(hit.p.x, hit.p.y);
-        // d(local hit)/d(pixel) on the plane z = 0: t (a - dl a_z / dl_z)
-        let ju = (self.step_u - hit.dl * (self.step_u.z / hit.dl.z)) * hit.t;
-        let jv = (self.step_v - hit.dl * (self.step_v.z / hit.dl.z)) * hit.t;
+        let (ju, jv) = self.footprint(hit);
         // a bound on the pixel's footprint (m): farther than 2 footprints from a marker's edge
         // the coverage is exactly 0 or 1, which skips the gradient for most board pixels
-        let reach = 2.0 * (ju.x.abs() + ju.y.abs() + jv.x.abs() + jv.y.abs());
+        let reach = marker_reach(&ju, &jv);
         for mk in markers {
             let (dx, dy) = (hit.p.x - mk.centre[0], hit.p.y - mk.centre[1]);
             let far = mk.size + reach;
@@ -257,6 +275,13 @@ impl<'a> Prepared<'a> {
         }
         g
     }
+}
+
+/// How far from a marker's edge (m, on the board) a pixel of footprint `ju`, `jv` can still be
+/// partly covered by it, with a factor 2 to spare.
+#[inline]
+pub(crate) fn marker_reach(ju: &Vector3<f64>, jv: &Vector3<f64>) -> f64 {
+    2.0 * (ju.x.abs() + ju.y.abs() + jv.x.abs() + jv.y.abs())
 }
 
 /// Surface coordinates of a box face: the two other axes, mirrored or swapped per face (the 8

@@ -3,7 +3,7 @@
 use nalgebra::{Isometry3, Point3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use vservo::render::{render, RenderOptions, Scene};
+use vservo::render::{radiance, radiance_traced, render, RenderOptions, Scene};
 use vservo::robot::{fkine, Robot};
 use vservo::scenario::world::World;
 use vservo::scenario::{builtin, TargetKind};
@@ -231,4 +231,51 @@ fn a_world_that_does_not_fit_the_target_kind_is_a_clear_error() {
     empty.local_points.clear();
     let e = scenario_scene(TargetKind::Scene3d, &empty, 1).unwrap_err();
     assert!(e.to_string().contains("no points"), "{e}");
+}
+
+/// The renderer's scanline pass draws each scenario's frames as the per-pixel tracer does, at
+/// the start, taught and a half-way pose: radiance within 1e-3 grey levels at all but one pixel
+/// in 10,000 (a pixel centre on an edge to within rounding may see the other side).
+#[test]
+fn the_scanline_pass_draws_the_tracers_frames() {
+    let robot = Robot::puma560();
+    let opts = RenderOptions {
+        quantise: false,
+        ..RenderOptions::default()
+    };
+    for (name, kind) in [
+        ("planar-translation", None),
+        ("planar-rotation", Some(TargetKind::PlanarTexture)),
+        ("scene-3d", None),
+        ("moving-ellipse", None),
+    ] {
+        let mut s = builtin(name).unwrap();
+        s.target = kind.unwrap_or(s.target);
+        let world = World::new(&s, &robot).unwrap();
+        let scene = scenario_scene(s.target, &world, 11).unwrap();
+        let start = world.camera.pose(&fkine(&robot, &world.q_start));
+        let taught = world.camera.pose(&fkine(&robot, &world.q_desired));
+        let half = world
+            .camera
+            .pose(&fkine(&robot, &((world.q_start + world.q_desired) / 2.0)));
+        let (mut off, mut n, mut worst) = (0usize, 0usize, 0f32);
+        for pose in [start, taught, half] {
+            let fast = radiance(&scene, &pose, &world.camera.intrinsics, &opts);
+            let traced = radiance_traced(&scene, &pose, &world.camera.intrinsics, &opts);
+            for (a, b) in fast.data().iter().zip(traced.data()) {
+                n += 1;
+                off += usize::from((a - b).abs() > 1e-3);
+                worst = worst.max((a - b).abs());
+            }
+        }
+        eprintln!(
+            "{name} ({:?}): {off} of {n} pixels differ, by at most {worst}",
+            s.target
+        );
+        assert!(
+            off * 10_000 <= n,
+            "{name} ({:?}): {off} of {n} pixels differ",
+            s.target
+        );
+    }
 }

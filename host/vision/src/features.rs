@@ -2,35 +2,68 @@
 //! corner refinement (used by checkerboard calibration, §3, where the reference picked Harris
 //! corners in a window).
 
+use rayon::prelude::*;
+
 use super::image::GreyImage;
 
 /// Separable Gaussian blur with standard deviation `sigma` (kernel radius 3 sigma, border
-/// replicated).
+/// replicated). Rows in parallel; each output is `sum_i k_i x_i` summed in kernel order, so
+/// the result does not depend on the thread count.
 pub fn gaussian_blur(img: &GreyImage, sigma: f32) -> GreyImage {
-    if sigma <= 0.0 {
+    if sigma <= 0.0 || !sigma.is_finite() {
         return img.clone();
     }
-    let r = (3.0 * sigma).ceil() as isize;
-    let kernel: Vec<f32> = (-r..=r)
+    let r = (3.0 * sigma).ceil() as usize;
+    let kernel: Vec<f32> = (-(r as isize)..=r as isize)
         .map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp())
         .collect();
     let ksum: f32 = kernel.iter().sum();
     let kernel: Vec<f32> = kernel.iter().map(|k| k / ksum).collect();
     let (w, h) = (img.width(), img.height());
-    let tmp = GreyImage::from_fn(w, h, |u, v| {
-        kernel
-            .iter()
-            .enumerate()
-            .map(|(i, k)| k * img.get_clamped(u as isize + i as isize - r, v as isize))
-            .sum()
+    if w == 0 || h == 0 {
+        return img.clone();
+    }
+    let src = img.data();
+    // along rows: the row padded by r replicated pixels each side, then one dot per pixel
+    let mut tmp = vec![0f32; w * h];
+    tmp.par_chunks_mut(w).enumerate().for_each(|(v, out)| {
+        let row = &src[v * w..(v + 1) * w];
+        let padded: Vec<f32> = (0..w + 2 * r)
+            .map(|i| row[i.saturating_sub(r).min(w - 1)])
+            .collect();
+        for (u, o) in out.iter_mut().enumerate() {
+            *o = dot(&kernel, &padded[u..u + kernel.len()]);
+        }
     });
-    GreyImage::from_fn(w, h, |u, v| {
-        kernel
-            .iter()
-            .enumerate()
-            .map(|(i, k)| k * tmp.get_clamped(u as isize, v as isize + i as isize - r))
-            .sum()
-    })
+    // along columns: the kernel's rows of `tmp` (replicated past the borders), one dot per pixel
+    let mut data = vec![0f32; w * h];
+    data.par_chunks_mut(w).enumerate().for_each(|(v, out)| {
+        let rows: Vec<&[f32]> = (0..kernel.len())
+            .map(|i| {
+                let y = (v + i).saturating_sub(r).min(h - 1);
+                &tmp[y * w..(y + 1) * w]
+            })
+            .collect();
+        for (u, o) in out.iter_mut().enumerate() {
+            let mut acc = -0.0f32;
+            for (k, row) in kernel.iter().zip(&rows) {
+                acc += k * row[u];
+            }
+            *o = acc;
+        }
+    });
+    GreyImage::from_vec(w, h, data).expect("w * h values")
+}
+
+/// `sum_i k_i x_i` in index order, from -0.0 as `Iterator::sum` does (the blur's results are
+/// those of its first, per-pixel version).
+#[inline]
+fn dot(k: &[f32], x: &[f32]) -> f32 {
+    let mut acc = -0.0f32;
+    for (a, b) in k.iter().zip(x) {
+        acc += a * b;
+    }
+    acc
 }
 
 /// Sobel gradients of a rectangle of an image, kept with the rectangle's offset so they can be
@@ -224,6 +257,49 @@ pub fn refine_corner(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The blur as first written, one clamped read per tap: the reference the fast one must
+    /// equal bit for bit.
+    fn blur_per_pixel(img: &GreyImage, sigma: f32) -> GreyImage {
+        let r = (3.0 * sigma).ceil() as isize;
+        let kernel: Vec<f32> = (-r..=r)
+            .map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp())
+            .collect();
+        let ksum: f32 = kernel.iter().sum();
+        let kernel: Vec<f32> = kernel.iter().map(|k| k / ksum).collect();
+        let (w, h) = (img.width(), img.height());
+        let tap = |i: usize| i as isize - r;
+        let tmp = GreyImage::from_fn(w, h, |u, v| {
+            let taps = kernel.iter().enumerate();
+            taps.map(|(i, k)| k * img.get_clamped(u as isize + tap(i), v as isize))
+                .sum()
+        });
+        GreyImage::from_fn(w, h, |u, v| {
+            let taps = kernel.iter().enumerate();
+            taps.map(|(i, k)| k * tmp.get_clamped(u as isize, v as isize + tap(i)))
+                .sum()
+        })
+    }
+
+    #[test]
+    fn the_blur_equals_its_per_pixel_form_bit_for_bit() {
+        let img = crate::synth::value_noise(37, 23, 5);
+        for sigma in [0.3, 0.5, 1.0, 2.0, 9.0] {
+            let fast = gaussian_blur(&img, sigma);
+            let slow = blur_per_pixel(&img, sigma);
+            assert!(
+                fast.data()
+                    .iter()
+                    .zip(slow.data())
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "sigma {sigma}"
+            );
+        }
+        // a one-pixel image and a kernel wider than the image
+        let dot = GreyImage::from_fn(1, 1, |_, _| 7.0);
+        assert_eq!(gaussian_blur(&dot, 3.0), blur_per_pixel(&dot, 3.0));
+        assert!((gaussian_blur(&dot, 3.0).get(0, 0) - 7.0).abs() < 1e-5);
+    }
 
     #[test]
     fn sobel_of_a_ramp_is_its_slope() {

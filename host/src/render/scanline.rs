@@ -1,0 +1,495 @@
+//! The first pass of a pinhole frame, a row at a time: one ray through every pixel centre, the
+//! nearest hit, its radiance and surface id. It gives what [`super::Tracer::sample`] gives at
+//! each pixel centre, and is cheaper in two ways:
+//!
+//! - **Culling.** Each object is intersected only over the pixels of its screen bounding box
+//!   (the projections of its bounding corners, when all lie in front of the camera; else the
+//!   whole frame). A box or a ball of the 3D scene covers a few per cent of the frame.
+//! - **Planes by rows.** Along an image row the ray direction in a plane's local frame is
+//!   affine in u, `d(u) = d(0) + u R^T K^-1 e_u`, so its hit needs three additions, one
+//!   division and two products per pixel instead of a matrix product.
+//!
+//! The incremental directions round differently from the tracer's matrix product, by a few
+//! units in the last place; a hit on a plane moves by as much (about 1e-16 m). What can change
+//! is a pixel centre that lies on an edge to within that distance, which then sees the other
+//! side. The renderer's tests bound the difference to the tracer (`render_geometry`).
+//!
+//! Written by hand: this is the renderer's inner loop over the scene types of [`super::scene`],
+//! which no rasteriser crate knows.
+
+use nalgebra::Vector3;
+
+use super::scene::Shape;
+use super::trace::{marker_reach, Hit, Prepared, NEAR};
+use crate::robot::camera::Intrinsics;
+
+/// The pixels an object can cover: rows `v0..v1`, columns `u0..u1` (exclusive ends).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct ScreenBox {
+    pub u0: usize,
+    pub u1: usize,
+    pub v0: usize,
+    pub v1: usize,
+}
+
+impl ScreenBox {
+    /// The whole frame.
+    fn frame(k: &Intrinsics) -> ScreenBox {
+        ScreenBox {
+            u0: 0,
+            u1: k.width as usize,
+            v0: 0,
+            v1: k.height as usize,
+        }
+    }
+}
+
+/// The corners of a shape's local bounding box.
+fn corners(shape: &Shape) -> [Vector3<f64>; 8] {
+    let h = match shape {
+        Shape::Quad { half_size } | Shape::MarkerBoard { half_size, .. } => {
+            Vector3::new(half_size[0], half_size[1], 0.0)
+        }
+        Shape::Cuboid { half_extents } => *half_extents,
+        Shape::Sphere { radius } => Vector3::repeat(*radius),
+    };
+    std::array::from_fn(|i| {
+        let s = |bit: usize| if i & bit == 0 { -1.0 } else { 1.0 };
+        Vector3::new(s(1) * h.x, s(2) * h.y, s(4) * h.z)
+    })
+}
+
+/// Where `p`'s object can be seen in a `k.width` x `k.height` pinhole frame: the box of its
+/// projected bounding corners, one pixel wider each way (pixel centres sit at integers, and the
+/// box must hold every centre whose ray can hit the object). A corner at or behind the camera
+/// makes it the whole frame.
+pub(crate) fn screen_box(p: &Prepared, k: &Intrinsics) -> ScreenBox {
+    project_box(p, k, &corners(&p.object.shape))
+}
+
+/// The pixel box of the local points `pts` of `p`'s object, one pixel wider each way; the
+/// whole frame if one lies at or behind the camera.
+fn project_box(p: &Prepared, k: &Intrinsics, pts: &[Vector3<f64>]) -> ScreenBox {
+    let (w, h) = (k.width as usize, k.height as usize);
+    let all = ScreenBox::frame(k);
+    let (mut umin, mut umax, mut vmin, mut vmax) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for c in pts {
+        // local = R^T ray + o, so ray = R (local - o)
+        let r = p.rot_t.transpose() * (c - p.origin);
+        if !r.iter().all(|x| x.is_finite()) || r.z <= 1e-6 {
+            return all;
+        }
+        let (u, v) = (k.fx * r.x / r.z + k.u0, k.fy * r.y / r.z + k.v0);
+        umin = umin.min(u);
+        umax = umax.max(u);
+        vmin = vmin.min(v);
+        vmax = vmax.max(v);
+    }
+    let lo = |x: f64| (x.floor() - 1.0).max(0.0) as usize;
+    let hi = |x: f64, n: usize| ((x.ceil() + 2.0).max(0.0) as usize).min(n);
+    let b = ScreenBox {
+        u0: lo(umin).min(w),
+        u1: hi(umax, w),
+        v0: lo(vmin).min(h),
+        v1: hi(vmax, h),
+    };
+    if b.u0 >= b.u1 || b.v0 >= b.v1 {
+        ScreenBox {
+            u0: 0,
+            u1: 0,
+            v0: 0,
+            v1: 0,
+        }
+    } else {
+        b
+    }
+}
+
+/// Where a marker board's markers can tint a pixel: for each marker, the pixel box of the
+/// square around its centre that reaches `size + 3 reach` on the board, `reach` being
+/// [`marker_reach`] at the marker's centre (the board's shading skips a marker farther than
+/// `size + reach`; the footprint changes little across a marker, and the factor 3 covers it).
+/// Outside every box the board is shaded without its markers. Empty for other shapes.
+fn marker_boxes(p: &Prepared, k: &Intrinsics) -> Vec<ScreenBox> {
+    let Shape::MarkerBoard { markers, .. } = &p.object.shape else {
+        return Vec::new();
+    };
+    markers
+        .iter()
+        .map(|mk| {
+            let c = Vector3::new(mk.centre[0], mk.centre[1], 0.0);
+            let r = p.rot_t.transpose() * (c - p.origin);
+            if !r.iter().all(|x| x.is_finite()) || r.z <= 1e-6 {
+                return ScreenBox::frame(k);
+            }
+            // the camera ray through the centre (z = 1, as pixel rays are) and its hit
+            let d = r / r.z;
+            let hit = Hit {
+                t: r.z,
+                p: c,
+                dl: p.rot_t * d,
+                face: 0,
+            };
+            let (ju, jv) = p.footprint(&hit);
+            let half = mk.size + 3.0 * marker_reach(&ju, &jv);
+            let sq = [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)]
+                .map(|(sx, sy)| c + Vector3::new(sx * half, sy * half, 0.0));
+            project_box(p, k, &sq)
+        })
+        .collect()
+}
+
+/// What a row keeps per pixel while the objects are intersected in turn: the nearest hit's
+/// ray parameter and object (`NONE`: nothing yet). The hit itself is recomputed for the winner
+/// only, by the same arithmetic, so it is the one the intersection found.
+pub(crate) struct RowScratch {
+    t: Vec<f64>,
+    obj: Vec<u32>,
+}
+
+const NONE: u32 = u32::MAX;
+
+impl RowScratch {
+    pub fn new(w: usize) -> RowScratch {
+        RowScratch {
+            t: vec![f64::INFINITY; w],
+            obj: vec![NONE; w],
+        }
+    }
+}
+
+/// A plane's ray directions along one row, in its local frame: `d(u) = base + u step`.
+#[derive(Clone, Copy)]
+struct PlaneRow {
+    base: Vector3<f64>,
+    step: Vector3<f64>,
+}
+
+impl PlaneRow {
+    fn new(p: &Prepared, k: &Intrinsics, y: f64) -> PlaneRow {
+        // d(u) = R^T ((u - u0) / fx, y, 1)
+        PlaneRow {
+            base: p.rot_t * Vector3::new(-k.u0 / k.fx, y, 1.0),
+            step: p.rot_t.column(0) / k.fx,
+        }
+    }
+
+    /// The direction and ray parameter at pixel `u` (the parameter may be infinite or
+    /// negative: no hit).
+    #[inline]
+    fn at(&self, o: &Vector3<f64>, u: usize) -> (Vector3<f64>, f64) {
+        let dl = self.base + self.step * u as f64;
+        (dl, -o.z / dl.z)
+    }
+}
+
+/// One frame's objects, ready for rows.
+pub(crate) struct Scanline<'a, 'b> {
+    prepared: &'a [Prepared<'b>],
+    boxes: Vec<ScreenBox>,
+    /// Per object, [`marker_boxes`].
+    markers: Vec<Vec<ScreenBox>>,
+    k: &'a Intrinsics,
+    background: f32,
+}
+
+impl<'a, 'b> Scanline<'a, 'b> {
+    pub fn new(prepared: &'a [Prepared<'b>], k: &'a Intrinsics, background: f32) -> Self {
+        Scanline {
+            boxes: prepared.iter().map(|p| screen_box(p, k)).collect(),
+            markers: prepared.iter().map(|p| marker_boxes(p, k)).collect(),
+            prepared,
+            k,
+            background,
+        }
+    }
+
+    /// The camera ray through pixel centre `u` of the row at normalised image y = `y`, as
+    /// [`super::lens::ray`] gives it through a pinhole.
+    #[inline]
+    fn ray(&self, u: usize, y: f64) -> Vector3<f64> {
+        Vector3::new((u as f64 - self.k.u0) / self.k.fx, y, 1.0)
+    }
+
+    /// Row `v`: radiance and surface id (as [`super::Tracer::sample`]) at every pixel centre.
+    pub fn row(&self, v: usize, vals: &mut [f32], ids: &mut [u32], s: &mut RowScratch) {
+        let k = self.k;
+        let y = (v as f64 - k.v0) / k.fy;
+        s.t.fill(f64::INFINITY);
+        s.obj.fill(NONE);
+        let planes: Vec<Option<PlaneRow>> = self
+            .prepared
+            .iter()
+            .map(|p| match p.object.shape {
+                Shape::Quad { .. } | Shape::MarkerBoard { .. } => Some(PlaneRow::new(p, k, y)),
+                _ => None,
+            })
+            .collect();
+        for (i, (p, b)) in self.prepared.iter().zip(&self.boxes).enumerate() {
+            if v < b.v0 || v >= b.v1 {
+                continue;
+            }
+            let (ts, objs) = (&mut s.t[b.u0..b.u1], &mut s.obj[b.u0..b.u1]);
+            match (&p.object.shape, planes[i]) {
+                (Shape::Quad { half_size } | Shape::MarkerBoard { half_size, .. }, Some(row)) => {
+                    plane_span(p, i as u32, &row, b.u0, *half_size, ts, objs)
+                }
+                _ => {
+                    for (j, (t, obj)) in ts.iter_mut().zip(objs.iter_mut()).enumerate() {
+                        if let Some(hit) = p.intersect(&self.ray(b.u0 + j, y)) {
+                            if hit.t < *t {
+                                (*t, *obj) = (hit.t, i as u32);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let inside =
+            |b: &ScreenBox, u: usize| (b.v0..b.v1).contains(&v) && (b.u0..b.u1).contains(&u);
+        for (u, ((val, id), &i)) in vals.iter_mut().zip(ids.iter_mut()).zip(&s.obj).enumerate() {
+            if i == NONE {
+                (*val, *id) = (self.background, 0);
+                continue;
+            }
+            let p = &self.prepared[i as usize];
+            let hit = match planes[i as usize] {
+                Some(row) => {
+                    let (dl, t) = row.at(&p.origin, u);
+                    Hit {
+                        t,
+                        p: p.origin + dl * t,
+                        dl,
+                        face: 0,
+                    }
+                }
+                None => p
+                    .intersect(&self.ray(u, y))
+                    .expect("the object hit this pixel's ray a moment ago"),
+            };
+            let near = self.markers[i as usize].iter().any(|b| inside(b, u));
+            *val = p.shade_near_markers(&hit, near);
+            *id = 8 * (i + 1) + hit.face as u32;
+        }
+    }
+}
+
+/// The hits of object `i`, the plane z = 0 of its local frame within `half_size`, on one row,
+/// pixels `u_start..u_start + ts.len()`: each replaces the pixel's nearest hit if nearer. The
+/// tests of [`Prepared::intersect`], without branches, with the direction stepped along the row.
+fn plane_span(
+    p: &Prepared,
+    i: u32,
+    row: &PlaneRow,
+    u_start: usize,
+    half_size: [f64; 2],
+    ts: &mut [f64],
+    objs: &mut [u32],
+) {
+    let o = p.origin;
+    let (hx, hy) = (half_size[0], half_size[1]);
+    for (j, (t_best, obj)) in ts.iter_mut().zip(objs.iter_mut()).enumerate() {
+        let (dl, t) = row.at(&o, u_start + j);
+        let (x, y) = (o.x + dl.x * t, o.y + dl.y * t);
+        let hit = dl.z.abs() >= 1e-15 && t > NEAR && t < *t_best && x.abs() <= hx && y.abs() <= hy;
+        if hit {
+            (*t_best, *obj) = (t, i);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::scene::{Attachment, Marker, MarkerShape, Material, Object, Pattern, Scene};
+    use crate::render::Tracer;
+    use crate::vision::calib::Distortion;
+    use crate::vision::GreyImage;
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+
+    fn object(shape: Shape, material: Material, pose: Isometry3<f64>) -> Object {
+        Object {
+            shape,
+            material,
+            pose,
+            attachment: Attachment::World,
+        }
+    }
+
+    fn texture(side: usize, seed: u32) -> Pattern {
+        let img = GreyImage::from_fn(side, side, |u, v| {
+            let x = (u as u32).wrapping_mul(2_654_435_761) ^ (v as u32).wrapping_mul(40_503) ^ seed;
+            (x % 200) as f32 + 20.0
+        });
+        Pattern::covering(img, 0.4)
+    }
+
+    /// A table, a tilted marker board over it, two boxes (one lit), a ball, and a steep plate.
+    fn scene() -> Scene {
+        let mut s = Scene::new();
+        s.push(object(
+            Shape::Quad {
+                half_size: [1.0, 1.0],
+            },
+            Material {
+                pattern: texture(300, 1),
+                lambert: false,
+            },
+            Isometry3::translation(0.0, 0.0, -0.002),
+        ));
+        s.push(object(
+            Shape::MarkerBoard {
+                half_size: [0.15, 0.1],
+                markers: (0..4)
+                    .map(|i| Marker {
+                        centre: [-0.09 + 0.06 * i as f64, 0.02 * i as f64 - 0.03],
+                        size: 0.012,
+                        grey: 30.0,
+                        shape: if i % 2 == 0 {
+                            MarkerShape::Disc
+                        } else {
+                            MarkerShape::Square
+                        },
+                    })
+                    .collect(),
+            },
+            Material::flat(210.0),
+            Isometry3::from_parts(
+                Translation3::new(0.05, -0.03, 0.01),
+                UnitQuaternion::from_euler_angles(0.3, -0.2, 0.4),
+            ),
+        ));
+        for (x, lambert) in [(-0.2, true), (0.22, false)] {
+            s.push(object(
+                Shape::Cuboid {
+                    half_extents: Vector3::new(0.03, 0.04, 0.05),
+                },
+                Material {
+                    pattern: texture(64, 2),
+                    lambert,
+                },
+                Isometry3::from_parts(
+                    Translation3::new(x, 0.12, 0.05),
+                    UnitQuaternion::from_euler_angles(0.0, 0.0, 0.5),
+                ),
+            ));
+        }
+        s.push(object(
+            Shape::Sphere { radius: 0.04 },
+            Material {
+                pattern: texture(64, 3),
+                lambert: true,
+            },
+            Isometry3::translation(0.1, 0.15, 0.04),
+        ));
+        s.push(object(
+            Shape::Quad {
+                half_size: [0.3, 0.08],
+            },
+            Material::flat(120.0),
+            Isometry3::from_parts(
+                Translation3::new(-0.08, -0.2, 0.3),
+                UnitQuaternion::from_euler_angles(0.0, 1.2, 0.0),
+            ),
+        ));
+        s
+    }
+
+    /// The camera 0.8 m above the table at `(x, y)`, looking down and tilted by `tilt` rad.
+    fn camera(x: f64, y: f64, tilt: f64) -> Isometry3<f64> {
+        let down = UnitQuaternion::from_euler_angles(std::f64::consts::PI + tilt, 0.0, 0.3 * tilt);
+        Isometry3::from_parts(Translation3::new(x, y, 0.8), down)
+    }
+
+    /// The scanline pass gives the tracer's pixels: the same surface everywhere but at pixel
+    /// centres that lie on an edge to within rounding, and the same radiance to within
+    /// 1e-3 grey levels where the surface is the same.
+    #[test]
+    fn rows_give_the_tracers_pixels() {
+        let k = Intrinsics::reference_camera();
+        let (w, h) = (k.width as usize, k.height as usize);
+        let scene = scene();
+        let lens = Distortion::default();
+        let mut checked = 0usize;
+        let mut other_surface = 0usize;
+        let mut seen = std::collections::BTreeSet::new();
+        // the last view looks past the table's edge, at the background
+        for (x, y, tilt) in [
+            (0.0, 0.0, 0.0),
+            (0.1, -0.05, 0.35),
+            (-0.3, 0.1, -0.6),
+            (0.0, 0.0, 1.1),
+        ] {
+            let pose = camera(x, y, tilt);
+            let prepared = Prepared::with_steps(&scene, &pose, k.fx, k.fy);
+            let tracer = Tracer {
+                prepared: &prepared,
+                k: &k,
+                lens: &lens,
+                background: 60.0,
+                boxes: None,
+            };
+            let scan = Scanline::new(&prepared, &k, 60.0);
+            let mut scratch = RowScratch::new(w);
+            let (mut vals, mut ids) = (vec![0f32; w], vec![0u32; w]);
+            for v in 0..h {
+                scan.row(v, &mut vals, &mut ids, &mut scratch);
+                for u in 0..w {
+                    let (g, id) = tracer.sample(u as f64, v as f64);
+                    checked += 1;
+                    seen.insert(id / 8);
+                    if id != ids[u] {
+                        other_surface += 1;
+                    } else {
+                        assert!(
+                            (g - vals[u]).abs() <= 1e-3,
+                            "pose ({x}, {y}, {tilt}), pixel ({u}, {v}): {g} vs {}",
+                            vals[u]
+                        );
+                    }
+                }
+            }
+        }
+        // every object and the background were in view somewhere
+        assert_eq!(seen, (0..=6).collect(), "{seen:?}");
+        eprintln!("{other_surface} of {checked} pixels see another surface");
+        assert!(
+            other_surface * 10_000 <= checked,
+            "{other_surface} of {checked} pixels see another surface"
+        );
+    }
+
+    #[test]
+    fn a_box_in_front_is_bounded_and_one_across_the_camera_plane_is_everywhere() {
+        let k = Intrinsics::reference_camera();
+        let mut s = Scene::new();
+        s.push(object(
+            Shape::Cuboid {
+                half_extents: Vector3::new(0.01, 0.01, 0.01),
+            },
+            Material::flat(10.0),
+            Isometry3::translation(0.0, 0.0, 0.5),
+        ));
+        let frame = Isometry3::identity();
+        let p = Prepared::with_steps(&s, &frame, k.fx, k.fy);
+        let b = screen_box(&p[0], &k);
+        // 2 cm at 0.49-0.51 m: about fx * 0.02 / 0.49 px across, centred on the principal point
+        let span = k.fx * 0.02 / 0.49;
+        assert!(
+            (b.u1 - b.u0) as f64 <= span + 4.0 && (b.u1 - b.u0) as f64 >= span,
+            "{b:?}"
+        );
+        assert!(
+            b.u0 as f64 <= k.u0 - span / 2.0 && b.u1 as f64 >= k.u0 + span / 2.0,
+            "{b:?}"
+        );
+        // straddling the camera plane: the whole frame
+        s.objects[0].pose = Isometry3::translation(0.0, 0.0, 0.005);
+        let p = Prepared::with_steps(&s, &frame, k.fx, k.fy);
+        let b = screen_box(&p[0], &k);
+        assert_eq!(
+            (b.u0, b.u1, b.v0, b.v1),
+            (0, k.width as usize, 0, k.height as usize)
+        );
+    }
+}
