@@ -67,6 +67,7 @@ for scene in planar-translation planar-rotation scene-3d; do
   if [ -n "$r" ] && [ -n "$t" ]; then echo "| renderer, radiance pass, $scene | $(ms "$r") | per-pixel tracer $(ms "$t") | $(ratio "$r" "$t") |"; fi
 done
 rtf=$(sed -nE 's/.*"sim_seconds_per_wall_second": *([0-9.eE+-]+).*/\1/p' "$log/sim.json" | head -1)
+rtf=$(awk -v x="${rtf:-}" 'BEGIN { if (x == "") print "?"; else printf "%.2f", x }')
 echo "| chain, \`vservo sim\` real-time factor | ${rtf:-?}× | real time 1× | ${rtf:-?} |"
 b=$(ns_of "$log/bus" "bus_sync_cpu/v2_6_boards_1000000")
 wire=$(grep -m1 "v2 sync, 6 boards, 1000000 baud" "$log/bus" | sed -E 's/.*simulated cycle ([0-9.]+) µs, wire minimum ([0-9.]+) µs, ratio ([0-9.]+).*/\1 \2 \3/')

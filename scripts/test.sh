@@ -11,7 +11,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$(pwd)
 
-step() { printf '\n==> %s\n' "$*"; }
+# each step says when it started, in seconds since the script did (bash's SECONDS)
+step() { printf '\n==> %s (at %ds)\n' "$*" "$SECONDS"; }
 die() { printf 'error: %s\n' "$*" >&2; exit 1; }
 
 # --- tools -------------------------------------------------------------------------------
@@ -87,4 +88,4 @@ step "cargo test: unit, property, integration and system tests of every crate"
 cargo test --workspace --no-fail-fast
 
 echo
-echo "all tests passed"
+echo "all tests passed in ${SECONDS}s"

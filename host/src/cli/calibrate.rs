@@ -403,13 +403,7 @@ fn orientation_warning(views: &[zhang::View], cols: usize, rows: usize) -> Optio
     if cols == rows {
         return None;
     }
-    let down = views
-        .iter()
-        .filter(|v| {
-            let x = v.image[cols - 1] - v.image[0];
-            x.y.abs() > x.x.abs()
-        })
-        .count();
+    let down = views.iter().filter(|v| v.x_axis_runs_down(cols)).count();
     (2 * down > views.len()).then(|| {
         format!(
             "the board's X axis ({cols} corners, the first number of --squares) runs down the \

@@ -179,11 +179,13 @@ impl GreyImage {
         let fu = u - u0;
         let fv = v - v0;
         let (iu, iv) = (u0 as isize, v0 as isize);
-        if iu >= 0 && iv >= 0 && (iu as usize) + 1 < self.width && (iv as usize) + 1 < self.height
-        {
+        if iu >= 0 && iv >= 0 && (iu as usize) + 1 < self.width && (iv as usize) + 1 < self.height {
             // the 2x2 patch is inside: the same arithmetic without the border clamps
             let i = iv as usize * self.width + iu as usize;
-            let (a, b) = (&self.data[i..i + 2], &self.data[i + self.width..i + self.width + 2]);
+            let (a, b) = (
+                &self.data[i..i + 2],
+                &self.data[i + self.width..i + self.width + 2],
+            );
             let top = a[0] + fu * (a[1] - a[0]);
             let bottom = b[0] + fu * (b[1] - b[0]);
             return top + fv * (bottom - top);

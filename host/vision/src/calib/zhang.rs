@@ -28,6 +28,19 @@ pub struct View {
     pub image: Vec<Vector2<f64>>,
 }
 
+impl View {
+    /// Whether the board's X axis (its first `cols` corners, a row of the board) runs more
+    /// down the image than across it: a board counted as `cols` x `rows` that is in fact
+    /// `rows` x `cols` shows this in most views. False with fewer than `cols` corners.
+    pub fn x_axis_runs_down(&self, cols: usize) -> bool {
+        if cols == 0 || self.image.len() < cols {
+            return false;
+        }
+        let x = self.image[cols - 1] - self.image[0];
+        x.y.abs() > x.x.abs()
+    }
+}
+
 /// Result of a planar calibration.
 #[derive(Debug, Clone)]
 pub struct PlanarCalibration {
@@ -227,6 +240,30 @@ pub fn calibrate_with(views: &[View], distortion: bool) -> Result<PlanarCalibrat
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_board_row_down_the_image_is_noticed() {
+        let across = View {
+            plane: vec![Vector2::zeros(); 3],
+            image: vec![
+                Vector2::new(10.0, 10.0),
+                Vector2::new(20.0, 11.0),
+                Vector2::new(30.0, 12.0),
+            ],
+        };
+        let down = View {
+            plane: across.plane.clone(),
+            image: vec![
+                Vector2::new(10.0, 10.0),
+                Vector2::new(11.0, 20.0),
+                Vector2::new(12.0, 30.0),
+            ],
+        };
+        assert!(!across.x_axis_runs_down(3));
+        assert!(down.x_axis_runs_down(3));
+        assert!(!down.x_axis_runs_down(4), "too few corners");
+        assert!(!down.x_axis_runs_down(0));
+    }
 
     #[test]
     fn exact_views_give_the_exact_intrinsics() {
