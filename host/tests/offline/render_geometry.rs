@@ -1,6 +1,7 @@
 //! Renderer geometry: perspective correctness, texture scale, occlusion, degenerate views,
 //! Lambert shading.
 
+use crate::common::dark_centroid;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -46,22 +47,6 @@ fn look_at(eye: Point3<f64>, target: Point3<f64>) -> Isometry3<f64> {
     let m = nalgebra::Matrix3::from_columns(&[x, y, z]);
     let rot = UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(m));
     Isometry3::from_parts(Translation3::from(eye.coords), rot)
-}
-
-/// Darkness-weighted centroid of the pixels within `radius` of (cu, cv): weight = how much
-/// darker than `light` the pixel is (the marker's coverage of it).
-fn dark_centroid(img: &GreyImage, cu: f64, cv: f64, radius: f64, light: f32) -> (f64, f64) {
-    let (mut s, mut su, mut sv) = (0.0, 0.0, 0.0);
-    for v in (cv - radius).floor() as usize..=(cv + radius).ceil() as usize {
-        for u in (cu - radius).floor() as usize..=(cu + radius).ceil() as usize {
-            let w = f64::from((light - img.get(u, v)).max(0.0));
-            s += w;
-            su += w * u as f64;
-            sv += w * v as f64;
-        }
-    }
-    assert!(s > 0.0, "no marker near ({cu:.1}, {cv:.1})");
-    (su / s, sv / s)
 }
 
 #[test]

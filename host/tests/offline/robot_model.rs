@@ -2,18 +2,6 @@
 
 use approx::assert_relative_eq;
 
-/// Element-wise closeness of two nalgebra matrices (nalgebra's approx version differs from ours).
-macro_rules! close {
-    ($a:expr, $b:expr, $eps:expr) => {{
-        let (a, b) = ($a, $b);
-        let d = (&a - &b).amax();
-        assert!(
-            d <= $eps,
-            "max difference {d:e} > {:e}\n left: {a}\nright: {b}",
-            $eps
-        );
-    }};
-}
 use nalgebra::{Matrix3, Vector3, Vector6};
 use vservo::robot::dynamics::{armature, friction};
 use vservo::robot::kinematics::pose_error;

@@ -1,5 +1,6 @@
 //! The scenario targets' scenes: their features sit at the world's target points.
 
+use crate::common::dark_centroid;
 use nalgebra::{Isometry3, Point3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -41,19 +42,6 @@ fn window_sd(img: &GreyImage, u: f64, v: f64) -> f32 {
     let w = img.crop(u.round() as isize - 12, v.round() as isize - 12, 25, 25);
     let m = w.mean();
     (w.data().iter().map(|g| (g - m) * (g - m)).sum::<f32>() / 625.0).sqrt()
-}
-
-fn dark_centroid(img: &GreyImage, cu: f64, cv: f64, radius: f64, light: f32) -> (f64, f64) {
-    let (mut s, mut su, mut sv) = (0.0, 0.0, 0.0);
-    for v in (cv - radius).floor() as usize..=(cv + radius).ceil() as usize {
-        for u in (cu - radius).floor() as usize..=(cu + radius).ceil() as usize {
-            let w = f64::from((light - img.get(u, v)).max(0.0));
-            s += w;
-            su += w * u as f64;
-            sv += w * v as f64;
-        }
-    }
-    (su / s, sv / s)
 }
 
 fn exact() -> RenderOptions {
