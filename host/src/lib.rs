@@ -10,9 +10,11 @@
 //!   features and joint states in and give torques or volts out, the same on the real arm and
 //!   in [`sim`].
 //!
-//! This crate is the application on top: the camera sources, the renderer, the configuration
-//! files, the servo loop and the operator's commands ([`servo`]), the simulator ([`sim`]), the
-//! station; the CLI (`main.rs`, [`cli`]) sits on top and holds no algorithm.
+//! This crate is the application on top: the camera sources, the renderer, the scenarios and
+//! the simulated world they describe ([`scenario`]), the configuration files, the servo loop
+//! and the operator's commands ([`servo`]), the simulator's studies ([`sim`]), the station; the
+//! CLI (`main.rs`, [`cli`]) sits on top and holds no algorithm. Inside this crate the modules'
+//! direction is held by a test (`layering_tests`), as docs/architecture.md describes.
 
 pub mod camera;
 pub mod cli;
@@ -22,9 +24,9 @@ pub mod scenario;
 pub mod servo;
 pub mod sim;
 pub mod station;
-
-#[cfg(test)]
-mod layering_tests;
 pub use vservo_bus as bus;
 pub use vservo_model::{control, robot};
 pub use vservo_vision as vision;
+
+#[cfg(test)]
+mod layering_tests;

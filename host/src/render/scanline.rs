@@ -9,10 +9,12 @@
 //!   affine in u, `d(u) = d(0) + u R^T K^-1 e_u`, so its hit needs three additions, one
 //!   division and two products per pixel instead of a matrix product.
 //!
-//! The incremental directions round differently from the tracer's matrix product, by a few
-//! units in the last place; a hit on a plane moves by as much (about 1e-16 m). What can change
-//! is a pixel centre that lies on an edge to within that distance, which then sees the other
-//! side. The renderer's tests bound the difference to the tracer (`render_geometry`).
+//! The stepped directions can round differently from the tracer's matrix product, by a few
+//! units in the last place; a hit on a plane moves by as much (about 1e-16 m). What could
+//! change is a pixel centre that lies on an edge to within that distance, which would then see
+//! the other side. The tests below and `scenario_targets::the_scanline_pass_draws_the_tracers_frames`
+//! compare the two passes: no pixel of the scenario targets differed, and they allow one in
+//! 10,000.
 //!
 //! Written by hand: this is the renderer's inner loop over the scene types of [`super::scene`],
 //! which no rasteriser crate knows.
