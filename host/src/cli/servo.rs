@@ -1,6 +1,6 @@
 //! `vservo servo`: the live servo loop on a real arm and camera (teach, run, jog, play).
 //!
-//! Every subcommand runs the servo loop the simulator runs ([`crate::servo::run`]), with the
+//! Every subcommand runs the servo loop the simulator runs ([`crate::servo::run()`]), with the
 //! live backend: the wall clock, the joints on the configured bus, and the camera and tracker in
 //! their own threads. Ctrl-C (or Enter on a terminal) stops every joint.
 

@@ -2,7 +2,7 @@
 //! motor, each board's brake output its joint's brake, and each joint's angle its board's
 //! encoder, as a lab wires a real arm to its boards.
 //!
-//! One implementation for both users: the whole-chain simulation ([`super::chain`]) steps it
+//! One implementation for both users: the whole-chain simulation ([`crate::sim::chain`]) steps it
 //! from its backend, and the rehearsal arm (an arm configuration's `[simulated_arm]`) attaches
 //! it to the mock bus ([`crate::bus::mock::CoupledPlant`]), which advances it with the bus's
 //! virtual time.

@@ -1,4 +1,4 @@
-//! The exact-feature simulation as a backend of the servo loop ([`crate::servo::run`]): the
+//! The exact-feature simulation as a backend of the servo loop ([`crate::servo::run()`]): the
 //! loop the live arm runs, with its latency compensation [4.20] and its safety checks, drives a
 //! simulated arm instead of boards. Every study of §7 (the scenarios, the sweeps, the model-error
 //! study, the ablation) runs through here, so no second loop decides a table.

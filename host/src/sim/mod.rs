@@ -1,6 +1,6 @@
 //! Closed-loop simulation (exact features, or the whole chain: a rendered camera, the tracker and the bus).
 //!
-//! One loop runs every simulation: the servo loop of the live arm ([`crate::servo::run`]). Its
+//! One loop runs every simulation: the servo loop of the live arm ([`crate::servo::run()`]). Its
 //! backends here step the arm's dynamics at 1 kHz (RK4) between its ticks and sample the camera
 //! at its frame rate: [`exact_backend`] with exact features ([`feature_source::FeatureSource`])
 //! and the drives modelled directly ([`actuation::SimDrives`]), for the studies and sweeps;

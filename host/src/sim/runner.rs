@@ -1,6 +1,6 @@
 //! A simulated run: its settings, the controllers' model of a scenario, and the summary.
 //!
-//! Every run goes through the servo loop ([`crate::servo::run`]) with the simulator as its
+//! Every run goes through the servo loop ([`crate::servo::run()`]) with the simulator as its
 //! backend ([`super::exact_backend`]). Rates: the arm at `plant_dt` (1 kHz, RK4), the loop at
 //! `rate_hz` (1 kHz by default: the whole chain's default and the rate of every exact-feature
 //! table; the scenarios name no control rate), the camera at the scenario's frame rate with one

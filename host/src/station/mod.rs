@@ -1,7 +1,7 @@
 //! `vservo station`: the operator's station, one web page served by the host that runs the
 //! arm. The page watches (the live camera with the tracked and desired features, the feature
 //! error, every joint, the bus, the run's state) and acts (teach, jog, run, stop, clear faults,
-//! the emergency stop), through the same servo loop as `vservo servo` ([`crate::servo::run`]),
+//! the emergency stop), through the same servo loop as `vservo servo` ([`crate::servo::run()`]),
 //! run on a thread of its own with the station's hooks attached ([`Hooks`]).
 //!
 //! Safety of the page: it binds loopback unless told otherwise, and any other address needs

@@ -38,7 +38,7 @@ pub trait Backend {
         None
     }
     /// Called after every tick (the simulator evaluates the true error here); returning true
-    /// ends the run as [`EndReason::Finished`].
+    /// ends the run as [`super::EndReason::Finished`].
     fn observe(&mut self, _tick: &Tick) -> bool {
         false
     }

@@ -1,6 +1,6 @@
 //! The whole chain in simulation: rendered frames, the AIS tracker, the controller,
 //! and six simulated boards running the firmware's board core on the mock bus, driven through
-//! the same servo loop ([`crate::servo::run`]) and bus code as the live arm.
+//! the same servo loop ([`crate::servo::run()`]) and bus code as the live arm.
 //!
 //! The simulator is the loop's backend: waiting for the next tick integrates the arm (RK4 at
 //! 1 kHz) on the duties the boards apply and feeds the boards' encoders from the joint angles;
