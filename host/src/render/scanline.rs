@@ -1,6 +1,6 @@
 //! The first pass of a pinhole frame, a row at a time: one ray through every pixel centre, the
 //! nearest hit, its radiance and surface id. It gives what [`super::Tracer::sample`] gives at
-//! each pixel centre, and is cheaper in two ways:
+//! each pixel centre, and is cheaper in three ways:
 //!
 //! - **Culling.** Each object is intersected only over the pixels of its screen bounding box
 //!   (the projections of its bounding corners, when all lie in front of the camera; else the
@@ -8,6 +8,8 @@
 //! - **Planes by rows.** Along an image row the ray direction in a plane's local frame is
 //!   affine in u, `d(u) = d(0) + u R^T K^-1 e_u`, so its hit needs three additions, one
 //!   division and two products per pixel instead of a matrix product.
+//! - **Markers near them.** A marker board is shaded with its markers only inside their pixel
+//!   boxes ([`marker_boxes`]), elsewhere as its plain pattern.
 //!
 //! The stepped directions can round differently from the tracer's matrix product, by a few
 //! units in the last place; a hit on a plane moves by as much (about 1e-16 m). What could
@@ -109,9 +111,15 @@ fn project_box(p: &Prepared, k: &Intrinsics, pts: &[Vector3<f64>]) -> ScreenBox 
 
 /// Where a marker board's markers can tint a pixel: for each marker, the pixel box of the
 /// square around its centre that reaches `size + 3 reach` on the board, `reach` being
-/// [`marker_reach`] at the marker's centre (the board's shading skips a marker farther than
-/// `size + reach`; the footprint changes little across a marker, and the factor 3 covers it).
-/// Outside every box the board is shaded without its markers. Empty for other shapes.
+/// [`marker_reach`] at the marker's centre. Outside every box the board is shaded without its
+/// markers. Empty for other shapes.
+///
+/// Why that is the full shading there: a marker tints a pixel only when the pixel's centre
+/// lies within half a footprint of its edge, and half a footprint is at most a quarter of the
+/// pixel's `reach`. Outside the box the edge is more than `3 reach` (at the centre) away, so
+/// the marker could tint the pixel only if that pixel's reach were 12 times the one at the
+/// marker's centre: a board seen so obliquely that its depth changes several-fold across
+/// a few marker sizes. The scenario targets and the tests' tilted boards are far inside that.
 fn marker_boxes(p: &Prepared, k: &Intrinsics) -> Vec<ScreenBox> {
     let Shape::MarkerBoard { markers, .. } = &p.object.shape else {
         return Vec::new();
