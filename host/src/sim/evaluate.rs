@@ -95,8 +95,27 @@ impl Evaluator {
         }
     }
 
+    /// What a simulated backend's [`crate::servo::Backend::observe`] does after every tick:
+    /// notes the controller's output and the adaptive law's estimate, then samples the true
+    /// error with the camera at `cam` and the arm at `q`. True ends the run: settled, or the
+    /// arm state blew up; after a loss the loop's own hold-then-stop decides the end.
+    pub fn observe(
+        &mut self,
+        world: &World,
+        tick: &crate::servo::Tick,
+        cam: &Isometry3<f64>,
+        q: &Vector6<f64>,
+        adaptation: Option<Adaptation>,
+    ) -> bool {
+        self.control(tick.t, &tick.tau, tick.holding);
+        self.adapt(adaptation);
+        let pts = world.points_at(tick.t);
+        let done = self.sample(world, tick.t, cam, &pts, q, tick.holding);
+        done && self.lost_at.is_none()
+    }
+
     /// Notes the controller's output at `t` (its torque and whether it is holding).
-    pub fn control(&mut self, t: f64, tau: &Vector6<f64>, stopped: bool) {
+    fn control(&mut self, t: f64, tau: &Vector6<f64>, stopped: bool) {
         self.max_tau = self.max_tau.max(tau.amax());
         if stopped && self.lost_at.is_none() {
             self.lost_at = Some(t);
@@ -104,13 +123,13 @@ impl Evaluator {
     }
 
     /// Notes the adaptive law's latest [`Adaptation`] (recorded with the next trace sample).
-    pub fn adapt(&mut self, a: Option<Adaptation>) {
+    fn adapt(&mut self, a: Option<Adaptation>) {
         self.adaptation = a;
     }
 
     /// Samples the true error at `t` if a camera frame is due; returns true when the run can end
     /// (settled long enough, held long enough after a loss, or the arm state blew up).
-    pub fn sample(
+    fn sample(
         &mut self,
         world: &World,
         t: f64,

@@ -133,17 +133,10 @@ impl Backend for ExactBackend<'_> {
     }
 
     fn observe(&mut self, tick: &Tick) -> bool {
-        self.eval.control(tick.t, &tick.tau, tick.holding);
-        self.eval
-            .adapt(self.adaptation.lock().ok().and_then(|a| *a));
         let cam = self.camera_pose();
-        let pts = self.world.points_at(tick.t);
+        let adaptation = self.adaptation.lock().ok().and_then(|a| *a);
         let q = self.joints.arm.state.q;
-        let done = self
-            .eval
-            .sample(self.world, tick.t, &cam, &pts, &q, tick.holding);
-        // After a loss the loop's own hold-then-stop decides the end.
-        done && self.eval.lost_at.is_none()
+        self.eval.observe(self.world, tick, &cam, &q, adaptation)
     }
 
     fn stage_times(&self) -> Vec<(Stage, f64)> {
