@@ -142,20 +142,16 @@ fn radiance_with(
         return GreyImage::new(w, h, bg);
     }
     let prepared = Prepared::with_steps(scene, camera_pose, k.fx, k.fy);
-    let fast = lens.is_zero() && first == FirstPass::Fastest;
-    // through a pinhole, the pixels each object can cover (it is not intersected elsewhere)
-    let boxes: Option<Vec<scanline::ScreenBox>> = fast.then(|| {
-        prepared
-            .iter()
-            .map(|p| scanline::screen_box(p, k))
-            .collect()
-    });
+    // through a pinhole, the scanline pass, whose screen boxes (the pixels each object can
+    // cover) also spare the edge pass's sub-samples the objects that cannot be there
+    let scan = (lens.is_zero() && first == FirstPass::Fastest)
+        .then(|| scanline::Scanline::new(&prepared, k, bg));
     let tracer = Tracer {
         prepared: &prepared,
         k,
         lens,
         background: bg,
-        boxes: boxes.as_deref(),
+        boxes: scan.as_ref().map(|s| s.boxes()),
     };
 
     // pass 1: one ray per pixel centre, remembering which surface it hit; through a pinhole
@@ -166,8 +162,7 @@ fn radiance_with(
         .par_chunks_mut(w)
         .zip(id.par_chunks_mut(w))
         .enumerate();
-    if fast {
-        let scan = scanline::Scanline::new(&prepared, k, bg);
+    if let Some(scan) = &scan {
         rows.for_each_init(
             || scanline::RowScratch::new(w),
             |scratch, (v, (vals, ids))| scan.row(v, vals, ids, scratch),

@@ -155,6 +155,8 @@ fn marker_boxes(p: &Prepared, k: &Intrinsics) -> Vec<ScreenBox> {
 pub(crate) struct RowScratch {
     t: Vec<f64>,
     obj: Vec<u32>,
+    /// Per object, its [`PlaneRow`] on this row (planes only).
+    planes: Vec<Option<PlaneRow>>,
 }
 
 const NONE: u32 = u32::MAX;
@@ -164,6 +166,7 @@ impl RowScratch {
         RowScratch {
             t: vec![f64::INFINITY; w],
             obj: vec![NONE; w],
+            planes: Vec::new(),
         }
     }
 }
@@ -214,6 +217,11 @@ impl<'a, 'b> Scanline<'a, 'b> {
         }
     }
 
+    /// Each object's [`ScreenBox`], in the scene's order.
+    pub fn boxes(&self) -> &[ScreenBox] {
+        &self.boxes
+    }
+
     /// The camera ray through pixel centre `u` of the row at normalised image y = `y`, as
     /// [`super::lens::ray`] gives it through a pinhole.
     #[inline]
@@ -227,14 +235,13 @@ impl<'a, 'b> Scanline<'a, 'b> {
         let y = (v as f64 - k.v0) / k.fy;
         s.t.fill(f64::INFINITY);
         s.obj.fill(NONE);
-        let planes: Vec<Option<PlaneRow>> = self
-            .prepared
-            .iter()
-            .map(|p| match p.object.shape {
+        s.planes.clear();
+        s.planes
+            .extend(self.prepared.iter().map(|p| match p.object.shape {
                 Shape::Quad { .. } | Shape::MarkerBoard { .. } => Some(PlaneRow::new(p, k, y)),
                 _ => None,
-            })
-            .collect();
+            }));
+        let planes = &s.planes;
         for (i, (p, b)) in self.prepared.iter().zip(&self.boxes).enumerate() {
             if v < b.v0 || v >= b.v1 {
                 continue;
