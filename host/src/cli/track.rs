@@ -196,8 +196,17 @@ impl Summary {
     /// Seconds in [`AisTracker::update`] per feature and frame (the first frame only starts
     /// the tracker).
     pub fn tracking_s_per_feature_frame(&self) -> f64 {
-        let pairs = self.frames.saturating_sub(1).max(1) * self.features.max(1);
-        self.tracking.as_secs_f64() / pairs as f64
+        self.tracking_s_per_frame() / self.features.max(1) as f64
+    }
+
+    /// Seconds in [`AisTracker::update`] per frame after the first.
+    pub fn tracking_s_per_frame(&self) -> f64 {
+        self.tracking.as_secs_f64() / self.frames.saturating_sub(1).max(1) as f64
+    }
+
+    /// Seconds reading and decoding per frame.
+    pub fn load_s_per_frame(&self) -> f64 {
+        self.load.as_secs_f64() / self.frames.max(1) as f64
     }
 
     /// The summary for `--json`.
@@ -207,9 +216,8 @@ impl Summary {
             "features": self.features,
             "lost_pairs": self.lost,
             "tracking_us_per_feature_frame": 1e6 * self.tracking_s_per_feature_frame(),
-            "tracking_ms_per_frame":
-                1e3 * self.tracking.as_secs_f64() / self.frames.saturating_sub(1).max(1) as f64,
-            "load_ms_per_frame": 1e3 * self.load.as_secs_f64() / self.frames.max(1) as f64,
+            "tracking_ms_per_frame": 1e3 * self.tracking_s_per_frame(),
+            "load_ms_per_frame": 1e3 * self.load_s_per_frame(),
             "mean_error_px": self.errors,
         })
     }
@@ -217,16 +225,14 @@ impl Summary {
 
 impl std::fmt::Display for Summary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let updates = self.frames.saturating_sub(1).max(1) as f64;
-        let per_frame = self.tracking.as_secs_f64() / updates;
         writeln!(
             f,
             "tracked {} feature(s) through {} frames: {:.3} ms per frame, {:.3} ms per feature per frame (loading {:.1} ms per frame); {} lost frame-feature pairs",
             self.features,
             self.frames,
-            1e3 * per_frame,
-            1e3 * per_frame / self.features.max(1) as f64,
-            1e3 * self.load.as_secs_f64() / self.frames.max(1) as f64,
+            1e3 * self.tracking_s_per_frame(),
+            1e3 * self.tracking_s_per_feature_frame(),
+            1e3 * self.load_s_per_frame(),
             self.lost
         )?;
         for (i, e) in self.errors.iter().enumerate() {
