@@ -152,6 +152,7 @@ fn radiance_with(
         lens,
         background: bg,
         boxes: scan.as_ref().map(|s| s.boxes()),
+        marker_boxes: scan.as_ref().map(|s| s.marker_boxes()),
     };
 
     // pass 1: one ray per pixel centre, remembering which surface it hit; through a pinhole
@@ -219,6 +220,11 @@ struct Tracer<'a, 'b> {
     /// Through a pinhole: each object's pixels ([`scanline::screen_box`], one pixel wider than
     /// its projection, so it holds every sample within half a pixel of a centre in it).
     boxes: Option<&'a [scanline::ScreenBox]>,
+    /// Through a pinhole: per object, where its markers can tint a pixel (the scanline's
+    /// marker boxes). A sample within half a pixel of a centre outside all of them lies
+    /// farther from every marker than its reach, so the board is shaded without them, as
+    /// the first pass does; without boxes every sample is shaded with its markers.
+    marker_boxes: Option<&'a [Vec<scanline::ScreenBox>]>,
 }
 
 impl Tracer<'_, '_> {
@@ -244,10 +250,16 @@ impl Tracer<'_, '_> {
         }
         match best {
             None => (self.background, 0),
-            Some((i, hit)) => (
-                self.prepared[i].shade(&hit),
-                8 * (i as u32 + 1) + hit.face as u32,
-            ),
+            Some((i, hit)) => {
+                let near = self.marker_boxes.is_none_or(|m| {
+                    m[i].iter()
+                        .any(|b| (b.u0..b.u1).contains(&pu) && (b.v0..b.v1).contains(&pv))
+                });
+                (
+                    self.prepared[i].shade_near_markers(&hit, near),
+                    8 * (i as u32 + 1) + hit.face as u32,
+                )
+            }
         }
     }
 }

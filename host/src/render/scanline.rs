@@ -9,7 +9,12 @@
 //!   affine in u, `d(u) = d(0) + u R^T K^-1 e_u`, so its hit needs three additions, one
 //!   division and two products per pixel instead of a matrix product.
 //! - **Markers near them.** A marker board is shaded with its markers only inside their pixel
-//!   boxes ([`marker_boxes`]), elsewhere as its plain pattern.
+//!   boxes ([`marker_boxes`]), elsewhere as its plain pattern. The edge pass's sub-samples
+//!   use the same boxes.
+//! - **Runs and SIMD.** Pixels are shaded a run of one object at a time, with the shape's and
+//!   material's branches decided once per run; on a CPU with AVX2 the row runs a build of the
+//!   same code for it (four plane rays at a time), which gives the same bits: Rust neither
+//!   fuses nor reorders floating-point operations, and a test compares the two builds.
 //!
 //! The stepped directions can round differently from the tracer's matrix product, by a few
 //! units in the last place; a hit on a plane moves by as much (about 1e-16 m). What could
@@ -187,12 +192,22 @@ impl PlaneRow {
         }
     }
 
-    /// The direction and ray parameter at pixel `u` (the parameter may be infinite or
-    /// negative: no hit).
-    #[inline]
-    fn at(&self, o: &Vector3<f64>, u: usize) -> (Vector3<f64>, f64) {
-        let dl = self.base + self.step * u as f64;
-        (dl, -o.z / dl.z)
+    /// The direction at pixel `u`.
+    #[inline(always)]
+    fn dir(&self, u: f64) -> Vector3<f64> {
+        self.base + self.step * u
+    }
+}
+
+/// Whether this CPU runs [`Scanline::row`]'s AVX2 build.
+fn avx2_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 
@@ -204,6 +219,8 @@ pub(crate) struct Scanline<'a, 'b> {
     markers: Vec<Vec<ScreenBox>>,
     k: &'a Intrinsics,
     background: f32,
+    /// Whether rows run the AVX2 build of the same code ([`Scanline::row`]).
+    avx2: bool,
 }
 
 impl<'a, 'b> Scanline<'a, 'b> {
@@ -214,7 +231,21 @@ impl<'a, 'b> Scanline<'a, 'b> {
             prepared,
             k,
             background,
+            avx2: avx2_available(),
         }
+    }
+
+    /// The same, with rows run by the portable build even on a CPU with AVX2 (for the tests
+    /// that compare the two).
+    #[cfg(test)]
+    fn portable(mut self) -> Self {
+        self.avx2 = false;
+        self
+    }
+
+    /// Each object's [`marker_boxes`], in the scene's order.
+    pub fn marker_boxes(&self) -> &[Vec<ScreenBox>] {
+        &self.markers
     }
 
     /// Each object's [`ScreenBox`], in the scene's order.
@@ -231,6 +262,25 @@ impl<'a, 'b> Scanline<'a, 'b> {
 
     /// Row `v`: radiance and surface id (as [`super::Tracer::sample`]) at every pixel centre.
     pub fn row(&self, v: usize, vals: &mut [f32], ids: &mut [u32], s: &mut RowScratch) {
+        #[cfg(target_arch = "x86_64")]
+        if self.avx2 {
+            // SAFETY: `avx2` is set only where the CPU has AVX2 (`Scanline::new`)
+            return unsafe { self.row_avx2(v, vals, ids, s) };
+        }
+        self.row_with(v, vals, ids, s)
+    }
+
+    /// [`Scanline::row`] compiled for AVX2: the same operations in the same order, four rays
+    /// at a time where the compiler can (no fused multiply-add: Rust never contracts), so the
+    /// same bits as the portable build.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn row_avx2(&self, v: usize, vals: &mut [f32], ids: &mut [u32], s: &mut RowScratch) {
+        self.row_with(v, vals, ids, s)
+    }
+
+    #[inline(always)]
+    fn row_with(&self, v: usize, vals: &mut [f32], ids: &mut [u32], s: &mut RowScratch) {
         let k = self.k;
         let y = (v as f64 - k.v0) / k.fy;
         s.t.fill(f64::INFINITY);
@@ -262,38 +312,85 @@ impl<'a, 'b> Scanline<'a, 'b> {
                 }
             }
         }
-        let inside =
-            |b: &ScreenBox, u: usize| (b.v0..b.v1).contains(&v) && (b.u0..b.u1).contains(&u);
-        for (u, ((val, id), &i)) in vals.iter_mut().zip(ids.iter_mut()).zip(&s.obj).enumerate() {
+        // shading, a run of pixels on one object at a time
+        let w = vals.len();
+        let mut u = 0;
+        while u < w {
+            let i = s.obj[u];
+            let end = s.obj[u..].iter().position(|&o| o != i).map_or(w, |n| u + n);
             if i == NONE {
-                (*val, *id) = (self.background, 0);
-                continue;
+                vals[u..end].fill(self.background);
+                ids[u..end].fill(0);
+            } else {
+                let run = u..end;
+                self.shade_run(v, y, i as usize, planes[i as usize], &s.t, run, vals, ids);
             }
-            let p = &self.prepared[i as usize];
-            let hit = match planes[i as usize] {
-                Some(row) => {
-                    let (dl, t) = row.at(&p.origin, u);
-                    Hit {
-                        t,
-                        p: p.origin + dl * t,
-                        dl,
-                        face: 0,
-                    }
-                }
-                None => p
+            u = end;
+        }
+    }
+
+    /// Shades pixels `run` of row `v` (normalised y = `y`), whose nearest hit is on object `i`
+    /// at ray parameters `ts`: the hit the intersection found (a plane's from its stepped
+    /// direction and `ts`, which is the parameter it computed; other shapes' by intersecting
+    /// again), shaded as [`Prepared::shade_near_markers`] does.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn shade_run(
+        &self,
+        v: usize,
+        y: f64,
+        i: usize,
+        plane: Option<PlaneRow>,
+        ts: &[f64],
+        run: std::ops::Range<usize>,
+        vals: &mut [f32],
+        ids: &mut [u32],
+    ) {
+        let p = &self.prepared[i];
+        let markers = &self.markers[i];
+        let near = |u: usize| {
+            markers
+                .iter()
+                .any(|b| (b.v0..b.v1).contains(&v) && (b.u0..b.u1).contains(&u))
+        };
+        let Some(row) = plane else {
+            for u in run {
+                let hit = p
                     .intersect(&self.ray(u, y))
-                    .expect("the object hit this pixel's ray a moment ago"),
+                    .expect("the object hit this pixel's ray a moment ago");
+                vals[u] = p.shade_near_markers(&hit, near(u));
+                ids[u] = 8 * (i as u32 + 1) + hit.face as u32;
+            }
+            return;
+        };
+        ids[run.clone()].fill(8 * (i as u32 + 1));
+        let material = &p.object.material;
+        let o = p.origin;
+        for u in run {
+            let t = ts[u];
+            let dl = row.dir(u as f64);
+            let near = near(u);
+            vals[u] = if material.lambert || near {
+                let hit = Hit {
+                    t,
+                    p: o + dl * t,
+                    dl,
+                    face: 0,
+                };
+                p.shade_near_markers(&hit, near)
+            } else {
+                // what `shade_near_markers` gives an unlit plane away from markers
+                material.pattern.at(o.x + dl.x * t, o.y + dl.y * t)
             };
-            let near = self.markers[i as usize].iter().any(|b| inside(b, u));
-            *val = p.shade_near_markers(&hit, near);
-            *id = 8 * (i + 1) + hit.face as u32;
         }
     }
 }
 
 /// The hits of object `i`, the plane z = 0 of its local frame within `half_size`, on one row,
 /// pixels `u_start..u_start + ts.len()`: each replaces the pixel's nearest hit if nearer. The
-/// tests of [`Prepared::intersect`], without branches, with the direction stepped along the row.
+/// tests of [`Prepared::intersect`], with the direction stepped along the row, and selects
+/// instead of branches, so that the loop runs four pixels at a time with AVX2.
+#[inline(always)]
 fn plane_span(
     p: &Prepared,
     i: u32,
@@ -306,12 +403,16 @@ fn plane_span(
     let o = p.origin;
     let (hx, hy) = (half_size[0], half_size[1]);
     for (j, (t_best, obj)) in ts.iter_mut().zip(objs.iter_mut()).enumerate() {
-        let (dl, t) = row.at(&o, u_start + j);
+        // the pixel index as a float, through i32 (frames are far narrower than 2^31), which
+        // converts four at a time
+        let u = f64::from((u_start + j) as i32);
+        let dl = row.dir(u);
+        let t = -o.z / dl.z;
         let (x, y) = (o.x + dl.x * t, o.y + dl.y * t);
-        let hit = dl.z.abs() >= 1e-15 && t > NEAR && t < *t_best && x.abs() <= hx && y.abs() <= hy;
-        if hit {
-            (*t_best, *obj) = (t, i);
-        }
+        let hit =
+            (dl.z.abs() >= 1e-15) & (t > NEAR) & (t < *t_best) & (x.abs() <= hx) & (y.abs() <= hy);
+        *t_best = if hit { t } else { *t_best };
+        *obj = if hit { i } else { *obj };
     }
 }
 
@@ -445,12 +546,24 @@ mod tests {
                 lens: &lens,
                 background: 60.0,
                 boxes: None,
+                marker_boxes: None,
             };
             let scan = Scanline::new(&prepared, &k, 60.0);
+            let portable = Scanline::new(&prepared, &k, 60.0).portable();
             let mut scratch = RowScratch::new(w);
             let (mut vals, mut ids) = (vec![0f32; w], vec![0u32; w]);
+            let (mut vals_p, mut ids_p) = (vec![0f32; w], vec![0u32; w]);
             for v in 0..h {
                 scan.row(v, &mut vals, &mut ids, &mut scratch);
+                // the AVX2 build (where the CPU has it) gives the portable build's bits
+                portable.row(v, &mut vals_p, &mut ids_p, &mut scratch);
+                assert_eq!(ids, ids_p, "row {v}");
+                assert!(
+                    vals.iter()
+                        .zip(&vals_p)
+                        .all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "row {v}"
+                );
                 for u in 0..w {
                     let (g, id) = tracer.sample(u as f64, v as f64);
                     checked += 1;

@@ -40,7 +40,7 @@ impl Pattern {
     }
 
     /// Grey level at surface coordinates (s, t) in metres from the face centre.
-    #[inline]
+    #[inline(always)]
     pub fn at(&self, s: f64, t: f64) -> f32 {
         match self {
             Pattern::Uniform(g) => *g,

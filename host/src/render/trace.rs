@@ -168,16 +168,12 @@ impl<'a> Prepared<'a> {
         }
     }
 
-    /// Radiance (grey level) at a hit.
-    #[inline]
-    pub fn shade(&self, hit: &Hit) -> f32 {
-        self.shade_near_markers(hit, true)
-    }
-
-    /// [`Prepared::shade`]; with `near_markers` false, a marker board's markers are left out
-    /// (for a hit that the caller knows lies farther from every marker than its reach, where
-    /// they add nothing).
-    #[inline]
+    /// Radiance (grey level) at a hit. With `near_markers` false, a marker board's markers
+    /// are left out (for a hit that the caller knows lies farther from every marker than its
+    /// reach, where they add nothing). Always inlined: the scanline pass shades a run of
+    /// pixels of one object in a loop, where the shape's and material's branches are then
+    /// decided once.
+    #[inline(always)]
     pub fn shade_near_markers(&self, hit: &Hit, near_markers: bool) -> f32 {
         let m = &self.object.material;
         let (albedo, normal) = match &self.object.shape {

@@ -172,7 +172,9 @@ impl GreyImage {
     }
 
     /// Bilinear interpolation at real (u, v), replicating the border outside the image.
-    #[inline]
+    /// Always inlined: the renderer's row loops sample a texture per pixel, and the call cost
+    /// about as much as the interpolation.
+    #[inline(always)]
     pub fn sample(&self, u: f32, v: f32) -> f32 {
         let u0 = u.floor();
         let v0 = v.floor();
