@@ -7,7 +7,7 @@
 # Rows (figure / baseline = ratio):
 # - tracker: one feature, 25x25 template, 3 cells x 250 clones, against the exhaustive
 #   zero-mean NCC over an 80x80 ROI (the brute-force search it replaces), on this CPU's own path
-#   and on the portable path (VSERVO_NO_VNNI=1);
+#   and on the AVX2 path (VSERVO_NO_AVX512=1: what a CPU without AVX-512 runs);
 # - renderer: one 640x480 frame of each scene, against the camera's frame period (33.3 ms),
 #   and its radiance pass against the per-pixel tracer that pass replaces through a pinhole;
 # - chain: `vservo sim`'s simulated seconds per wall second (the real-time factor), against 1;
@@ -39,8 +39,8 @@ track="track 1 feature, template 25x25, 3 cells x 250 clones"
 ncc="exhaustive zero-mean NCC, 25x25 template over an 80x80 ROI"
 cargo bench -q -p vservo-vision --bench vision -- "${crit[@]}" "template 25x25, 3 cells|exhaustive" \
   >"$log/vision" 2>/dev/null
-VSERVO_NO_VNNI=1 cargo bench -q -p vservo-vision --bench vision -- "${crit[@]}" \
-  "template 25x25, 3 cells|exhaustive" >"$log/vision-portable" 2>/dev/null
+VSERVO_NO_AVX512=1 cargo bench -q -p vservo-vision --bench vision -- "${crit[@]}" \
+  "template 25x25, 3 cells|exhaustive" >"$log/vision-avx2" 2>/dev/null
 cargo bench -q -p host --bench render -- "${crit[@]}" "^(render|radiance|radiance-traced)/[a-z0-9-]+$" \
   >"$log/render" 2>/dev/null
 cargo bench -q -p host --bench control -- "${crit[@]}" "control_step" >"$log/control" 2>/dev/null
@@ -56,8 +56,8 @@ echo "| figure | value | baseline (same run) | ratio |"
 echo "|---|---|---|---|"
 t=$(ns_of "$log/vision" "$track"); n=$(ns_of "$log/vision" "$ncc")
 echo "| tracker, one feature-frame (this CPU's path) | $(us "$t") | exhaustive NCC $(us "$n") | $(ratio "$t" "$n") |"
-t=$(ns_of "$log/vision-portable" "$track"); n=$(ns_of "$log/vision-portable" "$ncc")
-echo "| tracker, one feature-frame (portable path) | $(us "$t") | exhaustive NCC $(us "$n") | $(ratio "$t" "$n") |"
+t=$(ns_of "$log/vision-avx2" "$track"); n=$(ns_of "$log/vision-avx2" "$ncc")
+echo "| tracker, one feature-frame (AVX2 path, no AVX-512) | $(us "$t") | exhaustive NCC $(us "$n") | $(ratio "$t" "$n") |"
 for scene in planar-translation planar-rotation scene-3d; do
   r=$(ns_of "$log/render" "render/$scene")
   if [ -n "$r" ]; then echo "| renderer, one 640×480 frame, $scene | $(ms "$r") | frame period 33.33 ms | $(ratio "$r" 33333333) |"; fi

@@ -12,9 +12,14 @@
 //! 32 floats, i.e. the 25x25 template, when the CPU has it).
 //!
 //! The tracker, which scores a few hundred scattered windows per frame rather than all of
-//! them, does without the integral images where the CPU has AVX-512 VNNI: [`ncc_many_int`]
-//! (whole grey levels and 14-bit templates, exact in integers) sums the window's statistics
-//! in the pass that loads it for the dot products ([`int_kernel_available`]).
+//! them, does without the integral images where the CPU has AVX-512 VNNI or AVX2:
+//! [`ncc_many_int`] (whole grey levels and 14-bit templates, exact in integers) sums the
+//! window's statistics in the pass that loads it for the dot products
+//! ([`int_kernel_available`]).
+//!
+//! Two environment variables take, on a machine that has the instructions, the path of one
+//! that has not (to reproduce what another machine runs): `VSERVO_NO_VNNI=1` (no AVX-512
+//! VNNI kernel) and `VSERVO_NO_AVX512=1` (no AVX-512 kernel at all: what an AVX2-only CPU runs).
 
 mod histogram;
 mod measures;
@@ -33,3 +38,18 @@ pub use ncc::{
 };
 pub use ncc_int::{int_kernel_available, ncc_many_int, quantise_row, NccTemplateInt, QuantRegion};
 pub use search::{ncc_search, Match};
+
+/// Whether the AVX-512F kernels may run: the CPU has AVX-512F and `VSERVO_NO_AVX512` is unset
+/// (or `0`).
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn avx512_enabled() -> bool {
+    static ENABLED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ENABLED.get_or_init(|| {
+        !env_flag("VSERVO_NO_AVX512") && std::arch::is_x86_feature_detected!("avx512f")
+    })
+}
+
+/// Whether environment variable `name` is set to something other than `0`.
+pub(crate) fn env_flag(name: &str) -> bool {
+    std::env::var_os(name).is_some_and(|v| v != "0")
+}

@@ -177,7 +177,7 @@ pub fn ncc_many(
         let mut dots = [0.0f32; 4];
         let mut done = false;
         #[cfg(target_arch = "x86_64")]
-        if padded_fits && stride == 32 && std::arch::is_x86_feature_detected!("avx512f") {
+        if padded_fits && stride == 32 && super::avx512_enabled() {
             let img = &data[start..];
             let t = |k: usize| group[k.min(group.len() - 1)].data.as_slice();
             // SAFETY: the CPU supports AVX-512F; the bounds are asserted inside.

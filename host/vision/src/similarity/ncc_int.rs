@@ -4,7 +4,7 @@
 
 use super::ncc::NccTemplate;
 #[cfg(target_arch = "x86_64")]
-use super::simd::{int_dots_avx512, quantise_avx512};
+use super::simd::{int_dots_avx2, int_dots_avx512, quantise_avx2, quantise_avx512};
 use crate::image::GreyImage;
 
 /// A grey-level window region quantised to whole grey levels (`u8`), for [`ncc_many_int`].
@@ -54,20 +54,25 @@ impl QuantRegion {
     }
 }
 
-/// `out[i]` = `row[i]` rounded half up to a whole grey level in [0, 255] (AVX-512 when the
-/// CPU has it: the scalar loop was a tenth of the tracker's time).
+/// `out[i]` = `row[i]` rounded half up to a whole grey level in [0, 255] (AVX-512 or AVX2 when
+/// the CPU has it: the scalar loop was a tenth of the tracker's time).
 pub fn quantise_row(row: &[f32], out: &mut [u8]) {
     assert_eq!(row.len(), out.len());
     let mut done = 0;
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
+    if super::avx512_enabled() {
         // SAFETY: the CPU supports the feature the function is compiled for.
         done = unsafe { quantise_avx512(row, out) };
+    } else if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: as above.
+        unsafe { quantise_avx2(row, out) };
+        return;
     }
     quantise_portable(&row[done..], &mut out[done..]);
 }
 
 /// Portable [`quantise_row`].
+#[inline(always)]
 pub(super) fn quantise_portable(row: &[f32], out: &mut [u8]) {
     for (o, &p) in out.iter_mut().zip(row) {
         // the float-to-int cast saturates to [0, 255] (and takes NaN to 0)
@@ -187,59 +192,85 @@ pub fn ncc_many_int(
     }
 }
 
-/// Whether [`ncc_many_int`] has its AVX-512 VNNI kernel on this CPU. Without it the portable
-/// integer loop is slower than the integral images with [`ncc_many`] (AVX2), which the
-/// tracker then uses. `VSERVO_NO_VNNI=1` in the environment takes the path of a CPU without
-/// it (to reproduce, on a machine that has it, what another machine runs).
-pub fn int_kernel_available() -> bool {
-    static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *AVAILABLE.get_or_init(|| {
-        if std::env::var_os("VSERVO_NO_VNNI").is_some_and(|v| v != "0") {
-            return false;
-        }
+/// The SIMD kernels of [`int_dots`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum IntKernel {
+    /// AVX-512 VNNI (`vpdpwssd`, 32 multiply-adds per instruction).
+    Vnni,
+    /// AVX2 (`vpmaddwd` and an addition, 16 per two instructions).
+    Avx2,
+}
+
+/// [`int_dots`]'s kernel on this CPU: VNNI where it has it, else AVX2 (`VSERVO_NO_VNNI=1` or
+/// `VSERVO_NO_AVX512=1` in the environment: AVX2, as on a CPU without VNNI).
+fn int_kernel() -> Option<IntKernel> {
+    static KERNEL: std::sync::OnceLock<Option<IntKernel>> = std::sync::OnceLock::new();
+    *KERNEL.get_or_init(|| {
         #[cfg(target_arch = "x86_64")]
         {
-            std::arch::is_x86_feature_detected!("avx512f")
-                && std::arch::is_x86_feature_detected!("avx512bw")
-                && std::arch::is_x86_feature_detected!("avx512vnni")
+            use std::arch::is_x86_feature_detected as has;
+            let vnni = has!("avx512bw") && has!("avx512vnni");
+            if vnni && super::avx512_enabled() && !super::env_flag("VSERVO_NO_VNNI") {
+                return Some(IntKernel::Vnni);
+            }
+            if has!("avx2") {
+                return Some(IntKernel::Avx2);
+            }
         }
-        #[cfg(not(target_arch = "x86_64"))]
-        false
+        None
     })
 }
 
-/// [`ncc_many_int`]'s dot products and window sums, with AVX-512 VNNI when the CPU has it.
+/// Whether [`ncc_many_int`] has a SIMD kernel on this CPU (AVX-512 VNNI or AVX2). Without one
+/// the portable integer loop is slower than the integral images with [`ncc_many`], which the
+/// tracker then uses.
+pub fn int_kernel_available() -> bool {
+    int_kernel().is_some()
+}
+
+/// [`ncc_many_int`]'s dot products and window sums, with this CPU's kernel ([`int_kernel`]).
 pub(super) fn int_dots(
     templates: &[&NccTemplateInt],
     size: usize,
     window: &[u8],
     stride: usize,
 ) -> ([i32; 4], i32, i32) {
-    #[cfg(target_arch = "x86_64")]
-    if int_kernel_available() {
-        let t = |k: usize| templates[k.min(templates.len() - 1)].values();
-        let mut dots = [0i32; 4];
-        // SAFETY: the CPU supports the features; the bounds are asserted inside.
-        let (s, q) = unsafe {
-            match templates.len() {
-                1 => widen_int(&mut dots, int_dots_avx512([t(0)], size, window, stride)),
-                2 => widen_int(
-                    &mut dots,
-                    int_dots_avx512([t(0), t(1)], size, window, stride),
-                ),
-                3 => widen_int(
-                    &mut dots,
-                    int_dots_avx512([t(0), t(1), t(2)], size, window, stride),
-                ),
-                _ => widen_int(
-                    &mut dots,
-                    int_dots_avx512([t(0), t(1), t(2), t(3)], size, window, stride),
-                ),
+    match int_kernel() {
+        #[cfg(target_arch = "x86_64")]
+        Some(kernel) => int_dots_with(kernel, templates, size, window, stride),
+        _ => int_dots_portable(templates, size, window, stride),
+    }
+}
+
+/// [`int_dots`] with `kernel`, which the CPU must have.
+#[cfg(target_arch = "x86_64")]
+pub(super) fn int_dots_with(
+    kernel: IntKernel,
+    templates: &[&NccTemplateInt],
+    size: usize,
+    window: &[u8],
+    stride: usize,
+) -> ([i32; 4], i32, i32) {
+    let t = |k: usize| templates[k.min(templates.len() - 1)].values();
+    let mut dots = [0i32; 4];
+    macro_rules! kernel {
+        ($($k:expr),+) => {
+            // SAFETY: the caller checked the CPU's features; the bounds are asserted inside.
+            unsafe {
+                match kernel {
+                    IntKernel::Vnni => widen_int(&mut dots, int_dots_avx512([$(t($k)),+], size, window, stride)),
+                    IntKernel::Avx2 => widen_int(&mut dots, int_dots_avx2([$(t($k)),+], size, window, stride)),
+                }
             }
         };
-        return (dots, s, q);
     }
-    int_dots_portable(templates, size, window, stride)
+    let (s, q) = match templates.len() {
+        1 => kernel!(0),
+        2 => kernel!(0, 1),
+        3 => kernel!(0, 1, 2),
+        _ => kernel!(0, 1, 2, 3),
+    };
+    (dots, s, q)
 }
 
 fn widen_int<const K: usize>(dots: &mut [i32; 4], (d, s, q): ([i32; K], i32, i32)) -> (i32, i32) {

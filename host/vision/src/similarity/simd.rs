@@ -1,4 +1,4 @@
-//! The x86-64 SIMD kernels (AVX2 + FMA, AVX-512F, AVX-512 VNNI). Each is `unsafe` because it
+//! The x86-64 SIMD kernels (AVX2, AVX2 + FMA, AVX-512F, AVX-512 VNNI). Each is `unsafe` because it
 //! is compiled for CPU features the caller must have checked at run time; the portable
 //! versions beside their callers give the same results (the tests compare them).
 
@@ -74,6 +74,74 @@ pub(super) unsafe fn int_dots_avx512<const K: usize>(
     }
     let reduce = |a: [__m512i; 2]| _mm512_reduce_add_epi32(_mm512_add_epi32(a[0], a[1]));
     (acc.map(reduce), reduce(sum), reduce(sq))
+}
+
+/// AVX2 kernel of [`int_dots`], for CPUs without AVX-512 VNNI: per window row, 32 grey levels
+/// (the bytes past the window's width zeroed) widened to two halves of 16 `i16`, and
+/// `vpmaddwd` (pairs of `i16` products summed into `i32`) into one accumulator per quantity.
+/// Two instructions for 16 multiply-adds where VNNI needs one for 32; the sums are the same
+/// integers, so the result is the VNNI kernel's and the portable loop's to the bit.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn int_dots_avx2<const K: usize>(
+    t: [&[i16]; K],
+    size: usize,
+    img: &[u8],
+    stride: usize,
+) -> ([i32; K], i32, i32) {
+    use std::arch::x86_64::*;
+    // every load below stays inside these bounds
+    assert!((1..=32).contains(&size));
+    assert!(t.iter().all(|t| t.len() >= size * 32));
+    assert!(img.len() >= (size - 1) * stride + 32);
+    let mut keep = [0u8; 32];
+    keep[..size].fill(0xFF);
+    // SAFETY: `keep` holds 32 bytes.
+    let keep = unsafe { _mm256_loadu_si256(keep.as_ptr().cast()) };
+    let ones = _mm256_set1_epi16(1);
+    let zero = _mm256_setzero_si256();
+    let (mut acc, mut sum, mut sq) = ([zero; K], zero, zero);
+    let ip = img.as_ptr();
+    let tp = t.map(|t| t.as_ptr());
+    for r in 0..size {
+        // SAFETY: r * stride + 32 <= img.len() and r * 32 + 32 <= t.len(), asserted above.
+        unsafe {
+            let p8 = _mm256_and_si256(_mm256_loadu_si256(ip.add(r * stride).cast()), keep);
+            let lo = _mm256_cvtepu8_epi16(_mm256_castsi256_si128(p8));
+            let hi = _mm256_cvtepu8_epi16(_mm256_extracti128_si256::<1>(p8));
+            sum = _mm256_add_epi32(
+                sum,
+                _mm256_add_epi32(_mm256_madd_epi16(lo, ones), _mm256_madd_epi16(hi, ones)),
+            );
+            sq = _mm256_add_epi32(
+                sq,
+                _mm256_add_epi32(_mm256_madd_epi16(lo, lo), _mm256_madd_epi16(hi, hi)),
+            );
+            for k in 0..K {
+                let t_lo = _mm256_loadu_si256(tp[k].add(r * 32).cast());
+                let t_hi = _mm256_loadu_si256(tp[k].add(r * 32 + 16).cast());
+                acc[k] = _mm256_add_epi32(
+                    acc[k],
+                    _mm256_add_epi32(_mm256_madd_epi16(lo, t_lo), _mm256_madd_epi16(hi, t_hi)),
+                );
+            }
+        }
+    }
+    let reduce = |a: __m256i| {
+        let mut lanes = [0i32; 8];
+        // SAFETY: lanes holds 8 i32.
+        unsafe { _mm256_storeu_si256(lanes.as_mut_ptr().cast(), a) };
+        lanes.iter().fold(0i32, |s, &x| s.wrapping_add(x))
+    };
+    (acc.map(reduce), reduce(sum), reduce(sq))
+}
+
+/// [`quantise_row`] built for AVX2, where the compiler turns the saturating cast into vector
+/// code (the same function, so the same bytes).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn quantise_avx2(row: &[f32], out: &mut [u8]) {
+    super::ncc_int::quantise_portable(row, out)
 }
 
 /// AVX-512F kernel of [`ncc_many`] for rows of 32 floats (templates of 17 to 32 px): K

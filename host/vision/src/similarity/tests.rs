@@ -1,4 +1,6 @@
 use super::ncc_int::{int_dots, int_dots_portable, quantise_portable};
+#[cfg(target_arch = "x86_64")]
+use super::ncc_int::{int_dots_with, IntKernel};
 use crate::image::GreyImage;
 use crate::integral::Integral;
 
@@ -78,8 +80,19 @@ fn scoring_several_templates_at_once_equals_scoring_each() {
     }
 }
 
+/// The integer kernels this CPU can run.
+#[cfg(target_arch = "x86_64")]
+fn simd_kernels() -> Vec<IntKernel> {
+    use std::arch::is_x86_feature_detected as has;
+    let vnni = has!("avx512f") && has!("avx512bw") && has!("avx512vnni");
+    [(IntKernel::Vnni, vnni), (IntKernel::Avx2, has!("avx2"))]
+        .into_iter()
+        .filter_map(|(k, ok)| ok.then_some(k))
+        .collect()
+}
+
 #[test]
-fn integer_ncc_is_exact_on_both_paths_and_close_to_float_ncc() {
+fn integer_ncc_is_exact_on_every_path_and_close_to_float_ncc() {
     let img = texture(90, 60);
     let ii = Integral::new(&img);
     let mut region = QuantRegion::default();
@@ -93,11 +106,21 @@ fn integer_ncc_is_exact_on_both_paths_and_close_to_float_ncc() {
         for (u, v) in [(11isize, 9isize), (90 - size as isize, 60 - size as isize)] {
             let window = region.window(u, v, size);
             for k in 1..=refs.len() {
+                let portable = int_dots_portable(&refs[..k], size, window, region.stride);
                 assert_eq!(
                     int_dots(&refs[..k], size, window, region.stride),
-                    int_dots_portable(&refs[..k], size, window, region.stride),
+                    portable,
                     "size {size} k {k}"
                 );
+                // every SIMD kernel this CPU has, whichever `int_dots` chose
+                #[cfg(target_arch = "x86_64")]
+                for kernel in simd_kernels() {
+                    assert_eq!(
+                        int_dots_with(kernel, &refs[..k], size, window, region.stride),
+                        portable,
+                        "{kernel:?} size {size} k {k}"
+                    );
+                }
                 let mut out = vec![9.0f32; k];
                 ncc_many_int(&refs[..k], &region, u, v, &mut out);
                 for (t, &got) in ts.iter().zip(&out) {
@@ -134,6 +157,13 @@ fn vector_quantisation_equals_the_scalar_cast() {
     quantise_row(&row, &mut fast);
     quantise_portable(&row, &mut slow);
     assert_eq!(fast, slow);
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        let mut avx2 = vec![0u8; 53];
+        // SAFETY: the CPU has AVX2.
+        unsafe { super::simd::quantise_avx2(&row, &mut avx2) };
+        assert_eq!(avx2, slow);
+    }
     assert_eq!(&slow[..6], &[0, 0, 255, 255, 0, 25]);
 }
 
