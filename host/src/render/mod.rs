@@ -158,7 +158,11 @@ fn radiance_with(
     // pass 1: one ray per pixel centre, remembering which surface it hit; through a pinhole
     // a row at a time ([`scanline`]), through a lens pixel by pixel
     let mut value = vec![0f32; w * h];
-    let mut id = vec![0u32; w * h];
+    // pass 1 writes every id, so the buffer of the last frame on this thread will do: a fresh
+    // one cost a page fault per 4 KiB touched (a frame rendered on this thread inside this
+    // one's parallel loop finds it taken, and starts an empty one)
+    let mut id = ID_BUFFER.take();
+    id.resize(w * h, 0);
     let rows = value
         .par_chunks_mut(w)
         .zip(id.par_chunks_mut(w))
@@ -208,7 +212,13 @@ fn radiance_with(
             }
         });
     }
+    ID_BUFFER.set(id);
     GreyImage::from_vec(w, h, value).expect("w * h values")
+}
+
+thread_local! {
+    /// Pass 1's surface ids, kept between frames rendered on this thread ([`radiance_with`]).
+    static ID_BUFFER: std::cell::Cell<Vec<u32>> = const { std::cell::Cell::new(Vec::new()) };
 }
 
 /// Casts camera rays.

@@ -28,9 +28,11 @@
 
 use nalgebra::Vector3;
 
-use super::scene::Shape;
+use super::scene::{Pattern, Shape};
 use super::trace::{marker_reach, Hit, Prepared, NEAR};
 use crate::robot::camera::Intrinsics;
+#[cfg(target_arch = "x86_64")]
+use crate::vision::GreyImage;
 
 /// The pixels an object can cover: rows `v0..v1`, columns `u0..u1` (exclusive ends).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -366,6 +368,28 @@ impl<'a, 'b> Scanline<'a, 'b> {
         ids[run.clone()].fill(8 * (i as u32 + 1));
         let material = &p.object.material;
         let o = p.origin;
+        let mut run = run;
+        #[cfg(target_arch = "x86_64")]
+        if let (
+            true,
+            false,
+            true,
+            Pattern::Texture {
+                image,
+                texels_per_metre,
+            },
+        ) = (
+            self.avx2,
+            material.lambert,
+            markers.is_empty(),
+            &material.pattern,
+        ) {
+            // SAFETY: `avx2` is set only where the CPU has AVX2 (`Scanline::new`)
+            let done = unsafe {
+                texture_run_avx2(image, *texels_per_metre, &o, &row, ts, run.clone(), vals)
+            };
+            run.start += done;
+        }
         for u in run {
             let t = ts[u];
             let dl = row.dir(u as f64);
@@ -384,6 +408,93 @@ impl<'a, 'b> Scanline<'a, 'b> {
             };
         }
     }
+}
+
+/// An unlit textured plane's pixels `run` (no markers), four at a time: what the scalar loop
+/// of [`Scanline::shade_run`] and [`Pattern::at`] compute, lane by lane with the same
+/// operations in the same order (the f64 hit, its texel coordinates rounded to f32, the
+/// bilinear blend of [`GreyImage::sample`] with gathered texels), so the same bits. Four
+/// pixels whose 2x2 texels are not all inside the texture go to `GreyImage::sample` (its
+/// border rule). Returns how many pixels it shaded, from the start of `run` (a multiple of 4).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn texture_run_avx2(
+    image: &GreyImage,
+    tpm: f64,
+    o: &Vector3<f64>,
+    row: &PlaneRow,
+    ts: &[f64],
+    run: std::ops::Range<usize>,
+    vals: &mut [f32],
+) -> usize {
+    use std::arch::x86_64::*;
+    let (w, h) = (image.width(), image.height());
+    let n = run.len() / 4 * 4;
+    // every index below stays inside these bounds
+    assert!(run.start + n <= ts.len() && run.start + n <= vals.len());
+    if w < 2 || h < 2 || w * h > i32::MAX as usize {
+        return 0;
+    }
+    let data = image.data().as_ptr();
+    let cu = _mm256_set1_pd((w as f64 - 1.0) * 0.5);
+    let cv = _mm256_set1_pd((h as f64 - 1.0) * 0.5);
+    let tpm = _mm256_set1_pd(tpm);
+    let (bx, by) = (_mm256_set1_pd(row.base.x), _mm256_set1_pd(row.base.y));
+    let (sx, sy) = (_mm256_set1_pd(row.step.x), _mm256_set1_pd(row.step.y));
+    let (ox, oy) = (_mm256_set1_pd(o.x), _mm256_set1_pd(o.y));
+    let lanes = _mm256_set_pd(3.0, 2.0, 1.0, 0.0);
+    let (wi, below) = (_mm_set1_epi32(w as i32), _mm_set1_epi32(-1));
+    let (last_u, last_v) = (_mm_set1_epi32(w as i32 - 1), _mm_set1_epi32(h as i32 - 1));
+    for u in (run.start..run.start + n).step_by(4) {
+        // SAFETY: u + 4 <= run.start + n, within `ts` and `vals` (asserted); a gathered index
+        // is (iv w + iu) + {0, 1, w, w + 1} with 0 <= iu < w - 1 and 0 <= iv < h - 1 (checked
+        // before the gathers), so inside the texture's w h texels.
+        unsafe {
+            let uf = _mm256_add_pd(_mm256_set1_pd(u as f64), lanes);
+            let t = _mm256_loadu_pd(ts.as_ptr().add(u));
+            // dl = base + step u; hit = o + dl t; texel = hit tpm + centre
+            let x = _mm256_add_pd(
+                ox,
+                _mm256_mul_pd(_mm256_add_pd(bx, _mm256_mul_pd(sx, uf)), t),
+            );
+            let y = _mm256_add_pd(
+                oy,
+                _mm256_mul_pd(_mm256_add_pd(by, _mm256_mul_pd(sy, uf)), t),
+            );
+            let su = _mm256_cvtpd_ps(_mm256_add_pd(_mm256_mul_pd(x, tpm), cu));
+            let sv = _mm256_cvtpd_ps(_mm256_add_pd(_mm256_mul_pd(y, tpm), cv));
+            let (fl_u, fl_v) = (_mm_floor_ps(su), _mm_floor_ps(sv));
+            // out of i32's range (and NaN) converts to i32::MIN, which fails the test below
+            let (iu, iv) = (_mm_cvttps_epi32(fl_u), _mm_cvttps_epi32(fl_v));
+            let inside = _mm_and_si128(
+                _mm_and_si128(_mm_cmpgt_epi32(iu, below), _mm_cmpgt_epi32(last_u, iu)),
+                _mm_and_si128(_mm_cmpgt_epi32(iv, below), _mm_cmpgt_epi32(last_v, iv)),
+            );
+            let out = vals.as_mut_ptr().add(u);
+            if _mm_movemask_ps(_mm_castsi128_ps(inside)) != 0xF {
+                let (mut a, mut b) = ([0f32; 4], [0f32; 4]);
+                _mm_storeu_ps(a.as_mut_ptr(), su);
+                _mm_storeu_ps(b.as_mut_ptr(), sv);
+                for k in 0..4 {
+                    *out.add(k) = image.sample(a[k], b[k]);
+                }
+                continue;
+            }
+            let (fu, fv) = (_mm_sub_ps(su, fl_u), _mm_sub_ps(sv, fl_v));
+            let idx = _mm_add_epi32(_mm_mullo_epi32(iv, wi), iu);
+            let p00 = _mm_i32gather_ps::<4>(data, idx);
+            let p10 = _mm_i32gather_ps::<4>(data.add(1), idx);
+            let p01 = _mm_i32gather_ps::<4>(data.add(w), idx);
+            let p11 = _mm_i32gather_ps::<4>(data.add(w + 1), idx);
+            let top = _mm_add_ps(p00, _mm_mul_ps(fu, _mm_sub_ps(p10, p00)));
+            let bottom = _mm_add_ps(p01, _mm_mul_ps(fu, _mm_sub_ps(p11, p01)));
+            _mm_storeu_ps(
+                out,
+                _mm_add_ps(top, _mm_mul_ps(fv, _mm_sub_ps(bottom, top))),
+            );
+        }
+    }
+    n
 }
 
 /// The hits of object `i`, the plane z = 0 of its local frame within `half_size`, on one row,

@@ -81,7 +81,9 @@ impl<'a> Prepared<'a> {
     }
 
     /// The nearest intersection of the ray along `d` (ray frame) in front of the origin.
-    #[inline]
+    /// Always inlined: returned through memory, the hit was copied out right after it was
+    /// stored, and that stall was a quarter of the edge pass's time.
+    #[inline(always)]
     pub fn intersect(&self, d: &Vector3<f64>) -> Option<Hit> {
         let o = self.origin;
         let dl = self.rot_t * d;
