@@ -372,23 +372,41 @@ impl<'a, 'b> Scanline<'a, 'b> {
         #[cfg(target_arch = "x86_64")]
         if let (
             true,
-            false,
             true,
             Pattern::Texture {
                 image,
                 texels_per_metre,
             },
-        ) = (
-            self.avx2,
-            material.lambert,
-            markers.is_empty(),
-            &material.pattern,
-        ) {
-            // SAFETY: `avx2` is set only where the CPU has AVX2 (`Scanline::new`)
-            let done = unsafe {
-                texture_run_avx2(image, *texels_per_metre, &o, &row, ts, run.clone(), vals)
+        ) = (self.avx2, markers.is_empty(), &material.pattern)
+        {
+            // a lit plane's normal faces the camera, (0, 0, -sign dl.z): dl.z is affine in u
+            // and rounding keeps it monotone, so one sign at both ends of the run is the sign
+            // all along it, and the Lambert factor is one number
+            let dz = |u: usize| row.dir(u as f64).z;
+            let (a, b) = (dz(run.start), dz(run.end.max(run.start + 1) - 1));
+            let gain = if !material.lambert {
+                Some(None)
+            } else if a.signum() == b.signum() && a != 0.0 && b != 0.0 {
+                Some(Some(p.lambert(&Vector3::new(0.0, 0.0, -a.signum()))))
+            } else {
+                None
             };
-            run.start += done;
+            if let Some(gain) = gain {
+                // SAFETY: `avx2` is set only where the CPU has AVX2 (`Scanline::new`)
+                let done = unsafe {
+                    texture_run_avx2(
+                        image,
+                        *texels_per_metre,
+                        gain,
+                        &o,
+                        &row,
+                        ts,
+                        run.clone(),
+                        vals,
+                    )
+                };
+                run.start += done;
+            }
         }
         for u in run {
             let t = ts[u];
@@ -410,17 +428,20 @@ impl<'a, 'b> Scanline<'a, 'b> {
     }
 }
 
-/// An unlit textured plane's pixels `run` (no markers), four at a time: what the scalar loop
-/// of [`Scanline::shade_run`] and [`Pattern::at`] compute, lane by lane with the same
-/// operations in the same order (the f64 hit, its texel coordinates rounded to f32, the
-/// bilinear blend of [`GreyImage::sample`] with gathered texels), so the same bits. Four
-/// pixels whose 2x2 texels are not all inside the texture go to `GreyImage::sample` (its
-/// border rule). Returns how many pixels it shaded, from the start of `run` (a multiple of 4).
+/// A textured plane's pixels `run` (no markers), four at a time: what the scalar loop of
+/// [`Scanline::shade_run`] and [`Pattern::at`] compute, lane by lane with the same operations
+/// in the same order (the f64 hit, its texel coordinates rounded to f32, the bilinear blend of
+/// [`GreyImage::sample`] with gathered texels, times the Lambert factor `gain` of a lit
+/// plane), so the same bits. Four pixels whose 2x2 texels are not all inside the texture go to
+/// `GreyImage::sample` (its border rule). Returns how many pixels it shaded, from the start of
+/// `run` (a multiple of 4).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
 unsafe fn texture_run_avx2(
     image: &GreyImage,
     tpm: f64,
+    gain: Option<f32>,
     o: &Vector3<f64>,
     row: &PlaneRow,
     ts: &[f64],
@@ -476,7 +497,8 @@ unsafe fn texture_run_avx2(
                 _mm_storeu_ps(a.as_mut_ptr(), su);
                 _mm_storeu_ps(b.as_mut_ptr(), sv);
                 for k in 0..4 {
-                    *out.add(k) = image.sample(a[k], b[k]);
+                    let albedo = image.sample(a[k], b[k]);
+                    *out.add(k) = gain.map_or(albedo, |g| albedo * g);
                 }
                 continue;
             }
@@ -488,9 +510,10 @@ unsafe fn texture_run_avx2(
             let p11 = _mm_i32gather_ps::<4>(data.add(w + 1), idx);
             let top = _mm_add_ps(p00, _mm_mul_ps(fu, _mm_sub_ps(p10, p00)));
             let bottom = _mm_add_ps(p01, _mm_mul_ps(fu, _mm_sub_ps(p11, p01)));
+            let albedo = _mm_add_ps(top, _mm_mul_ps(fv, _mm_sub_ps(bottom, top)));
             _mm_storeu_ps(
                 out,
-                _mm_add_ps(top, _mm_mul_ps(fv, _mm_sub_ps(bottom, top))),
+                gain.map_or(albedo, |g| _mm_mul_ps(albedo, _mm_set1_ps(g))),
             );
         }
     }
@@ -553,7 +576,8 @@ mod tests {
         Pattern::covering(img, 0.4)
     }
 
-    /// A table, a tilted marker board over it, two boxes (one lit), a ball, and a steep plate.
+    /// A table, a tilted marker board over it, two boxes (one lit), a ball, a steep plate and a
+    /// lit textured poster.
     fn scene() -> Scene {
         let mut s = Scene::new();
         s.push(object(
@@ -619,6 +643,19 @@ mod tests {
             Isometry3::from_parts(
                 Translation3::new(-0.08, -0.2, 0.3),
                 UnitQuaternion::from_euler_angles(0.0, 1.2, 0.0),
+            ),
+        ));
+        s.push(object(
+            Shape::Quad {
+                half_size: [0.1, 0.07],
+            },
+            Material {
+                pattern: texture(128, 4),
+                lambert: true,
+            },
+            Isometry3::from_parts(
+                Translation3::new(-0.18, 0.02, 0.03),
+                UnitQuaternion::from_euler_angles(0.25, 0.4, 0.1),
             ),
         ));
         s
@@ -692,7 +729,7 @@ mod tests {
             }
         }
         // every object and the background were in view somewhere
-        assert_eq!(seen, (0..=6).collect(), "{seen:?}");
+        assert_eq!(seen, (0..=7).collect(), "{seen:?}");
         eprintln!("{other_surface} of {checked} pixels see another surface");
         assert!(
             other_surface * 10_000 <= checked,

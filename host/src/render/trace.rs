@@ -201,11 +201,18 @@ impl<'a> Prepared<'a> {
             Shape::Sphere { radius } => (m.pattern.at(hit.p.x, hit.p.y), hit.p / *radius),
         };
         if m.lambert {
-            let lit = normal.dot(&self.light).max(0.0) as f32;
-            albedo * (self.ambient + (1.0 - self.ambient) * lit)
+            albedo * self.lambert(&normal)
         } else {
             albedo
         }
+    }
+
+    /// The Lambert factor of a lit surface of normal `normal` (local frame): ambient plus the
+    /// rest times the cosine to the light, clamped at 0.
+    #[inline(always)]
+    pub fn lambert(&self, normal: &Vector3<f64>) -> f32 {
+        let lit = normal.dot(&self.light).max(0.0) as f32;
+        self.ambient + (1.0 - self.ambient) * lit
     }
 
     /// d(local hit)/d(pixel) along u and v on the plane z = 0: t (a - dl a_z / dl_z).
