@@ -27,6 +27,15 @@ pub(super) unsafe fn quantise_avx512(row: &[f32], out: &mut [u8]) -> usize {
     n
 }
 
+/// The bounds every load of the integer kernels stays inside: a window of `size` rows (1 to 32)
+/// read 32 bytes at a time at `stride`, and `size` template rows of 32 values.
+#[cfg(target_arch = "x86_64")]
+fn assert_int_bounds<const K: usize>(t: &[&[i16]; K], size: usize, img: &[u8], stride: usize) {
+    assert!((1..=32).contains(&size));
+    assert!(t.iter().all(|t| t.len() >= size * 32));
+    assert!(img.len() >= (size - 1) * stride + 32);
+}
+
 /// AVX-512 kernel of [`int_dots`]: per window row, 32 grey levels widened to `i16` (masked
 /// to the window's width) and `vpdpwssd` into two accumulators per quantity (row parity).
 #[cfg(target_arch = "x86_64")]
@@ -38,10 +47,7 @@ pub(super) unsafe fn int_dots_avx512<const K: usize>(
     stride: usize,
 ) -> ([i32; K], i32, i32) {
     use std::arch::x86_64::*;
-    // every load below stays inside these bounds
-    assert!((1..=32).contains(&size));
-    assert!(t.iter().all(|t| t.len() >= size * 32));
-    assert!(img.len() >= (size - 1) * stride + 32);
+    assert_int_bounds(&t, size, img, stride);
     let mask: __mmask32 = (u64::MAX >> (64 - size)) as u32;
     let ones = _mm512_set1_epi16(1);
     let zero = _mm512_setzero_si512();
@@ -90,10 +96,7 @@ pub(super) unsafe fn int_dots_avx2<const K: usize>(
     stride: usize,
 ) -> ([i32; K], i32, i32) {
     use std::arch::x86_64::*;
-    // every load below stays inside these bounds
-    assert!((1..=32).contains(&size));
-    assert!(t.iter().all(|t| t.len() >= size * 32));
-    assert!(img.len() >= (size - 1) * stride + 32);
+    assert_int_bounds(&t, size, img, stride);
     let mut keep = [0u8; 32];
     keep[..size].fill(0xFF);
     // SAFETY: `keep` holds 32 bytes.
