@@ -236,15 +236,19 @@ pub(super) fn int_dots(
     stride: usize,
 ) -> ([i32; 4], i32, i32) {
     match int_kernel() {
+        // SAFETY: `int_kernel` names only a kernel whose features the CPU has.
         #[cfg(target_arch = "x86_64")]
-        Some(kernel) => int_dots_with(kernel, templates, size, window, stride),
+        Some(kernel) => unsafe { int_dots_with(kernel, templates, size, window, stride) },
         _ => int_dots_portable(templates, size, window, stride),
     }
 }
 
-/// [`int_dots`] with `kernel`, which the CPU must have.
+/// [`int_dots`] with `kernel`.
+///
+/// # Safety
+/// The CPU must have the features of `kernel` (AVX-512F, BW and VNNI; or AVX2).
 #[cfg(target_arch = "x86_64")]
-pub(super) fn int_dots_with(
+pub(super) unsafe fn int_dots_with(
     kernel: IntKernel,
     templates: &[&NccTemplateInt],
     size: usize,
@@ -255,7 +259,7 @@ pub(super) fn int_dots_with(
     let mut dots = [0i32; 4];
     macro_rules! kernel {
         ($($k:expr),+) => {
-            // SAFETY: the caller checked the CPU's features; the bounds are asserted inside.
+            // SAFETY: the caller guarantees the CPU's features; the bounds are asserted inside.
             unsafe {
                 match kernel {
                     IntKernel::Vnni => widen_int(&mut dots, int_dots_avx512([$(t($k)),+], size, window, stride)),

@@ -115,11 +115,10 @@ fn integer_ncc_is_exact_on_every_path_and_close_to_float_ncc() {
                 // every SIMD kernel this CPU has, whichever `int_dots` chose
                 #[cfg(target_arch = "x86_64")]
                 for kernel in simd_kernels() {
-                    assert_eq!(
-                        int_dots_with(kernel, &refs[..k], size, window, region.stride),
-                        portable,
-                        "{kernel:?} size {size} k {k}"
-                    );
+                    // SAFETY: `simd_kernels` lists only kernels this CPU has.
+                    let got =
+                        unsafe { int_dots_with(kernel, &refs[..k], size, window, region.stride) };
+                    assert_eq!(got, portable, "{kernel:?} size {size} k {k}");
                 }
                 let mut out = vec![9.0f32; k];
                 ncc_many_int(&refs[..k], &region, u, v, &mut out);
