@@ -142,8 +142,7 @@ fn radiance_with(
         return GreyImage::new(w, h, bg);
     }
     let prepared = Prepared::with_steps(scene, camera_pose, k.fx, k.fy);
-    // through a pinhole, the scanline pass, whose screen boxes (the pixels each object can
-    // cover) also spare the edge pass's sub-samples the objects that cannot be there
+    // through a pinhole, the scanline pass (which also casts the edge pass's sub-samples)
     let scan = (lens.is_zero() && first == FirstPass::Fastest)
         .then(|| scanline::Scanline::new(&prepared, k, bg));
     let tracer = Tracer {
@@ -151,8 +150,6 @@ fn radiance_with(
         k,
         lens,
         background: bg,
-        boxes: scan.as_ref().map(|s| s.boxes()),
-        marker_boxes: scan.as_ref().map(|s| s.marker_boxes()),
     };
 
     // pass 1: one ray per pixel centre, remembering which surface it hit; through a pinhole
@@ -192,6 +189,12 @@ fn radiance_with(
             if row == up && row == down && row.windows(2).all(|p| p[0] == p[1]) {
                 return;
             }
+            let offset = |a: usize| (a as f64 + 0.5) / n as f64 - 0.5;
+            // through a pinhole, the sub-rows' plane rays, stepped as pass 1 steps them
+            let subs = scan.as_ref().map(|scan| {
+                let rows: Vec<_> = (0..n).map(|b| scan.sub_row(v as f64 + offset(b))).collect();
+                (scan, rows)
+            });
             for (u, val) in vals.iter_mut().enumerate() {
                 let c = row[u];
                 let edge = c != up[u]
@@ -202,9 +205,11 @@ fn radiance_with(
                     let mut acc = 0.0;
                     for a in 0..n {
                         for b in 0..n {
-                            let du = (a as f64 + 0.5) / n as f64 - 0.5;
-                            let dv = (b as f64 + 0.5) / n as f64 - 0.5;
-                            acc += tracer.sample(u as f64 + du, v as f64 + dv).0;
+                            let (su, sv) = (u as f64 + offset(a), v as f64 + offset(b));
+                            acc += match &subs {
+                                Some((scan, rows)) => scan.sub_sample(&rows[b], u, v, su),
+                                None => tracer.sample(su, sv).0,
+                            };
                         }
                     }
                     *val = acc / (n * n) as f32;
@@ -227,14 +232,6 @@ struct Tracer<'a, 'b> {
     k: &'a Intrinsics,
     lens: &'a Distortion,
     background: f32,
-    /// Through a pinhole: each object's pixels ([`scanline::screen_box`], one pixel wider than
-    /// its projection, so it holds every sample within half a pixel of a centre in it).
-    boxes: Option<&'a [scanline::ScreenBox]>,
-    /// Through a pinhole: per object, where its markers can tint a pixel (the scanline's
-    /// marker boxes). A sample within half a pixel of a centre outside all of them lies
-    /// farther from every marker than its reach, so the board is shaded without them, as
-    /// the first pass does; without boxes every sample is shaded with its markers.
-    marker_boxes: Option<&'a [Vec<scanline::ScreenBox>]>,
 }
 
 impl Tracer<'_, '_> {
@@ -245,13 +242,7 @@ impl Tracer<'_, '_> {
             return (self.background, 0);
         };
         let mut best: Option<(usize, trace::Hit)> = None;
-        let (pu, pv) = (u.round().max(0.0) as usize, v.round().max(0.0) as usize);
         for (i, p) in self.prepared.iter().enumerate() {
-            if let Some(b) = self.boxes.and_then(|b| b.get(i)) {
-                if !(b.u0..b.u1).contains(&pu) || !(b.v0..b.v1).contains(&pv) {
-                    continue;
-                }
-            }
             if let Some(hit) = p.intersect(&d) {
                 if best.as_ref().is_none_or(|(_, b)| hit.t < b.t) {
                     best = Some((i, hit));
@@ -260,16 +251,10 @@ impl Tracer<'_, '_> {
         }
         match best {
             None => (self.background, 0),
-            Some((i, hit)) => {
-                let near = self.marker_boxes.is_none_or(|m| {
-                    m[i].iter()
-                        .any(|b| (b.u0..b.u1).contains(&pu) && (b.v0..b.v1).contains(&pv))
-                });
-                (
-                    self.prepared[i].shade_near_markers(&hit, near),
-                    8 * (i as u32 + 1) + hit.face as u32,
-                )
-            }
+            Some((i, hit)) => (
+                self.prepared[i].shade_near_markers(&hit, true),
+                8 * (i as u32 + 1) + hit.face as u32,
+            ),
         }
     }
 }

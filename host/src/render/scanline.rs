@@ -9,8 +9,9 @@
 //!   affine in u, `d(u) = d(0) + u R^T K^-1 e_u`, so its hit needs three additions, one
 //!   division and two products per pixel instead of a matrix product.
 //! - **Markers near them.** A marker board is shaded with its markers only inside their pixel
-//!   boxes ([`marker_boxes`]), elsewhere as its plain pattern. The edge pass's sub-samples
-//!   use the same boxes.
+//!   boxes ([`marker_boxes`]), elsewhere as its plain pattern.
+//! - **Edge sub-samples the same way.** The edge pass's sub-samples ([`Scanline::sub_sample`])
+//!   use the same boxes, and step a plane's rays along each sub-row.
 //! - **Runs and SIMD.** Pixels are shaded a run of one object at a time, with the shape's and
 //!   material's branches decided once per run; on a CPU with AVX2 the row runs a build of the
 //!   same code for it (four plane rays at a time), which gives the same bits: Rust neither
@@ -18,8 +19,8 @@
 //!
 //! The stepped directions can round differently from the tracer's matrix product, by a few
 //! units in the last place; a hit on a plane moves by as much (about 1e-16 m). What could
-//! change is a pixel centre that lies on an edge to within that distance, which would then see
-//! the other side. The tests below and `scenario_targets::the_scanline_pass_draws_the_tracers_frames`
+//! change is a pixel centre (or an edge sub-sample) that lies on an edge to within that
+//! distance, which would then see the other side, and a texel coordinate's last bit. The tests below and `scenario_targets::the_scanline_pass_draws_the_tracers_frames`
 //! compare the two passes: no pixel of the scenario targets differed, and they allow one in
 //! 10,000.
 //!
@@ -194,6 +195,14 @@ impl PlaneRow {
         }
     }
 
+    /// The row of `p`'s object at normalised image y = `y` if it is a plane, else `None`.
+    fn of(p: &Prepared, k: &Intrinsics, y: f64) -> Option<PlaneRow> {
+        match p.object.shape {
+            Shape::Quad { .. } | Shape::MarkerBoard { .. } => Some(PlaneRow::new(p, k, y)),
+            _ => None,
+        }
+    }
+
     /// The direction at pixel `u`.
     #[inline(always)]
     fn dir(&self, u: f64) -> Vector3<f64> {
@@ -211,6 +220,12 @@ fn avx2_available() -> bool {
     {
         false
     }
+}
+
+/// One sub-row of the edge pass: its normalised image y and each plane's [`PlaneRow`].
+pub(crate) struct SubRow {
+    y: f64,
+    planes: Vec<Option<PlaneRow>>,
 }
 
 /// One frame's objects, ready for rows.
@@ -245,21 +260,70 @@ impl<'a, 'b> Scanline<'a, 'b> {
         self
     }
 
-    /// Each object's [`marker_boxes`], in the scene's order.
-    pub fn marker_boxes(&self) -> &[Vec<ScreenBox>] {
-        &self.markers
-    }
-
-    /// Each object's [`ScreenBox`], in the scene's order.
-    pub fn boxes(&self) -> &[ScreenBox] {
-        &self.boxes
-    }
-
     /// The camera ray through pixel centre `u` of the row at normalised image y = `y`, as
     /// [`super::lens::ray`] gives it through a pinhole.
     #[inline]
     fn ray(&self, u: usize, y: f64) -> Vector3<f64> {
         Vector3::new((u as f64 - self.k.u0) / self.k.fx, y, 1.0)
+    }
+
+    /// The sub-row at real image row `v` (within half a pixel of a pixel row), for
+    /// [`Scanline::sub_sample`].
+    pub fn sub_row(&self, v: f64) -> SubRow {
+        let y = (v - self.k.v0) / self.k.fy;
+        SubRow {
+            y,
+            planes: self
+                .prepared
+                .iter()
+                .map(|p| PlaneRow::of(p, self.k, y))
+                .collect(),
+        }
+    }
+
+    /// The radiance at real column `u_real` of sub-row `sub`, a sample within half a pixel of
+    /// the centre of pixel (u, v): what [`super::Tracer::sample`] gives there, with the
+    /// objects whose screen boxes hold the pixel, a plane's ray stepped along the sub-row as
+    /// [`Scanline::row`] steps it, and a marker board's markers only inside their boxes (the
+    /// boxes are one pixel wider than the projections, so they hold every such sample).
+    pub fn sub_sample(&self, sub: &SubRow, u: usize, v: usize, u_real: f64) -> f32 {
+        let k = self.k;
+        let mut best: Option<(usize, Hit)> = None;
+        for (i, (p, b)) in self.prepared.iter().zip(&self.boxes).enumerate() {
+            if !(b.u0..b.u1).contains(&u) || !(b.v0..b.v1).contains(&v) {
+                continue;
+            }
+            let hit = match (&p.object.shape, sub.planes[i]) {
+                (Shape::Quad { half_size } | Shape::MarkerBoard { half_size, .. }, Some(row)) => {
+                    // the tests of `Prepared::intersect`, on the stepped direction
+                    let (o, dl) = (p.origin, row.dir(u_real));
+                    let t = -o.z / dl.z;
+                    let (x, y) = (o.x + dl.x * t, o.y + dl.y * t);
+                    let inside = x.abs() <= half_size[0] && y.abs() <= half_size[1];
+                    (dl.z.abs() >= 1e-15 && t > NEAR && inside).then(|| Hit {
+                        t,
+                        p: o + dl * t,
+                        dl,
+                        face: 0,
+                    })
+                }
+                _ => p.intersect(&Vector3::new((u_real - k.u0) / k.fx, sub.y, 1.0)),
+            };
+            if let Some(hit) = hit {
+                if best.as_ref().is_none_or(|(_, b)| hit.t < b.t) {
+                    best = Some((i, hit));
+                }
+            }
+        }
+        match best {
+            None => self.background,
+            Some((i, hit)) => {
+                let near = self.markers[i]
+                    .iter()
+                    .any(|b| (b.u0..b.u1).contains(&u) && (b.v0..b.v1).contains(&v));
+                self.prepared[i].shade_near_markers(&hit, near)
+            }
+        }
     }
 
     /// Row `v`: radiance and surface id (as [`super::Tracer::sample`]) at every pixel centre.
@@ -289,10 +353,7 @@ impl<'a, 'b> Scanline<'a, 'b> {
         s.obj.fill(NONE);
         s.planes.clear();
         s.planes
-            .extend(self.prepared.iter().map(|p| match p.object.shape {
-                Shape::Quad { .. } | Shape::MarkerBoard { .. } => Some(PlaneRow::new(p, k, y)),
-                _ => None,
-            }));
+            .extend(self.prepared.iter().map(|p| PlaneRow::of(p, k, y)));
         let planes = &s.planes;
         for (i, (p, b)) in self.prepared.iter().zip(&self.boxes).enumerate() {
             if v < b.v0 || v >= b.v1 {
@@ -661,6 +722,15 @@ mod tests {
         s
     }
 
+    /// Camera poses `(x, y, tilt)` of [`camera`]; the last looks past the table's edge, at the
+    /// background.
+    const POSES: [(f64, f64, f64); 4] = [
+        (0.0, 0.0, 0.0),
+        (0.1, -0.05, 0.35),
+        (-0.3, 0.1, -0.6),
+        (0.0, 0.0, 1.1),
+    ];
+
     /// The camera 0.8 m above the table at `(x, y)`, looking down and tilted by `tilt` rad.
     fn camera(x: f64, y: f64, tilt: f64) -> Isometry3<f64> {
         let down = UnitQuaternion::from_euler_angles(std::f64::consts::PI + tilt, 0.0, 0.3 * tilt);
@@ -679,13 +749,7 @@ mod tests {
         let mut checked = 0usize;
         let mut other_surface = 0usize;
         let mut seen = std::collections::BTreeSet::new();
-        // the last view looks past the table's edge, at the background
-        for (x, y, tilt) in [
-            (0.0, 0.0, 0.0),
-            (0.1, -0.05, 0.35),
-            (-0.3, 0.1, -0.6),
-            (0.0, 0.0, 1.1),
-        ] {
+        for (x, y, tilt) in POSES {
             let pose = camera(x, y, tilt);
             let prepared = Prepared::with_steps(&scene, &pose, k.fx, k.fy);
             let tracer = Tracer {
@@ -693,8 +757,6 @@ mod tests {
                 k: &k,
                 lens: &lens,
                 background: 60.0,
-                boxes: None,
-                marker_boxes: None,
             };
             let scan = Scanline::new(&prepared, &k, 60.0);
             let portable = Scanline::new(&prepared, &k, 60.0).portable();
@@ -735,6 +797,32 @@ mod tests {
             other_surface * 10_000 <= checked,
             "{other_surface} of {checked} pixels see another surface"
         );
+    }
+
+    /// Both passes, the edge pass's stepped sub-samples included, against the tracer's frames:
+    /// a pixel may differ by more than 1e-3 grey levels only where a sample lies on an edge to
+    /// within rounding (at most one in 10,000).
+    #[test]
+    fn frames_are_the_tracers_frames() {
+        let k = Intrinsics::reference_camera();
+        let scene = scene();
+        let opts = crate::render::RenderOptions {
+            quantise: false,
+            ..Default::default()
+        };
+        let (mut off, mut n, mut worst) = (0usize, 0usize, 0f32);
+        for (x, y, tilt) in POSES {
+            let pose = camera(x, y, tilt);
+            let fast = crate::render::radiance(&scene, &pose, &k, &opts);
+            let traced = crate::render::radiance_traced(&scene, &pose, &k, &opts);
+            for (a, b) in fast.data().iter().zip(traced.data()) {
+                n += 1;
+                off += usize::from((a - b).abs() > 1e-3);
+                worst = worst.max((a - b).abs());
+            }
+        }
+        eprintln!("{off} of {n} pixels differ, by at most {worst}");
+        assert!(off * 10_000 <= n, "{off} of {n} pixels differ");
     }
 
     #[test]
