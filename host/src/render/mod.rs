@@ -11,7 +11,8 @@
 //!
 //! - [`scene`]: objects, shapes, materials, light (the scenario targets' scenes are built in
 //!   [`crate::scenario::targets`]);
-//! - `scanline`: the first pass through a pinhole, a row at a time, with the tracer's results;
+//! - `scanline`: the first pass through a pinhole, a row at a time, and the edge pass's
+//!   sub-samples, with the tracer's results;
 //! - [`sensor`]: render options and the camera's exposure model;
 //! - [`camera_model`]: a real camera's imperfections frame by frame (noise, motion blur,
 //!   defocus, drift, light), the simulation's default camera.

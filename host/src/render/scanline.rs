@@ -1,6 +1,6 @@
 //! The first pass of a pinhole frame, a row at a time: one ray through every pixel centre, the
-//! nearest hit, its radiance and surface id. It gives what [`super::Tracer::sample`] gives at
-//! each pixel centre, and is cheaper in three ways:
+//! nearest hit, its radiance and surface id; and the edge pass's sub-samples. It gives what
+//! [`super::Tracer::sample`] gives at each pixel centre, and is cheaper in these ways:
 //!
 //! - **Culling.** Each object is intersected only over the pixels of its screen bounding box
 //!   (the projections of its bounding corners, when all lie in front of the camera; else the
@@ -20,8 +20,9 @@
 //! The stepped directions can round differently from the tracer's matrix product, by a few
 //! units in the last place; a hit on a plane moves by as much (about 1e-16 m). What could
 //! change is a pixel centre (or an edge sub-sample) that lies on an edge to within that
-//! distance, which would then see the other side, and a texel coordinate's last bit. The tests below and `scenario_targets::the_scanline_pass_draws_the_tracers_frames`
-//! compare the two passes: no pixel of the scenario targets differed, and they allow one in
+//! distance, which would then see the other side, and a texel coordinate's last bit. The
+//! tests below and `scenario_targets::the_scanline_pass_draws_the_tracers_frames` compare the
+//! frames with the tracer's: no pixel of the scenario targets differed, and they allow one in
 //! 10,000.
 //!
 //! Written by hand: this is the renderer's inner loop over the scene types of [`super::scene`],
@@ -30,7 +31,7 @@
 use nalgebra::Vector3;
 
 use super::scene::{Pattern, Shape};
-use super::trace::{marker_reach, Hit, Prepared, NEAR};
+use super::trace::{marker_reach, plane_hit, plane_hit_on, Hit, Prepared};
 use crate::robot::camera::Intrinsics;
 #[cfg(target_arch = "x86_64")]
 use crate::vision::GreyImage;
@@ -295,17 +296,7 @@ impl<'a, 'b> Scanline<'a, 'b> {
             }
             let hit = match (&p.object.shape, sub.planes[i]) {
                 (Shape::Quad { half_size } | Shape::MarkerBoard { half_size, .. }, Some(row)) => {
-                    // the tests of `Prepared::intersect`, on the stepped direction
-                    let (o, dl) = (p.origin, row.dir(u_real));
-                    let t = -o.z / dl.z;
-                    let (x, y) = (o.x + dl.x * t, o.y + dl.y * t);
-                    let inside = x.abs() <= half_size[0] && y.abs() <= half_size[1];
-                    (dl.z.abs() >= 1e-15 && t > NEAR && inside).then(|| Hit {
-                        t,
-                        p: o + dl * t,
-                        dl,
-                        face: 0,
-                    })
+                    plane_hit_on(&p.origin, &row.dir(u_real), *half_size)
                 }
                 _ => p.intersect(&Vector3::new((u_real - k.u0) / k.fx, sub.y, 1.0)),
             };
@@ -596,16 +587,12 @@ fn plane_span(
     objs: &mut [u32],
 ) {
     let o = p.origin;
-    let (hx, hy) = (half_size[0], half_size[1]);
     for (j, (t_best, obj)) in ts.iter_mut().zip(objs.iter_mut()).enumerate() {
         // the pixel index as a float, through i32 (frames are far narrower than 2^31), which
         // converts four at a time
         let u = f64::from((u_start + j) as i32);
-        let dl = row.dir(u);
-        let t = -o.z / dl.z;
-        let (x, y) = (o.x + dl.x * t, o.y + dl.y * t);
-        let hit =
-            (dl.z.abs() >= 1e-15) & (t > NEAR) & (t < *t_best) & (x.abs() <= hx) & (y.abs() <= hy);
+        let (t, on) = plane_hit(&o, &row.dir(u), half_size);
+        let hit = on & (t < *t_best);
         *t_best = if hit { t } else { *t_best };
         *obj = if hit { i } else { *obj };
     }

@@ -89,20 +89,7 @@ impl<'a> Prepared<'a> {
         let dl = self.rot_t * d;
         match &self.object.shape {
             Shape::Quad { half_size } | Shape::MarkerBoard { half_size, .. } => {
-                if dl.z.abs() < 1e-15 {
-                    return None;
-                }
-                let t = -o.z / dl.z;
-                if t <= NEAR {
-                    return None;
-                }
-                let p = o + dl * t;
-                (p.x.abs() <= half_size[0] && p.y.abs() <= half_size[1]).then_some(Hit {
-                    t,
-                    p,
-                    dl,
-                    face: 0,
-                })
+                plane_hit_on(&o, &dl, *half_size)
             }
             Shape::Cuboid { half_extents: h } => {
                 // slab method; faces 2 * axis + (0 for the -side, 1 for the +side)
@@ -280,6 +267,34 @@ impl<'a> Prepared<'a> {
         }
         g
     }
+}
+
+/// The ray parameter where the ray from `o` along `dl` (local frame) meets the plane z = 0,
+/// and whether that is a hit: the ray not parallel to the plane, the point in front and
+/// within `half_size`. Without branches, so that the scanline's row loop runs four rays at a
+/// time.
+#[inline(always)]
+pub(crate) fn plane_hit(o: &Vector3<f64>, dl: &Vector3<f64>, half_size: [f64; 2]) -> (f64, bool) {
+    let t = -o.z / dl.z;
+    let (x, y) = (o.x + dl.x * t, o.y + dl.y * t);
+    let inside = (x.abs() <= half_size[0]) & (y.abs() <= half_size[1]);
+    (t, (dl.z.abs() >= 1e-15) & (t > NEAR) & inside)
+}
+
+/// [`plane_hit`] as a [`Hit`].
+#[inline(always)]
+pub(crate) fn plane_hit_on(
+    o: &Vector3<f64>,
+    dl: &Vector3<f64>,
+    half_size: [f64; 2],
+) -> Option<Hit> {
+    let (t, hit) = plane_hit(o, dl, half_size);
+    hit.then(|| Hit {
+        t,
+        p: o + dl * t,
+        dl: *dl,
+        face: 0,
+    })
 }
 
 /// How far from a marker's edge (m, on the board) a pixel of footprint `ju`, `jv` can still be
