@@ -79,6 +79,11 @@ pub struct Args {
     /// drift or change of light.
     #[arg(long)]
     pub ideal_camera: bool,
+    /// Seed of the rendered camera's noise and drifts (the scenario's `[camera_model] seed`;
+    /// default: from the scenario's seed): another realisation of the same camera on the same
+    /// arm and scene.
+    #[arg(long, value_name = "SEED")]
+    pub camera_seed: Option<u64>,
     /// Features from rendered frames tracked by the AIS tracker, or the exact projections.
     #[arg(long, value_enum, default_value_t = FeatureMode::Tracked)]
     pub features: FeatureMode,
@@ -129,6 +134,8 @@ struct ChainSummary<'a> {
     #[serde(flatten)]
     summary: &'a crate::sim::Summary,
     features: FeatureMode,
+    /// Seed of the rendered camera's noise and drifts (tracked features only).
+    camera_seed: Option<u64>,
     bus: &'a str,
     end: &'a crate::servo::EndReason,
     joints_stopped: bool,
@@ -197,6 +204,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     apply_plant_flags(&mut s, &args)?;
     s.camera_model.ideal |= args.ideal_camera;
+    if args.camera_seed.is_some() {
+        s.camera_model.seed = args.camera_seed;
+    }
     s.joint_friction_feedforward |= args.friction_feedforward;
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("sim-out").join(format!("{}-{}", s.name, args.controller.name()))
@@ -239,7 +249,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let written = frames.finish()?;
     write_outputs(&r.sim, &out, &plot_dir)?;
     let plant = crate::sim::runner::sim_arm(&s);
-    let summary = chain_summary(&r, &args, &out, plant.applied.clone());
+    let camera_seed = (args.features == FeatureMode::Tracked).then(|| s.camera_seed());
+    let summary = chain_summary(&r, &args, &out, plant.applied.clone(), camera_seed);
     std::fs::write(
         out.join("summary.json"),
         serde_json::to_string_pretty(&summary)? + "\n",
@@ -375,6 +386,7 @@ fn chain_summary<'a>(
     args: &Args,
     out: &Path,
     plant: AppliedPlant,
+    camera_seed: Option<u64>,
 ) -> ChainSummary<'a> {
     let m = &r.sim.summary;
     let t = &r.report.timings;
@@ -389,6 +401,7 @@ fn chain_summary<'a>(
     ChainSummary {
         summary: m,
         features: args.features,
+        camera_seed,
         bus: match args.bus {
             BusArg::V2 => "v2",
             BusArg::Legacy => "legacy",
@@ -413,8 +426,11 @@ fn chain_summary<'a>(
 }
 
 fn print_chain(c: &ChainSummary, r: &ChainResult) {
+    let camera = c
+        .camera_seed
+        .map_or(String::new(), |seed| format!(" (camera seed {seed})"));
     println!(
-        "  chain              {:?} features, {} bus at {} Hz: {} frames, {} ticks",
+        "  chain              {:?} features{camera}, {} bus at {} Hz: {} frames, {} ticks",
         c.features, c.bus, c.control_rate_hz, c.frames, c.ticks
     );
     println!(

@@ -66,6 +66,10 @@ pub struct CameraModel {
     /// sensor's noise. The controller sees features undistorted with the same coefficients
     /// (a calibrated lens), the tracker works on the raw image. All zero: a pinhole.
     pub distortion: Distortion,
+    /// Seed of the camera's own streams (pixel noise, drifts, the light's phase); unset: drawn
+    /// from the scenario's `seed`. Another camera seed is another realisation of the same
+    /// camera on the same arm and scene: what a rate over runs needs.
+    pub seed: Option<u64>,
 }
 
 impl Default for CameraModel {
@@ -88,6 +92,7 @@ impl CameraModel {
         lighting_period_s: 120.0,
         quantise: true,
         distortion: PINHOLE,
+        seed: None,
     };
 
     /// A camera without imperfections.
@@ -103,6 +108,7 @@ impl CameraModel {
         lighting_period_s: 120.0,
         quantise: true,
         distortion: PINHOLE,
+        seed: None,
     };
 
     /// Checks every value; the error names the key (as `camera_model.KEY`) and the range.

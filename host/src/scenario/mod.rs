@@ -272,6 +272,12 @@ pub enum ScenarioError {
     Unknown(String),
 }
 impl Scenario {
+    /// The seed of the rendered camera's streams: `[camera_model] seed`, or unset, the
+    /// scenario's `seed` + 11.
+    pub fn camera_seed(&self) -> u64 {
+        self.camera_model.seed.unwrap_or(self.seed.wrapping_add(11))
+    }
+
     /// Whether the robust law estimates the target's motion: as the scenario says, or, unset,
     /// when the target moves (with exact features it takes the robust law's tracking error on
     /// the moving rows from tens of pixels to a few: docs/reproduction.md).

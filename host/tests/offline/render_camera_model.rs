@@ -236,6 +236,14 @@ fn the_ideal_camera_leaves_the_frames_clean() {
     )
     .unwrap();
     assert_eq!(d.camera_model, CameraModel::REALISTIC);
+    // the camera's seed: its own key, or unset, the scenario's seed + 11
+    assert_eq!(d.camera_seed(), d.seed + 11);
+    let c = Scenario::from_toml(
+        "target = \"planar-square\"\ndesired_depth_cm = 100\nseed = 4\n[camera_model]\nseed = 40\n",
+        "c.toml",
+    )
+    .unwrap();
+    assert_eq!((c.seed, c.camera_seed()), (4, 40));
     // the documented example spells out the realistic default
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/example.toml");
     let e = Scenario::from_file(std::path::Path::new(path)).unwrap();

@@ -530,11 +530,18 @@ fn mean_error_after(r: &ChainResult, t0: f64) -> f64 {
 /// Coulomb friction against the PID [5.2], excited by measurements that move by a tenth of a
 /// pixel. With exact features and 0.07 px of white noise (the size of the tracker's
 /// pose-dependent variation), the P law on planar-rotation wanders around the goal (measured:
-/// 2.20 px mean true error after 8 s; it enters the 2 px band for good only at 29.7 s). Fed forward at the joint
-/// reference's velocity, the nominal model's friction (what the robust law's model term
-/// carries) ends it: settled in 1.3 s. Through the whole chain, tracked features and the
-/// loaded, perturbed arm (1 kg, friction +-30 %), P and quasi-Newton then settle too (measured
-/// 1.23 s and 1.27 s; with the PID alone P settled at 29.8 s and quasi-Newton not in 30 s).
+/// 2.20 px mean true error after 8 s; it enters the 2 px band for good only at 29.7 s). Fed
+/// forward at the joint reference's velocity, the nominal model's friction (what the robust
+/// law's model term carries) ends it: settled in 1.3 s.
+///
+/// Through the whole chain (tracked features, the loaded and perturbed arm: 1 kg, friction
+/// +-30 %) the outcome depends on the camera's noise realisation, so it is a rate. Measured
+/// over camera seeds 12..=31 (12 is the scenario's own): with the feed-forward, P settled
+/// within 5 s in 15 of 20 runs and quasi-Newton in 16 (pooled 31 of 40, 95 % Wilson
+/// 62-88 %; the others settled later, the last at 22.8 s); with the PID alone in 0 of 40
+/// (0-9 %; the earliest at 6.4 s, 15 of 40 not within 30 s). The test runs the first 8
+/// seeds of each law and asks for at least 8 of 16: at the measured rate a smaller count has
+/// a chance of 0.4 %, and at the PID alone's upper bound (9 %) a count this large 2e-5.
 #[test]
 fn p_and_quasi_newton_hunt_on_the_joints_friction_and_settle_with_its_feedforward() {
     let mut s = scenario("planar-rotation");
@@ -564,15 +571,29 @@ fn p_and_quasi_newton_hunt_on_the_joints_friction_and_settle_with_its_feedforwar
     );
     let mut loaded = scenario("planar-rotation-loaded");
     loaded.joint_friction_feedforward = true;
-    for (kind, measured) in [(Kind::Proportional, 1.23), (Kind::QuasiNewton, 1.27)] {
-        let r = run(&loaded, kind, &ChainOptions::default());
-        let m = &r.sim.summary;
-        assert!(
-            m.converged
-                && m.final_feature_error_px < 2.0
-                && m.settling_time_s
-                    .is_some_and(|t| (t - measured).abs() < 0.5),
-            "{kind:?}: {m:?}"
-        );
+    // A run that settles within 5 s ends 3 s later; the cap only shortens the others.
+    let capped = ChainOptions {
+        duration_s: Some(8.0),
+        ..ChainOptions::default()
+    };
+    let mut settled_early = 0;
+    let mut seen = Vec::new();
+    for kind in [Kind::Proportional, Kind::QuasiNewton] {
+        for seed in 12..20 {
+            loaded.camera_model.seed = Some(seed);
+            let m = run(&loaded, kind, &capped).sim.summary;
+            let t = m.settling_time_s.filter(|_| m.converged);
+            settled_early += usize::from(t.is_some_and(|t| t < 5.0));
+            seen.push(format!(
+                "{kind:?} camera seed {seed}: {t:?} s, {:.2} px",
+                m.final_feature_error_px
+            ));
+        }
     }
+    println!("{}", seen.join("\n"));
+    assert!(
+        settled_early >= 8,
+        "{settled_early} of 16 settled within 5 s:\n{}",
+        seen.join("\n")
+    );
 }

@@ -319,23 +319,20 @@ fn the_default_adaptation_is_a_small_stiffness_beside_kp() {
 #[test]
 fn vservo_sim_reports_the_plant_and_logs_the_adaptation() {
     let dir = std::env::temp_dir().join(format!("vservo-plant-cli-{}", std::process::id()));
-    let sim = |extra: &[&str]| {
+    let vservo = |args: &[&str]| {
         let o = std::process::Command::new(env!("CARGO_BIN_EXE_vservo"))
-            .args([
-                "sim",
-                "--quiet",
-                "--duration",
-                "1",
-                "--features",
-                "exact",
-                "--out",
-            ])
+            .args(args)
+            .arg("--out")
             .arg(&dir)
-            .args(extra)
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    let sim = |extra: &[&str]| {
+        let mut a = vec!["sim", "--quiet", "--duration", "1", "--features", "exact"];
+        a.extend_from_slice(extra);
+        vservo(&a)
     };
     let columns = || {
         let csv = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
@@ -361,7 +358,23 @@ fn vservo_sim_reports_the_plant_and_logs_the_adaptation() {
         assert_eq!(json["plant"]["payload_kg"], 1.0, "{json}");
         assert_eq!(json["plant"]["mass_factors"].as_array().unwrap().len(), 6);
         assert_eq!(json["scenario"], "planar-rotation-loaded");
+        // exact features: no camera, no camera seed
+        assert!(json["camera_seed"].is_null(), "{json}");
     }
+    // tracked features name the camera's seed: the scenario's + 11, or the flag's
+    let text = vservo(&["sim", "--quiet", "--duration", "0.2"]);
+    assert!(text.contains("Tracked features (camera seed 12)"), "{text}");
+    let json: serde_json::Value = serde_json::from_str(&vservo(&[
+        "sim",
+        "--quiet",
+        "--duration",
+        "0.2",
+        "--camera-seed",
+        "40",
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(json["camera_seed"], 40, "{json}");
     assert!(dir.join("model_torque.svg").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -138,6 +138,8 @@ fn bad_sim_and_sweep_flags_are_errors_that_name_the_flag() {
     assert!(e.contains("--pinv-damping") && e.contains(">= 0"), "{e}");
     let e = run(&["sim", "--duration=-1", "--out", out]);
     assert!(e.contains("--duration"), "{e}");
+    let e = run(&["sim", "--camera-seed=-1", "--out", out]);
+    assert!(e.contains("--camera-seed"), "{e}");
     let plot = dir.join("s.svg");
     let e = run(&[
         "sweep",

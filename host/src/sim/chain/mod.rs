@@ -183,7 +183,7 @@ pub fn run_chain<'h>(
         FeatureMode::Exact => Vision::Exact(ExactProjection::for_scenario(s, &world)),
         FeatureMode::Tracked => {
             let mut scene = crate::scenario::scenario_scene(s.target, &world, s.seed)?;
-            let mut camera = s.camera_model.start(s.seed.wrapping_add(11));
+            let mut camera = s.camera_model.start(s.camera_seed());
             // The user clicks (and the occluder covers) the features where the camera's lens
             // puts them; the controller sees them through its own.
             let image_lens = camera_lens(s, &world);
