@@ -220,11 +220,123 @@ pub(crate) fn expose(img: &mut GreyImage, opts: &RenderOptions, seed: u64) {
         return;
     }
     let w = img.width().max(1);
-    let quantise = opts.quantise;
-    img.data_mut()
-        .par_chunks_mut(w)
-        .enumerate()
-        .for_each(|(row, px)| {
+    let sensor = Sensor {
+        gain,
+        offset,
+        per_e: per_e.unwrap_or(0.0),
+    };
+    let (shot, read, quantise) = (per_e.is_some(), noise.is_some(), opts.quantise);
+    img.data_mut().par_chunks_mut(w).enumerate().for_each_init(
+        Draws::default,
+        |draws, (row, px)| {
+            // The row's draws first, in the order the pixels take them (each pixel its shot
+            // noise, then its read noise): they do not depend on the pixel values, so the
+            // arithmetic can then run several pixels at a time.
+            draws.shot.clear();
+            draws.read.clear();
+            if shot || read {
+                let mut rng = ChaCha8Rng::seed_from_u64(seed);
+                rng.set_stream(row as u64);
+                for _ in 0..px.len() {
+                    if shot {
+                        draws.shot.push(StandardNormal.sample(&mut rng));
+                    }
+                    if let Some(n) = &noise {
+                        draws.read.push(n.sample(&mut rng));
+                    }
+                }
+            }
+            match (shot, read, quantise) {
+                (false, false, false) => sensor.row::<false, false, false>(px, draws),
+                (false, false, true) => sensor.row::<false, false, true>(px, draws),
+                (false, true, false) => sensor.row::<false, true, false>(px, draws),
+                (false, true, true) => sensor.row::<false, true, true>(px, draws),
+                (true, false, false) => sensor.row::<true, false, false>(px, draws),
+                (true, false, true) => sensor.row::<true, false, true>(px, draws),
+                (true, true, false) => sensor.row::<true, true, false>(px, draws),
+                (true, true, true) => sensor.row::<true, true, true>(px, draws),
+            }
+        },
+    );
+}
+
+/// One row's noise draws: standard normal shot-noise factors and read-noise values, one per
+/// pixel each when that noise is on.
+#[derive(Default)]
+struct Draws {
+    shot: Vec<f32>,
+    read: Vec<f32>,
+}
+
+/// The sensor's arithmetic on a pixel, after its noise draws.
+#[derive(Clone, Copy)]
+struct Sensor {
+    gain: f32,
+    offset: f32,
+    per_e: f32,
+}
+
+impl Sensor {
+    /// The row's pixels: lighting, the shot noise of the lit signal and the read noise (each
+    /// where on, from `draws`), then 8-bit quantisation if on. The switches are constants, so
+    /// each of the eight loops is free of branches and the compiler runs it several pixels
+    /// at a time; every pixel still gets the same operations in the same order.
+    #[inline(always)]
+    fn row<const SHOT: bool, const READ: bool, const QUANTISE: bool>(
+        self,
+        px: &mut [f32],
+        draws: &Draws,
+    ) {
+        let Sensor {
+            gain,
+            offset,
+            per_e,
+        } = self;
+        let pixel = |p: f32, z: f32, r: f32| {
+            let mut g = gain * p + offset;
+            if SHOT {
+                g += z * (g.max(0.0) * per_e).sqrt();
+            }
+            if READ {
+                g += r;
+            }
+            if QUANTISE {
+                g.round().clamp(0.0, 255.0)
+            } else {
+                g
+            }
+        };
+        match (SHOT, READ) {
+            (false, false) => px.iter_mut().for_each(|p| *p = pixel(*p, 0.0, 0.0)),
+            (true, false) => px
+                .iter_mut()
+                .zip(&draws.shot)
+                .for_each(|(p, &z)| *p = pixel(*p, z, 0.0)),
+            (false, true) => px
+                .iter_mut()
+                .zip(&draws.read)
+                .for_each(|(p, &r)| *p = pixel(*p, 0.0, r)),
+            (true, true) => px
+                .iter_mut()
+                .zip(draws.shot.iter().zip(&draws.read))
+                .for_each(|(p, (&z, &r))| *p = pixel(*p, z, r)),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// [`expose`] after the blur as it was written before its draws and arithmetic were
+    /// split: a pixel at a time, each drawing its shot noise, then its read noise.
+    fn one_pixel_at_a_time(img: &mut GreyImage, opts: &RenderOptions, seed: u64) {
+        let Lighting { gain, offset } = opts.lighting;
+        let noise =
+            (opts.noise_sigma > 0.0).then(|| Normal::new(0.0f32, opts.noise_sigma).unwrap());
+        let per_e = (opts.full_well_e > 0.0).then(|| 255.0 / opts.full_well_e);
+        let w = img.width();
+        for (row, px) in img.data_mut().chunks_mut(w).enumerate() {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             rng.set_stream(row as u64);
             for p in px {
@@ -236,11 +348,45 @@ pub(crate) fn expose(img: &mut GreyImage, opts: &RenderOptions, seed: u64) {
                 if let Some(n) = &noise {
                     g += n.sample(&mut rng);
                 }
-                *p = if quantise {
+                *p = if opts.quantise {
                     g.round().clamp(0.0, 255.0)
                 } else {
                     g
                 };
             }
-        });
+        }
+    }
+
+    /// Every combination of shot noise, read noise and quantisation gives the bits of the
+    /// pixel-at-a-time loop, on rows of lengths that leave every vector tail, with values
+    /// below 0, above 255 and on the half grey levels where rounding is decided.
+    #[test]
+    fn the_split_loops_give_the_pixel_at_a_time_bits() {
+        for w in [1, 7, 13, 64] {
+            let img = GreyImage::from_fn(w, 5, |u, v| {
+                [-3.0, 0.5, 1.5, 127.5, 254.5, 300.0][(u + 2 * v) % 6] + (u * v) as f32 * 0.37
+            });
+            for (full_well_e, noise_sigma, quantise) in [0.0, 15_000.0]
+                .into_iter()
+                .flat_map(|f| [0.0, 0.6].map(move |n| (f, n)))
+                .flat_map(|(f, n)| [false, true].map(move |q| (f, n, q)))
+            {
+                let opts = RenderOptions {
+                    full_well_e,
+                    noise_sigma,
+                    quantise,
+                    lighting: Lighting {
+                        gain: 1.07,
+                        offset: -0.3,
+                    },
+                    ..RenderOptions::default()
+                };
+                let (mut a, mut b) = (img.clone(), img.clone());
+                expose(&mut a, &opts, 9);
+                one_pixel_at_a_time(&mut b, &opts, 9);
+                let bits = |i: &GreyImage| i.data().iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&a), bits(&b), "{opts:?}, width {w}");
+            }
+        }
+    }
 }

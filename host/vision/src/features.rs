@@ -24,46 +24,33 @@ pub fn gaussian_blur(img: &GreyImage, sigma: f32) -> GreyImage {
         return img.clone();
     }
     let src = img.data();
-    // along rows: the row padded by r replicated pixels each side, then one dot per pixel
-    let mut tmp = vec![0f32; w * h];
+    // Each output is -0.0 + k_0 x_0 + k_1 x_1 + ... in kernel order, accumulated a tap at a
+    // time over the whole row: the same sums as one pixel at a time, with the inner loop over
+    // the pixels, which the compiler runs several at a time.
+    // along rows: the row padded by r replicated pixels each side
+    let mut tmp = vec![-0.0f32; w * h];
     tmp.par_chunks_mut(w).enumerate().for_each(|(v, out)| {
         let row = &src[v * w..(v + 1) * w];
         let padded: Vec<f32> = (0..w + 2 * r)
             .map(|i| row[i.saturating_sub(r).min(w - 1)])
             .collect();
-        for (u, o) in out.iter_mut().enumerate() {
-            *o = dot(&kernel, &padded[u..u + kernel.len()]);
+        for (i, k) in kernel.iter().enumerate() {
+            for (o, x) in out.iter_mut().zip(&padded[i..i + w]) {
+                *o += k * x;
+            }
         }
     });
-    // along columns: the kernel's rows of `tmp` (replicated past the borders), one dot per pixel
-    let mut data = vec![0f32; w * h];
+    // along columns: the kernel's rows of `tmp` (replicated past the borders)
+    let mut data = vec![-0.0f32; w * h];
     data.par_chunks_mut(w).enumerate().for_each(|(v, out)| {
-        let rows: Vec<&[f32]> = (0..kernel.len())
-            .map(|i| {
-                let y = (v + i).saturating_sub(r).min(h - 1);
-                &tmp[y * w..(y + 1) * w]
-            })
-            .collect();
-        for (u, o) in out.iter_mut().enumerate() {
-            let mut acc = -0.0f32;
-            for (k, row) in kernel.iter().zip(&rows) {
-                acc += k * row[u];
+        for (i, k) in kernel.iter().enumerate() {
+            let y = (v + i).saturating_sub(r).min(h - 1);
+            for (o, x) in out.iter_mut().zip(&tmp[y * w..(y + 1) * w]) {
+                *o += k * x;
             }
-            *o = acc;
         }
     });
     GreyImage::from_vec(w, h, data).expect("w * h values")
-}
-
-/// `sum_i k_i x_i` in index order, from -0.0 as `Iterator::sum` does (the blur's results are
-/// those of its first, per-pixel version).
-#[inline]
-fn dot(k: &[f32], x: &[f32]) -> f32 {
-    let mut acc = -0.0f32;
-    for (a, b) in k.iter().zip(x) {
-        acc += a * b;
-    }
-    acc
 }
 
 /// Sobel gradients of a rectangle of an image, kept with the rectangle's offset so they can be
