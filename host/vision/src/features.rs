@@ -29,17 +29,20 @@ pub fn gaussian_blur(img: &GreyImage, sigma: f32) -> GreyImage {
     // the pixels, which the compiler runs several at a time.
     // along rows: the row padded by r replicated pixels each side
     let mut tmp = vec![-0.0f32; w * h];
-    tmp.par_chunks_mut(w).enumerate().for_each(|(v, out)| {
-        let row = &src[v * w..(v + 1) * w];
-        let padded: Vec<f32> = (0..w + 2 * r)
-            .map(|i| row[i.saturating_sub(r).min(w - 1)])
-            .collect();
-        for (i, k) in kernel.iter().enumerate() {
-            for (o, x) in out.iter_mut().zip(&padded[i..i + w]) {
-                *o += k * x;
+    tmp.par_chunks_mut(w)
+        .enumerate()
+        .for_each_init(Vec::new, |padded, (v, out)| {
+            let row = &src[v * w..(v + 1) * w];
+            padded.clear();
+            padded.resize(r, row[0]);
+            padded.extend_from_slice(row);
+            padded.resize(w + 2 * r, row[w - 1]);
+            for (i, k) in kernel.iter().enumerate() {
+                for (o, x) in out.iter_mut().zip(&padded[i..i + w]) {
+                    *o += k * x;
+                }
             }
-        }
-    });
+        });
     // along columns: the kernel's rows of `tmp` (replicated past the borders)
     let mut data = vec![-0.0f32; w * h];
     data.par_chunks_mut(w).enumerate().for_each(|(v, out)| {
