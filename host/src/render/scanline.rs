@@ -460,7 +460,26 @@ impl<'a, 'b> Scanline<'a, 'b> {
                 run.start += done;
             }
         }
-        for u in run {
+        // An unlit plane of one grey away from its markers is that grey: such pixels are
+        // filled up to the next marker box of this row (what the loop below gives them).
+        let flat = match material.pattern {
+            Pattern::Uniform(g) if !material.lambert => Some(g),
+            _ => None,
+        };
+        let mut u = run.start;
+        while u < run.end {
+            if let Some(g) = flat {
+                if !near(u) {
+                    let next = markers
+                        .iter()
+                        .filter(|b| (b.v0..b.v1).contains(&v) && b.u0 > u)
+                        .map(|b| b.u0)
+                        .fold(run.end, usize::min);
+                    vals[u..next].fill(g);
+                    u = next;
+                    continue;
+                }
+            }
             let t = ts[u];
             let dl = row.dir(u as f64);
             let near = near(u);
@@ -476,6 +495,7 @@ impl<'a, 'b> Scanline<'a, 'b> {
                 // what `shade_near_markers` gives an unlit plane away from markers
                 material.pattern.at(o.x + dl.x * t, o.y + dl.y * t)
             };
+            u += 1;
         }
     }
 }
