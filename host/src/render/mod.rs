@@ -182,7 +182,8 @@ fn radiance_with(
     let n = opts.edge_samples.clamp(1, 16);
     if n > 1 {
         let id = &id;
-        value.par_chunks_mut(w).enumerate().for_each(|(v, vals)| {
+        let rows = value.par_chunks_mut(w).enumerate();
+        rows.for_each_init(Vec::new, |edges, (v, vals)| {
             // a pixel is on an edge when a 4-neighbour sees another surface
             let row = &id[v * w..(v + 1) * w];
             let up = &id[v.saturating_sub(1) * w..][..w];
@@ -190,18 +191,27 @@ fn radiance_with(
             if row == up && row == down && row.windows(2).all(|p| p[0] == p[1]) {
                 return;
             }
+            // without branches, so that the compiler compares several pixels at a time
+            edges.clear();
+            edges.extend(
+                row.iter()
+                    .zip(up)
+                    .zip(down)
+                    .map(|((c, a), b)| (c != a) | (c != b)),
+            );
+            for ((e, a), b) in edges.iter_mut().zip(row).zip(&row[1..]) {
+                *e |= a != b;
+            }
+            for ((e, a), b) in edges[1..].iter_mut().zip(row).zip(&row[1..]) {
+                *e |= a != b;
+            }
             let offset = |a: usize| (a as f64 + 0.5) / n as f64 - 0.5;
             // through a pinhole, the sub-rows' plane rays, stepped as pass 1 steps them
             let subs = scan.as_ref().map(|scan| {
                 let rows: Vec<_> = (0..n).map(|b| scan.sub_row(v as f64 + offset(b))).collect();
                 (scan, rows)
             });
-            for (u, val) in vals.iter_mut().enumerate() {
-                let c = row[u];
-                let edge = c != up[u]
-                    || c != down[u]
-                    || (u > 0 && row[u - 1] != c)
-                    || (u + 1 < w && row[u + 1] != c);
+            for (u, (val, &edge)) in vals.iter_mut().zip(edges.iter()).enumerate() {
                 if edge {
                     let mut acc = 0.0;
                     for a in 0..n {

@@ -371,6 +371,71 @@ fn a_ball_is_brighter_on_the_side_facing_the_light_by_lamberts_law() {
     assert!((g - 40.0).abs() < 2.0, "{g}");
 }
 
+/// A silhouette edge is supersampled in whichever pixel it crosses: the pixel on its near
+/// side as well as the one on its far side, across columns and across rows. A grey-200 plane
+/// at 1 m covers the view from a straight edge at image column `edge` (or row) on; with
+/// 4 x 4 sub-samples at offsets -0.375, -0.125, 0.125 and 0.375 px, the pixel holding the
+/// edge sees the plane in as many sub-columns as lie past it.
+#[test]
+fn an_edge_is_supersampled_on_both_sides_of_the_pixel_centres() {
+    let k = Intrinsics::table_4_1();
+    let (bg, grey) = (60.0f32, 200.0f32);
+    for vertical in [true, false] {
+        // (edge, pixel before it, pixel after it): the edge in the first pixel's far half,
+        // then in the second pixel's near half
+        for (edge, a, b) in [(100.3, 100, 101), (100.7, 100, 101)] {
+            let (x, y) = if vertical {
+                ((edge - k.u0) / k.fx, 0.0)
+            } else {
+                (0.0, (edge - k.v0) / k.fy)
+            };
+            // the plane z = 1 m of the camera frame, from the edge on (2 m each way)
+            let centre = if vertical {
+                Translation3::new(x + 2.0, 0.0, 1.0)
+            } else {
+                Translation3::new(0.0, y + 2.0, 1.0)
+            };
+            let mut scene = Scene::new();
+            scene.push(world_object(
+                Shape::Quad {
+                    half_size: [2.0, 2.0],
+                },
+                Material::flat(grey),
+                Isometry3::from_parts(centre, UnitQuaternion::identity()),
+            ));
+            let opts = RenderOptions {
+                background: bg,
+                ..exact()
+            };
+            let img = render(&scene, &Isometry3::identity(), &k, &opts, &mut rng());
+            let at = |i: usize| {
+                if vertical {
+                    img.get(i, 50)
+                } else {
+                    img.get(50, i)
+                }
+            };
+            // sub-sample positions i + offset that lie past the edge see the plane
+            let expect = |i: usize| {
+                let seen = [-0.375, -0.125, 0.125, 0.375]
+                    .iter()
+                    .filter(|o| i as f64 + *o > edge)
+                    .count() as f32;
+                (seen * grey + (4.0 - seen) * bg) / 4.0
+            };
+            for i in [a, b] {
+                assert!(
+                    (at(i) - expect(i)).abs() < 1e-3,
+                    "vertical {vertical}, edge at {edge}: pixel {i} is {}, expected {}",
+                    at(i),
+                    expect(i)
+                );
+            }
+            assert!(expect(a) > bg && expect(a) < grey || expect(b) > bg && expect(b) < grey);
+        }
+    }
+}
+
 #[test]
 fn silhouettes_are_anti_aliased_and_the_line_of_sight_test_sees_occluders() {
     let k = Intrinsics::table_4_1();
