@@ -8,8 +8,6 @@
 //! - [`table31_path`]: the path of the reference's Table 3.1 experiment;
 //! - [`render_checkerboard`]: a planar checkerboard seen by a pinhole camera, supersampled.
 
-use rayon::prelude::*;
-
 use nalgebra::{Matrix3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -41,7 +39,7 @@ pub fn value_noise(width: usize, height: usize, seed: u64) -> GreyImage {
         (z >> 40) as f32 / (1u64 << 24) as f32
     };
     let smooth = |t: f32| t * t * (3.0 - 2.0 * t);
-    let pixel = |u: usize, v: usize| {
+    let raw = GreyImage::from_fn(width, height, |u, v| {
         let mut s = 0.0;
         for (o, &(cell, amp)) in octaves.iter().enumerate() {
             let x = u as f32 / cell;
@@ -54,22 +52,13 @@ pub fn value_noise(width: usize, height: usize, seed: u64) -> GreyImage {
             s += amp * (a + fy * (b - a));
         }
         s
-    };
-    // rows in parallel: every pixel is a function of its position alone
-    let mut raw = vec![0f32; width * height];
-    raw.par_chunks_mut(width.max(1))
-        .enumerate()
-        .for_each(|(v, row)| {
-            row.iter_mut()
-                .enumerate()
-                .for_each(|(u, p)| *p = pixel(u, v))
-        });
+    });
     let (lo, hi) = raw
+        .data()
         .iter()
         .fold((f32::MAX, f32::MIN), |(l, h), &p| (l.min(p), h.max(p)));
     let scale = if hi > lo { 215.0 / (hi - lo) } else { 0.0 };
-    raw.iter_mut().for_each(|p| *p = 20.0 + (*p - lo) * scale);
-    GreyImage::from_vec(width, height, raw).expect("width * height values")
+    GreyImage::from_fn(width, height, |u, v| 20.0 + (raw.get(u, v) - lo) * scale)
 }
 
 /// Renders `target` onto `background` with the target's centre at (u, v) and rotated by
