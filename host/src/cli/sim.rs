@@ -34,8 +34,10 @@ pub enum BusArg {
     Direct,
 }
 
-/// Arguments of `vservo sim`.
+/// Arguments of `vservo sim`. Their doc comments are the `--help` text, written for a
+/// terminal: its brackets and angle brackets are the usual notation, not links or tags.
 #[derive(Debug, clap::Args)]
+#[allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags)]
 pub struct Args {
     /// A built-in scenario (see --list) or a scenario TOML file.
     #[arg(long, default_value = DEFAULT_SCENARIO)]

@@ -105,7 +105,7 @@ pub struct Marker {
 /// A primitive in its local frame.
 #[derive(Debug, Clone)]
 pub enum Shape {
-    /// A two-sided rectangle in the local z = 0 plane, |x| <= half_size[0], |y| <= half_size[1];
+    /// A two-sided rectangle in the local z = 0 plane, `|x| <= half_size[0]`, `|y| <= half_size[1]`;
     /// surface coordinates (s, t) = (x, y).
     Quad {
         /// Half width and half height (m).
@@ -120,7 +120,7 @@ pub enum Shape {
         /// The markers (on top of the board's pattern).
         markers: Vec<Marker>,
     },
-    /// A box |x| <= h[0], |y| <= h[1], |z| <= h[2]. Face k (0..6: -x, +x, -y, +y, -z, +z) has
+    /// A box `|x| <= h[0]`, `|y| <= h[1]`, `|z| <= h[2]`. Face k (0..6: -x, +x, -y, +y, -z, +z) has
     /// surface coordinates in the two other axes, each face with a different mirror/transpose
     /// of the pattern so that no two faces look alike.
     Cuboid {

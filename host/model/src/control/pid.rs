@@ -22,7 +22,7 @@ use nalgebra::Vector6;
 
 /// The nominal model's joint friction at the joint reference's velocity (N m), to add to the
 /// PID's torque: the friction the motion asked for needs, as the robust law's Y_d theta_hat
-/// carries it in its friction columns ([`crate::robot::regressor`]), so a joint whose reference
+/// carries it in its friction columns ([`crate::robot::regressor()`]), so a joint whose reference
 /// creeps is not left to its integrator to break free.
 ///
 /// Why (docs/simulation.md, "Why P and quasi-Newton hunt in the chain"): with the PID [5.2]

@@ -4,7 +4,7 @@
 //! tau = Y_d theta_hat - Kp q~ - Kd q~_dot - J_hat^T s~ - rho ||s~|| q_u    [4.31]
 //! q_u = q~_dot / ||q~_dot||,  theta_hat_dot = -Lambda^-1 (Y_d^T q~_dot + sigma (theta_hat - theta_0))  [4.32, 4.30]
 //!
-//! with Y_d = Y(q, q_dot, q_d_dot, q_d_ddot) the regressor of [`crate::robot::regressor`], J_hat the
+//! with Y_d = Y(q, q_dot, q_d_dot, q_d_ddot) the regressor of [`crate::robot::regressor()`], J_hat the
 //! system Jacobian [4.20] from the model (current features, estimated depths, injected error).
 //! sigma = 0 is the reference's law; sigma > 0 is the sigma-modification it names as future work
 //! (theta_hat cannot drift under disturbances). K can be scheduled by ViSP's adaptive gain.

@@ -109,7 +109,7 @@ fn check_not_coplanar(world: &[Vector3<f64>]) -> Result<(), VisionError> {
 }
 
 /// Splits `M = K [R | t]` by RQ decomposition of its left 3x3 block, with K's diagonal
-/// positive, K[2,2] = 1 and det R = +1 (M's overall sign is chosen so that the scene is in
+/// positive, `K[2,2] = 1` and det R = +1 (M's overall sign is chosen so that the scene is in
 /// front of the camera).
 pub fn decompose(m: &Matrix3x4<f64>) -> Camera {
     let mut m = *m;

@@ -222,7 +222,7 @@ fn int_kernel() -> Option<IntKernel> {
 }
 
 /// Whether [`ncc_many_int`] has a SIMD kernel on this CPU (AVX-512 VNNI or AVX2). Without one
-/// the portable integer loop is slower than the integral images with [`ncc_many`], which the
+/// the portable integer loop is slower than the integral images with `ncc_many`, which the
 /// tracker then uses.
 pub fn int_kernel_available() -> bool {
     int_kernel().is_some()
