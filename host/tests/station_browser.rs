@@ -173,11 +173,24 @@ async fn jog_by(c: &Client, h: &Handle, joint: usize, deg: f64) -> Value {
     set_step(c, deg.abs()).await;
     let sign = if deg < 0.0 { "minus" } else { "plus" };
     click(c, &format!("jog-{joint}-{sign}")).await;
-    until(30.0, "the jog's end", || {
+    // Polled by hand so that a jog that never ends says why: the page's refusal, if any, and
+    // the station's status.
+    let t0 = Instant::now();
+    loop {
         let s = status(h);
-        s["motions"].as_u64().unwrap() > before && s["activity"] == "idle"
-    })
-    .await;
+        if s["motions"].as_u64().unwrap() > before && s["activity"] == "idle" {
+            break;
+        }
+        if t0.elapsed() > Duration::from_secs(30) {
+            let e = js(c, "return window.station.lastError;").await;
+            let r = js(c, "return window.station.lastReply;").await;
+            panic!(
+                "the jog of joint {joint} by {deg} deg: no end within 30 s; the page's last \
+                 error {e}, its last reply {r}; status {s}"
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
     let s = status(h);
     assert_eq!(
         s["last_end"]["kind"], "finished",

@@ -296,6 +296,42 @@ fn the_estop_from_a_watching_page_stops_every_joint_and_latches() {
     assert_eq!(s["last_end"]["kind"], "finished", "{s}");
 }
 
+/// An e-stop reaches the boards on a thread of its own once the bus is free. A clear of the
+/// faults asked for before that must not be overtaken by it (the boards latched again after
+/// the operator saw them cleared): the clear waits for the e-stop, and while the bus stays
+/// busy it is refused, saying why. Once the e-stop is out, the clear clears it.
+#[test]
+fn a_clear_asked_while_an_estop_is_on_its_way_comes_after_it() {
+    let _one_at_a_time = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let h = station(dir.path(), None);
+    let me = claim(h.addr);
+    let clear = format!("{{\"session\":\"{me}\"}}");
+    let bus = vservo::station::lock(&h.station.shared.bus);
+    assert_eq!(post(h.addr, "/api/estop", "").status, 200);
+    let t0 = std::time::Instant::now();
+    let (code, e) = refused(&post(h.addr, "/api/clear", &clear));
+    let waited = t0.elapsed();
+    assert!(
+        code == 409 && e.contains("emergency stop is still on its way"),
+        "{code} {e}"
+    );
+    assert!(
+        waited >= std::time::Duration::from_millis(1500),
+        "{waited:?}"
+    );
+    // The bus free, the e-stop goes out; a clear now comes after it, and clears it.
+    drop(bus);
+    let r = post(h.addr, "/api/clear", &clear);
+    assert_eq!(r.status, 200, "{}", r.body);
+    let cleared = r.json()["cleared"].to_string();
+    assert!(cleared.contains("estop"), "{cleared}");
+    let jog = format!("{{\"session\":\"{me}\",\"joint\":1,\"by_deg\":1}}");
+    assert_eq!(post(h.addr, "/api/jog", &jog).status, 200);
+    let s = wait_idle(h.addr, &me, 30.0);
+    assert_eq!(s["last_end"]["kind"], "finished", "{s}");
+}
+
 /// A station opening on boards that a host left latched mid-motion (it died: its watchdog ran
 /// out) changes nothing on them: the page shows the latch, and a jog is refused (409, naming
 /// it) until the operator clears it.

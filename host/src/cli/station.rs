@@ -49,7 +49,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let shared = h.station.shared.clone();
     let (tx, rx) = std::sync::mpsc::channel();
     ctrlc::set_handler(move || {
-        *station::lock(&shared.stop) = Some("Ctrl-C at the station".into());
+        shared.stop.ask("Ctrl-C at the station");
         let _ = tx.send(());
     })?;
     let _ = rx.recv();

@@ -40,8 +40,21 @@ impl Refused {
 /// Longest jog step (deg): a jog is a small move; larger ones go through `servo play`.
 pub const MAX_JOG_DEG: f64 = 30.0;
 
-/// Marks the arm busy with `activity`, or refuses when it already is.
+/// How long an action waits for an e-stop pressed before it to reach the boards (it needs
+/// only the bus, which a stopping loop frees at its next tick).
+const ESTOP_SEND_WAIT: Duration = Duration::from_secs(2);
+
+/// Marks the arm busy with `activity`, or refuses when it already is. It begins after every
+/// e-stop pressed before it has reached the boards ([`super::stops`]), and clears the stop
+/// asked of the last motion.
 fn begin(st: &Station, activity: Activity) -> Result<(), Refused> {
+    let Some(mut stops) = st.shared.stop.settled(ESTOP_SEND_WAIT) else {
+        return Err(Refused::conflict(format!(
+            "an emergency stop is still on its way to the boards (the bus was busy for {} s): \
+             try again",
+            ESTOP_SEND_WAIT.as_secs()
+        )));
+    };
     let mut v = lock(&st.shared.view);
     if v.activity != Activity::Idle {
         return Err(Refused::conflict(format!(
@@ -52,7 +65,7 @@ fn begin(st: &Station, activity: Activity) -> Result<(), Refused> {
     v.activity = activity;
     v.since = std::time::Instant::now();
     v.message.clear();
-    *lock(&st.shared.stop) = None;
+    stops.reason = None;
     Ok(())
 }
 
@@ -171,26 +184,29 @@ pub fn run(st: &Arc<Station>, duration_s: f64) -> Result<String, Refused> {
 
 /// A controlled stop of the running motion: the loop ends with every joint stopped.
 pub fn stop(st: &Station) -> String {
-    *lock(&st.shared.stop) = Some("stop from the station".into());
+    st.shared.stop.ask("stop from the station");
     "stopping".into()
 }
 
 /// The emergency stop: the running loop ends at its next tick (its stop sends the boards'
 /// broadcast e-stop); then, the bus free, one more broadcast e-stop, so the boards latch it
-/// whatever was running.
+/// whatever was running. Nothing begins until that broadcast is out ([`begin`]).
 pub fn estop(st: &Arc<Station>) -> String {
-    *lock(&st.shared.stop) = Some("emergency stop from the station".into());
+    st.shared
+        .stop
+        .press_estop("emergency stop from the station");
     let s = st.clone();
-    std::thread::Builder::new()
+    let spawned = std::thread::Builder::new()
         .name("station-estop".into())
         .spawn(move || {
+            // Dropped last, after the message: what begins next speaks after it.
+            let _sent = s.shared.stop.sent_on_drop();
             let _bus = lock(&s.shared.bus);
             let r = s.arm.open_joints().and_then(|mut j| {
                 j.stop(true)?;
                 Ok(())
             });
-            let mut v = lock(&s.shared.view);
-            v.message = match r {
+            lock(&s.shared.view).message = match r {
                 Ok(()) => {
                     "emergency stop sent: every board latched it; clear faults to move again".into()
                 }
@@ -198,9 +214,17 @@ pub fn estop(st: &Arc<Station>) -> String {
                     "emergency stop: the broadcast failed ({e:#}); the boards' watchdogs stop them"
                 ),
             };
-        })
-        .expect("spawn the e-stop thread");
-    "emergency stop".into()
+        });
+    match spawned {
+        Ok(_) => "emergency stop".into(),
+        Err(e) => {
+            st.shared.stop.estop_sent();
+            format!(
+                "emergency stop: the loop stops at its next tick, but the broadcast could not \
+                 start ({e}); the boards' watchdogs stop them"
+            )
+        }
+    }
 }
 
 /// Takes a teaching view: the pose, a frame there, and the suggested features in it.

@@ -178,19 +178,31 @@ async fn heartbeat(State(st): St, b: Result<Json<Session>, JsonRejection>) -> Re
 }
 
 async fn jog(State(st): St, b: Result<Json<JogReq>, JsonRejection>) -> Response {
-    let r = body(b).and_then(|j| {
-        controls(&st, &j.session)?;
-        actions::jog(&st, j.joint, j.by_deg).map_err(IntoResponse::into_response)
-    });
-    reply(r)
+    let j = match body(b).and_then(|j| controls(&st, &j.session).map(|()| j)) {
+        Ok(j) => j,
+        Err(r) => return r,
+    };
+    // On the blocking pool: it may wait for the bus, or for an e-stop to reach the boards.
+    blocking(move || actions::jog(&st, j.joint, j.by_deg)).await
 }
 
 async fn run(State(st): St, b: Result<Json<RunReq>, JsonRejection>) -> Response {
-    let r = body(b).and_then(|j| {
-        controls(&st, &j.session)?;
-        actions::run(&st, j.duration_s).map_err(IntoResponse::into_response)
-    });
-    reply(r)
+    let j = match body(b).and_then(|j| controls(&st, &j.session).map(|()| j)) {
+        Ok(j) => j,
+        Err(r) => return r,
+    };
+    blocking(move || actions::run(&st, j.duration_s)).await
+}
+
+/// Runs an action that may wait (for the bus, or an e-stop on its way) off the server's
+/// threads, and replies with its message or its refusal.
+async fn blocking(
+    action: impl FnOnce() -> Result<String, actions::Refused> + Send + 'static,
+) -> Response {
+    match tokio::task::spawn_blocking(action).await {
+        Ok(r) => reply(r.map_err(IntoResponse::into_response)),
+        Err(e) => err(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+    }
 }
 
 async fn stop(State(st): St, b: Result<Json<Session>, JsonRejection>) -> Response {

@@ -16,6 +16,7 @@ pub mod http;
 pub mod metered;
 pub mod preview;
 pub mod state;
+pub mod stops;
 
 use crate::camera::render::SharedJoints;
 use crate::servo::arm::Arm;
@@ -30,6 +31,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::Instant;
+use stops::StopLine;
 
 /// How the station is served.
 #[derive(Debug, Clone)]
@@ -63,8 +65,9 @@ pub struct Shared {
     pub health: SharedHealth,
     /// The latest frame, and a signal when a new one arrives.
     pub frame: (Mutex<FrameSlot>, Condvar),
-    /// A stop asked for (the e-stop, the stop button): the loop ends with this reason.
-    pub stop: Mutex<Option<String>>,
+    /// A stop asked for (the e-stop, the stop button): the loop ends with its reason; and
+    /// the e-stops still owed to the boards, which nothing may begin before.
+    pub stop: StopLine,
     /// A run's vision pipeline owns the camera (the preview stands aside).
     pub vision_active: AtomicBool,
     /// The joints as last known, for the preview camera.
@@ -95,7 +98,7 @@ impl Shared {
     /// Why the loop must stop now, if it must: a stop asked for, or, while the arm moves, a
     /// controlling page silent for longer than [`MOTION_HEARTBEAT`].
     pub fn stop_reason(&self) -> Option<String> {
-        if let Some(r) = lock(&self.stop).clone() {
+        if let Some(r) = self.stop.reason() {
             return Some(r);
         }
         if lock(&self.view).activity.moving() {
@@ -134,7 +137,7 @@ impl Station {
             control: Mutex::new(Control::default()),
             health: Arc::new(Mutex::new(BusHealth::default())),
             frame: (Mutex::new(FrameSlot::default()), Condvar::new()),
-            stop: Mutex::new(None),
+            stop: StopLine::default(),
             vision_active: AtomicBool::new(false),
             q: Arc::new(Mutex::new(q)),
             bus: Mutex::new(()),
@@ -200,7 +203,7 @@ pub struct Handle {
 
 impl Drop for Handle {
     fn drop(&mut self) {
-        *lock(&self.station.shared.stop) = Some("the station closed".into());
+        self.station.shared.stop.ask("the station closed");
         // The motion's thread ends with the loop's next tick, and frees the bus.
         drop(lock(&self.station.shared.bus));
         self.station.shared.closing.store(true, Ordering::Relaxed);
