@@ -61,6 +61,10 @@ pub struct Args {
     /// Perturbed arms per cell of the ablation (seeds 1..N)
     #[arg(long, value_name = "N", default_value_t = 50)]
     pub arms: u64,
+    /// Camera realisations per cell of `chain-rows` (the scenario's own camera seed and the
+    /// next ones)
+    #[arg(long, value_name = "N", default_value_t = 10)]
+    pub camera_seeds: u64,
 }
 
 /// The model error of `--model-error`, `--hand-eye-error` and `--draws`: none without the
@@ -101,6 +105,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Controllers::Proportional => vec![Kind::Proportional],
         Controllers::QuasiNewton => vec![Kind::QuasiNewton],
     };
+    if args.sweep == Sweep::ChainRows {
+        return run_chain_rows(&args, &kinds);
+    }
     // The flag is checked as the scenarios' own key, and named, before anything runs.
     if let Some((_, mut s)) = scenarios(args.sweep).into_iter().next() {
         s.cap_joint_speed(args.max_joint_speed)
@@ -221,6 +228,88 @@ fn run_ablation(args: &Args) -> anyhow::Result<()> {
             "{n} runs in {wall_s:.0} s wall on {threads} threads; wrote {}",
             dir.display()
         );
+    }
+    Ok(())
+}
+
+/// `vservo sweep chain-rows`: the §7 rows through the whole chain over `--camera-seeds`
+/// realisations of the camera's noise; prints the table of rates and writes it (Markdown) and
+/// every run (JSON) into `--out` (a directory; default `chain-rows-out`).
+fn run_chain_rows(args: &Args, kinds: &[Kind]) -> anyhow::Result<()> {
+    use crate::sim::chain::ChainOptions;
+    use crate::sim::chain_rates;
+    anyhow::ensure!(
+        args.model_error.is_none()
+            && args.hand_eye_error.is_none()
+            && args.draws.is_none()
+            && args.max_joint_speed.is_none(),
+        "chain-rows runs the rows as built in, over realisations of the camera: use \
+         --camera-seeds, not --model-error, --hand-eye-error, --draws or --max-joint-speed"
+    );
+    anyhow::ensure!(
+        (1..=chain_rates::MAX_SEEDS).contains(&args.camera_seeds),
+        "--camera-seeds must be in 1..={}, got {}",
+        chain_rates::MAX_SEEDS,
+        args.camera_seeds
+    );
+    if let Some(d) = args.duration {
+        anyhow::ensure!(
+            d.is_finite() && d > 0.0,
+            "--duration must be a positive number of seconds, got {d}"
+        );
+    }
+    let rows = chain_rates::rows();
+    let n = rows.len() * kinds.len() * args.camera_seeds as usize;
+    let bar = indicatif::ProgressBar::new(n as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} runs  {elapsed} elapsed, eta {eta}",
+        )
+        .expect("valid template"),
+    );
+    if args.json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let opts = ChainOptions {
+        duration_s: args.duration,
+        trace_every_frames: 0,
+        ..ChainOptions::default()
+    };
+    let wall = std::time::Instant::now();
+    let runs = chain_rates::run(&rows, kinds, args.camera_seeds, &opts, &|| bar.inc(1))?;
+    let wall_s = wall.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    let cells = chain_rates::cells(&runs, &rows, kinds);
+    let threads = rayon::current_num_threads();
+    let table = format!(
+        "{}\n{} camera seeds per cell, {n} runs in {wall_s:.0} s wall on {threads} threads.\n",
+        chain_rates::markdown(&cells),
+        args.camera_seeds
+    );
+    let dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| std::path::PathBuf::from("chain-rows-out"));
+    std::fs::create_dir_all(&dir)
+        .with_context(|| format!("cannot create output directory {}", dir.display()))?;
+    let write = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))
+    };
+    write("chain-rows.md", &table)?;
+    let json = serde_json::to_string_pretty(&serde_json::json!({
+        "camera_seeds": args.camera_seeds,
+        "wall_time_s": wall_s,
+        "threads": threads,
+        "cells": cells,
+        "runs": runs,
+    }))?;
+    write("chain-rows.json", &json)?;
+    if args.json {
+        println!("{json}");
+    } else {
+        print!("{table}");
+        println!("wrote {}", dir.display());
     }
     Ok(())
 }

@@ -10,6 +10,7 @@ pub mod ablation;
 pub mod actuation;
 pub mod adaptation;
 pub mod chain;
+pub mod chain_rates;
 pub mod evaluate;
 pub mod exact_backend;
 pub mod feature_source;

@@ -597,3 +597,43 @@ fn p_and_quasi_newton_hunt_on_the_joints_friction_and_settle_with_its_feedforwar
         seen.join("\n")
     );
 }
+
+/// `vservo sweep chain-rows` runs a cell over camera seeds from the scenario's own: its first
+/// run is the scenario's single run (`vservo sim`), the next one another realisation of the
+/// camera's noise on the same arm and scene.
+#[test]
+fn chain_rows_start_from_the_scenarios_own_camera_realisation() {
+    use vservo::sim::chain_rates;
+    let s = scenario("planar-rotation");
+    let short = ChainOptions {
+        duration_s: Some(1.0),
+        trace_every_frames: 0,
+        ..ChainOptions::default()
+    };
+    let runs =
+        chain_rates::run(std::slice::from_ref(&s), &[Kind::Robust], 2, &short, &|| {}).unwrap();
+    let seeds: Vec<u64> = runs.iter().map(|r| r.camera_seed).collect();
+    assert_eq!(seeds, [s.camera_seed(), s.camera_seed() + 1]);
+    let single = run_chain(&s, Kind::Robust, &short, None, None)
+        .unwrap()
+        .sim
+        .summary;
+    let first = runs[0].summary.clone().unwrap();
+    let second = runs[1].summary.clone().unwrap();
+    let same = |a: &vservo::sim::Summary, b: &vservo::sim::Summary| {
+        (
+            a.mean_feature_error_px,
+            a.final_feature_error_px,
+            a.max_torque_nm,
+        ) == (
+            b.mean_feature_error_px,
+            b.final_feature_error_px,
+            b.max_torque_nm,
+        )
+    };
+    assert!(same(&first, &single), "{first:?}\n{single:?}");
+    assert!(
+        !same(&second, &single),
+        "another camera seed, the same run: {second:?}"
+    );
+}

@@ -170,6 +170,22 @@ fn bad_sim_and_sweep_flags_are_errors_that_name_the_flag() {
         "{e}"
     );
     assert!(!plot.exists(), "a refused sweep wrote its plot");
+    let rows_out = dir.join("chain-rows");
+    let chain_rows = |extra: &[&str]| {
+        let mut a = vec!["sweep", "chain-rows", "--out", rows_out.to_str().unwrap()];
+        a.extend_from_slice(extra);
+        run(&a)
+    };
+    let e = chain_rows(&["--camera-seeds", "0"]);
+    assert!(e.contains("--camera-seeds must be in 1..=1000"), "{e}");
+    let e = chain_rows(&["--model-error", "0.25"]);
+    assert!(e.contains("use --camera-seeds, not --model-error"), "{e}");
+    let e = chain_rows(&["--duration", "0"]);
+    assert!(e.contains("--duration must be a positive"), "{e}");
+    assert!(
+        !rows_out.exists(),
+        "a refused chain-rows sweep wrote its directory"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

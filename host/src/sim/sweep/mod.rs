@@ -34,6 +34,10 @@ pub enum Sweep {
     /// friction +-50 %) for the planar translation, rotation, translation + rotation rows and
     /// the 3D scene; `--out DIR` gets ablation.md, ablation.json and ablation.svg.
     Ablation,
+    /// The §7 rows through the whole chain (rendered camera, tracker, boards on the bus) with
+    /// each law over `--camera-seeds` realisations of the camera's noise, as rates; `--out
+    /// DIR` gets chain-rows.md and chain-rows.json.
+    ChainRows,
 }
 
 /// The model-error draws of a sweep: `draws` arms, each with its own fixed errors.
@@ -75,6 +79,11 @@ pub fn scenarios(sweep: Sweep) -> Vec<(f64, Scenario)> {
             .collect(),
         Sweep::TargetPosition => (1..=6).map(|k| (k as f64, target_position(k))).collect(),
         Sweep::Ablation => crate::sim::ablation::rows()
+            .into_iter()
+            .enumerate()
+            .map(|(i, s)| ((i + 1) as f64, s))
+            .collect(),
+        Sweep::ChainRows => crate::sim::chain_rates::rows()
             .into_iter()
             .enumerate()
             .map(|(i, s)| ((i + 1) as f64, s))
