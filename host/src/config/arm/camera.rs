@@ -57,6 +57,10 @@ pub struct CameraConfig {
     /// JSON written by `vservo calibrate --json`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub intrinsics_file: Option<PathBuf>,
+    /// `intrinsics_file` as [`ArmConfig::load`](super::ArmConfig::load) read it, with the path
+    /// it read: every later use takes this one reading, not the file as it is by then.
+    #[serde(skip)]
+    pub(crate) intrinsics_read: Option<(PathBuf, FileIntrinsics)>,
 }
 /// The fields of `vservo calibrate --json` that make the intrinsics (the rest is ignored).
 /// `distortion` is absent or null in a DLT calibration, which does not model it.
@@ -70,6 +74,9 @@ struct CalibrationJson {
     #[serde(default)]
     distortion: Option<Distortion>,
 }
+/// What an intrinsics file gives: fx, fy, u0, v0, the skew and the distortion.
+pub(crate) type FileIntrinsics = (f64, f64, f64, f64, f64, Distortion);
+
 /// Intrinsics with the skew and the lens distortion the pinhole model of [`Intrinsics`]
 /// leaves out.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -88,17 +95,10 @@ impl CameraConfig {
     pub fn intrinsics(&self) -> Result<CameraIntrinsics, ConfigError> {
         let (fx, fy, u0, v0, skew, distortion) =
             match (&self.intrinsics_file, self.fx, self.fy, self.u0, self.v0) {
-                (Some(file), ..) => {
-                    let text = read(file)?;
-                    let j: CalibrationJson = serde_json::from_str(&text).map_err(|e| {
-                        ConfigError::io(
-                            file,
-                            format!("not the JSON of `vservo calibrate --json`: {e}"),
-                        )
-                    })?;
-                    let d = j.distortion.unwrap_or_default();
-                    (j.fx, j.fy, j.u0, j.v0, j.skew, d)
-                }
+                (Some(file), ..) => match &self.intrinsics_read {
+                    Some((read_from, k)) if read_from == file => *k,
+                    _ => read_intrinsics_file(file)?,
+                },
                 (None, Some(fx), Some(fy), Some(u0), Some(v0)) => (
                     fx,
                     fy,
@@ -128,6 +128,30 @@ impl CameraConfig {
         })
     }
 }
+impl CameraConfig {
+    /// Reads `intrinsics_file`, if there is one, and keeps what it gave for every later
+    /// [`CameraConfig::intrinsics`]. An unreadable file is left for the check to report.
+    pub(crate) fn read_intrinsics_once(&mut self) {
+        self.intrinsics_read = self
+            .intrinsics_file
+            .as_ref()
+            .and_then(|f| read_intrinsics_file(f).ok().map(|k| (f.clone(), k)));
+    }
+}
+
+/// The intrinsics of the JSON file of `vservo calibrate --json` at `file`.
+fn read_intrinsics_file(file: &std::path::Path) -> Result<FileIntrinsics, ConfigError> {
+    let text = read(file)?;
+    let j: CalibrationJson = serde_json::from_str(&text).map_err(|e| {
+        ConfigError::io(
+            file,
+            format!("not the JSON of `vservo calibrate --json`: {e}"),
+        )
+    })?;
+    let d = j.distortion.unwrap_or_default();
+    Ok((j.fx, j.fy, j.u0, j.v0, j.skew, d))
+}
+
 /// `[tool_to_camera]`: the camera frame in the tool frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -107,6 +107,7 @@ fn reference_camera() -> CameraConfig {
         v0: Some(k.v0),
         skew: Some(0.0),
         intrinsics_file: None,
+        intrinsics_read: None,
     }
 }
 /// The six PUMA 560 joints: gears and limits of `robot::Robot::puma560` (docs/reference.md §1), 24 V

@@ -75,6 +75,7 @@ impl ArmConfig {
         let doc = TomlDoc::new(path, &text);
         let mut cfg: ArmConfig = doc.parse()?;
         cfg.resolve_paths(path.parent().unwrap_or(Path::new("")));
+        cfg.camera.read_intrinsics_once();
         cfg.validate(&doc)?;
         Ok(cfg)
     }
