@@ -278,7 +278,9 @@ fn warp_scalar(
 }
 
 /// [`warp`] eight columns at a time with AVX2 gathers (the scalar loop spends most of its time
-/// converting and bounds-checking indices one sample at a time).
+/// converting and bounds-checking indices one sample at a time). Each sample's two horizontal
+/// neighbours are gathered as one 64-bit pair: half the gathered elements of gathering each
+/// neighbour on its own, the same values.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn warp_avx2(
@@ -317,15 +319,10 @@ unsafe fn warp_avx2(
             let fu = _mm256_sub_ps(su, _mm256_cvtepi32_ps(iu));
             let fv = _mm256_sub_ps(sv, _mm256_cvtepi32_ps(iv));
             let i = _mm256_add_epi32(_mm256_mullo_epi32(iv, stride), iu);
-            // SAFETY: 0 <= i <= (h - 2) w + w - 2, so i + w + 1 <= h w - 1 < data.len().
-            let (p00, p10, p01, p11) = unsafe {
-                (
-                    _mm256_i32gather_ps::<4>(base, i),
-                    _mm256_i32gather_ps::<4>(base.add(1), i),
-                    _mm256_i32gather_ps::<4>(base.add(w), i),
-                    _mm256_i32gather_ps::<4>(base.add(w + 1), i),
-                )
-            };
+            // SAFETY: 0 <= i <= (h - 2) w + w - 2, so i + w + 1 <= h w - 1 < data.len(): each
+            // pair (i, i + 1) and (i + w, i + w + 1) is inside.
+            let ((p00, p10), (p01, p11)) =
+                unsafe { (gather_pairs(base, i), gather_pairs(base.add(w), i)) };
             let top = _mm256_fmadd_ps(fu, _mm256_sub_ps(p10, p00), p00);
             let bottom = _mm256_fmadd_ps(fu, _mm256_sub_ps(p11, p01), p01);
             let v = _mm256_fmadd_ps(fv, _mm256_sub_ps(bottom, top), top);
@@ -334,6 +331,41 @@ unsafe fn warp_avx2(
         }
     }
     warp_scalar(frame, (tu, tv), (cs, sn), c, size, out, full);
+}
+
+/// `(p[i], p[i + 1])` for the eight indices of `i`, as two vectors: two gathers of four 64-bit
+/// pairs, then the pairs' first and second halves put back in lane order.
+///
+/// # Safety
+/// The CPU must have AVX2, and `p + i` and `p + i + 1` must be readable for every lane.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn gather_pairs(
+    p: *const f32,
+    i: std::arch::x86_64::__m256i,
+) -> (std::arch::x86_64::__m256, std::arch::x86_64::__m256) {
+    use std::arch::x86_64::*;
+    // SAFETY: the caller's.
+    let (lo, hi) = unsafe {
+        (
+            _mm256_castsi256_ps(_mm256_i32gather_epi64::<4>(
+                p.cast(),
+                _mm256_castsi256_si128(i),
+            )),
+            _mm256_castsi256_ps(_mm256_i32gather_epi64::<4>(
+                p.cast(),
+                _mm256_extracti128_si256::<1>(i),
+            )),
+        )
+    };
+    // per 128-bit lane [lo's pairs' firsts, hi's]: 64-bit chunks (0 1) (4 5) | (2 3) (6 7)
+    let first = _mm256_shuffle_ps::<0b10_00_10_00>(lo, hi);
+    let second = _mm256_shuffle_ps::<0b11_01_11_01>(lo, hi);
+    let order = |v: __m256| {
+        _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(v)))
+    };
+    (order(first), order(second))
 }
 
 /// `sum x` with eight independent accumulators, so that the compiler may vectorise it

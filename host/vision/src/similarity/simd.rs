@@ -85,8 +85,10 @@ pub(super) unsafe fn int_dots_avx512<const K: usize>(
 /// AVX2 kernel of [`int_dots`], for CPUs without AVX-512 VNNI: per window row, 32 grey levels
 /// (the bytes past the window's width zeroed) widened to two halves of 16 `i16`, and
 /// `vpmaddwd` (pairs of `i16` products summed into `i32`) into one accumulator per quantity.
-/// Two instructions for 16 multiply-adds where VNNI needs one for 32; the sums are the same
-/// integers, so the result is the VNNI kernel's and the portable loop's to the bit.
+/// Two instructions for 16 multiply-adds where VNNI needs one for 32. The window's sum is
+/// `vpsadbw` of the bytes against zero (32 grey levels summed in one instruction, into four
+/// `u64`). The sums are the same integers, so the result is the VNNI kernel's and the portable
+/// loop's to the bit.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 pub(super) unsafe fn int_dots_avx2<const K: usize>(
@@ -97,11 +99,13 @@ pub(super) unsafe fn int_dots_avx2<const K: usize>(
 ) -> ([i32; K], i32, i32) {
     use std::arch::x86_64::*;
     assert_int_bounds(&t, size, img, stride);
-    let mut keep = [0u8; 32];
-    keep[..size].fill(0xFF);
-    // SAFETY: `keep` holds 32 bytes.
-    let keep = unsafe { _mm256_loadu_si256(keep.as_ptr().cast()) };
-    let ones = _mm256_set1_epi16(1);
+    // 0xFF in the window's bytes (index < size), 0 past them; a compare, not a fill of 32
+    // bytes (which was a call to memset per window)
+    let index = _mm256_setr_epi8(
+        0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21, 22, 23, 24,
+        25, 26, 27, 28, 29, 30, 31,
+    );
+    let keep = _mm256_cmpgt_epi8(_mm256_set1_epi8(size as i8), index);
     let zero = _mm256_setzero_si256();
     let (mut acc, mut sum, mut sq) = ([zero; K], zero, zero);
     let ip = img.as_ptr();
@@ -112,10 +116,8 @@ pub(super) unsafe fn int_dots_avx2<const K: usize>(
             let p8 = _mm256_and_si256(_mm256_loadu_si256(ip.add(r * stride).cast()), keep);
             let lo = _mm256_cvtepu8_epi16(_mm256_castsi256_si128(p8));
             let hi = _mm256_cvtepu8_epi16(_mm256_extracti128_si256::<1>(p8));
-            sum = _mm256_add_epi32(
-                sum,
-                _mm256_add_epi32(_mm256_madd_epi16(lo, ones), _mm256_madd_epi16(hi, ones)),
-            );
+            // at most 32 * 255 * 32 rows in each u64 lane: no carry out
+            sum = _mm256_add_epi64(sum, _mm256_sad_epu8(p8, zero));
             sq = _mm256_add_epi32(
                 sq,
                 _mm256_add_epi32(_mm256_madd_epi16(lo, lo), _mm256_madd_epi16(hi, hi)),
@@ -130,21 +132,55 @@ pub(super) unsafe fn int_dots_avx2<const K: usize>(
             }
         }
     }
+    // the eight i32 lanes added in registers (wrapping, as the portable loop's sums would)
     let reduce = |a: __m256i| {
-        let mut lanes = [0i32; 8];
-        // SAFETY: lanes holds 8 i32.
-        unsafe { _mm256_storeu_si256(lanes.as_mut_ptr().cast(), a) };
-        lanes.iter().fold(0i32, |s, &x| s.wrapping_add(x))
+        let s = _mm_add_epi32(_mm256_castsi256_si128(a), _mm256_extracti128_si256::<1>(a));
+        let s = _mm_add_epi32(s, _mm_shuffle_epi32::<0b01_00_11_10>(s));
+        let s = _mm_add_epi32(s, _mm_shuffle_epi32::<0b10_11_00_01>(s));
+        _mm_cvtsi128_si32(s)
     };
+    // the four u64 lanes of the sum fit in their low i32 (32 * 32 * 255 < 2^31), and the high
+    // halves are 0: summing all eight i32 lanes is their sum
     (acc.map(reduce), reduce(sum), reduce(sq))
 }
 
-/// [`quantise_row`] built for AVX2, where the compiler turns the saturating cast into vector
-/// code (the same function, so the same bytes).
+/// [`quantise_row`] with AVX2, 32 pixels at a time, the rest by the portable loop. Written
+/// out because the compiler turns the saturating cast of the portable loop into one scalar
+/// conversion and byte insert per pixel, even when built for AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 pub(super) unsafe fn quantise_avx2(row: &[f32], out: &mut [u8]) {
-    super::ncc_int::quantise_portable(row, out)
+    use std::arch::x86_64::*;
+    let n = row.len().min(out.len()) / 32 * 32;
+    let (half, zero, top) = (
+        _mm256_set1_ps(0.5),
+        _mm256_setzero_ps(),
+        _mm256_set1_ps(255.0),
+    );
+    // the scalar cast: max(NaN, 0) is 0 (maxps returns its second operand when either is
+    // NaN), clamped to 255, truncated
+    let whole = |p: *const f32| {
+        // SAFETY: the caller loads inside `row` (i + 32 <= n).
+        let x = unsafe { _mm256_loadu_ps(p) };
+        _mm256_cvttps_epi32(_mm256_min_ps(
+            _mm256_max_ps(_mm256_add_ps(x, half), zero),
+            top,
+        ))
+    };
+    // the packs below work within 128-bit lanes: double words [a0-3 b0-3 c0-3 d0-3 | a4-7
+    // b4-7 c4-7 d4-7] back into order
+    let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
+    for i in (0..n).step_by(32) {
+        // SAFETY: i + 32 <= n <= the length of both slices.
+        unsafe {
+            let p = row.as_ptr().add(i);
+            let ab = _mm256_packus_epi32(whole(p), whole(p.add(8)));
+            let cd = _mm256_packus_epi32(whole(p.add(16)), whole(p.add(24)));
+            let bytes = _mm256_permutevar8x32_epi32(_mm256_packus_epi16(ab, cd), order);
+            _mm256_storeu_si256(out.as_mut_ptr().add(i).cast(), bytes);
+        }
+    }
+    super::ncc_int::quantise_portable(&row[n..], &mut out[n..]);
 }
 
 /// AVX-512F kernel of [`ncc_many`] for rows of 32 floats (templates of 17 to 32 px): K
