@@ -116,13 +116,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let model_error = model_error_from_flags(args.model_error, args.hand_eye_error, args.draws)?;
     let draws = model_error.map_or(1, |m| m.draws) as usize;
     let n = scenarios(args.sweep).len() * kinds.len() * draws;
-    let bar = indicatif::ProgressBar::new(n as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{bar:40} {pos}/{len} runs  {elapsed} elapsed, eta {eta}",
-        )
-        .expect("valid template"),
-    );
+    let bar = runs_bar(n, false);
     let opts = RunOptions {
         duration_s: args.duration,
         trace_every_frames: 0,
@@ -172,16 +166,7 @@ fn run_ablation(args: &Args) -> anyhow::Result<()> {
     let rows = ablation::rows();
     let laws = Law::ALL;
     let n = rows.len() * laws.len() * args.arms as usize;
-    let bar = indicatif::ProgressBar::new(n as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{bar:40} {pos}/{len} runs  {elapsed} elapsed, eta {eta}",
-        )
-        .expect("valid template"),
-    );
-    if args.json {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
+    let bar = runs_bar(n, args.json);
     let opts = RunOptions {
         duration_s: args.duration,
         trace_every_frames: 0,
@@ -197,12 +182,7 @@ fn run_ablation(args: &Args) -> anyhow::Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| std::path::PathBuf::from("ablation-out"));
-    std::fs::create_dir_all(&dir)
-        .with_context(|| format!("cannot create output directory {}", dir.display()))?;
-    let write = |name: &str, text: &str| {
-        let p = dir.join(name);
-        std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))
-    };
+    let write = output_dir(&dir)?;
     let threads = rayon::current_num_threads();
     write(
         "ablation.md",
@@ -260,16 +240,7 @@ fn run_chain_rows(args: &Args, kinds: &[Kind]) -> anyhow::Result<()> {
     }
     let rows = chain_rates::rows();
     let n = rows.len() * kinds.len() * args.camera_seeds as usize;
-    let bar = indicatif::ProgressBar::new(n as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{bar:40} {pos}/{len} runs  {elapsed} elapsed, eta {eta}",
-        )
-        .expect("valid template"),
-    );
-    if args.json {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
+    let bar = runs_bar(n, args.json);
     let opts = ChainOptions {
         duration_s: args.duration,
         trace_every_frames: 0,
@@ -290,12 +261,7 @@ fn run_chain_rows(args: &Args, kinds: &[Kind]) -> anyhow::Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| std::path::PathBuf::from("chain-rows-out"));
-    std::fs::create_dir_all(&dir)
-        .with_context(|| format!("cannot create output directory {}", dir.display()))?;
-    let write = |name: &str, text: &str| {
-        let p = dir.join(name);
-        std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))
-    };
+    let write = output_dir(&dir)?;
     write("chain-rows.md", &table)?;
     let json = serde_json::to_string_pretty(&serde_json::json!({
         "camera_seeds": args.camera_seeds,
@@ -312,6 +278,33 @@ fn run_chain_rows(args: &Args, kinds: &[Kind]) -> anyhow::Result<()> {
         println!("wrote {}", dir.display());
     }
     Ok(())
+}
+
+/// The progress bar of `n` runs (drawn nowhere when `hidden`: the JSON goes to stdout).
+fn runs_bar(n: usize, hidden: bool) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(n as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} runs  {elapsed} elapsed, eta {eta}",
+        )
+        .expect("valid template"),
+    );
+    if hidden {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    bar
+}
+
+/// Creates the study's output directory `dir`; returns a writer of its files by name.
+fn output_dir(
+    dir: &std::path::Path,
+) -> anyhow::Result<impl Fn(&str, &str) -> anyhow::Result<()> + '_> {
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("cannot create output directory {}", dir.display()))?;
+    Ok(move |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))
+    })
 }
 
 fn print_header(kinds: &[Kind]) {

@@ -362,9 +362,8 @@ unsafe fn gather_pairs(
     // per 128-bit lane [lo's pairs' firsts, hi's]: 64-bit chunks (0 1) (4 5) | (2 3) (6 7)
     let first = _mm256_shuffle_ps::<0b10_00_10_00>(lo, hi);
     let second = _mm256_shuffle_ps::<0b11_01_11_01>(lo, hi);
-    let order = |v: __m256| {
-        _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(v)))
-    };
+    let order =
+        |v: __m256| _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(v)));
     (order(first), order(second))
 }
 
