@@ -422,7 +422,10 @@ async fn the_page_watches_teaches_runs_and_stops_the_arm_in_a_real_browser() {
     if (home - q).abs() > 0.05 {
         jog_by(&c, &h, 1, home - q).await;
     }
-    jog_by(&c, &h, 1, 3.0).await;
+    // Near enough for the run to find its features in the first frame whatever the pose's
+    // jitter (3 deg of the waist alone was once refused at NCC 0.55 against the 0.6 needed, a
+    // safe refusal this part does not test), far enough for it to drive.
+    jog_by(&c, &h, 1, 1.5).await;
     click(&c, "run").await;
     // Polled by hand so that a run that never drives says why: the page's refusal, if any,
     // and the station's status.
