@@ -226,18 +226,6 @@ fn run_chain_rows(args: &Args, kinds: &[Kind]) -> anyhow::Result<()> {
         "chain-rows runs the rows as built in, over realisations of the camera: use \
          --camera-seeds, not --model-error, --hand-eye-error, --draws or --max-joint-speed"
     );
-    anyhow::ensure!(
-        (1..=chain_rates::MAX_SEEDS).contains(&args.camera_seeds),
-        "--camera-seeds must be in 1..={}, got {}",
-        chain_rates::MAX_SEEDS,
-        args.camera_seeds
-    );
-    if let Some(d) = args.duration {
-        anyhow::ensure!(
-            d.is_finite() && d > 0.0,
-            "--duration must be a positive number of seconds, got {d}"
-        );
-    }
     let rows = chain_rates::rows();
     let n = rows.len() * kinds.len() * args.camera_seeds as usize;
     let bar = runs_bar(n, args.json);

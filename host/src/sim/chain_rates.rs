@@ -60,7 +60,8 @@ pub struct Run {
 /// Runs every law on every row over `seeds` camera seeds (the scenario's own and the next
 /// ones), in parallel on rayon's pool, calling `tick` after each run. The runs come back in
 /// (row, seed, law) order whatever the thread count. A run that cannot start is kept, with
-/// its reason, and counts as not converged.
+/// its reason, and counts as not converged. A seed count out of 1..=[`MAX_SEEDS`] or a
+/// duration that is not a positive number of seconds is refused before anything runs.
 pub fn run(
     rows: &[Scenario],
     kinds: &[Kind],
@@ -72,6 +73,12 @@ pub fn run(
         (1..=MAX_SEEDS).contains(&seeds),
         "--camera-seeds must be in 1..={MAX_SEEDS}, got {seeds}"
     );
+    if let Some(d) = opts.duration_s {
+        anyhow::ensure!(
+            d.is_finite() && d > 0.0,
+            "--duration must be a positive number of seconds, got {d}"
+        );
+    }
     let mut jobs = Vec::new();
     for s in rows {
         let first = s.camera_seed();
@@ -248,11 +255,22 @@ mod tests {
     }
 
     #[test]
-    fn the_seed_count_is_checked_before_anything_runs() {
+    fn the_seed_count_and_the_duration_are_checked_before_anything_runs() {
         let opts = ChainOptions::default();
         for bad in [0, MAX_SEEDS + 1] {
             let e = run(&rows(), &[Kind::Robust], bad, &opts, &|| {}).unwrap_err();
             assert!(e.to_string().contains("--camera-seeds must be in"), "{e}");
+        }
+        for bad in [0.0, -1.0, f64::NAN] {
+            let opts = ChainOptions {
+                duration_s: Some(bad),
+                ..ChainOptions::default()
+            };
+            let e = run(&rows(), &[Kind::Robust], 1, &opts, &|| {}).unwrap_err();
+            assert!(
+                e.to_string().contains("--duration must be a positive"),
+                "{e}"
+            );
         }
     }
 }

@@ -127,8 +127,7 @@ impl CameraConfig {
             distortion,
         })
     }
-}
-impl CameraConfig {
+
     /// Reads `intrinsics_file`, if there is one, and keeps what it gave for every later
     /// [`CameraConfig::intrinsics`]. An unreadable file is left for the check to report.
     pub(crate) fn read_intrinsics_once(&mut self) {
