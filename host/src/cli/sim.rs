@@ -116,6 +116,10 @@ pub struct Args {
     /// Also write an animated GIF of the tracked frames (run.gif in the output directory).
     #[arg(long)]
     pub gif: bool,
+    /// Render every pixel of every frame, not only the tracker's search neighbourhoods: the
+    /// same run, slower (frames written with --frames-every or --gif are always whole).
+    #[arg(long)]
+    pub whole_frames: bool,
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
@@ -231,6 +235,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         duration_s: args.duration,
         stop_when_settled_s: (!args.full).then_some(3.0),
         faults: args.faults.clone(),
+        whole_frames: args.whole_frames,
         ..ChainOptions::default()
     };
     let duration = args.duration.unwrap_or(s.duration_s);

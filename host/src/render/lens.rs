@@ -28,7 +28,7 @@ pub fn render_distorted(
 ) -> GreyImage {
     let seed: u64 = rng.random();
     let mut img = super::radiance_through(scene, camera_pose, k, lens, opts);
-    sensor::expose(&mut img, opts, seed);
+    sensor::expose(&mut img, opts, seed, None);
     img
 }
 

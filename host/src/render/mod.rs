@@ -21,12 +21,14 @@
 
 pub mod camera_model;
 pub mod lens;
+mod region;
 mod scanline;
 pub mod scene;
 pub mod sensor;
 mod trace;
 
 pub use camera_model::{CameraModel, CameraRun, Exposure};
+pub use region::Region;
 pub use scene::{Attachment, Light, Marker, MarkerShape, Material, Object, Pattern, Scene, Shape};
 pub use sensor::{Lighting, LightingChange, OptionError, RenderOptions};
 
@@ -51,7 +53,7 @@ pub fn render(
 ) -> GreyImage {
     let seed: u64 = rng.random();
     let mut img = radiance(scene, camera_pose, k, opts);
-    sensor::expose(&mut img, opts, seed);
+    sensor::expose(&mut img, opts, seed, None);
     img
 }
 
@@ -66,7 +68,32 @@ pub fn render_exposure(
     opts: &RenderOptions,
     noise_seed: u64,
 ) -> GreyImage {
-    let mut views = poses.iter().map(|p| radiance(scene, p, k, opts));
+    render_exposure_within(scene, poses, k, opts, noise_seed, None)
+}
+
+/// [`render_exposure`] of the pixels of `within` alone (all of them: `None`): each comes out
+/// with the bits it has in the whole frame ([`Region`]); every other pixel holds the
+/// background's radiance, unexposed. What a camera simulated for a tracker that reads part
+/// of each frame renders ([`crate::vision::AisTracker::reads`]).
+pub fn render_exposure_within(
+    scene: &Scene,
+    poses: &[Isometry3<f64>],
+    k: &Intrinsics,
+    opts: &RenderOptions,
+    noise_seed: u64,
+    within: Option<&Region>,
+) -> GreyImage {
+    // the blur reads its kernel's radius around a pixel
+    let blur_reach = if opts.blur_sigma_px > 0.0 && opts.blur_sigma_px.is_finite() {
+        (3.0 * opts.blur_sigma_px).ceil() as usize
+    } else {
+        0
+    };
+    let lit = within.map(|r| r.grown(blur_reach));
+    let lit = lit.as_ref();
+    let mut views = poses
+        .iter()
+        .map(|p| radiance_with(scene, p, k, &opts.lens, opts, FirstPass::Fastest, lit));
     let mut img = views
         .next()
         .unwrap_or_else(|| GreyImage::new(k.width as usize, k.height as usize, opts.background));
@@ -80,7 +107,7 @@ pub fn render_exposure(
     if n > 1.0 {
         img.data_mut().iter_mut().for_each(|a| *a /= n);
     }
-    sensor::expose(&mut img, opts, noise_seed);
+    sensor::expose(&mut img, opts, noise_seed, within);
     img
 }
 
@@ -104,7 +131,15 @@ pub fn radiance_traced(
     k: &Intrinsics,
     opts: &RenderOptions,
 ) -> GreyImage {
-    radiance_with(scene, camera_pose, k, &opts.lens, opts, FirstPass::Traced)
+    radiance_with(
+        scene,
+        camera_pose,
+        k,
+        &opts.lens,
+        opts,
+        FirstPass::Traced,
+        None,
+    )
 }
 
 /// How pass 1 casts its rays.
@@ -124,9 +159,10 @@ pub(crate) fn radiance_through(
     lens: &Distortion,
     opts: &RenderOptions,
 ) -> GreyImage {
-    radiance_with(scene, camera_pose, k, lens, opts, FirstPass::Fastest)
+    radiance_with(scene, camera_pose, k, lens, opts, FirstPass::Fastest, None)
 }
 
+/// The radiance pass; with `within`, right at its pixels only (the rest: the background).
 fn radiance_with(
     scene: &Scene,
     camera_pose: &Isometry3<f64>,
@@ -134,6 +170,7 @@ fn radiance_with(
     lens: &Distortion,
     opts: &RenderOptions,
     first: FirstPass,
+    within: Option<&Region>,
 ) -> GreyImage {
     let (w, h) = (k.width as usize, k.height as usize);
     let bg = opts.background;
@@ -152,81 +189,126 @@ fn radiance_with(
         lens,
         background: bg,
     };
+    let n = opts.edge_samples.clamp(1, 16);
+    // the edge pass reads the surface ids of a pixel's 4-neighbours
+    let first_region = within.map(|r| r.grown(usize::from(n > 1)));
+    // a row's pixels the pass covers: all of them, or the region's spans
+    let spans_of = |region: Option<&Region>, v: usize, spans: &mut Vec<(usize, usize)>| match region
+    {
+        None => {
+            spans.clear();
+            spans.push((0, w));
+        }
+        Some(r) => r.spans(v, spans),
+    };
 
     // pass 1: one ray per pixel centre, remembering which surface it hit; through a pinhole
     // a row at a time ([`scanline`]), through a lens pixel by pixel
-    let mut value = vec![0f32; w * h];
-    // pass 1 writes every id, so the buffer of the last frame on this thread will do: a fresh
-    // one cost a page fault per 4 KiB touched (a frame rendered on this thread inside this
-    // one's parallel loop finds it taken, and starts an empty one)
+    let mut value = vec![if within.is_some() { bg } else { 0f32 }; w * h];
+    // pass 1 writes every id it covers, and the edge pass reads no other, so the buffer of
+    // the last frame on this thread will do: a fresh one cost a page fault per 4 KiB touched
+    // (a frame rendered on this thread inside this one's parallel loop finds it taken, and
+    // starts an empty one)
     let mut id = ID_BUFFER.take();
     id.resize(w * h, 0);
-    let rows = value
+    let first_region = first_region.as_ref();
+    // the rows a region touches (the others have no work)
+    let touched = |r: Option<&Region>| r.map_or(0..h, Region::rows);
+    let span = touched(first_region);
+    let rows = value[span.start * w..span.end * w]
         .par_chunks_mut(w)
-        .zip(id.par_chunks_mut(w))
-        .enumerate();
+        .zip(id[span.start * w..span.end * w].par_chunks_mut(w))
+        .enumerate()
+        .map(|(i, row)| (span.start + i, row));
     if let Some(scan) = &scan {
         rows.for_each_init(
-            || scanline::RowScratch::new(w),
-            |scratch, (v, (vals, ids))| scan.row(v, vals, ids, scratch),
+            || (scanline::RowScratch::new(w), Vec::new()),
+            |(scratch, spans), (v, (vals, ids))| {
+                spans_of(first_region, v, spans);
+                for &(u0, u1) in spans.iter() {
+                    scan.row(v, u0..u1, vals, ids, scratch);
+                }
+            },
         );
     } else {
-        rows.for_each(|(v, (vals, ids))| {
-            for (u, (val, i)) in vals.iter_mut().zip(ids.iter_mut()).enumerate() {
-                (*val, *i) = tracer.sample(u as f64, v as f64);
+        rows.for_each_init(Vec::new, |spans, (v, (vals, ids))| {
+            spans_of(first_region, v, spans);
+            for &(u0, u1) in spans.iter() {
+                for u in u0..u1 {
+                    (vals[u], ids[u]) = tracer.sample(u as f64, v as f64);
+                }
             }
         });
     }
 
     // pass 2: pixels on a silhouette or face edge, supersampled
-    let n = opts.edge_samples.clamp(1, 16);
     if n > 1 {
         let id = &id;
-        let rows = value.par_chunks_mut(w).enumerate();
-        rows.for_each_init(Vec::new, |edges, (v, vals)| {
-            // a pixel is on an edge when a 4-neighbour sees another surface
-            let row = &id[v * w..(v + 1) * w];
-            let up = &id[v.saturating_sub(1) * w..][..w];
-            let down = &id[(v + 1).min(h - 1) * w..][..w];
-            if row == up && row == down && row.windows(2).all(|p| p[0] == p[1]) {
-                return;
-            }
-            // without branches, so that the compiler compares several pixels at a time
-            edges.clear();
-            edges.extend(
-                row.iter()
-                    .zip(up)
-                    .zip(down)
-                    .map(|((c, a), b)| (c != a) | (c != b)),
-            );
-            for ((e, a), b) in edges.iter_mut().zip(row).zip(&row[1..]) {
-                *e |= a != b;
-            }
-            for ((e, a), b) in edges[1..].iter_mut().zip(row).zip(&row[1..]) {
-                *e |= a != b;
-            }
-            let offset = |a: usize| (a as f64 + 0.5) / n as f64 - 0.5;
-            // through a pinhole, the sub-rows' plane rays, stepped as pass 1 steps them
-            let subs = scan.as_ref().map(|scan| {
-                let rows: Vec<_> = (0..n).map(|b| scan.sub_row(v as f64 + offset(b))).collect();
-                (scan, rows)
-            });
-            for (u, (val, &edge)) in vals.iter_mut().zip(edges.iter()).enumerate() {
-                if edge {
-                    let mut acc = 0.0;
-                    for a in 0..n {
-                        for b in 0..n {
-                            let (su, sv) = (u as f64 + offset(a), v as f64 + offset(b));
-                            acc += match &subs {
-                                Some((scan, rows)) => scan.sub_sample(&rows[b], u, v, su),
-                                None => tracer.sample(su, sv).0,
-                            };
+        let span = touched(within);
+        let rows = value[span.start * w..span.end * w]
+            .par_chunks_mut(w)
+            .enumerate()
+            .map(|(i, row)| (span.start + i, row));
+        rows.for_each_init(
+            || (Vec::new(), Vec::new()),
+            |(edges, spans), (v, vals)| {
+                spans_of(within, v, spans);
+                if spans.is_empty() {
+                    return;
+                }
+                // a pixel is on an edge when a 4-neighbour sees another surface
+                let row = &id[v * w..(v + 1) * w];
+                let up = &id[v.saturating_sub(1) * w..][..w];
+                let down = &id[(v + 1).min(h - 1) * w..][..w];
+                let offset = |a: usize| (a as f64 + 0.5) / n as f64 - 0.5;
+                // through a pinhole, the sub-rows' plane rays, stepped as pass 1 steps them
+                let mut subs = None;
+                for &(u0, u1) in spans.iter() {
+                    // the span and its neighbours either side, where pass 1 ran
+                    let (a, b) = (u0.saturating_sub(1), (u1 + 1).min(w));
+                    let (row, up, down) = (&row[a..b], &up[a..b], &down[a..b]);
+                    if row == up && row == down && row.windows(2).all(|p| p[0] == p[1]) {
+                        continue;
+                    }
+                    // without branches, so that the compiler compares several pixels at a time
+                    edges.clear();
+                    edges.extend(
+                        row.iter()
+                            .zip(up)
+                            .zip(down)
+                            .map(|((c, a), b)| (c != a) | (c != b)),
+                    );
+                    for ((e, a), b) in edges.iter_mut().zip(row).zip(&row[1..]) {
+                        *e |= a != b;
+                    }
+                    for ((e, a), b) in edges[1..].iter_mut().zip(row).zip(&row[1..]) {
+                        *e |= a != b;
+                    }
+                    let subs = subs.get_or_insert_with(|| {
+                        scan.as_ref().map(|scan| {
+                            let rows: Vec<_> =
+                                (0..n).map(|b| scan.sub_row(v as f64 + offset(b))).collect();
+                            (scan, rows)
+                        })
+                    });
+                    for u in u0..u1 {
+                        if edges[u - a] {
+                            let mut acc = 0.0;
+                            for a in 0..n {
+                                for b in 0..n {
+                                    let (su, sv) = (u as f64 + offset(a), v as f64 + offset(b));
+                                    acc += match &subs {
+                                        Some((scan, rows)) => scan.sub_sample(&rows[b], u, v, su),
+                                        None => tracer.sample(su, sv).0,
+                                    };
+                                }
+                            }
+                            vals[u] = acc / (n * n) as f32;
                         }
                     }
-                    *val = acc / (n * n) as f32;
                 }
-            }
-        });
+            },
+        );
     }
     ID_BUFFER.set(id);
     GreyImage::from_vec(w, h, value).expect("w * h values")

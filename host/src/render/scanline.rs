@@ -28,6 +28,8 @@
 //! Written by hand: this is the renderer's inner loop over the scene types of [`super::scene`],
 //! which no rasteriser crate knows.
 
+use std::ops::Range;
+
 use nalgebra::Vector3;
 
 use super::scene::{Pattern, Shape};
@@ -317,14 +319,24 @@ impl<'a, 'b> Scanline<'a, 'b> {
         }
     }
 
-    /// Row `v`: radiance and surface id (as [`super::Tracer::sample`]) at every pixel centre.
-    pub fn row(&self, v: usize, vals: &mut [f32], ids: &mut [u32], s: &mut RowScratch) {
+    /// Row `v`: radiance and surface id (as [`super::Tracer::sample`]) at the pixel centres
+    /// of columns `span` (the whole row's `vals` and `ids`; the others are left as they are).
+    /// A pixel's results do not depend on the span it is rendered in: a plane's ray at column
+    /// u is `base + u step` wherever the span starts.
+    pub fn row(
+        &self,
+        v: usize,
+        span: Range<usize>,
+        vals: &mut [f32],
+        ids: &mut [u32],
+        s: &mut RowScratch,
+    ) {
         #[cfg(target_arch = "x86_64")]
         if self.avx2 {
             // SAFETY: `avx2` is set only where the CPU has AVX2 (`Scanline::new`)
-            return unsafe { self.row_avx2(v, vals, ids, s) };
+            return unsafe { self.row_avx2(v, span, vals, ids, s) };
         }
-        self.row_with(v, vals, ids, s)
+        self.row_with(v, span, vals, ids, s)
     }
 
     /// [`Scanline::row`] compiled for AVX2: the same operations in the same order, four rays
@@ -332,32 +344,48 @@ impl<'a, 'b> Scanline<'a, 'b> {
     /// same bits as the portable build.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn row_avx2(&self, v: usize, vals: &mut [f32], ids: &mut [u32], s: &mut RowScratch) {
-        self.row_with(v, vals, ids, s)
+    unsafe fn row_avx2(
+        &self,
+        v: usize,
+        span: Range<usize>,
+        vals: &mut [f32],
+        ids: &mut [u32],
+        s: &mut RowScratch,
+    ) {
+        self.row_with(v, span, vals, ids, s)
     }
 
     #[inline(always)]
-    fn row_with(&self, v: usize, vals: &mut [f32], ids: &mut [u32], s: &mut RowScratch) {
+    fn row_with(
+        &self,
+        v: usize,
+        span: Range<usize>,
+        vals: &mut [f32],
+        ids: &mut [u32],
+        s: &mut RowScratch,
+    ) {
         let k = self.k;
         let y = (v as f64 - k.v0) / k.fy;
-        s.t.fill(f64::INFINITY);
-        s.obj.fill(NONE);
+        let span = span.start.min(vals.len())..span.end.min(vals.len());
+        s.t[span.clone()].fill(f64::INFINITY);
+        s.obj[span.clone()].fill(NONE);
         s.planes.clear();
         s.planes
             .extend(self.prepared.iter().map(|p| PlaneRow::of(p, k, y)));
         let planes = &s.planes;
         for (i, (p, b)) in self.prepared.iter().zip(&self.boxes).enumerate() {
-            if v < b.v0 || v >= b.v1 {
+            let (u0, u1) = (b.u0.max(span.start), b.u1.min(span.end));
+            if v < b.v0 || v >= b.v1 || u0 >= u1 {
                 continue;
             }
-            let (ts, objs) = (&mut s.t[b.u0..b.u1], &mut s.obj[b.u0..b.u1]);
+            let (ts, objs) = (&mut s.t[u0..u1], &mut s.obj[u0..u1]);
             match (&p.object.shape, planes[i]) {
                 (Shape::Quad { half_size } | Shape::MarkerBoard { half_size, .. }, Some(row)) => {
-                    plane_span(p, i as u32, &row, b.u0, *half_size, ts, objs)
+                    plane_span(p, i as u32, &row, u0, *half_size, ts, objs)
                 }
                 _ => {
                     for (j, (t, obj)) in ts.iter_mut().zip(objs.iter_mut()).enumerate() {
-                        if let Some(hit) = p.intersect(&self.ray(b.u0 + j, y)) {
+                        if let Some(hit) = p.intersect(&self.ray(u0 + j, y)) {
                             if hit.t < *t {
                                 (*t, *obj) = (hit.t, i as u32);
                             }
@@ -367,11 +395,14 @@ impl<'a, 'b> Scanline<'a, 'b> {
             }
         }
         // shading, a run of pixels on one object at a time
-        let w = vals.len();
-        let mut u = 0;
+        let w = span.end;
+        let mut u = span.start;
         while u < w {
             let i = s.obj[u];
-            let end = s.obj[u..].iter().position(|&o| o != i).map_or(w, |n| u + n);
+            let end = s.obj[u..w]
+                .iter()
+                .position(|&o| o != i)
+                .map_or(w, |n| u + n);
             if i == NONE {
                 vals[u..end].fill(self.background);
                 ids[u..end].fill(0);
@@ -770,16 +801,30 @@ mod tests {
             let mut scratch = RowScratch::new(w);
             let (mut vals, mut ids) = (vec![0f32; w], vec![0u32; w]);
             let (mut vals_p, mut ids_p) = (vec![0f32; w], vec![0u32; w]);
+            let (mut vals_s, mut ids_s) = (vec![0f32; w], vec![0u32; w]);
             for v in 0..h {
-                scan.row(v, &mut vals, &mut ids, &mut scratch);
+                scan.row(v, 0..w, &mut vals, &mut ids, &mut scratch);
                 // the AVX2 build (where the CPU has it) gives the portable build's bits
-                portable.row(v, &mut vals_p, &mut ids_p, &mut scratch);
+                portable.row(v, 0..w, &mut vals_p, &mut ids_p, &mut scratch);
                 assert_eq!(ids, ids_p, "row {v}");
                 assert!(
                     vals.iter()
                         .zip(&vals_p)
                         .all(|(a, b)| a.to_bits() == b.to_bits()),
                     "row {v}"
+                );
+                // and the row in three spans cut anywhere, the bits of the whole row
+                let cut = (v * 37) % w;
+                let short = (cut + 7).min(w);
+                for span in [0..cut, cut..short, short..w] {
+                    scan.row(v, span, &mut vals_s, &mut ids_s, &mut scratch);
+                }
+                assert_eq!(ids, ids_s, "row {v} in spans cut at {cut}");
+                assert!(
+                    vals.iter()
+                        .zip(&vals_s)
+                        .all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "row {v} in spans cut at {cut}"
                 );
                 for u in 0..w {
                     let (g, id) = tracer.sample(u as f64, v as f64);

@@ -7,9 +7,10 @@
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal, StandardNormal};
+use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 
+use super::region::Region;
 use crate::vision::features::gaussian_blur;
 use crate::vision::GreyImage;
 
@@ -202,103 +203,170 @@ impl RenderOptions {
     }
 }
 
-/// Applies blur, lighting, noise and quantisation to a radiance image in place. Noise comes
-/// from one ChaCha8 stream per row (seed `seed`, stream = row), so the frame is the same
-/// whatever the number of threads.
-pub(crate) fn expose(img: &mut GreyImage, opts: &RenderOptions, seed: u64) {
+/// Pixels of a row that draw their noise from one stream ([`expose`]).
+pub(crate) const NOISE_BLOCK: usize = 64;
+
+/// The noise stream of pixels `NOISE_BLOCK * block ..` of row `row`.
+fn noise_stream(row: usize, block: usize) -> u64 {
+    ((row as u64) << 32) | block as u64
+}
+
+/// Applies blur, lighting, noise and quantisation to a radiance image in place; with
+/// `within`, to those pixels only (their bits are those of the whole frame; the others keep
+/// their radiance).
+///
+/// Shot and read noise are independent and Gaussian, so their sum is one Gaussian of the
+/// summed variance, `g.max(0) 255 / full_well_e + noise_sigma^2` grey levels squared: one
+/// standard normal draw per pixel. The draws come from ChaCha8 streams of `seed`, one per
+/// [`NOISE_BLOCK`] pixels of a row, so that a pixel's draw depends only on the pixels of its
+/// block before it: the frame is the same whatever the number of threads, and a part of it
+/// can be drawn without the rest.
+pub(crate) fn expose(
+    img: &mut GreyImage,
+    opts: &RenderOptions,
+    seed: u64,
+    within: Option<&Region>,
+) {
     if opts.blur_sigma_px > 0.0 && opts.blur_sigma_px.is_finite() {
-        *img = gaussian_blur(img, opts.blur_sigma_px);
+        match within {
+            None => *img = gaussian_blur(img, opts.blur_sigma_px),
+            Some(region) => blur_within(img, opts.blur_sigma_px, region),
+        }
     }
     let Lighting { gain, offset } = opts.lighting;
-    let noise = (opts.noise_sigma > 0.0 && opts.noise_sigma.is_finite())
-        .then(|| Normal::new(0.0f32, opts.noise_sigma).expect("sigma is positive and finite"));
+    let read_var = if opts.noise_sigma > 0.0 && opts.noise_sigma.is_finite() {
+        opts.noise_sigma * opts.noise_sigma
+    } else {
+        0.0
+    };
     // grey levels per electron: a signal of g grey levels counted g / per_e electrons
-    let per_e =
-        (opts.full_well_e > 0.0 && opts.full_well_e.is_finite()).then(|| 255.0 / opts.full_well_e);
+    let per_e = if opts.full_well_e > 0.0 && opts.full_well_e.is_finite() {
+        255.0 / opts.full_well_e
+    } else {
+        0.0
+    };
+    let noise = read_var > 0.0 || per_e > 0.0;
     let identity = gain == 1.0 && offset == 0.0;
-    if identity && noise.is_none() && per_e.is_none() && !opts.quantise {
+    if identity && !noise && !opts.quantise {
         return;
     }
     let w = img.width().max(1);
     let sensor = Sensor {
         gain,
         offset,
-        per_e: per_e.unwrap_or(0.0),
+        per_e,
+        read_var,
     };
-    let (shot, read, quantise) = (per_e.is_some(), noise.is_some(), opts.quantise);
-    img.data_mut().par_chunks_mut(w).enumerate().for_each_init(
-        Draws::default,
-        |draws, (row, px)| {
-            // The row's draws first, in the order the pixels take them (each pixel its shot
-            // noise, then its read noise): they do not depend on the pixel values, so the
-            // arithmetic can then run several pixels at a time.
-            draws.shot.clear();
-            draws.read.clear();
-            if shot || read {
-                let mut rng = ChaCha8Rng::seed_from_u64(seed);
-                rng.set_stream(row as u64);
-                for _ in 0..px.len() {
-                    if shot {
-                        draws.shot.push(StandardNormal.sample(&mut rng));
+    let quantise = opts.quantise;
+    // a fresh generator per block, from the seed's key: one that has drawn would refill its
+    // buffer when its stream is set, a wasted block
+    let key = ChaCha8Rng::seed_from_u64(seed).get_seed();
+    // the rows the region touches (a range of rows, with no work for the others)
+    let rows = within.map_or(0..img.height(), Region::rows);
+    img.data_mut()[rows.start * w..rows.end * w]
+        .par_chunks_mut(w)
+        .enumerate()
+        .for_each_init(
+            || (Vec::new(), Vec::new()),
+            |(draws, spans), (row, px)| {
+                let row = rows.start + row;
+                match within {
+                    None => {
+                        spans.clear();
+                        spans.push((0, px.len()));
                     }
-                    if let Some(n) = &noise {
-                        draws.read.push(n.sample(&mut rng));
+                    Some(region) => region.spans(row, spans),
+                }
+                if spans.is_empty() {
+                    return;
+                }
+                // The spans' draws first (whole blocks, each from the start of its stream): they
+                // do not depend on the pixel values, so the arithmetic can then run several pixels
+                // at a time.
+                if noise {
+                    draws.resize(px.len(), 0.0f32);
+                    let mut drawn = 0;
+                    for &(u0, u1) in spans.iter() {
+                        for block in (u0 / NOISE_BLOCK).max(drawn)..u1.div_ceil(NOISE_BLOCK) {
+                            let mut rng = ChaCha8Rng::from_seed(key);
+                            rng.set_stream(noise_stream(row, block));
+                            let end = ((block + 1) * NOISE_BLOCK).min(px.len());
+                            for z in &mut draws[block * NOISE_BLOCK..end] {
+                                *z = StandardNormal.sample(&mut rng);
+                            }
+                            drawn = block + 1;
+                        }
                     }
                 }
-            }
-            match (shot, read, quantise) {
-                (false, false, false) => sensor.row::<false, false, false>(px, draws),
-                (false, false, true) => sensor.row::<false, false, true>(px, draws),
-                (false, true, false) => sensor.row::<false, true, false>(px, draws),
-                (false, true, true) => sensor.row::<false, true, true>(px, draws),
-                (true, false, false) => sensor.row::<true, false, false>(px, draws),
-                (true, false, true) => sensor.row::<true, false, true>(px, draws),
-                (true, true, false) => sensor.row::<true, true, false>(px, draws),
-                (true, true, true) => sensor.row::<true, true, true>(px, draws),
-            }
-        },
-    );
+                for &(u0, u1) in spans.iter() {
+                    let (px, z) = (&mut px[u0..u1], draws.get(u0..u1).unwrap_or(&[]));
+                    match (noise, quantise) {
+                        (false, false) => sensor.row::<false, false>(px, z),
+                        (false, true) => sensor.row::<false, true>(px, z),
+                        (true, false) => sensor.row::<true, false>(px, z),
+                        (true, true) => sensor.row::<true, true>(px, z),
+                    }
+                }
+            },
+        );
 }
 
-/// One row's noise draws: standard normal shot-noise factors and read-noise values, one per
-/// pixel each when that noise is on.
-#[derive(Default)]
-struct Draws {
-    shot: Vec<f32>,
-    read: Vec<f32>,
+/// [`gaussian_blur`] of the pixels of `region` alone, with the bits the whole frame's blur
+/// gives them: each rectangle is blurred as a crop grown by the kernel's radius (cut at the
+/// frame's border, where the crop's replicated border is the frame's).
+fn blur_within(img: &mut GreyImage, sigma: f32, region: &Region) {
+    let r = (3.0 * sigma).ceil() as usize;
+    let (w, h) = (img.width(), img.height());
+    let blurred: Vec<_> = region
+        .rects()
+        .iter()
+        .map(|rect| {
+            let c = rect.grown(r, w, h);
+            let mut data = Vec::with_capacity(c.area());
+            for v in c.v0..c.v1 {
+                data.extend_from_slice(&img.row(v)[c.u0..c.u1]);
+            }
+            let crop =
+                GreyImage::from_vec(c.u1 - c.u0, c.v1 - c.v0, data).expect("the crop's pixels");
+            (rect, c, gaussian_blur(&crop, sigma))
+        })
+        .collect();
+    for (rect, c, b) in blurred {
+        for v in rect.v0..rect.v1 {
+            let from = &b.row(v - c.v0)[rect.u0 - c.u0..rect.u1 - c.u0];
+            img.data_mut()[v * w + rect.u0..v * w + rect.u1].copy_from_slice(from);
+        }
+    }
 }
 
-/// The sensor's arithmetic on a pixel, after its noise draws.
+/// The sensor's arithmetic on a pixel, after its noise draw.
 #[derive(Clone, Copy)]
 struct Sensor {
     gain: f32,
     offset: f32,
+    /// Shot noise's variance per grey level of lit signal (0: none).
     per_e: f32,
+    /// Read noise's variance (0: none).
+    read_var: f32,
 }
 
 impl Sensor {
-    /// The row's pixels: lighting, the shot noise of the lit signal and the read noise (each
-    /// where on, from `draws`), then 8-bit quantisation if on. The switches are constants, so
-    /// each of the eight loops is free of branches and the compiler runs it several pixels
-    /// at a time; every pixel still gets the same operations in the same order.
+    /// The pixels `px`: lighting, the noise of the lit signal with the standard normal draws
+    /// `z` (when on), then 8-bit quantisation if on. The switches are constants, so each of
+    /// the four loops is free of branches and the compiler runs it several pixels at a time;
+    /// every pixel still gets the same operations in the same order.
     #[inline(always)]
-    fn row<const SHOT: bool, const READ: bool, const QUANTISE: bool>(
-        self,
-        px: &mut [f32],
-        draws: &Draws,
-    ) {
+    fn row<const NOISE: bool, const QUANTISE: bool>(self, px: &mut [f32], z: &[f32]) {
         let Sensor {
             gain,
             offset,
             per_e,
+            read_var,
         } = self;
-        let pixel = |p: f32, z: f32, r: f32| {
+        let pixel = |p: f32, z: f32| {
             let mut g = gain * p + offset;
-            if SHOT {
-                g += z * (g.max(0.0) * per_e).sqrt();
-            }
-            if READ {
-                g += r;
+            if NOISE {
+                g += z * (g.max(0.0) * per_e + read_var).sqrt();
             }
             if QUANTISE {
                 g.round().clamp(0.0, 255.0)
@@ -306,20 +374,10 @@ impl Sensor {
                 g
             }
         };
-        match (SHOT, READ) {
-            (false, false) => px.iter_mut().for_each(|p| *p = pixel(*p, 0.0, 0.0)),
-            (true, false) => px
-                .iter_mut()
-                .zip(&draws.shot)
-                .for_each(|(p, &z)| *p = pixel(*p, z, 0.0)),
-            (false, true) => px
-                .iter_mut()
-                .zip(&draws.read)
-                .for_each(|(p, &r)| *p = pixel(*p, 0.0, r)),
-            (true, true) => px
-                .iter_mut()
-                .zip(draws.shot.iter().zip(&draws.read))
-                .for_each(|(p, (&z, &r))| *p = pixel(*p, z, r)),
+        if NOISE {
+            px.iter_mut().zip(z).for_each(|(p, &z)| *p = pixel(*p, z));
+        } else {
+            px.iter_mut().for_each(|p| *p = pixel(*p, 0.0));
         }
     }
 }
@@ -327,42 +385,51 @@ impl Sensor {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::vision::PixelRect;
 
-    /// [`expose`] after the blur as it was written before its draws and arithmetic were
-    /// split: a pixel at a time, each drawing its shot noise, then its read noise.
+    /// [`expose`] after the blur written a pixel at a time: each row's blocks of
+    /// [`NOISE_BLOCK`] pixels draw from their own stream, one standard normal per pixel,
+    /// scaled by the summed shot and read variance.
     fn one_pixel_at_a_time(img: &mut GreyImage, opts: &RenderOptions, seed: u64) {
         let Lighting { gain, offset } = opts.lighting;
-        let noise =
-            (opts.noise_sigma > 0.0).then(|| Normal::new(0.0f32, opts.noise_sigma).unwrap());
-        let per_e = (opts.full_well_e > 0.0).then(|| 255.0 / opts.full_well_e);
+        let read_var = opts.noise_sigma * opts.noise_sigma;
+        let per_e = if opts.full_well_e > 0.0 {
+            255.0 / opts.full_well_e
+        } else {
+            0.0
+        };
+        let noisy = read_var > 0.0 || per_e > 0.0;
         let w = img.width();
         for (row, px) in img.data_mut().chunks_mut(w).enumerate() {
-            let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            rng.set_stream(row as u64);
-            for p in px {
-                let mut g = gain * *p + offset;
-                if let Some(per_e) = per_e {
-                    let z: f32 = StandardNormal.sample(&mut rng);
-                    g += z * (g.max(0.0) * per_e).sqrt();
+            for (block, px) in px.chunks_mut(NOISE_BLOCK).enumerate() {
+                let mut rng = ChaCha8Rng::seed_from_u64(seed);
+                rng.set_stream(noise_stream(row, block));
+                for p in px {
+                    let mut g = gain * *p + offset;
+                    if noisy {
+                        let z: f32 = StandardNormal.sample(&mut rng);
+                        g += z * (g.max(0.0) * per_e + read_var).sqrt();
+                    }
+                    *p = if opts.quantise {
+                        g.round().clamp(0.0, 255.0)
+                    } else {
+                        g
+                    };
                 }
-                if let Some(n) = &noise {
-                    g += n.sample(&mut rng);
-                }
-                *p = if opts.quantise {
-                    g.round().clamp(0.0, 255.0)
-                } else {
-                    g
-                };
             }
         }
     }
 
+    fn bits(i: &GreyImage) -> Vec<u32> {
+        i.data().iter().map(|x| x.to_bits()).collect()
+    }
+
     /// Every combination of shot noise, read noise and quantisation gives the bits of the
-    /// pixel-at-a-time loop, on rows of lengths that leave every vector tail, with values
-    /// below 0, above 255 and on the half grey levels where rounding is decided.
+    /// pixel-at-a-time loop, on rows of lengths that leave every vector tail and part blocks,
+    /// with values below 0, above 255 and on the half grey levels where rounding is decided.
     #[test]
     fn the_split_loops_give_the_pixel_at_a_time_bits() {
-        for w in [1, 7, 13, 64] {
+        for w in [1, 7, 13, 64, 150] {
             let img = GreyImage::from_fn(w, 5, |u, v| {
                 [-3.0, 0.5, 1.5, 127.5, 254.5, 300.0][(u + 2 * v) % 6] + (u * v) as f32 * 0.37
             });
@@ -382,11 +449,94 @@ mod tests {
                     ..RenderOptions::default()
                 };
                 let (mut a, mut b) = (img.clone(), img.clone());
-                expose(&mut a, &opts, 9);
+                expose(&mut a, &opts, 9, None);
                 one_pixel_at_a_time(&mut b, &opts, 9);
-                let bits = |i: &GreyImage| i.data().iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                 assert_eq!(bits(&a), bits(&b), "{opts:?}, width {w}");
             }
         }
+    }
+
+    /// Exposed within a region, its pixels get the whole frame's bits (blur, noise, lighting,
+    /// quantisation) and the others keep their radiance.
+    #[test]
+    fn a_region_is_exposed_as_in_the_whole_frame() {
+        let img = GreyImage::from_fn(200, 120, |u, v| ((u * 7 + v * 13) % 251) as f32);
+        let region = Region::new(
+            [
+                PixelRect {
+                    u0: 0,
+                    v0: 0,
+                    u1: 30,
+                    v1: 20,
+                },
+                PixelRect {
+                    u0: 60,
+                    v0: 50,
+                    u1: 131,
+                    v1: 120,
+                },
+                PixelRect {
+                    u0: 100,
+                    v0: 40,
+                    u1: 200,
+                    v1: 70,
+                },
+            ],
+            200,
+            120,
+        );
+        let opts = RenderOptions {
+            blur_sigma_px: 0.8,
+            noise_sigma: 0.6,
+            full_well_e: 15_000.0,
+            lighting: Lighting {
+                gain: 0.93,
+                offset: 1.2,
+            },
+            ..RenderOptions::default()
+        };
+        let (mut whole, mut part) = (img.clone(), img.clone());
+        expose(&mut whole, &opts, 5, None);
+        expose(&mut part, &opts, 5, Some(&region));
+        for v in 0..120 {
+            for u in 0..200 {
+                let want = if region.contains(u, v) {
+                    whole.get(u, v)
+                } else {
+                    img.get(u, v)
+                };
+                assert_eq!(part.get(u, v).to_bits(), want.to_bits(), "({u}, {v})");
+            }
+        }
+    }
+
+    /// The one draw per pixel has the summed variance of shot and read noise.
+    #[test]
+    fn the_noise_has_the_shot_and_read_variance() {
+        let (grey, sigma, full_well) = (100.0f32, 0.6f32, 15_000.0f32);
+        let img = GreyImage::new(640, 480, grey);
+        let mut out = img.clone();
+        let opts = RenderOptions {
+            noise_sigma: sigma,
+            full_well_e: full_well,
+            quantise: false,
+            ..RenderOptions::default()
+        };
+        expose(&mut out, &opts, 3, None);
+        let n = out.data().len() as f64;
+        let mean = out.data().iter().map(|&x| f64::from(x)).sum::<f64>() / n;
+        let var = out
+            .data()
+            .iter()
+            .map(|&x| (f64::from(x) - mean).powi(2))
+            .sum::<f64>()
+            / (n - 1.0);
+        let want = f64::from(grey * 255.0 / full_well + sigma * sigma);
+        // 307,200 draws: the sample variance's relative standard error is sqrt(2 / n) = 0.26 %
+        assert!(
+            (var / want - 1.0).abs() < 0.015,
+            "variance {var}, want {want}"
+        );
+        assert!((mean - f64::from(grey)).abs() < 0.01, "mean {mean}");
     }
 }

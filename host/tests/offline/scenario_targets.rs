@@ -4,12 +4,17 @@ use crate::common::dark_centroid;
 use nalgebra::{Isometry3, Point3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use vservo::render::{radiance, radiance_traced, render, RenderOptions, Scene};
+use vservo::render::{
+    radiance, radiance_traced, render, render_exposure, render_exposure_within, Region,
+    RenderOptions, Scene,
+};
 use vservo::robot::{fkine, Robot};
 use vservo::scenario::world::World;
 use vservo::scenario::{builtin, TargetKind};
 use vservo::scenario::{scenario_scene, TargetError};
+use vservo::vision::calib::Distortion;
 use vservo::vision::GreyImage;
+use vservo::vision::PixelRect;
 
 fn setup(name: &str) -> (World, Scene, Isometry3<f64>) {
     let s = builtin(name).unwrap();
@@ -265,5 +270,67 @@ fn the_scanline_pass_draws_the_tracers_frames() {
             "{name} ({:?}): {off} of {n} pixels differ",
             s.target
         );
+    }
+}
+
+/// A part of a frame rendered alone ([`render_exposure_within`]) has the whole frame's bits:
+/// through a pinhole and a lens, sharp and with motion blur, with the realistic camera's
+/// defocus, noise and quantisation, and rectangles around the features, across object edges
+/// and at the frame's border.
+#[test]
+fn a_region_renders_with_the_whole_frames_bits() {
+    let robot = Robot::puma560();
+    for name in ["planar-translation", "scene-3d", "moving-ellipse"] {
+        let (world, scene, start) = setup(name);
+        let k = world.camera.intrinsics;
+        let (w, h) = (k.width as usize, k.height as usize);
+        let half = world
+            .camera
+            .pose(&fkine(&robot, &((world.q_start + world.q_desired) / 2.0)));
+        let mut rects: Vec<PixelRect> = world
+            .camera
+            .project_world(&start, &world.points_at(0.0))
+            .iter()
+            .flatten()
+            .filter_map(|p| {
+                let (u, v) = (p.x.round() as isize, p.y.round() as isize);
+                PixelRect::clamped((u - 45, v - 45), (u + 45, v + 45), w, h)
+            })
+            .collect();
+        rects.push(PixelRect::clamped((-10, 400), (100, 600), w, h).unwrap());
+        let region = Region::new(rects, w, h);
+        let barrel = Distortion {
+            k1: -0.2,
+            k2: 0.05,
+            ..Distortion::default()
+        };
+        for lens in [Distortion::default(), barrel] {
+            let opts = RenderOptions {
+                blur_sigma_px: 0.5,
+                noise_sigma: 0.6,
+                full_well_e: 15_000.0,
+                lens,
+                ..RenderOptions::default()
+            };
+            for poses in [vec![start], vec![start, half]] {
+                let whole = render_exposure(&scene, &poses, &k, &opts, 21);
+                let part = render_exposure_within(&scene, &poses, &k, &opts, 21, Some(&region));
+                let mut checked = 0;
+                for v in 0..h {
+                    for u in 0..w {
+                        if region.contains(u, v) {
+                            checked += 1;
+                            assert_eq!(
+                                part.get(u, v).to_bits(),
+                                whole.get(u, v).to_bits(),
+                                "{name}, {} views, lens {lens:?}: pixel ({u}, {v})",
+                                poses.len()
+                            );
+                        }
+                    }
+                }
+                assert!(checked > 4 * 80 * 80, "{name}: {checked} pixels");
+            }
+        }
     }
 }

@@ -637,3 +637,39 @@ fn chain_rows_start_from_the_scenarios_own_camera_realisation() {
         "another camera seed, the same run: {second:?}"
     );
 }
+
+/// Frames rendered only where the tracker reads them give the run of whole frames, to the
+/// bit: the default loaded arm, the 3D scene with a feature hidden for 0.6 s, and a moving
+/// target.
+#[test]
+fn runs_on_the_trackers_neighbourhoods_are_the_runs_on_whole_frames() {
+    let hide = Fault::parse("occlude:2@0.8+0.6").expect("a fault");
+    for (name, faults) in [
+        ("planar-rotation-loaded", vec![]),
+        ("scene-3d", vec![hide]),
+        ("moving-rectangle", vec![]),
+    ] {
+        let opts = |whole_frames| ChainOptions {
+            duration_s: Some(2.0),
+            faults: faults.clone(),
+            whole_frames,
+            ..ChainOptions::default()
+        };
+        let part = chain(name, opts(false));
+        let whole = chain(name, opts(true));
+        let trace = |r: &ChainResult| format!("{:?}", r.sim.trace);
+        // all but the wall time
+        let summary = |r: &ChainResult| {
+            format!(
+                "{:?}",
+                vservo::sim::Summary {
+                    wall_time_s: 0.0,
+                    ..r.sim.summary.clone()
+                }
+            )
+        };
+        assert_eq!(summary(&part), summary(&whole), "{name}");
+        assert_eq!(trace(&part), trace(&whole), "{name}");
+        assert_eq!(part.report.frames, whole.report.frames, "{name}");
+    }
+}

@@ -92,6 +92,26 @@ impl Aligner {
         theta: f32,
         iterations: usize,
     ) -> Option<Alignment> {
+        let all = [
+            f32::NEG_INFINITY,
+            f32::NEG_INFINITY,
+            f32::INFINITY,
+            f32::INFINITY,
+        ];
+        self.align_within(frame, u, v, theta, iterations, all)
+    }
+
+    /// [`Aligner::align`], also `None` if the centre leaves `[u0, v0, u1, v1]`: then every
+    /// pixel it reads lies within half the window's diagonal and 1 px of that rectangle.
+    pub fn align_within(
+        &self,
+        frame: &GreyImage,
+        u: f32,
+        v: f32,
+        theta: f32,
+        iterations: usize,
+        [u0, v0, u1, v1]: [f32; 4],
+    ) -> Option<Alignment> {
         let n = self.size * self.size;
         let c = (self.size as f32 - 1.0) / 2.0;
         let (mut tu, mut tv, mut th) = (u, v, theta);
@@ -103,6 +123,8 @@ impl Aligner {
                 || tv < margin
                 || tu > frame.width() as f32 - 1.0 - margin
                 || tv > frame.height() as f32 - 1.0 - margin
+                || !(u0..=u1).contains(&tu)
+                || !(v0..=v1).contains(&tv)
             {
                 return None;
             }

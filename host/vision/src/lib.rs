@@ -2,7 +2,7 @@
 //! camera calibration (§3).
 //!
 //! - [`image`]: the grey image type, PNG/PGM input and output, bilinear sampling;
-//!   [`frames`]: which files make up a frame sequence;
+//!   [`frames`]: which files make up a frame sequence; [`rect`]: rectangles of pixels;
 //! - [`integral`]: summed-area tables for O(1) window statistics;
 //! - [`similarity`]: zero-mean NCC, SSD, 15-bin histograms (Bhattacharyya, Hellinger);
 //! - [`features`]: Gaussian smoothing, Sobel gradients, Harris corners, sub-pixel refinement;
@@ -23,11 +23,13 @@ pub mod features;
 pub mod frames;
 pub mod image;
 pub mod integral;
+pub mod rect;
 pub mod similarity;
 pub mod synth;
 
 pub use ais::{AisTracker, AisTrackerConfig, FeatureState, Representation};
 pub use image::GreyImage;
+pub use rect::PixelRect;
 
 use std::path::PathBuf;
 

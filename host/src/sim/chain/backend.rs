@@ -253,8 +253,23 @@ impl Backend for SimChain<'_, '_> {
                         frame.exposure_s,
                         &pts,
                     );
-                    let mut img =
-                        render::render_exposure(scene, &poses, &k, &frame.opts, frame.noise_seed);
+                    // The loop's clock is the exposure time here: predict at the joints it read.
+                    let hints = crate::servo::lens::hints_to_raw(lens, prediction.hints_at(q));
+                    // Only what the tracker will read, unless someone looks at the whole frame:
+                    // the same pixels, so the same run ([`render::Region`]).
+                    let region =
+                        (self.frame_hook.is_none() && !self.opts.whole_frames).then(|| {
+                            let (w, h) = (k.width as usize, k.height as usize);
+                            render::Region::new(tracker.reads(&hints).into_iter().flatten(), w, h)
+                        });
+                    let mut img = render::render_exposure_within(
+                        scene,
+                        &poses,
+                        &k,
+                        &frame.opts,
+                        frame.noise_seed,
+                        region.as_ref(),
+                    );
                     if !occluded.is_empty() {
                         let px = self.world.camera.project_world(&cam, &pts);
                         let hidden: Vec<_> = px
@@ -267,8 +282,6 @@ impl Backend for SimChain<'_, '_> {
                     }
                     self.render_s += wall.elapsed().as_secs_f64();
                     let wall = Instant::now();
-                    // The loop's clock is the exposure time here: predict at the joints it read.
-                    let hints = crate::servo::lens::hints_to_raw(lens, prediction.hints_at(q));
                     let states = tracker.update_with_hints(&img, &hints);
                     self.track_s += wall.elapsed().as_secs_f64();
                     let features: Vec<Feature> = match states {

@@ -87,6 +87,10 @@ pub struct ChainOptions {
     /// Hand the controller the raw (distorted) pixels the tracker measures instead of
     /// undistorting them with the camera's distortion: what undistortion buys, measured.
     pub raw_features: bool,
+    /// Render every pixel of every frame. Otherwise a frame is rendered only where the
+    /// tracker will read it ([`crate::vision::AisTracker::reads`]), which gives the same
+    /// run; frames handed to a frame hook are always whole.
+    pub whole_frames: bool,
 }
 impl Default for ChainOptions {
     fn default() -> Self {
@@ -104,6 +108,7 @@ impl Default for ChainOptions {
             brakes: [false; 6],
             after_stop_s: 0.0,
             raw_features: false,
+            whole_frames: false,
         }
     }
 }
@@ -154,12 +159,25 @@ pub struct ChainResult {
 }
 /// Called with every frame the chain's camera rendered and its tracked features (overlays,
 /// animations).
-pub type FrameHook<'h> = &'h mut dyn FnMut(f64, &GreyImage, &[Feature]);
+pub type FrameHook<'h> = &'h mut (dyn FnMut(f64, &GreyImage, &[Feature]) + Send);
 /// Called with the simulated time at every tick (a progress bar).
-pub type ProgressHook<'h> = &'h mut dyn FnMut(f64);
+pub type ProgressHook<'h> = &'h mut (dyn FnMut(f64) + Send);
 /// Runs scenario `s` through the whole chain with controller `kind`. `progress` is called with
 /// the simulated time at every tick; `frame_hook` with every rendered frame and its features.
 pub fn run_chain<'h>(
+    s: &Scenario,
+    kind: Kind,
+    opts: &ChainOptions,
+    progress: Option<ProgressHook<'h>>,
+    frame_hook: Option<FrameHook<'h>>,
+) -> Result<ChainResult, ChainError> {
+    // On one of rayon's threads (where a sweep's runs already are): the renderer's and the
+    // tracker's parallel loops, a dozen a frame, then start without handing their work to
+    // the pool and sleeping on a lock until it is done, which cost a fifth of a run's time.
+    rayon::scope(|_| run_chain_on_this_thread(s, kind, opts, progress, frame_hook))
+}
+
+fn run_chain_on_this_thread<'h>(
     s: &Scenario,
     kind: Kind,
     opts: &ChainOptions,

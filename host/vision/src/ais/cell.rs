@@ -18,6 +18,33 @@ pub(super) struct BCell {
     /// Buffers reused from frame to frame, so that a step allocates (almost) nothing.
     pub(super) scratch: Scratch,
 }
+/// Hill-climbing may go this far beyond the search box's clones.
+const CLIMB: isize = 4;
+
+/// Where one step searches ([`BCell::search`]).
+struct Search {
+    /// The predicted position.
+    s_hat: (f32, f32),
+    /// The search box's centre: the prediction rounded, within the valid centres.
+    cx: isize,
+    cy: isize,
+    /// The box's radius (twice the configured one while the feature is lost).
+    radius: isize,
+}
+
+/// The drift correction's centre stays within the search box `(x0, y0, x1, y1)` and the
+/// prediction `s_hat`, 2 px wider: a fit it accepts is within the search radius of the
+/// prediction anyway, and the bound makes what a step reads a rectangle known before the
+/// frame ([`BCell::reads`]).
+fn align_bounds(s_hat: (f32, f32), (x0, y0, x1, y1): (isize, isize, isize, isize)) -> [f32; 4] {
+    [
+        (x0 as f32).min(s_hat.0) - 2.0,
+        (y0 as f32).min(s_hat.1) - 2.0,
+        (x1 as f32).max(s_hat.0) + 2.0,
+        (y1 as f32).max(s_hat.1) + 2.0,
+    ]
+}
+
 impl BCell {
     pub(super) fn new(
         frame: &GreyImage,
@@ -93,29 +120,20 @@ impl BCell {
     ) -> FeatureState {
         let n = config.cells;
         let lost = self.state.lost;
-        let s_hat = hint.unwrap_or(if lost {
-            self.pos
-        } else {
-            (
-                2.0 * self.pos.0 - self.prev.0,
-                2.0 * self.pos.1 - self.prev.1,
-            )
-        });
-        let radius = if lost {
-            2 * config.search_radius
-        } else {
-            config.search_radius
-        } as isize;
+        let Search {
+            s_hat,
+            cx,
+            cy,
+            radius,
+        } = self.search(hint, config, frame.width(), frame.height());
         // Hill-climbing may go this far beyond the ROI.
-        const CLIMB: isize = 4;
         let (vx0, vy0, vx1, vy1) = valid_centres(config, frame.width(), frame.height())
             .expect("checked in AisTracker::new");
-        let cx = (s_hat.0.round() as isize).clamp(vx0, vx1);
-        let cy = (s_hat.1.round() as isize).clamp(vy0, vy1);
         let bx0 = (cx - radius - CLIMB).max(vx0);
         let by0 = (cy - radius - CLIMB).max(vy0);
         let bx1 = (cx + radius + CLIMB).min(vx1);
         let by1 = (cy + radius + CLIMB).min(vy1);
+        let reach = align_bounds(s_hat, (bx0, by0, bx1, by1));
         let half = (config.size / 2) as isize;
         let mut scratch = std::mem::take(&mut self.scratch);
         let scorer = match &self.cells {
@@ -281,10 +299,10 @@ impl BCell {
                 r.ncc >= 0.85 && (r.u - s_hat.0).hypot(r.v - s_hat.1) <= radius as f32
             };
             let fit = al
-                .align(frame, bu, bv, self.theta, 8)
+                .align_within(frame, bu, bv, self.theta, 8, reach)
                 .filter(good)
                 .or_else(|| {
-                    al.align(frame, s_hat.0, s_hat.1, self.theta, 5)
+                    al.align_within(frame, s_hat.0, s_hat.1, self.theta, 5, reach)
                         .filter(good)
                 });
             if let Some(r) = fit {
@@ -344,6 +362,79 @@ impl BCell {
             lost: is_lost,
         };
         self.state
+    }
+
+    /// Where the next [`BCell::step`] with `hint` searches a `w x h` frame: its prediction, the
+    /// centre of its search box and the box's radius.
+    fn search(
+        &self,
+        hint: Option<(f32, f32)>,
+        config: &AisTrackerConfig,
+        w: usize,
+        h: usize,
+    ) -> Search {
+        let lost = self.state.lost;
+        let s_hat = hint.unwrap_or(if lost {
+            self.pos
+        } else {
+            (
+                2.0 * self.pos.0 - self.prev.0,
+                2.0 * self.pos.1 - self.prev.1,
+            )
+        });
+        let radius = if lost {
+            2 * config.search_radius
+        } else {
+            config.search_radius
+        } as isize;
+        let (vx0, vy0, vx1, vy1) = valid_centres(config, w, h).expect("checked in AisTracker::new");
+        Search {
+            s_hat,
+            cx: (s_hat.0.round() as isize).clamp(vx0, vx1),
+            cy: (s_hat.1.round() as isize).clamp(vy0, vy1),
+            radius,
+        }
+    }
+
+    /// Every pixel the next [`BCell::step`] with `hint` can read from a `w x h` frame, as a
+    /// rectangle (`None`: none). What it reads lies within a reach of the search box or of the
+    /// drift correction's centre, which [`align_bounds`] keeps near the box:
+    /// - the template and histogram windows centred in the box (half a window);
+    /// - the contour gradients of the box ([`contour_gradients`]: the contour radius, 2 px and
+    ///   the Sobel kernel's 1);
+    /// - the drift correction's warps, a rotated window around its centre with their 2x2
+    ///   neighbourhoods (half the window's diagonal, 1 px);
+    /// - the winner's patch for [`BCell::mutate`], at a refined box position or an aligned
+    ///   centre (half a window and the bilinear sample's 1).
+    pub(super) fn reads(
+        &self,
+        hint: Option<(f32, f32)>,
+        config: &AisTrackerConfig,
+        w: usize,
+        h: usize,
+    ) -> Option<PixelRect> {
+        let Search {
+            s_hat,
+            cx,
+            cy,
+            radius,
+        } = self.search(hint, config, w, h);
+        let r = radius + CLIMB;
+        let [x0, y0, x1, y1] = align_bounds(s_hat, (cx - r, cy - r, cx + r, cy + r));
+        let c = (config.size as f32 - 1.0) / 2.0;
+        let m = match config.representation {
+            Representation::Template if self.aligner.is_some() => {
+                (c * std::f32::consts::SQRT_2 + 1.0).max(c + 2.0)
+            }
+            Representation::Template | Representation::Histogram => c + 2.0,
+            Representation::Contour => config.contour_radius.ceil() + 3.0,
+        }
+        .ceil()
+            + 1.0;
+        // bounds that are not finite (a prediction off the frame) reach past it either way
+        let lo = |x: f32| (x.floor() - m).max(-1.0) as isize;
+        let hi = |x: f32, n: usize| (x.ceil() + m).min(n as f32) as isize;
+        PixelRect::clamped((lo(x0), lo(y0)), (hi(x1, w), hi(y1, h)), w, h)
     }
 
     /// Somatic mutation [3.28] of every cell but cell 1 towards the winning antigen.

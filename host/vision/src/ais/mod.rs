@@ -41,6 +41,7 @@ use super::contour::ContourVector;
 use super::features::Gradients;
 use super::image::GreyImage;
 use super::integral::Integral;
+use super::rect::PixelRect;
 use super::similarity::{
     int_kernel_available, ncc_affinity, ncc_many, ncc_many_int, window_inv_norm, Histogram,
     NccTemplate, NccTemplateInt, QuantRegion,
@@ -188,6 +189,25 @@ impl AisTracker {
             .enumerate()
             .map(|(i, f)| f.step(frame, hint(i), config))
             .collect())
+    }
+
+    /// The rectangle of pixels each feature's next [`AisTracker::update_with_hints`] with
+    /// `hints` can read from a frame (`None`: none of them), in feature order: a camera that
+    /// renders only these pixels, and leaves the rest as anything, gives the same update as the
+    /// whole frame.
+    pub fn reads(&self, hints: &[Option<(f32, f32)>]) -> Vec<Option<PixelRect>> {
+        self.features
+            .iter()
+            .enumerate()
+            .map(|(i, f)| {
+                let hint = hints
+                    .get(i)
+                    .copied()
+                    .flatten()
+                    .filter(|(u, v)| u.is_finite() && v.is_finite());
+                f.reads(hint, &self.config, self.width, self.height)
+            })
+            .collect()
     }
 
     /// The latest state of every feature (the seeds before the first update).
