@@ -538,10 +538,11 @@ fn mean_error_after(r: &ChainResult, t0: f64) -> f64 {
 /// +-30 %) the outcome depends on the camera's noise realisation, so it is a rate. Measured
 /// over camera seeds 12..=31 (12 is the scenario's own): with the feed-forward, P settled
 /// within 5 s in 15 of 20 runs and quasi-Newton in 16 (pooled 31 of 40, 95 % Wilson
-/// 62-88 %; the others settled later, the last at 22.8 s); with the PID alone in 0 of 40
-/// (0-9 %; the earliest at 6.4 s, 15 of 40 not within 30 s). The test runs the first 8
-/// seeds of each law and asks for at least 8 of 16: at the measured rate a smaller count has
-/// a chance of 0.4 %, and at the PID alone's upper bound (9 %) a count this large 2e-5.
+/// 62-88 %; the others settled later, the last at 22.5 s); with the PID alone in 0 of 40
+/// (0-9 %; the earliest at 5.6 s, 21 of 40 not within 30 s). The test runs the first 8
+/// seeds of each law and asks for at least 8 of 16 (12 measured): at the measured rate a
+/// smaller count has a chance of 0.4 %, and at the PID alone's upper bound (9 %) a count this
+/// large 2e-5.
 #[test]
 fn p_and_quasi_newton_hunt_on_the_joints_friction_and_settle_with_its_feedforward() {
     let mut s = scenario("planar-rotation");
