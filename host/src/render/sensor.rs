@@ -285,16 +285,25 @@ pub(crate) fn expose(
                 // at a time.
                 if noise {
                     draws.resize(px.len(), 0.0f32);
-                    let mut drawn = 0;
+                    // the block being drawn: its index, its generator and its next pixel (a
+                    // block is drawn from its start, and no further than a span needs)
+                    let mut open: Option<(usize, ChaCha8Rng, usize)> = None;
                     for &(u0, u1) in spans.iter() {
-                        for block in (u0 / NOISE_BLOCK).max(drawn)..u1.div_ceil(NOISE_BLOCK) {
-                            let mut rng = ChaCha8Rng::from_seed(key);
-                            rng.set_stream(noise_stream(row, block));
-                            let end = ((block + 1) * NOISE_BLOCK).min(px.len());
-                            for z in &mut draws[block * NOISE_BLOCK..end] {
-                                *z = StandardNormal.sample(&mut rng);
+                        let mut u = u0;
+                        while u < u1 {
+                            let block = u / NOISE_BLOCK;
+                            let stop = ((block + 1) * NOISE_BLOCK).min(u1);
+                            if open.as_ref().is_none_or(|(b, _, _)| *b != block) {
+                                let mut rng = ChaCha8Rng::from_seed(key);
+                                rng.set_stream(noise_stream(row, block));
+                                open = Some((block, rng, block * NOISE_BLOCK));
                             }
-                            drawn = block + 1;
+                            let (_, rng, next) = open.as_mut().expect("opened above");
+                            for z in &mut draws[*next..stop] {
+                                *z = StandardNormal.sample(rng);
+                            }
+                            *next = stop;
+                            u = stop;
                         }
                     }
                 }

@@ -20,35 +20,40 @@ use super::image::GreyImage;
 /// 25x25 window holds detail, not just a ramp of the coarsest octave) and stretched to grey
 /// levels [20, 235].
 pub fn value_noise(width: usize, height: usize, seed: u64) -> GreyImage {
-    let octaves = [
-        (48.0f32, 0.7f32),
-        (24.0, 0.6),
-        (12.0, 0.5),
-        (6.0, 0.35),
-        (3.0, 0.2),
-    ];
-    let hash = |o: u64, i: i64, j: i64| -> f32 {
-        // SplitMix64 of (seed, octave, lattice point): deterministic, no tables
-        let mut z = seed
-            .wrapping_add(o.wrapping_mul(0x9E37_79B9_7F4A_7C15))
-            .wrapping_add((i as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9))
-            .wrapping_add((j as u64).wrapping_mul(0x94D0_49BB_1331_11EB));
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        (z >> 40) as f32 / (1u64 << 24) as f32
-    };
     let smooth = |t: f32| t * t * (3.0 - 2.0 * t);
+    // Per octave, its lattice values, and each column's and row's lattice cell and blend
+    // factor: the arithmetic of one pixel at a time, with every hash computed once instead of
+    // six times a pixel per octave (the bits are the same: `value_noise_per_pixel` in the
+    // tests).
+    let octaves: Vec<_> = OCTAVES
+        .iter()
+        .enumerate()
+        .map(|(o, &(cell, amp))| {
+            let axis = |n: usize| -> Vec<(usize, f32)> {
+                (0..n)
+                    .map(|p| {
+                        let x = p as f32 / cell;
+                        (x.floor() as usize, smooth(x - x.floor()))
+                    })
+                    .collect()
+            };
+            let (cols, rows) = (axis(width), axis(height));
+            let ni = cols.last().map_or(0, |c| c.0) + 2;
+            let nj = rows.last().map_or(0, |r| r.0) + 2;
+            let lattice: Vec<f32> = (0..nj)
+                .flat_map(|j| (0..ni).map(move |i| (i, j)))
+                .map(|(i, j)| lattice_value(seed, o as u64, i as i64, j as i64))
+                .collect();
+            (amp, cols, rows, ni, lattice)
+        })
+        .collect();
     let raw = GreyImage::from_fn(width, height, |u, v| {
         let mut s = 0.0;
-        for (o, &(cell, amp)) in octaves.iter().enumerate() {
-            let x = u as f32 / cell;
-            let y = v as f32 / cell;
-            let (i, j) = (x.floor() as i64, y.floor() as i64);
-            let (fx, fy) = (smooth(x - x.floor()), smooth(y - y.floor()));
-            let o = o as u64;
-            let a = hash(o, i, j) + fx * (hash(o, i + 1, j) - hash(o, i, j));
-            let b = hash(o, i, j + 1) + fx * (hash(o, i + 1, j + 1) - hash(o, i, j + 1));
+        for (amp, cols, rows, ni, h) in &octaves {
+            let ((i, fx), (j, fy)) = (cols[u], rows[v]);
+            let at = |i: usize, j: usize| h[j * ni + i];
+            let a = at(i, j) + fx * (at(i + 1, j) - at(i, j));
+            let b = at(i, j + 1) + fx * (at(i + 1, j + 1) - at(i, j + 1));
             s += amp * (a + fy * (b - a));
         }
         s
@@ -59,6 +64,28 @@ pub fn value_noise(width: usize, height: usize, seed: u64) -> GreyImage {
         .fold((f32::MAX, f32::MIN), |(l, h), &p| (l.min(p), h.max(p)));
     let scale = if hi > lo { 215.0 / (hi - lo) } else { 0.0 };
     GreyImage::from_fn(width, height, |u, v| 20.0 + (raw.get(u, v) - lo) * scale)
+}
+
+/// [`value_noise`]'s octaves: lattice spacing (px) and amplitude.
+const OCTAVES: [(f32, f32); 5] = [
+    (48.0, 0.7),
+    (24.0, 0.6),
+    (12.0, 0.5),
+    (6.0, 0.35),
+    (3.0, 0.2),
+];
+
+/// The random value in [0, 1) of lattice point (i, j) of octave `o`: SplitMix64 of (seed,
+/// octave, lattice point), deterministic, no tables.
+fn lattice_value(seed: u64, o: u64, i: i64, j: i64) -> f32 {
+    let mut z = seed
+        .wrapping_add(o.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+        .wrapping_add((i as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9))
+        .wrapping_add((j as u64).wrapping_mul(0x94D0_49BB_1331_11EB));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z >> 40) as f32 / (1u64 << 24) as f32
 }
 
 /// Renders `target` onto `background` with the target's centre at (u, v) and rotated by
@@ -247,6 +274,44 @@ pub fn render_checkerboard(
 
 #[cfg(test)]
 mod tests {
+    /// [`value_noise`] as it was written, one pixel at a time with six hashes per octave.
+    fn value_noise_per_pixel(width: usize, height: usize, seed: u64) -> GreyImage {
+        let smooth = |t: f32| t * t * (3.0 - 2.0 * t);
+        let raw = GreyImage::from_fn(width, height, |u, v| {
+            let mut s = 0.0;
+            for (o, &(cell, amp)) in OCTAVES.iter().enumerate() {
+                let x = u as f32 / cell;
+                let y = v as f32 / cell;
+                let (i, j) = (x.floor() as i64, y.floor() as i64);
+                let (fx, fy) = (smooth(x - x.floor()), smooth(y - y.floor()));
+                let o = o as u64;
+                let h = |i, j| lattice_value(seed, o, i, j);
+                let a = h(i, j) + fx * (h(i + 1, j) - h(i, j));
+                let b = h(i, j + 1) + fx * (h(i + 1, j + 1) - h(i, j + 1));
+                s += amp * (a + fy * (b - a));
+            }
+            s
+        });
+        let (lo, hi) = raw
+            .data()
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(l, h), &p| (l.min(p), h.max(p)));
+        let scale = if hi > lo { 215.0 / (hi - lo) } else { 0.0 };
+        GreyImage::from_fn(width, height, |u, v| 20.0 + (raw.get(u, v) - lo) * scale)
+    }
+
+    #[test]
+    fn value_noise_has_the_bits_of_the_pixel_at_a_time_texture() {
+        for (w, h, seed) in [(512, 512, 7_777), (101, 37, 3), (1, 1, 0), (49, 97, 12)] {
+            let bits = |i: &GreyImage| i.data().iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(&value_noise(w, h, seed)),
+                bits(&value_noise_per_pixel(w, h, seed)),
+                "{w}x{h}, seed {seed}"
+            );
+        }
+    }
+
     use super::*;
 
     #[test]
