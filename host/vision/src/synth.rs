@@ -58,12 +58,19 @@ pub fn value_noise(width: usize, height: usize, seed: u64) -> GreyImage {
         }
         s
     });
+    stretch_to_grey(&raw)
+}
+
+/// `raw` stretched to grey levels [20, 235].
+fn stretch_to_grey(raw: &GreyImage) -> GreyImage {
     let (lo, hi) = raw
         .data()
         .iter()
         .fold((f32::MAX, f32::MIN), |(l, h), &p| (l.min(p), h.max(p)));
     let scale = if hi > lo { 215.0 / (hi - lo) } else { 0.0 };
-    GreyImage::from_fn(width, height, |u, v| 20.0 + (raw.get(u, v) - lo) * scale)
+    GreyImage::from_fn(raw.width(), raw.height(), |u, v| {
+        20.0 + (raw.get(u, v) - lo) * scale
+    })
 }
 
 /// [`value_noise`]'s octaves: lattice spacing (px) and amplitude.
@@ -292,12 +299,7 @@ mod tests {
             }
             s
         });
-        let (lo, hi) = raw
-            .data()
-            .iter()
-            .fold((f32::MAX, f32::MIN), |(l, h), &p| (l.min(p), h.max(p)));
-        let scale = if hi > lo { 215.0 / (hi - lo) } else { 0.0 };
-        GreyImage::from_fn(width, height, |u, v| 20.0 + (raw.get(u, v) - lo) * scale)
+        stretch_to_grey(&raw)
     }
 
     #[test]
