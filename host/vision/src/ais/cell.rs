@@ -126,7 +126,7 @@ impl BCell {
             cy,
             radius,
         } = self.search(hint, config, frame.width(), frame.height());
-        // Hill-climbing may go this far beyond the ROI.
+        // the box: the clones' square, as far again as hill-climbing may go ([`CLIMB`])
         let (vx0, vy0, vx1, vy1) = valid_centres(config, frame.width(), frame.height())
             .expect("checked in AisTracker::new");
         let bx0 = (cx - radius - CLIMB).max(vx0);
