@@ -331,12 +331,7 @@ fn blur_within(img: &mut GreyImage, sigma: f32, region: &Region) {
         .iter()
         .map(|rect| {
             let c = rect.grown(r, w, h);
-            let mut data = Vec::with_capacity(c.area());
-            for v in c.v0..c.v1 {
-                data.extend_from_slice(&img.row(v)[c.u0..c.u1]);
-            }
-            let crop =
-                GreyImage::from_vec(c.u1 - c.u0, c.v1 - c.v0, data).expect("the crop's pixels");
+            let crop = img.crop(c.u0 as isize, c.v0 as isize, c.u1 - c.u0, c.v1 - c.v0);
             (rect, c, gaussian_blur(&crop, sigma))
         })
         .collect();

@@ -228,6 +228,17 @@ impl GreyImage {
 
     /// Copies the `w x h` block with top-left (u0, v0) (replicated border outside the image).
     pub fn crop(&self, u0: isize, v0: isize, w: usize, h: usize) -> GreyImage {
+        let inside =
+            u0 >= 0 && v0 >= 0 && u0 as usize + w <= self.width && v0 as usize + h <= self.height;
+        if inside {
+            // row by row (the renderer's blur crops every tracked rectangle of a frame)
+            let (u0, v0) = (u0 as usize, v0 as usize);
+            let mut data = Vec::with_capacity(w * h);
+            for v in v0..v0 + h {
+                data.extend_from_slice(&self.row(v)[u0..u0 + w]);
+            }
+            return GreyImage::from_vec(w, h, data).expect("w * h values");
+        }
         GreyImage::from_fn(w, h, |u, v| {
             self.get_clamped(u0 + u as isize, v0 + v as isize)
         })
@@ -245,6 +256,31 @@ impl GreyImage {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_crop_copies_the_block_and_replicates_the_border_beyond_the_image() {
+        let img = GreyImage::from_fn(7, 5, |u, v| (10 * u + 100 * v) as f32);
+        let per_pixel = |u0: isize, v0: isize, w: usize, h: usize| {
+            GreyImage::from_fn(w, h, |u, v| {
+                img.get_clamped(u0 + u as isize, v0 + v as isize)
+            })
+        };
+        for (u0, v0, w, h) in [
+            (0, 0, 7, 5),
+            (2, 1, 3, 4),
+            (4, 3, 3, 2),
+            (-2, 1, 4, 3),
+            (5, 4, 4, 3),
+        ] {
+            assert_eq!(
+                img.crop(u0, v0, w, h),
+                per_pixel(u0, v0, w, h),
+                "({u0}, {v0}) {w}x{h}"
+            );
+        }
+        assert_eq!(img.crop(2, 1, 3, 4).get(0, 0), 120.0);
+        assert_eq!(img.crop(-2, 1, 4, 3).get(0, 0), 100.0);
+    }
 
     #[test]
     fn bilinear_sampling_interpolates_and_hits_pixel_centres() {
