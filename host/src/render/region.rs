@@ -86,17 +86,6 @@ impl Region {
         }
         out.truncate(merged);
     }
-
-    /// How many pixels it holds.
-    pub fn pixels(&self) -> usize {
-        let mut spans = Vec::new();
-        (0..self.height)
-            .map(|v| {
-                self.spans(v, &mut spans);
-                spans.iter().map(|(a, b)| b - a).sum::<usize>()
-            })
-            .sum()
-    }
 }
 
 #[cfg(test)]
@@ -130,11 +119,6 @@ mod tests {
         r.spans(10, &mut s);
         assert!(s.is_empty());
         assert!(r.contains(12, 7) && !r.contains(12, 8) && !r.contains(35, 0));
-        let counted = (0..480)
-            .flat_map(|v| (0..640).map(move |u| (u, v)))
-            .filter(|&(u, v)| r.contains(u, v))
-            .count();
-        assert_eq!(r.pixels(), counted);
         let g = r.grown(2);
         g.spans(11, &mut s);
         assert_eq!(s, [(48, 62)]);
