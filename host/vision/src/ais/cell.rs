@@ -30,6 +30,8 @@ struct Search {
     cy: isize,
     /// The box's radius (twice the configured one while the feature is lost).
     radius: isize,
+    /// The valid window centres of the frame ([`valid_centres`]), which bound the box.
+    valid: (isize, isize, isize, isize),
 }
 
 /// The drift correction's centre stays within the search box `(x0, y0, x1, y1)` and the
@@ -125,10 +127,9 @@ impl BCell {
             cx,
             cy,
             radius,
+            valid: (vx0, vy0, vx1, vy1),
         } = self.search(hint, config, frame.width(), frame.height());
         // the box: the clones' square, as far again as hill-climbing may go ([`CLIMB`])
-        let (vx0, vy0, vx1, vy1) = valid_centres(config, frame.width(), frame.height())
-            .expect("checked in AisTracker::new");
         let bx0 = (cx - radius - CLIMB).max(vx0);
         let by0 = (cy - radius - CLIMB).max(vy0);
         let bx1 = (cx + radius + CLIMB).min(vx1);
@@ -393,6 +394,7 @@ impl BCell {
             cx: (s_hat.0.round() as isize).clamp(vx0, vx1),
             cy: (s_hat.1.round() as isize).clamp(vy0, vy1),
             radius,
+            valid: (vx0, vy0, vx1, vy1),
         }
     }
 
@@ -418,6 +420,7 @@ impl BCell {
             cx,
             cy,
             radius,
+            ..
         } = self.search(hint, config, w, h);
         let r = radius + CLIMB;
         let [x0, y0, x1, y1] = align_bounds(s_hat, (cx - r, cy - r, cx + r, cy + r));
