@@ -20,6 +20,17 @@ pub(super) struct BCell {
 }
 /// Hill-climbing may go this far beyond the search box's clones.
 const CLIMB: isize = 4;
+/// The eight neighbours a climb compares, in the order it compares them.
+const NEIGHBOURS: [(isize, isize); 8] = [
+    (-1, -1),
+    (0, -1),
+    (1, -1),
+    (-1, 0),
+    (1, 0),
+    (-1, 1),
+    (0, 1),
+    (1, 1),
+];
 
 /// Where one step searches ([`BCell::search`]).
 struct Search {
@@ -192,7 +203,13 @@ impl BCell {
         // Clones [3.22] and the counts of [3.29].
         // f of every cell at each evaluated position of the box: clones often land on the
         // same pixel, and the climbs below revisit clone positions and each other's
-        let mut cache = ScoreCache::new((bx0, by0, bx1, by1), n, &mut scratch.slot, &mut scratch.f);
+        let mut cache = ScoreCache::new(
+            (bx0, by0, bx1, by1),
+            n,
+            &mut scratch.slot,
+            &mut scratch.f,
+            &mut scratch.pending,
+        );
         let counts = &mut scratch.counts;
         counts.clear();
         counts.resize(n, 0);
@@ -212,9 +229,7 @@ impl BCell {
             let y = (cy + self.rng.random_range(-r32..=r32) as isize).clamp(by0, by1);
             clones.push((x, y));
         }
-        for &(x, y) in clones.iter() {
-            cache.get(&scorer, x, y);
-        }
+        cache.fill(&scorer, clones);
         for &(x, y) in clones.iter() {
             let f = cache
                 .get(&scorer, x, y)
@@ -236,7 +251,7 @@ impl BCell {
         }
         let mut best = top[0];
         // total affinity at any position of the box (-inf outside)
-        let mut affinity_at = |x: isize, y: isize| -> f32 {
+        let affinity_at = |cache: &mut ScoreCache, x: isize, y: isize| -> f32 {
             match cache.get(&scorer, x, y) {
                 Some(f) => total(f) * dyn_factor(x, y),
                 None => f32::NEG_INFINITY,
@@ -249,25 +264,19 @@ impl BCell {
             // the prediction itself, then comparing the peaks, avoids that.
             let starts = &mut scratch.starts;
             starts.clone_from(top);
-            starts.push((cx, cy, affinity_at(cx, cy)));
+            starts.push((cx, cy, affinity_at(&mut cache, cx, cy)));
             best = (cx, cy, f32::NEG_INFINITY);
             for &(sx, sy, sa) in starts.iter() {
                 let (mut x, mut y, mut a) = (sx, sy, sa);
                 for _ in 0..8 {
                     let mut next = (x, y, a);
-                    for (dx, dy) in [
-                        (-1, -1),
-                        (0, -1),
-                        (1, -1),
-                        (-1, 0),
-                        (1, 0),
-                        (-1, 1),
-                        (0, 1),
-                        (1, 1),
-                    ] {
-                        let an = affinity_at(x + dx, y + dy);
+                    let around = NEIGHBOURS.map(|(dx, dy)| (x + dx, y + dy));
+                    // the new ones scored in one batch
+                    cache.fill(&scorer, &around);
+                    for (x, y) in around {
+                        let an = affinity_at(&mut cache, x, y);
                         if an > next.2 {
-                            next = (x + dx, y + dy, an);
+                            next = (x, y, an);
                         }
                     }
                     if (next.0, next.1) == (x, y) {
@@ -288,8 +297,16 @@ impl BCell {
                     0.0
                 }
             };
-            let du = parabola(affinity_at(x - 1, y), a, affinity_at(x + 1, y));
-            let dv = parabola(affinity_at(x, y - 1), a, affinity_at(x, y + 1));
+            let du = parabola(
+                affinity_at(&mut cache, x - 1, y),
+                a,
+                affinity_at(&mut cache, x + 1, y),
+            );
+            let dv = parabola(
+                affinity_at(&mut cache, x, y - 1),
+                a,
+                affinity_at(&mut cache, x, y + 1),
+            );
             bu = x as f32 + du;
             bv = y as f32 + dv;
         }

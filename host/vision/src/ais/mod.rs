@@ -264,12 +264,13 @@ mod tests {
         };
         let q = scorer(TemplateWindows::Quantised(&quant, ints.iter().collect()));
         let f = scorer(TemplateWindows::Integral(&ii));
-        for (x, y) in [(52isize, 42isize), (40, 30), (70, 60), (33, 23)] {
-            let (mut a, mut b) = ([0.0f32; 3], [0.0f32; 3]);
-            q.eval(x, y, &mut a);
-            f.eval(x, y, &mut b);
-            for (a, b) in a.iter().zip(&b) {
-                assert!((a - b).abs() < 1e-3, "({x}, {y}): {a} vs {b}");
+        let positions = [(52isize, 42isize), (40, 30), (70, 60), (33, 23)];
+        let (mut a, mut b) = ([0.0f32; 12], [0.0f32; 12]);
+        q.eval_many(&positions, &mut a);
+        f.eval_many(&positions, &mut b);
+        for (i, (a, b)) in a.chunks(3).zip(b.chunks(3)).enumerate() {
+            for (a, b) in a.iter().zip(b) {
+                assert!((a - b).abs() < 1e-3, "{:?}: {a} vs {b}", positions[i]);
             }
             assert_eq!(a[1], a[2]);
         }

@@ -29,6 +29,7 @@ pub(super) struct Scratch {
     /// [`ScoreCache`] storage.
     pub(super) slot: Vec<u32>,
     pub(super) f: Vec<f32>,
+    pub(super) pending: Vec<(isize, isize)>,
     pub(super) counts: Vec<u32>,
     pub(super) clones: Vec<(isize, isize)>,
     pub(super) top: Vec<(isize, isize, f32)>,
@@ -72,8 +73,13 @@ pub(super) enum Scorer<'a> {
     },
 }
 impl Scorer<'_> {
-    #[inline]
-    pub(super) fn eval(&self, x: isize, y: isize, out: &mut [f32]) {
+    /// f of every cell at each of `positions`: `out` holds as many values per position as
+    /// there are cells, in order.
+    pub(super) fn eval_many(&self, positions: &[(isize, isize)], out: &mut [f32]) {
+        if positions.is_empty() {
+            return;
+        }
+        let cells = out.len() / positions.len();
         match self {
             Scorer::Template {
                 img,
@@ -82,43 +88,66 @@ impl Scorer<'_> {
                 source,
                 half,
             } => {
-                let (u, v) = (x - half, y - half);
-                let mut ncc = [0.0f32; MAX_INLINE];
+                // the distinct cells' NCCs of a batch of positions at a time, without a heap
+                // allocation per batch while there are at most MAX_INLINE distinct cells
+                const BATCH: usize = 32;
+                let k = distinct.len();
+                let mut inline = [0.0f32; MAX_INLINE * BATCH];
                 let mut heap;
-                let ncc = if distinct.len() <= MAX_INLINE {
-                    &mut ncc[..distinct.len()]
+                let ncc = if k <= MAX_INLINE {
+                    &mut inline[..k * BATCH]
                 } else {
-                    heap = vec![0.0f32; distinct.len()];
+                    heap = vec![0.0f32; k * BATCH];
                     &mut heap[..]
                 };
-                match windows {
-                    TemplateWindows::Quantised(region, cells) => {
-                        ncc_many_int(cells, region, u, v, ncc)
+                for (positions, out) in positions.chunks(BATCH).zip(out.chunks_mut(cells * BATCH)) {
+                    let m = positions.len();
+                    match windows {
+                        TemplateWindows::Quantised(region, quantised) => {
+                            let mut corners = [(0isize, 0isize); BATCH];
+                            for (c, &(x, y)) in corners.iter_mut().zip(positions) {
+                                *c = (x - half, y - half);
+                            }
+                            ncc_many_int(quantised, region, &corners[..m], &mut ncc[..k * m]);
+                        }
+                        TemplateWindows::Integral(ii) => {
+                            for (&(x, y), ncc) in positions.iter().zip(ncc.chunks_exact_mut(k)) {
+                                let (u, v) = (x - half, y - half);
+                                let inv = window_inv_norm(ii, u, v, distinct[0].size());
+                                ncc_many(distinct, img, u, v, inv, ncc);
+                            }
+                        }
                     }
-                    TemplateWindows::Integral(ii) => {
-                        let inv = window_inv_norm(ii, u, v, distinct[0].size());
-                        ncc_many(distinct, img, u, v, inv, ncc);
+                    for (out, ncc) in out.chunks_exact_mut(cells).zip(ncc.chunks_exact(k)) {
+                        for (o, &i) in out.iter_mut().zip(source.iter()) {
+                            *o = ncc_affinity(ncc[i]);
+                        }
                     }
-                }
-                for (o, &k) in out.iter_mut().zip(source.iter()) {
-                    *o = ncc_affinity(ncc[k]);
                 }
             }
             Scorer::Histogram {
                 img,
-                cells,
+                cells: memory,
                 half,
                 size,
             } => {
-                let h = Histogram::of_window(img, x as usize - half, y as usize - half, *size);
-                for (o, c) in out.iter_mut().zip(cells.iter()) {
-                    *o = c.hellinger_affinity(&h);
+                for (&(x, y), out) in positions.iter().zip(out.chunks_exact_mut(cells)) {
+                    let h = Histogram::of_window(img, x as usize - half, y as usize - half, *size);
+                    for (o, c) in out.iter_mut().zip(memory.iter()) {
+                        *o = c.hellinger_affinity(&h);
+                    }
                 }
             }
-            Scorer::Contour { g, cells, radius } => {
-                let a = ContourVector::at(g, x as f32, y as f32, *radius);
-                for (o, c) in out.iter_mut().zip(cells.iter()) {
-                    *o = c.affinity(&a);
+            Scorer::Contour {
+                g,
+                cells: memory,
+                radius,
+            } => {
+                for (&(x, y), out) in positions.iter().zip(out.chunks_exact_mut(cells)) {
+                    let a = ContourVector::at(g, x as f32, y as f32, *radius);
+                    for (o, c) in out.iter_mut().zip(memory.iter()) {
+                        *o = c.affinity(&a);
+                    }
                 }
             }
         }
@@ -136,6 +165,8 @@ pub(super) struct ScoreCache<'s> {
     pub(super) slot: &'s mut Vec<u32>,
     /// `cells` values per evaluated position.
     pub(super) f: &'s mut Vec<f32>,
+    /// The positions [`ScoreCache::fill`] is evaluating.
+    pub(super) pending: &'s mut Vec<(isize, isize)>,
 }
 impl<'s> ScoreCache<'s> {
     /// An empty cache over the box, in the given (reused) storage.
@@ -144,6 +175,7 @@ impl<'s> ScoreCache<'s> {
         cells: usize,
         slot: &'s mut Vec<u32>,
         f: &'s mut Vec<f32>,
+        pending: &'s mut Vec<(isize, isize)>,
     ) -> Self {
         let w = (x1 - x0 + 1).max(0) as usize;
         let h = (y1 - y0 + 1).max(0) as usize;
@@ -158,23 +190,43 @@ impl<'s> ScoreCache<'s> {
             cells,
             slot,
             f,
+            pending,
         }
     }
 
-    /// f of every cell at (x, y), evaluated on first use; `None` outside the box.
-    pub(super) fn get(&mut self, scorer: &Scorer<'_>, x: isize, y: isize) -> Option<&[f32]> {
+    /// The index in `slot` of (x, y), `None` outside the box.
+    fn index(&self, x: isize, y: isize) -> Option<usize> {
         if x < self.x0 || x > self.x1 || y < self.y0 || y > self.y1 {
             return None;
         }
         let w = (self.x1 - self.x0 + 1) as usize;
-        let i = (y - self.y0) as usize * w + (x - self.x0) as usize;
-        let n = self.cells;
-        if self.slot[i] == 0 {
-            let at = self.f.len();
-            self.f.resize(at + n, 0.0);
-            scorer.eval(x, y, &mut self.f[at..]);
-            self.slot[i] = (at / n.max(1)) as u32 + 1;
+        Some((y - self.y0) as usize * w + (x - self.x0) as usize)
+    }
+
+    /// Evaluates, in one batch, those of `positions` in the box not evaluated yet.
+    pub(super) fn fill(&mut self, scorer: &Scorer<'_>, positions: &[(isize, isize)]) {
+        let n = self.cells.max(1);
+        self.pending.clear();
+        for &(x, y) in positions {
+            if let Some(i) = self.index(x, y) {
+                if self.slot[i] == 0 {
+                    self.slot[i] = (self.f.len() / n + self.pending.len()) as u32 + 1;
+                    self.pending.push((x, y));
+                }
+            }
         }
+        let at = self.f.len();
+        self.f.resize(at + self.pending.len() * self.cells, 0.0);
+        scorer.eval_many(self.pending, &mut self.f[at..]);
+    }
+
+    /// f of every cell at (x, y), evaluated on first use; `None` outside the box.
+    pub(super) fn get(&mut self, scorer: &Scorer<'_>, x: isize, y: isize) -> Option<&[f32]> {
+        let i = self.index(x, y)?;
+        if self.slot[i] == 0 {
+            self.fill(scorer, &[(x, y)]);
+        }
+        let n = self.cells;
         let at = (self.slot[i] - 1) as usize * n;
         Some(&self.f[at..at + n])
     }

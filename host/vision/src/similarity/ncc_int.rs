@@ -41,8 +41,9 @@ impl QuantRegion {
         (self.width, self.height, self.stride) = (width, height, stride);
     }
 
-    /// The region's bytes from the window whose top-left is (u, v) in image coordinates.
-    pub(super) fn window(&self, u: isize, v: isize, size: usize) -> &[u8] {
+    /// Where in [`QuantRegion::data`] the window of `size` px whose top-left is (u, v) in
+    /// image coordinates starts.
+    pub(super) fn offset(&self, u: isize, v: isize, size: usize) -> usize {
         assert!(
             u >= self.u0
                 && v >= self.v0
@@ -50,7 +51,12 @@ impl QuantRegion {
                 && (v - self.v0) as usize + size <= self.height,
             "window inside the quantised region"
         );
-        &self.data[(v - self.v0) as usize * self.stride + (u - self.u0) as usize..]
+        (v - self.v0) as usize * self.stride + (u - self.u0) as usize
+    }
+
+    /// The rows at [`QuantRegion::stride`], each followed by 32 bytes of padding.
+    pub(super) fn data(&self) -> &[u8] {
+        &self.data
     }
 }
 
@@ -143,8 +149,9 @@ impl NccTemplateInt {
     }
 }
 
-/// Zero-mean NCC of up to four same-size integer templates with the window of `region`
-/// whose top-left is (u, v) (the tracker's scoring).
+/// Zero-mean NCC of up to four same-size integer templates with the windows of `region`
+/// whose top-left corners are `corners` in image coordinates (the tracker's scoring): `out`
+/// holds `templates.len()` values per corner, in order.
 ///
 /// Why integers: the products and sums of whole grey levels with 14-bit template values are
 /// exact in `i32`, so the window's sum and sum of squares come out of the same pass exactly
@@ -154,14 +161,18 @@ impl NccTemplateInt {
 /// (a camera's frames are whole grey levels already; the renderer's noise is 2 grey levels
 /// against the rounding's 0.3) and the template to 14 bits (NCC within 2e-3 of the `f32` NCC,
 /// tested). Results are exact, so the SIMD and the portable path agree to the bit.
+///
+/// Why many windows in one call: the integer sums of a batch are made in one loop, then the
+/// NCCs in another. One window's sums end in a chain of reductions, a square root and a
+/// division; one at a time, each window waited on the one before it.
 pub fn ncc_many_int(
     templates: &[&NccTemplateInt],
     region: &QuantRegion,
-    u: isize,
-    v: isize,
+    corners: &[(isize, isize)],
     out: &mut [f32],
 ) {
-    assert!(templates.len() <= 4 && out.len() >= templates.len());
+    let k = templates.len();
+    assert!(k <= 4 && out.len() >= k * corners.len());
     let Some(first) = templates.first() else {
         return;
     };
@@ -170,26 +181,52 @@ pub fn ncc_many_int(
         templates.iter().all(|t| t.size == size),
         "templates of one size"
     );
-    let window = region.window(u, v, size);
-    let (dots, s, q) = int_dots(templates, size, window, region.stride);
+    const BATCH: usize = 32;
+    let mut starts = [0usize; BATCH];
+    let mut sums = [WindowSums::default(); BATCH];
     let n = (size * size) as i64;
-    let (s, q) = (i64::from(s), i64::from(q));
-    // n^2 times the variance, exact
-    let var_nn = n * q - s * s;
-    if var_nn <= 0 {
-        out[..templates.len()].fill(0.0);
-        return;
+    for (corners, out) in corners.chunks(BATCH).zip(out.chunks_mut(k * BATCH)) {
+        for (s, &(u, v)) in starts.iter_mut().zip(corners) {
+            *s = region.offset(u, v, size);
+        }
+        let m = corners.len();
+        int_dots(
+            templates,
+            size,
+            region.data(),
+            region.stride,
+            &starts[..m],
+            &mut sums[..m],
+        );
+        for (w, out) in sums[..m].iter().zip(out.chunks_exact_mut(k)) {
+            let (s, q) = (i64::from(w.sum), i64::from(w.sq));
+            // n^2 times the variance, exact
+            let var_nn = n * q - s * s;
+            if var_nn <= 0 {
+                out.fill(0.0);
+                continue;
+            }
+            let window_norm = (var_nn as f32).sqrt();
+            for ((o, t), &d) in out.iter_mut().zip(templates).zip(&w.dots) {
+                // n sum (t - mean t) p = n sum t p - sum t sum p, exact; over both norms times n
+                let num = (n * i64::from(d) - t.sum * s) as f32;
+                *o = if t.textured {
+                    (num * t.inv_norm / window_norm).clamp(-1.0, 1.0)
+                } else {
+                    0.0
+                };
+            }
+        }
     }
-    let window_norm = (var_nn as f32).sqrt();
-    for ((o, t), &d) in out.iter_mut().zip(templates).zip(&dots) {
-        // n sum (t - mean t) p = n sum t p - sum t sum p, exact; over both norms times n
-        let num = (n * i64::from(d) - t.sum * s) as f32;
-        *o = if t.textured {
-            (num * t.inv_norm / window_norm).clamp(-1.0, 1.0)
-        } else {
-            0.0
-        };
-    }
+}
+
+/// One window's integer sums against up to four templates: `dots[k]` = sum t_k p, `sum` =
+/// sum p, `sq` = sum p^2.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(super) struct WindowSums {
+    pub(super) dots: [i32; 4],
+    pub(super) sum: i32,
+    pub(super) sq: i32,
 }
 
 /// The SIMD kernels of [`int_dots`].
@@ -228,18 +265,22 @@ pub fn int_kernel_available() -> bool {
     int_kernel().is_some()
 }
 
-/// [`ncc_many_int`]'s dot products and window sums, with this CPU's kernel ([`int_kernel`]).
+/// [`ncc_many_int`]'s dot products and window sums of the windows of `size` rows that start
+/// at `starts` in `img` (rows `stride` apart, each readable 32 bytes past its start), with this
+/// CPU's kernel ([`int_kernel`]).
 pub(super) fn int_dots(
     templates: &[&NccTemplateInt],
     size: usize,
-    window: &[u8],
+    img: &[u8],
     stride: usize,
-) -> ([i32; 4], i32, i32) {
+    starts: &[usize],
+    out: &mut [WindowSums],
+) {
     match int_kernel() {
         // SAFETY: `int_kernel` names only a kernel whose features the CPU has.
         #[cfg(target_arch = "x86_64")]
-        Some(kernel) => unsafe { int_dots_with(kernel, templates, size, window, stride) },
-        _ => int_dots_portable(templates, size, window, stride),
+        Some(kernel) => unsafe { int_dots_with(kernel, templates, size, img, stride, starts, out) },
+        _ => int_dots_portable(templates, size, img, stride, starts, out),
     }
 }
 
@@ -252,59 +293,58 @@ pub(super) unsafe fn int_dots_with(
     kernel: IntKernel,
     templates: &[&NccTemplateInt],
     size: usize,
-    window: &[u8],
+    img: &[u8],
     stride: usize,
-) -> ([i32; 4], i32, i32) {
+    starts: &[usize],
+    out: &mut [WindowSums],
+) {
     let t = |k: usize| templates[k.min(templates.len() - 1)].values();
-    let mut dots = [0i32; 4];
     macro_rules! kernel {
         ($($k:expr),+) => {
             // SAFETY: the caller guarantees the CPU's features; the bounds are asserted inside.
             unsafe {
                 match kernel {
-                    IntKernel::Vnni => widen_int(&mut dots, int_dots_avx512([$(t($k)),+], size, window, stride)),
-                    IntKernel::Avx2 => widen_int(&mut dots, int_dots_avx2([$(t($k)),+], size, window, stride)),
+                    IntKernel::Vnni => int_dots_avx512([$(t($k)),+], size, img, stride, starts, out),
+                    IntKernel::Avx2 => int_dots_avx2([$(t($k)),+], size, img, stride, starts, out),
                 }
             }
         };
     }
-    let (s, q) = match templates.len() {
+    match templates.len() {
+        0 => {}
         1 => kernel!(0),
         2 => kernel!(0, 1),
         3 => kernel!(0, 1, 2),
         _ => kernel!(0, 1, 2, 3),
-    };
-    (dots, s, q)
-}
-
-fn widen_int<const K: usize>(dots: &mut [i32; 4], (d, s, q): ([i32; K], i32, i32)) -> (i32, i32) {
-    dots[..K].copy_from_slice(&d);
-    (s, q)
+    }
 }
 
 /// Portable [`int_dots`].
 pub(super) fn int_dots_portable(
     templates: &[&NccTemplateInt],
     size: usize,
-    window: &[u8],
+    img: &[u8],
     stride: usize,
-) -> ([i32; 4], i32, i32) {
-    let (mut dots, mut s, mut q) = ([0i32; 4], 0i32, 0i32);
-    for r in 0..size {
-        let row = &window[r * stride..r * stride + size];
-        for &p in row {
-            let p = i32::from(p);
-            s += p;
-            q += p * p;
-        }
-        for (d, t) in dots.iter_mut().zip(templates) {
-            let tr = &t.values()[r * 32..r * 32 + size];
-            *d += tr
-                .iter()
-                .zip(row)
-                .map(|(&a, &p)| i32::from(a) * i32::from(p))
-                .sum::<i32>();
+    starts: &[usize],
+    out: &mut [WindowSums],
+) {
+    for (&start, o) in starts.iter().zip(out.iter_mut()) {
+        *o = WindowSums::default();
+        for r in 0..size {
+            let row = &img[start + r * stride..start + r * stride + size];
+            for &p in row {
+                let p = i32::from(p);
+                o.sum += p;
+                o.sq += p * p;
+            }
+            for (d, t) in o.dots.iter_mut().zip(templates) {
+                let tr = &t.values()[r * 32..r * 32 + size];
+                *d += tr
+                    .iter()
+                    .zip(row)
+                    .map(|(&a, &p)| i32::from(a) * i32::from(p))
+                    .sum::<i32>();
+            }
         }
     }
-    (dots, s, q)
 }

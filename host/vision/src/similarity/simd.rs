@@ -2,6 +2,9 @@
 //! is compiled for CPU features the caller must have checked at run time; the portable
 //! versions beside their callers give the same results (the tests compare them).
 
+#[cfg(target_arch = "x86_64")]
+use super::ncc_int::WindowSums;
+
 /// [`quantise_row`] 16 pixels at a time; returns how many it did (a multiple of 16).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
@@ -27,17 +30,55 @@ pub(super) unsafe fn quantise_avx512(row: &[f32], out: &mut [u8]) -> usize {
     n
 }
 
-/// The bounds every load of the integer kernels stays inside: a window of `size` rows (1 to 32)
-/// read 32 bytes at a time at `stride`, and `size` template rows of 32 values.
+/// The bounds every load of the integer kernels stays inside: windows of `size` rows (1 to 32)
+/// starting at `starts` in `img`, read 32 bytes at a time at `stride`, and `size` template rows
+/// of 32 values.
 #[cfg(target_arch = "x86_64")]
-fn assert_int_bounds<const K: usize>(t: &[&[i16]; K], size: usize, img: &[u8], stride: usize) {
-    assert!((1..=32).contains(&size));
+fn assert_int_bounds<const K: usize>(
+    t: &[&[i16]; K],
+    size: usize,
+    img: &[u8],
+    stride: usize,
+    starts: &[usize],
+    out: &[WindowSums],
+) {
+    assert!((1..=32).contains(&size) && (1..=4).contains(&K));
     assert!(t.iter().all(|t| t.len() >= size * 32));
-    assert!(img.len() >= (size - 1) * stride + 32);
+    assert!(out.len() >= starts.len());
+    let last = starts.iter().max().copied().unwrap_or(0);
+    assert!(img.len() >= last + (size - 1) * stride + 32);
+}
+
+/// The sums of the eight `i32` lanes of each of `v[..n]` (wrapping, as the portable loop's
+/// integer sums would), four vectors at a time with horizontal additions: a quarter of the
+/// instructions of reducing each vector on its own, which a window's few dozen row
+/// instructions would otherwise have to carry six times.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn lane_sums<const N: usize>(v: [std::arch::x86_64::__m256i; N]) -> [i32; N] {
+    use std::arch::x86_64::*;
+    let mut out = [0i32; N];
+    for (group, sums) in v.chunks(4).zip(out.chunks_mut(4)) {
+        let at = |i: usize| group.get(i).copied().unwrap_or(_mm256_setzero_si256());
+        // [a01 a23 b01 b23 c01 c23 d01 d23 | the same of lanes 4-7]
+        let h = _mm256_hadd_epi32(
+            _mm256_hadd_epi32(at(0), at(1)),
+            _mm256_hadd_epi32(at(2), at(3)),
+        );
+        let total = _mm_add_epi32(_mm256_castsi256_si128(h), _mm256_extracti128_si256::<1>(h));
+        let mut lanes = [0i32; 4];
+        // SAFETY: `lanes` holds four i32.
+        unsafe { _mm_storeu_si128(lanes.as_mut_ptr().cast(), total) };
+        sums.copy_from_slice(&lanes[..sums.len()]);
+    }
+    out
 }
 
 /// AVX-512 kernel of [`int_dots`]: per window row, 32 grey levels widened to `i16` (masked
 /// to the window's width) and `vpdpwssd` into two accumulators per quantity (row parity).
+/// The windows are one loop, so that the processor overlaps one window's reduction with the
+/// next one's rows.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
 pub(super) unsafe fn int_dots_avx512<const K: usize>(
@@ -45,41 +86,58 @@ pub(super) unsafe fn int_dots_avx512<const K: usize>(
     size: usize,
     img: &[u8],
     stride: usize,
-) -> ([i32; K], i32, i32) {
+    starts: &[usize],
+    out: &mut [WindowSums],
+) {
     use std::arch::x86_64::*;
-    assert_int_bounds(&t, size, img, stride);
+    assert_int_bounds(&t, size, img, stride, starts, out);
     let mask: __mmask32 = (u64::MAX >> (64 - size)) as u32;
     let ones = _mm512_set1_epi16(1);
     let zero = _mm512_setzero_si512();
-    let (mut acc, mut sum, mut sq) = ([[zero; 2]; K], [zero; 2], [zero; 2]);
-    let ip = img.as_ptr();
     let tp = t.map(|t| t.as_ptr());
-    macro_rules! row {
-        ($r:expr, $p:literal) => {
-            // SAFETY: r * stride + 32 <= img.len() and r * 32 + 32 <= t.len(), asserted above.
-            unsafe {
-                let p8 = _mm256_loadu_si256(ip.add($r * stride).cast());
-                let p = _mm512_maskz_cvtepu8_epi16(mask, p8);
-                sum[$p] = _mm512_dpwssd_epi32(sum[$p], p, ones);
-                sq[$p] = _mm512_dpwssd_epi32(sq[$p], p, p);
-                for k in 0..K {
-                    let tr = _mm512_loadu_si512(tp[k].add($r * 32).cast());
-                    acc[k][$p] = _mm512_dpwssd_epi32(acc[k][$p], p, tr);
+    for (&start, o) in starts.iter().zip(out.iter_mut()) {
+        let (mut acc, mut sum, mut sq) = ([[zero; 2]; K], [zero; 2], [zero; 2]);
+        // SAFETY: start + (size - 1) * stride + 32 <= img.len(), asserted above.
+        let ip = unsafe { img.as_ptr().add(start) };
+        macro_rules! row {
+            ($r:expr, $p:literal) => {
+                // SAFETY: r * stride + 32 <= img.len() - start and r * 32 + 32 <= t.len(),
+                // asserted above.
+                unsafe {
+                    let p8 = _mm256_loadu_si256(ip.add($r * stride).cast());
+                    let p = _mm512_maskz_cvtepu8_epi16(mask, p8);
+                    sum[$p] = _mm512_dpwssd_epi32(sum[$p], p, ones);
+                    sq[$p] = _mm512_dpwssd_epi32(sq[$p], p, p);
+                    for k in 0..K {
+                        let tr = _mm512_loadu_si512(tp[k].add($r * 32).cast());
+                        acc[k][$p] = _mm512_dpwssd_epi32(acc[k][$p], p, tr);
+                    }
                 }
-            }
+            };
+        }
+        let mut r = 0;
+        while r + 1 < size {
+            row!(r, 0);
+            row!(r + 1, 1);
+            r += 2;
+        }
+        if r < size {
+            row!(r, 0);
+        }
+        // the two parities added, then the halves of each 512-bit vector
+        let half = |a: [__m512i; 2]| {
+            let a = _mm512_add_epi32(a[0], a[1]);
+            _mm256_add_epi32(_mm512_castsi512_si256(a), _mm512_extracti64x4_epi64::<1>(a))
         };
+        let mut v = [_mm256_setzero_si256(); 6];
+        for k in 0..K {
+            v[k] = half(acc[k]);
+        }
+        (v[4], v[5]) = (half(sum), half(sq));
+        let s = lane_sums(v);
+        o.dots[..K].copy_from_slice(&s[..K]);
+        (o.sum, o.sq) = (s[4], s[5]);
     }
-    let mut r = 0;
-    while r + 1 < size {
-        row!(r, 0);
-        row!(r + 1, 1);
-        r += 2;
-    }
-    if r < size {
-        row!(r, 0);
-    }
-    let reduce = |a: [__m512i; 2]| _mm512_reduce_add_epi32(_mm512_add_epi32(a[0], a[1]));
-    (acc.map(reduce), reduce(sum), reduce(sq))
 }
 
 /// AVX2 kernel of [`int_dots`], for CPUs without AVX-512 VNNI: per window row, 32 grey levels
@@ -96,9 +154,11 @@ pub(super) unsafe fn int_dots_avx2<const K: usize>(
     size: usize,
     img: &[u8],
     stride: usize,
-) -> ([i32; K], i32, i32) {
+    starts: &[usize],
+    out: &mut [WindowSums],
+) {
     use std::arch::x86_64::*;
-    assert_int_bounds(&t, size, img, stride);
+    assert_int_bounds(&t, size, img, stride, starts, out);
     // 0xFF in the window's bytes (index < size), 0 past them; a compare, not a fill of 32
     // bytes (which was a call to memset per window)
     let index = _mm256_setr_epi8(
@@ -107,41 +167,43 @@ pub(super) unsafe fn int_dots_avx2<const K: usize>(
     );
     let keep = _mm256_cmpgt_epi8(_mm256_set1_epi8(size as i8), index);
     let zero = _mm256_setzero_si256();
-    let (mut acc, mut sum, mut sq) = ([zero; K], zero, zero);
-    let ip = img.as_ptr();
     let tp = t.map(|t| t.as_ptr());
-    for r in 0..size {
-        // SAFETY: r * stride + 32 <= img.len() and r * 32 + 32 <= t.len(), asserted above.
-        unsafe {
-            let p8 = _mm256_and_si256(_mm256_loadu_si256(ip.add(r * stride).cast()), keep);
-            let lo = _mm256_cvtepu8_epi16(_mm256_castsi256_si128(p8));
-            let hi = _mm256_cvtepu8_epi16(_mm256_extracti128_si256::<1>(p8));
-            // at most 32 * 255 * 32 rows in each u64 lane: no carry out
-            sum = _mm256_add_epi64(sum, _mm256_sad_epu8(p8, zero));
-            sq = _mm256_add_epi32(
-                sq,
-                _mm256_add_epi32(_mm256_madd_epi16(lo, lo), _mm256_madd_epi16(hi, hi)),
-            );
-            for k in 0..K {
-                let t_lo = _mm256_loadu_si256(tp[k].add(r * 32).cast());
-                let t_hi = _mm256_loadu_si256(tp[k].add(r * 32 + 16).cast());
-                acc[k] = _mm256_add_epi32(
-                    acc[k],
-                    _mm256_add_epi32(_mm256_madd_epi16(lo, t_lo), _mm256_madd_epi16(hi, t_hi)),
+    for (&start, o) in starts.iter().zip(out.iter_mut()) {
+        let (mut acc, mut sum, mut sq) = ([zero; K], zero, zero);
+        // SAFETY: start + (size - 1) * stride + 32 <= img.len(), asserted above.
+        let ip = unsafe { img.as_ptr().add(start) };
+        for r in 0..size {
+            // SAFETY: r * stride + 32 <= img.len() - start and r * 32 + 32 <= t.len(),
+            // asserted above.
+            unsafe {
+                let p8 = _mm256_and_si256(_mm256_loadu_si256(ip.add(r * stride).cast()), keep);
+                let lo = _mm256_cvtepu8_epi16(_mm256_castsi256_si128(p8));
+                let hi = _mm256_cvtepu8_epi16(_mm256_extracti128_si256::<1>(p8));
+                // at most 32 * 255 * 32 rows in each u64 lane: no carry out
+                sum = _mm256_add_epi64(sum, _mm256_sad_epu8(p8, zero));
+                sq = _mm256_add_epi32(
+                    sq,
+                    _mm256_add_epi32(_mm256_madd_epi16(lo, lo), _mm256_madd_epi16(hi, hi)),
                 );
+                for k in 0..K {
+                    let t_lo = _mm256_loadu_si256(tp[k].add(r * 32).cast());
+                    let t_hi = _mm256_loadu_si256(tp[k].add(r * 32 + 16).cast());
+                    acc[k] = _mm256_add_epi32(
+                        acc[k],
+                        _mm256_add_epi32(_mm256_madd_epi16(lo, t_lo), _mm256_madd_epi16(hi, t_hi)),
+                    );
+                }
             }
         }
+        // the four u64 lanes of the sum fit in their low i32 (32 * 32 * 255 < 2^31), and the
+        // high halves are 0: summing all eight i32 lanes is their sum
+        let mut v = [zero; 6];
+        v[..K].copy_from_slice(&acc);
+        (v[4], v[5]) = (sum, sq);
+        let s = lane_sums(v);
+        o.dots[..K].copy_from_slice(&s[..K]);
+        (o.sum, o.sq) = (s[4], s[5]);
     }
-    // the eight i32 lanes added in registers (wrapping, as the portable loop's sums would)
-    let reduce = |a: __m256i| {
-        let s = _mm_add_epi32(_mm256_castsi256_si128(a), _mm256_extracti128_si256::<1>(a));
-        let s = _mm_add_epi32(s, _mm_shuffle_epi32::<0b01_00_11_10>(s));
-        let s = _mm_add_epi32(s, _mm_shuffle_epi32::<0b10_11_00_01>(s));
-        _mm_cvtsi128_si32(s)
-    };
-    // the four u64 lanes of the sum fit in their low i32 (32 * 32 * 255 < 2^31), and the high
-    // halves are 0: summing all eight i32 lanes is their sum
-    (acc.map(reduce), reduce(sum), reduce(sq))
 }
 
 /// [`quantise_row`] with AVX2, 32 pixels at a time, the rest by the portable loop. Written

@@ -1,4 +1,4 @@
-use super::ncc_int::{int_dots, int_dots_portable, quantise_portable};
+use super::ncc_int::{int_dots, int_dots_portable, quantise_portable, WindowSums};
 #[cfg(target_arch = "x86_64")]
 use super::ncc_int::{int_dots_with, IntKernel};
 use crate::image::GreyImage;
@@ -103,29 +103,48 @@ fn integer_ncc_is_exact_on_every_path_and_close_to_float_ncc() {
             .collect();
         let qs: Vec<NccTemplateInt> = ts.iter().map(|t| NccTemplateInt::new(t).unwrap()).collect();
         let refs: Vec<&NccTemplateInt> = qs.iter().collect();
-        for (u, v) in [(11isize, 9isize), (90 - size as isize, 60 - size as isize)] {
-            let window = region.window(u, v, size);
-            for k in 1..=refs.len() {
-                let portable = int_dots_portable(&refs[..k], size, window, region.stride);
-                assert_eq!(
-                    int_dots(&refs[..k], size, window, region.stride),
-                    portable,
-                    "size {size} k {k}"
-                );
-                // every SIMD kernel this CPU has, whichever `int_dots` chose
-                #[cfg(target_arch = "x86_64")]
-                for kernel in simd_kernels() {
-                    // SAFETY: `simd_kernels` lists only kernels this CPU has.
-                    let got =
-                        unsafe { int_dots_with(kernel, &refs[..k], size, window, region.stride) };
-                    assert_eq!(got, portable, "{kernel:?} size {size} k {k}");
-                }
-                let mut out = vec![9.0f32; k];
-                ncc_many_int(&refs[..k], &region, u, v, &mut out);
-                for (t, &got) in ts.iter().zip(&out) {
+        // the frame's rounding to whole grey levels weighs more in a window of 49 pixels (up
+        // to 3.6e-3 over these windows) than in the tracker's 625 (under 1e-3)
+        let tol = if size < 25 { 5e-3 } else { 2e-3 };
+        // interior, the bottom-right corner where the padded rows would overrun, and more
+        // windows than one batch of the kernels, scattered
+        let (w, h) = (90 - size as isize, 60 - size as isize);
+        let mut corners = vec![(11isize, 9isize), (w, h), (0, 0)];
+        corners.extend((0..70).map(|i| ((i * 37) % (w + 1), (i * 11) % (h + 1))));
+        let starts: Vec<usize> = corners
+            .iter()
+            .map(|&(u, v)| region.offset(u, v, size))
+            .collect();
+        let (data, stride) = (region.data(), region.stride);
+        for k in 1..=refs.len() {
+            let sums = |f: &dyn Fn(&mut [WindowSums])| {
+                let mut out = vec![WindowSums::default(); starts.len()];
+                f(&mut out);
+                out
+            };
+            let portable = sums(&|o| int_dots_portable(&refs[..k], size, data, stride, &starts, o));
+            let got = sums(&|o| int_dots(&refs[..k], size, data, stride, &starts, o));
+            assert_eq!(got, portable, "size {size} k {k}");
+            // every SIMD kernel this CPU has, whichever `int_dots` chose
+            #[cfg(target_arch = "x86_64")]
+            for kernel in simd_kernels() {
+                // SAFETY: `simd_kernels` lists only kernels this CPU has.
+                let got = sums(&|o| unsafe {
+                    int_dots_with(kernel, &refs[..k], size, data, stride, &starts, o)
+                });
+                assert_eq!(got, portable, "{kernel:?} size {size} k {k}");
+            }
+            let mut out = vec![9.0f32; k * corners.len()];
+            ncc_many_int(&refs[..k], &region, &corners, &mut out);
+            for (&(u, v), out) in corners.iter().zip(out.chunks_exact(k)) {
+                // a window scored alone, as in a batch
+                let mut alone = vec![9.0f32; k];
+                ncc_many_int(&refs[..k], &region, &[(u, v)], &mut alone);
+                assert_eq!(out, &alone[..]);
+                for (t, &got) in ts.iter().zip(out) {
                     // the frame rounded to whole grey levels, the template to 14 bits
                     let want = t.ncc(&img, &ii, u, v);
-                    assert!((got - want).abs() < 2e-3, "size {size}: {got} vs {want}");
+                    assert!((got - want).abs() < tol, "size {size}: {got} vs {want}");
                 }
             }
         }
@@ -136,7 +155,7 @@ fn integer_ncc_is_exact_on_every_path_and_close_to_float_ncc() {
     region.rebuild(&flat, (0, 0), 40, 40);
     let t = NccTemplateInt::new(&NccTemplate::new(img.crop(5, 5, 25, 25).data(), 25)).unwrap();
     let mut out = [9.0f32];
-    ncc_many_int(&[&t], &region, 3, 4, &mut out);
+    ncc_many_int(&[&t], &region, &[(3, 4)], &mut out);
     assert_eq!(out[0], 0.0);
 }
 
