@@ -43,7 +43,10 @@ fn assert_int_bounds<const K: usize>(
     out: &[WindowSums],
 ) {
     assert!((1..=32).contains(&size) && (1..=4).contains(&K));
-    assert!(t.iter().all(|t| t.len() >= size * 32));
+    // the template rows are 64-byte lines ([`NccTemplateInt`]): aligned loads
+    assert!(t
+        .iter()
+        .all(|t| t.len() >= size * 32 && t.as_ptr() as usize % 64 == 0));
     assert!(out.len() >= starts.len());
     let last = starts.iter().max().copied().unwrap_or(0);
     assert!(img.len() >= last + (size - 1) * stride + 32);
@@ -140,13 +143,19 @@ pub(super) unsafe fn int_dots_avx512<const K: usize>(
     }
 }
 
-/// AVX2 kernel of [`int_dots`], for CPUs without AVX-512 VNNI: per window row, 32 grey levels
-/// (the bytes past the window's width zeroed) widened to two halves of 16 `i16`, and
-/// `vpmaddwd` (pairs of `i16` products summed into `i32`) into one accumulator per quantity.
-/// Two instructions for 16 multiply-adds where VNNI needs one for 32. The window's sum is
-/// `vpsadbw` of the bytes against zero (32 grey levels summed in one instruction, into four
-/// `u64`). The sums are the same integers, so the result is the VNNI kernel's and the portable
-/// loop's to the bit.
+/// AVX2 kernel of [`int_dots`], for CPUs without AVX-512 VNNI: per window row, two halves of
+/// 16 grey levels, each loaded and widened to `i16` in one instruction (the values past the
+/// window's width zeroed), and `vpmaddwd` (pairs of `i16` products summed into `i32`) into
+/// one accumulator per quantity. Two instructions for 16 multiply-adds where VNNI needs one
+/// for 32. The window's sum is kept in `i16` lanes (at most 2 * 255 per lane and row, 12,750
+/// over 25 rows; 16,320 over 32), widened once at the end. The sums are the same integers, so
+/// the result is the VNNI kernel's and the portable loop's to the bit.
+///
+/// The loads are written so that the compiler keeps each one instruction: built for
+/// `x86-64-v2`, it splits an unaligned 32-byte load into two 16-byte halves and an insert
+/// (five of the thirty instructions of a row were those). So the pixels are loaded as the two
+/// halves the widening needs anyway, and the template rows, which are aligned, with aligned
+/// loads.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 pub(super) unsafe fn int_dots_avx2<const K: usize>(
@@ -159,13 +168,12 @@ pub(super) unsafe fn int_dots_avx2<const K: usize>(
 ) {
     use std::arch::x86_64::*;
     assert_int_bounds(&t, size, img, stride, starts, out);
-    // 0xFF in the window's bytes (index < size), 0 past them; a compare, not a fill of 32
-    // bytes (which was a call to memset per window)
-    let index = _mm256_setr_epi8(
-        0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21, 22, 23, 24,
-        25, 26, 27, 28, 29, 30, 31,
-    );
-    let keep = _mm256_cmpgt_epi8(_mm256_set1_epi8(size as i8), index);
+    // 0xFFFF in the `i16` lanes of the window's columns (index < size), 0 past them, for
+    // each half of a row
+    let index = _mm256_setr_epi16(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    let width = _mm256_set1_epi16(size as i16);
+    let keep_lo = _mm256_cmpgt_epi16(width, index);
+    let keep_hi = _mm256_cmpgt_epi16(width, _mm256_add_epi16(index, _mm256_set1_epi16(16)));
     let zero = _mm256_setzero_si256();
     let tp = t.map(|t| t.as_ptr());
     for (&start, o) in starts.iter().zip(out.iter_mut()) {
@@ -174,20 +182,23 @@ pub(super) unsafe fn int_dots_avx2<const K: usize>(
         let ip = unsafe { img.as_ptr().add(start) };
         for r in 0..size {
             // SAFETY: r * stride + 32 <= img.len() - start and r * 32 + 32 <= t.len(),
-            // asserted above.
+            // asserted above; the template rows are 64-byte aligned.
             unsafe {
-                let p8 = _mm256_and_si256(_mm256_loadu_si256(ip.add(r * stride).cast()), keep);
-                let lo = _mm256_cvtepu8_epi16(_mm256_castsi256_si128(p8));
-                let hi = _mm256_cvtepu8_epi16(_mm256_extracti128_si256::<1>(p8));
-                // at most 32 * 255 * 32 rows in each u64 lane: no carry out
-                sum = _mm256_add_epi64(sum, _mm256_sad_epu8(p8, zero));
+                let row = ip.add(r * stride);
+                let lo =
+                    _mm256_and_si256(_mm256_cvtepu8_epi16(_mm_loadu_si128(row.cast())), keep_lo);
+                let hi = _mm256_and_si256(
+                    _mm256_cvtepu8_epi16(_mm_loadu_si128(row.add(16).cast())),
+                    keep_hi,
+                );
+                sum = _mm256_add_epi16(sum, _mm256_add_epi16(lo, hi));
                 sq = _mm256_add_epi32(
                     sq,
                     _mm256_add_epi32(_mm256_madd_epi16(lo, lo), _mm256_madd_epi16(hi, hi)),
                 );
                 for k in 0..K {
-                    let t_lo = _mm256_loadu_si256(tp[k].add(r * 32).cast());
-                    let t_hi = _mm256_loadu_si256(tp[k].add(r * 32 + 16).cast());
+                    let t_lo = _mm256_load_si256(tp[k].add(r * 32).cast());
+                    let t_hi = _mm256_load_si256(tp[k].add(r * 32 + 16).cast());
                     acc[k] = _mm256_add_epi32(
                         acc[k],
                         _mm256_add_epi32(_mm256_madd_epi16(lo, t_lo), _mm256_madd_epi16(hi, t_hi)),
@@ -195,11 +206,10 @@ pub(super) unsafe fn int_dots_avx2<const K: usize>(
                 }
             }
         }
-        // the four u64 lanes of the sum fit in their low i32 (32 * 32 * 255 < 2^31), and the
-        // high halves are 0: summing all eight i32 lanes is their sum
         let mut v = [zero; 6];
         v[..K].copy_from_slice(&acc);
-        (v[4], v[5]) = (sum, sq);
+        // the i16 sums, non-negative and below 2^15, widened in pairs
+        (v[4], v[5]) = (_mm256_madd_epi16(sum, _mm256_set1_epi16(1)), sq);
         let s = lane_sums(v);
         o.dots[..K].copy_from_slice(&s[..K]);
         (o.sum, o.sq) = (s[4], s[5]);
