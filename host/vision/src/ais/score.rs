@@ -267,14 +267,16 @@ pub(super) fn sample_patch(frame: &GreyImage, u: f32, v: f32, size: usize) -> Ve
         // fixed blend of four shifted integer windows (no per-pixel floor or border test).
         let (fu, fv) = (u0 - iu, v0 - iv);
         let (iu, iv) = (iu as usize, iv as usize);
-        let mut p = Vec::with_capacity(size * size);
-        for r in 0..size {
+        let mut p = vec![0.0f32; size * size];
+        // in slices of known length, so that the compiler vectorises the rows
+        for (r, out) in p.chunks_exact_mut(size).enumerate() {
             let top = &frame.row(iv + r)[iu..iu + size + 1];
             let bottom = &frame.row(iv + r + 1)[iu..iu + size + 1];
-            for c in 0..size {
-                let t = top[c] + fu * (top[c + 1] - top[c]);
-                let b = bottom[c] + fu * (bottom[c + 1] - bottom[c]);
-                p.push(t + fv * (b - t));
+            let pairs = top.windows(2).zip(bottom.windows(2));
+            for (o, (t2, b2)) in out.iter_mut().zip(pairs) {
+                let t = t2[0] + fu * (t2[1] - t2[0]);
+                let b = b2[0] + fu * (b2[1] - b2[0]);
+                *o = t + fv * (b - t);
             }
         }
         return p;
