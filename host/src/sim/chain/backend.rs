@@ -8,8 +8,12 @@ use super::*;
 pub(super) enum Vision {
     Exact(ExactProjection),
     Tracked {
-        tracker: AisTracker,
-        scene: Scene,
+        /// The tracker and the scene, unless a frame in flight has them.
+        work: Option<FrameWork>,
+        /// The frame being rendered and tracked: when its features are due, the middle of its
+        /// exposure, and the frame.
+        in_flight: Option<(f64, f64, InFlight)>,
+        threads: FrameThreads,
         next_exposure: f64,
         period: f64,
         pending: VecDeque<(f64, Measurement)>,
@@ -225,8 +229,9 @@ impl Backend for SimChain<'_, '_> {
                 })
             }
             Vision::Tracked {
-                tracker,
-                scene,
+                work,
+                in_flight,
+                threads,
                 next_exposure,
                 period,
                 pending,
@@ -234,57 +239,21 @@ impl Backend for SimChain<'_, '_> {
                 image_lens,
                 lens,
             } => {
-                if t + 1e-9 >= *next_exposure {
-                    let shutter = *next_exposure;
-                    *next_exposure += *period;
-                    let wall = Instant::now();
-                    let frame = camera.frame(t, &self.opts.render);
-                    // The image is timed at the middle of its exposure.
-                    let exposure = shutter - frame.exposure_s / 2.0;
-                    scene.follow(self.world, exposure);
+                let shutter_due = t + 1e-9 >= *next_exposure;
+                // The frame in flight, when its features are due or the next shutter needs the
+                // tracker back: its features join the queue as if it had been tracked in line.
+                if in_flight
+                    .as_ref()
+                    .is_some_and(|(due, ..)| shutter_due || *due <= t + 1e-9)
+                {
+                    let (due, exposure, frame) = in_flight.take().expect("checked above");
+                    let done = frame.wait();
+                    // the frame's own times, on the camera's threads (the loop's wait for it
+                    // is their part that the loop did not hide)
+                    self.render_s += done.render_s;
+                    self.track_s += done.track_s;
                     let k = self.world.camera.intrinsics;
-                    let q_now = self.plant.arm.state.q;
-                    let poses = exposure_poses(
-                        self.world,
-                        &self.plant.arm.robot,
-                        &self.history,
-                        &q_now,
-                        t,
-                        frame.exposure_s,
-                        &pts,
-                    );
-                    // The loop's clock is the exposure time here: predict at the joints it read.
-                    let hints = crate::servo::lens::hints_to_raw(lens, prediction.hints_at(q));
-                    // Only what the tracker will read, unless someone looks at the whole frame:
-                    // the same pixels, so the same run ([`render::Region`]).
-                    let region =
-                        (self.frame_hook.is_none() && !self.opts.whole_frames).then(|| {
-                            let (w, h) = (k.width as usize, k.height as usize);
-                            render::Region::new(tracker.reads(&hints).into_iter().flatten(), w, h)
-                        });
-                    let mut img = render::render_exposure_within(
-                        scene,
-                        &poses,
-                        &k,
-                        &frame.opts,
-                        frame.noise_seed,
-                        region.as_ref(),
-                    );
-                    if !occluded.is_empty() {
-                        let px = self.world.camera.project_world(&cam, &pts);
-                        let hidden: Vec<_> = px
-                            .iter()
-                            .enumerate()
-                            .filter(|(i, _)| occluded.iter().any(|o| o.is_none_or(|k| k == *i)))
-                            .filter_map(|(_, p)| p.map(|p| image_lens.raw(p)))
-                            .collect();
-                        occlude(&mut img, &hidden, 30);
-                    }
-                    self.render_s += wall.elapsed().as_secs_f64();
-                    let wall = Instant::now();
-                    let states = tracker.update_with_hints(&img, &hints);
-                    self.track_s += wall.elapsed().as_secs_f64();
-                    let features: Vec<Feature> = match states {
+                    let features: Vec<Feature> = match &done.states {
                         Ok(st) => st
                             .iter()
                             .map(|s| Feature {
@@ -302,21 +271,75 @@ impl Backend for SimChain<'_, '_> {
                                 px: nalgebra::Vector2::zeros(),
                                 lost: true
                             };
-                            tracker.len()
+                            done.work.tracker.len()
                         ],
                     };
                     if let Some(hook) = self.frame_hook.as_deref_mut() {
-                        hook(exposure, &img, &features);
+                        hook(exposure, &done.img, &features);
                     }
                     let mut features = features;
                     crate::servo::lens::to_ideal(lens, &mut features);
                     pending.push_back((
-                        shutter + *period,
+                        due,
                         Measurement {
                             features,
                             exposure_t: exposure,
                         },
                     ));
+                    *work = Some(done.work);
+                }
+                if shutter_due {
+                    let shutter = *next_exposure;
+                    *next_exposure += *period;
+                    let wall = Instant::now();
+                    let mut w = work.take().expect("no frame is in flight at a shutter");
+                    let frame = camera.frame(t, &self.opts.render);
+                    // The image is timed at the middle of its exposure.
+                    let exposure = shutter - frame.exposure_s / 2.0;
+                    w.scene.follow(self.world, exposure);
+                    let k = self.world.camera.intrinsics;
+                    let q_now = self.plant.arm.state.q;
+                    let poses = exposure_poses(
+                        self.world,
+                        &self.plant.arm.robot,
+                        &self.history,
+                        &q_now,
+                        t,
+                        frame.exposure_s,
+                        &pts,
+                    );
+                    // The loop's clock is the exposure time here: predict at the joints it read.
+                    let hints = crate::servo::lens::hints_to_raw(lens, prediction.hints_at(q));
+                    // Only what the tracker will read, unless someone looks at the whole frame:
+                    // the same pixels, so the same run ([`render::Region`]).
+                    let region =
+                        (self.frame_hook.is_none() && !self.opts.whole_frames).then(|| {
+                            let (w_px, h_px) = (k.width as usize, k.height as usize);
+                            let reads = w.tracker.reads(&hints).into_iter().flatten();
+                            render::Region::new(reads, w_px, h_px)
+                        });
+                    let hidden = if occluded.is_empty() {
+                        Vec::new()
+                    } else {
+                        let px = self.world.camera.project_world(&cam, &pts);
+                        px.iter()
+                            .enumerate()
+                            .filter(|(i, _)| occluded.iter().any(|o| o.is_none_or(|k| k == *i)))
+                            .filter_map(|(_, p)| p.map(|p| image_lens.raw(p)))
+                            .collect()
+                    };
+                    let inputs = FrameInputs {
+                        poses,
+                        k,
+                        opts: frame.opts,
+                        noise_seed: frame.noise_seed,
+                        region,
+                        hidden,
+                        hints,
+                    };
+                    // what the loop's thread spent on the frame before handing it over
+                    self.render_s += wall.elapsed().as_secs_f64();
+                    *in_flight = Some((shutter + *period, exposure, threads.start(w, inputs)));
                 }
                 let mut out = None;
                 while pending.front().is_some_and(|(td, _)| *td <= t + 1e-9) {

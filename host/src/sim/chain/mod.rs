@@ -31,10 +31,12 @@ use std::time::Instant;
 
 mod backend;
 mod fault;
+mod frames;
 mod teach;
 
 use backend::*;
 pub use fault::Fault;
+use frames::*;
 use teach::*;
 
 /// Where the controller's features come from.
@@ -171,18 +173,33 @@ pub fn run_chain<'h>(
     progress: Option<ProgressHook<'h>>,
     frame_hook: Option<FrameHook<'h>>,
 ) -> Result<ChainResult, ChainError> {
-    // On one of rayon's threads (where a sweep's runs already are): the renderer's and the
-    // tracker's parallel loops, a dozen a frame, then start without handing their work to
-    // the pool and sleeping on a lock until it is done, which cost a fifth of a run's time.
-    rayon::scope(|_| run_chain_on_this_thread(s, kind, opts, progress, frame_hook))
+    // On one of rayon's threads: the renderer's and the tracker's parallel loops, a dozen a
+    // frame, then start without handing their work to the pool and sleeping on a lock until
+    // it is done, which cost a fifth of a run's time. A run started outside any pool gets one
+    // of its own, as many threads as the global pool, and renders its frames beside the loop
+    // ([`frames`]); a run on a pool's thread (a sweep's) renders in line.
+    if rayon::current_thread_index().is_none() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(rayon::current_num_threads())
+            .thread_name(|i| format!("chain-{i}"))
+            .build();
+        if let Ok(pool) = pool {
+            return pool
+                .install(|| run_chain_on_this_thread(s, kind, opts, progress, frame_hook, true));
+        }
+    }
+    rayon::scope(|_| run_chain_on_this_thread(s, kind, opts, progress, frame_hook, false))
 }
 
+/// [`run_chain`] on a thread of a rayon pool; `frames_beside`: frames are rendered and tracked
+/// beside the loop, on the pool's other threads (a pool that is the run's own).
 fn run_chain_on_this_thread<'h>(
     s: &Scenario,
     kind: Kind,
     opts: &ChainOptions,
     progress: Option<ProgressHook<'h>>,
     frame_hook: Option<FrameHook<'h>>,
+    frames_beside: bool,
 ) -> Result<ChainResult, ChainError> {
     if !(opts.rate_hz.is_finite() && (50.0..=5000.0).contains(&opts.rate_hz)) {
         return Err(ChainError::Option(format!(
@@ -216,8 +233,9 @@ fn run_chain_on_this_thread<'h>(
             )?;
             desired = taught;
             Vision::Tracked {
-                tracker,
-                scene,
+                work: Some(FrameWork { tracker, scene }),
+                in_flight: None,
+                threads: FrameThreads::new(frames_beside),
                 next_exposure: 0.0,
                 period: 1.0 / s.camera_fps,
                 pending: VecDeque::new(),

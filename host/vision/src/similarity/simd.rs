@@ -46,7 +46,7 @@ fn assert_int_bounds<const K: usize>(
     // the template rows are 64-byte lines ([`NccTemplateInt`]): aligned loads
     assert!(t
         .iter()
-        .all(|t| t.len() >= size * 32 && t.as_ptr() as usize % 64 == 0));
+        .all(|t| t.len() >= size * 32 && (t.as_ptr() as usize).is_multiple_of(64)));
     assert!(out.len() >= starts.len());
     let last = starts.iter().max().copied().unwrap_or(0);
     assert!(img.len() >= last + (size - 1) * stride + 32);
