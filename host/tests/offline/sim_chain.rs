@@ -639,6 +639,37 @@ fn chain_rows_start_from_the_scenarios_own_camera_realisation() {
     );
 }
 
+/// A run's frames rendered beside its loop (a run started on its own) give the run rendered in
+/// line (a run on a pool's thread, as a sweep's), to the bit: the default loaded arm and the 3D
+/// scene with a feature hidden for 0.6 s, on a pool of two threads and of one.
+#[test]
+fn frames_beside_the_loop_give_the_run_rendered_in_line() {
+    let hide = Fault::parse("occlude:2@0.8+0.6").expect("a fault");
+    for (name, faults) in [("planar-rotation-loaded", vec![]), ("scene-3d", vec![hide])] {
+        let opts = || ChainOptions {
+            duration_s: Some(2.0),
+            faults: faults.clone(),
+            ..ChainOptions::default()
+        };
+        let beside = chain(name, opts());
+        let key = |r: &ChainResult| {
+            let summary = vservo::sim::Summary {
+                wall_time_s: 0.0,
+                ..r.sim.summary.clone()
+            };
+            format!("{summary:?} {:?} {}", r.sim.trace, r.report.frames)
+        };
+        for threads in [2, 1] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("a pool");
+            let in_line = pool.install(|| chain(name, opts()));
+            assert_eq!(key(&beside), key(&in_line), "{name}, {threads} threads");
+        }
+    }
+}
+
 /// Frames rendered only where the tracker reads them give the run of whole frames, to the
 /// bit: the default loaded arm, the 3D scene with a feature hidden for 0.6 s, and a moving
 /// target.
