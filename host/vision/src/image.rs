@@ -37,6 +37,29 @@ impl GreyImage {
         })
     }
 
+    /// [`GreyImage::from_fn`] with the rows computed in parallel: the same image, for a pure
+    /// `f` over a large image (the scenes' textures, a few million pixels each).
+    pub fn from_fn_par(
+        width: usize,
+        height: usize,
+        f: impl Fn(usize, usize) -> f32 + Sync,
+    ) -> Self {
+        use rayon::prelude::*;
+        let mut data = vec![0.0f32; width * height];
+        data.par_chunks_mut(width.max(1))
+            .enumerate()
+            .for_each(|(v, row)| {
+                for (u, p) in row.iter_mut().enumerate() {
+                    *p = f(u, v);
+                }
+            });
+        Self {
+            width,
+            height,
+            data,
+        }
+    }
+
     /// An image whose pixel (u, v) is `f(u, v)`.
     pub fn from_fn(width: usize, height: usize, mut f: impl FnMut(usize, usize) -> f32) -> Self {
         let mut data = Vec::with_capacity(width * height);

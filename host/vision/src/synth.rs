@@ -47,7 +47,7 @@ pub fn value_noise(width: usize, height: usize, seed: u64) -> GreyImage {
             (amp, cols, rows, ni, lattice)
         })
         .collect();
-    let raw = GreyImage::from_fn(width, height, |u, v| {
+    let raw = GreyImage::from_fn_par(width, height, |u, v| {
         let mut s = 0.0;
         for (amp, cols, rows, ni, h) in &octaves {
             let ((i, fx), (j, fy)) = (cols[u], rows[v]);
@@ -68,7 +68,7 @@ fn stretch_to_grey(raw: &GreyImage) -> GreyImage {
         .iter()
         .fold((f32::MAX, f32::MIN), |(l, h), &p| (l.min(p), h.max(p)));
     let scale = if hi > lo { 215.0 / (hi - lo) } else { 0.0 };
-    GreyImage::from_fn(raw.width(), raw.height(), |u, v| {
+    GreyImage::from_fn_par(raw.width(), raw.height(), |u, v| {
         20.0 + (raw.get(u, v) - lo) * scale
     })
 }
