@@ -20,12 +20,23 @@ use super::image::GreyImage;
 /// 25x25 window holds detail, not just a ramp of the coarsest octave) and stretched to grey
 /// levels [20, 235].
 pub fn value_noise(width: usize, height: usize, seed: u64) -> GreyImage {
+    use rayon::prelude::*;
     let smooth = |t: f32| t * t * (3.0 - 2.0 * t);
-    // Per octave, its lattice values, and each column's and row's lattice cell and blend
-    // factor: the arithmetic of one pixel at a time, with every hash computed once instead of
-    // six times a pixel per octave (the bits are the same: `value_noise_per_pixel` in the
-    // tests).
-    let octaves: Vec<_> = OCTAVES
+    // Per octave, its lattice values, each row's lattice cell and blend factor, each column's
+    // blend factor, and the runs of columns in one lattice cell: the arithmetic of one pixel
+    // at a time, with every hash computed once instead of six times a pixel per octave, and
+    // each cell's corner values and differences once per row (the bits are the same:
+    // `value_noise_per_pixel` in the tests).
+    struct Octave {
+        amp: f32,
+        /// Lattice column i and the columns u0..u1 in its cell.
+        runs: Vec<(usize, std::ops::Range<usize>)>,
+        fx: Vec<f32>,
+        rows: Vec<(usize, f32)>,
+        ni: usize,
+        lattice: Vec<f32>,
+    }
+    let octaves: Vec<Octave> = OCTAVES
         .iter()
         .enumerate()
         .map(|(o, &(cell, amp))| {
@@ -44,20 +55,42 @@ pub fn value_noise(width: usize, height: usize, seed: u64) -> GreyImage {
                 .flat_map(|j| (0..ni).map(move |i| (i, j)))
                 .map(|(i, j)| lattice_value(seed, o as u64, i as i64, j as i64))
                 .collect();
-            (amp, cols, rows, ni, lattice)
+            let mut runs: Vec<(usize, std::ops::Range<usize>)> = Vec::new();
+            for (u, &(i, _)) in cols.iter().enumerate() {
+                match runs.last_mut() {
+                    Some((last, r)) if *last == i => r.end = u + 1,
+                    _ => runs.push((i, u..u + 1)),
+                }
+            }
+            Octave {
+                amp,
+                runs,
+                fx: cols.iter().map(|c| c.1).collect(),
+                rows,
+                ni,
+                lattice,
+            }
         })
         .collect();
-    let raw = GreyImage::from_fn_par(width, height, |u, v| {
-        let mut s = 0.0;
-        for (amp, cols, rows, ni, h) in &octaves {
-            let ((i, fx), (j, fy)) = (cols[u], rows[v]);
-            let at = |i: usize, j: usize| h[j * ni + i];
-            let a = at(i, j) + fx * (at(i + 1, j) - at(i, j));
-            let b = at(i, j + 1) + fx * (at(i + 1, j + 1) - at(i, j + 1));
-            s += amp * (a + fy * (b - a));
-        }
-        s
-    });
+    let mut data = vec![0.0f32; width * height];
+    data.par_chunks_mut(width.max(1))
+        .enumerate()
+        .for_each(|(v, row)| {
+            for o in &octaves {
+                let (j, fy) = o.rows[v];
+                let (r0, r1) = (&o.lattice[j * o.ni..], &o.lattice[(j + 1) * o.ni..]);
+                for (i, cols) in &o.runs {
+                    let (c0, d0) = (r0[*i], r0[i + 1] - r0[*i]);
+                    let (c1, d1) = (r1[*i], r1[i + 1] - r1[*i]);
+                    for (s, &fx) in row[cols.clone()].iter_mut().zip(&o.fx[cols.clone()]) {
+                        let a = c0 + fx * d0;
+                        let b = c1 + fx * d1;
+                        *s += o.amp * (a + fy * (b - a));
+                    }
+                }
+            }
+        });
+    let raw = GreyImage::from_vec(width, height, data).expect("width x height values");
     stretch_to_grey(&raw)
 }
 
