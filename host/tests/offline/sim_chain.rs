@@ -668,6 +668,32 @@ fn frames_beside_the_loop_give_the_run_rendered_in_line() {
             assert_eq!(key(&beside), key(&in_line), "{name}, {threads} threads");
         }
     }
+    // a frame hook sees every frame, the last one too, with the same pixels and features
+    let frames = |in_line: bool| {
+        let mut seen = Vec::new();
+        let mut hook = |t: f64, img: &vservo::vision::GreyImage, f: &[vservo::control::Feature]| {
+            seen.push(format!("{t} {} {f:?}", img.mean()));
+        };
+        let opts = ChainOptions {
+            duration_s: Some(0.5),
+            ..ChainOptions::default()
+        };
+        let s = scenario("planar-rotation-loaded");
+        let mut run = || run_chain(&s, Kind::Robust, &opts, None, Some(&mut hook)).expect("runs");
+        let r = if in_line {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build();
+            pool.expect("a pool").install(run)
+        } else {
+            run()
+        };
+        (seen, r.report.frames)
+    };
+    let ((beside, delivered), (in_line, _)) = (frames(false), frames(true));
+    assert_eq!(beside, in_line);
+    // 0.5 s at 30 frames a second: 16 shutters (at 0 s to 0.5 s), the last one's features
+    // never delivered
+    assert_eq!(beside.len(), 16);
+    assert_eq!(delivered, 15);
 }
 
 /// Frames rendered only where the tracker reads them give the run of whole frames, to the

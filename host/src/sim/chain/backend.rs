@@ -91,10 +91,48 @@ impl SimChain<'_, '_> {
             .collect()
     }
 
+    /// Shows the frame still in flight when the loop has ended to the frame hook, as a run
+    /// that renders in line shows it (the loop never gets its features: the run is over).
+    pub(super) fn flush_frames(&mut self) {
+        if let Vision::Tracked { in_flight, .. } = &mut self.vision {
+            if let Some((_, exposure, frame)) = in_flight.take() {
+                let done = frame.wait();
+                if let Some(hook) = self.frame_hook.as_deref_mut() {
+                    let features = tracked_features(&done, &self.world.camera.intrinsics);
+                    hook(exposure, &done.img, &features);
+                }
+            }
+        }
+    }
+
     pub(super) fn camera_pose(&self) -> nalgebra::Isometry3<f64> {
         self.world
             .camera
             .pose(&fkine(&self.plant.arm.robot, &self.plant.arm.state.q))
+    }
+}
+/// A tracked frame's features in raw pixels: lost where the tracker lost them or within 12 px
+/// of the image's edge.
+fn tracked_features(done: &FrameDone, k: &crate::robot::camera::Intrinsics) -> Vec<Feature> {
+    match &done.states {
+        Ok(st) => st
+            .iter()
+            .map(|s| {
+                let px = nalgebra::Vector2::new(s.u as f64, s.v as f64);
+                Feature {
+                    px,
+                    lost: s.lost || !k.in_view(&px, 12.0),
+                }
+            })
+            .collect(),
+        // Frame sizes never change in the simulator; count it as all lost.
+        Err(_) => vec![
+            Feature {
+                px: nalgebra::Vector2::zeros(),
+                lost: true
+            };
+            done.work.tracker.len()
+        ],
     }
 }
 /// The joint angles at time `t`, linearly between the recorded plant steps (before the
@@ -252,28 +290,7 @@ impl Backend for SimChain<'_, '_> {
                     // is their part that the loop did not hide)
                     self.render_s += done.render_s;
                     self.track_s += done.track_s;
-                    let k = self.world.camera.intrinsics;
-                    let features: Vec<Feature> = match &done.states {
-                        Ok(st) => st
-                            .iter()
-                            .map(|s| Feature {
-                                px: nalgebra::Vector2::new(s.u as f64, s.v as f64),
-                                lost: s.lost
-                                    || !k.in_view(
-                                        &nalgebra::Vector2::new(s.u as f64, s.v as f64),
-                                        12.0,
-                                    ),
-                            })
-                            .collect(),
-                        // Frame sizes never change in the simulator; count it as all lost.
-                        Err(_) => vec![
-                            Feature {
-                                px: nalgebra::Vector2::zeros(),
-                                lost: true
-                            };
-                            done.work.tracker.len()
-                        ],
-                    };
+                    let features = tracked_features(&done, &self.world.camera.intrinsics);
                     if let Some(hook) = self.frame_hook.as_deref_mut() {
                         hook(exposure, &done.img, &features);
                     }

@@ -313,6 +313,7 @@ fn run_chain_on_this_thread<'h>(
         &cfg,
         None,
     );
+    backend.flush_frames();
     let boards_stopped = backend.plant.boards_stopped();
     let sag_deg = (opts.after_stop_s > 0.0).then(|| {
         let q0 = backend.plant.arm.state.q;
