@@ -1,4 +1,4 @@
-//! The camera's frames rendered and tracked on threads of their own while the loop runs on.
+//! The camera's frames rendered and tracked beside the loop, on the other threads of its pool.
 //!
 //! Why: a frame's features reach the controller one frame period after its shutter
 //! ([`super::backend`]), and nothing the loop does in that period (the bus, the boards, the
