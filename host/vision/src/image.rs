@@ -37,22 +37,18 @@ impl GreyImage {
         })
     }
 
-    /// [`GreyImage::from_fn`] with the rows computed in parallel: the same image, for a pure
-    /// `f` over a large image (the scenes' textures, a few million pixels each).
-    pub fn from_fn_par(
+    /// An image whose row v is filled by `fill(v, row)`, the rows in parallel: for a pure
+    /// `fill` over a large image (the scenes' textures, a million pixels each).
+    pub fn from_rows_par(
         width: usize,
         height: usize,
-        f: impl Fn(usize, usize) -> f32 + Sync,
+        fill: impl Fn(usize, &mut [f32]) + Sync,
     ) -> Self {
         use rayon::prelude::*;
         let mut data = vec![0.0f32; width * height];
         data.par_chunks_mut(width.max(1))
             .enumerate()
-            .for_each(|(v, row)| {
-                for (u, p) in row.iter_mut().enumerate() {
-                    *p = f(u, v);
-                }
-            });
+            .for_each(|(v, row)| fill(v, row));
         Self {
             width,
             height,

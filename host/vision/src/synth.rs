@@ -20,7 +20,6 @@ use super::image::GreyImage;
 /// 25x25 window holds detail, not just a ramp of the coarsest octave) and stretched to grey
 /// levels [20, 235].
 pub fn value_noise(width: usize, height: usize, seed: u64) -> GreyImage {
-    use rayon::prelude::*;
     let smooth = |t: f32| t * t * (3.0 - 2.0 * t);
     // Per octave, its lattice values, each row's lattice cell and blend factor, each column's
     // blend factor, and the runs of columns in one lattice cell: the arithmetic of one pixel
@@ -72,25 +71,21 @@ pub fn value_noise(width: usize, height: usize, seed: u64) -> GreyImage {
             }
         })
         .collect();
-    let mut data = vec![0.0f32; width * height];
-    data.par_chunks_mut(width.max(1))
-        .enumerate()
-        .for_each(|(v, row)| {
-            for o in &octaves {
-                let (j, fy) = o.rows[v];
-                let (r0, r1) = (&o.lattice[j * o.ni..], &o.lattice[(j + 1) * o.ni..]);
-                for (i, cols) in &o.runs {
-                    let (c0, d0) = (r0[*i], r0[i + 1] - r0[*i]);
-                    let (c1, d1) = (r1[*i], r1[i + 1] - r1[*i]);
-                    for (s, &fx) in row[cols.clone()].iter_mut().zip(&o.fx[cols.clone()]) {
-                        let a = c0 + fx * d0;
-                        let b = c1 + fx * d1;
-                        *s += o.amp * (a + fy * (b - a));
-                    }
+    let raw = GreyImage::from_rows_par(width, height, |v, row| {
+        for o in &octaves {
+            let (j, fy) = o.rows[v];
+            let (r0, r1) = (&o.lattice[j * o.ni..], &o.lattice[(j + 1) * o.ni..]);
+            for (i, cols) in &o.runs {
+                let (c0, d0) = (r0[*i], r0[i + 1] - r0[*i]);
+                let (c1, d1) = (r1[*i], r1[i + 1] - r1[*i]);
+                for (s, &fx) in row[cols.clone()].iter_mut().zip(&o.fx[cols.clone()]) {
+                    let a = c0 + fx * d0;
+                    let b = c1 + fx * d1;
+                    *s += o.amp * (a + fy * (b - a));
                 }
             }
-        });
-    let raw = GreyImage::from_vec(width, height, data).expect("width x height values");
+        }
+    });
     stretch_to_grey(&raw)
 }
 
@@ -101,8 +96,10 @@ fn stretch_to_grey(raw: &GreyImage) -> GreyImage {
         .iter()
         .fold((f32::MAX, f32::MIN), |(l, h), &p| (l.min(p), h.max(p)));
     let scale = if hi > lo { 215.0 / (hi - lo) } else { 0.0 };
-    GreyImage::from_fn_par(raw.width(), raw.height(), |u, v| {
-        20.0 + (raw.get(u, v) - lo) * scale
+    GreyImage::from_rows_par(raw.width(), raw.height(), |v, row| {
+        for (o, &p) in row.iter_mut().zip(raw.row(v)) {
+            *o = 20.0 + (p - lo) * scale;
+        }
     })
 }
 
