@@ -290,11 +290,10 @@ impl Backend for SimChain<'_, '_> {
                     // is their part that the loop did not hide)
                     self.render_s += done.render_s;
                     self.track_s += done.track_s;
-                    let features = tracked_features(&done, &self.world.camera.intrinsics);
+                    let mut features = tracked_features(&done, &self.world.camera.intrinsics);
                     if let Some(hook) = self.frame_hook.as_deref_mut() {
                         hook(exposure, &done.img, &features);
                     }
-                    let mut features = features;
                     crate::servo::lens::to_ideal(lens, &mut features);
                     pending.push_back((
                         due,
