@@ -510,3 +510,52 @@ fn a_client_told_the_reply_delay_waits_for_it() {
     let mut naive = V2Client::new(bus.port());
     assert!(matches!(naive.state(2), Err(BusError::Timeout { .. })));
 }
+
+/// A port whose sends are handed over late (a host preempted between reading the clock and
+/// writing, a paced mock port running its boards up to the wall clock first): the reply's
+/// deadline counts from the hand-over, so the late send costs no timeout.
+#[test]
+fn a_request_handed_over_late_still_gets_its_reply() {
+    struct LateSend<T>(T);
+    impl<T: Transport> Transport for LateSend<T> {
+        fn port(&self) -> &str {
+            self.0.port()
+        }
+        fn baud(&self) -> u32 {
+            self.0.baud()
+        }
+        fn latency(&self) -> Duration {
+            self.0.latency()
+        }
+        fn now(&self) -> Duration {
+            self.0.now()
+        }
+        fn send(&mut self, bytes: &[u8]) -> vservo_bus::BusResult<()> {
+            // far longer than any reply's deadline at 1 Mbaud
+            std::thread::sleep(Duration::from_millis(3));
+            self.0.send(bytes)
+        }
+        fn recv(&mut self, buf: &mut [u8], deadline: Duration) -> vservo_bus::BusResult<usize> {
+            self.0.recv(buf, deadline)
+        }
+        fn wait_until(&mut self, t: Duration) {
+            self.0.wait_until(t)
+        }
+        fn discard_input(&mut self) -> vservo_bus::BusResult<()> {
+            self.0.discard_input()
+        }
+        fn take_line_errors(&mut self) -> u64 {
+            self.0.take_line_errors()
+        }
+    }
+    let bus = MockBus::v2(2, 1_000_000);
+    let mut c = V2Client::new(LateSend(bus.paced_port()));
+    for a in 1..=2 {
+        let cfg = c.config(a).unwrap();
+        c.configure(a, cfg).unwrap();
+    }
+    let r = c.sync(&[200, 200]).unwrap();
+    assert!(r.replies.iter().all(Option::is_some), "{r:?}");
+    assert_eq!(c.stats().timeouts, 0);
+    assert_eq!(c.stats().retries, 0);
+}

@@ -175,10 +175,12 @@ impl<T: Transport> V2Client<T> {
     fn transact(&mut self, addr: u8, msg: Request, what: &'static str) -> BusResult<Response> {
         self.check_address(addr)?;
         let reply_len = max_reply_len(&msg);
-        let t0 = self.t.now();
         let out = self.send(Address::Board(addr), msg.clone())?;
+        // From when the request was handed to the port, as the legacy client does: a clock
+        // read before the send would count whatever delayed the send (a paced mock port
+        // running its boards up to the wall clock, a preempted host) against the reply.
         let timeout = self.timing.deadline(out, reply_len, self.reply_delay);
-        let deadline = t0 + timeout;
+        let deadline = self.t.now() + timeout;
         loop {
             match self.receive(deadline)? {
                 Rx::Timeout => {

@@ -64,7 +64,9 @@ impl<T: Transport> V2Client<T> {
         // Worst case: the first reply waits its delay, every slot runs to its deadline, the
         // last board answers in full.
         let extra = self.reply_delay + self.slot * n.saturating_sub(1) as u32;
-        let deadline = t0 + self.timing.deadline(out, 12, extra) + wire_time(12, self.timing.baud);
+        // from the moment the sync was handed to the port (see `V2Client::transact`)
+        let deadline =
+            self.t.now() + self.timing.deadline(out, 12, extra) + wire_time(12, self.timing.baud);
         let mut replies = vec![None; n];
         let mut got = 0;
         let mut bytes = out;
