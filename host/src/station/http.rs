@@ -183,7 +183,7 @@ async fn jog(State(st): St, b: Result<Json<JogReq>, JsonRejection>) -> Response 
         Err(r) => return r,
     };
     // On the blocking pool: it may wait for the bus, or for an e-stop to reach the boards.
-    blocking(move || actions::jog(&st, j.joint, j.by_deg)).await
+    reply(blocking(move || actions::jog(&st, j.joint, j.by_deg)).await)
 }
 
 async fn run(State(st): St, b: Result<Json<RunReq>, JsonRejection>) -> Response {
@@ -191,17 +191,17 @@ async fn run(State(st): St, b: Result<Json<RunReq>, JsonRejection>) -> Response 
         Ok(j) => j,
         Err(r) => return r,
     };
-    blocking(move || actions::run(&st, j.duration_s)).await
+    reply(blocking(move || actions::run(&st, j.duration_s)).await)
 }
 
 /// Runs an action that may wait (for the bus, or an e-stop on its way) off the server's
-/// threads, and replies with its message or its refusal.
-async fn blocking(
-    action: impl FnOnce() -> Result<String, actions::Refused> + Send + 'static,
-) -> Response {
+/// threads: its result, or the response that refuses it.
+async fn blocking<T: Send + 'static>(
+    action: impl FnOnce() -> Result<T, actions::Refused> + Send + 'static,
+) -> Result<T, Response> {
     match tokio::task::spawn_blocking(action).await {
-        Ok(r) => reply(r.map_err(IntoResponse::into_response)),
-        Err(e) => err(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+        Ok(r) => r.map_err(IntoResponse::into_response),
+        Err(e) => Err(err(StatusCode::INTERNAL_SERVER_ERROR, e.to_string())),
     }
 }
 
@@ -228,11 +228,9 @@ async fn clear(State(st): St, b: Result<Json<Session>, JsonRejection>) -> Respon
     if let Err(r) = controls(&st, &s.session) {
         return r;
     }
-    let st2 = st.clone();
-    match tokio::task::spawn_blocking(move || actions::clear_faults(&st2)).await {
-        Ok(Ok(lines)) => Json(json!({ "cleared": lines })).into_response(),
-        Ok(Err(r)) => r.into_response(),
-        Err(e) => err(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+    match blocking(move || actions::clear_faults(&st)).await {
+        Ok(lines) => Json(json!({ "cleared": lines })).into_response(),
+        Err(r) => r,
     }
 }
 
@@ -244,11 +242,9 @@ async fn teach_view(State(st): St, b: Result<Json<Session>, JsonRejection>) -> R
     if let Err(r) = controls(&st, &s.session) {
         return r;
     }
-    let st2 = st.clone();
-    match tokio::task::spawn_blocking(move || actions::teach_view(&st2)).await {
-        Ok(Ok(c)) => Json(json!({ "suggested": c })).into_response(),
-        Ok(Err(r)) => r.into_response(),
-        Err(e) => err(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+    match blocking(move || actions::teach_view(&st)).await {
+        Ok(c) => Json(json!({ "suggested": c })).into_response(),
+        Err(r) => r,
     }
 }
 
