@@ -95,6 +95,11 @@ pub struct JointReading {
     pub board_reset: Option<(usize, String)>,
     /// Frames dropped or links that failed during the exchange.
     pub errors: u32,
+    /// How long before the exchange returned each joint's angle was sampled (s): 0 where
+    /// every board samples at one moment near its end (a v2 sync). The legacy boards are read
+    /// one after another, and on a loaded host the reads of one cycle can be milliseconds
+    /// apart, so the loop's velocity estimate takes each joint's own sample times.
+    pub age_s: [f64; 6],
 }
 
 /// Why the joints could not be driven at all.
@@ -297,6 +302,7 @@ impl<T: Transport> JointBus for V2Joints<T> {
             latched_fault: fault,
             board_reset: None,
             errors: 0,
+            age_s: [0.0; 6],
         })
     }
 
@@ -323,6 +329,7 @@ impl<T: Transport> JointBus for V2Joints<T> {
             latched_fault: fault,
             board_reset,
             errors: report.dropped + report.collisions,
+            age_s: [0.0; 6],
         })
     }
 
@@ -445,6 +452,7 @@ impl<T: Transport> JointBus for LegacyJoints<T> {
             latched_fault: None,
             board_reset: None,
             errors: 0,
+            age_s: [0.0; 6],
         })
     }
 
@@ -462,7 +470,9 @@ impl<T: Transport> JointBus for LegacyJoints<T> {
             })
             .collect();
         let cycle = self.client.cycle(&commands)?;
+        let end = self.client.transport_mut().now();
         let mut answered = [false; 6];
+        let mut age_s = [0.0; 6];
         let mut errors = 0;
         // the cycle reports the links in the order asked: joint i is reading i
         for (i, (_, r)) in cycle.readings.into_iter().enumerate() {
@@ -470,6 +480,7 @@ impl<T: Transport> JointBus for LegacyJoints<T> {
                 Ok(r) => {
                     answered[i] = true;
                     self.last_q[i] = self.scale[i].angle(r.position - self.zero[i]);
+                    age_s[i] = end.saturating_sub(r.at).as_secs_f64();
                 }
                 Err(_) => errors += 1,
             }
@@ -480,6 +491,7 @@ impl<T: Transport> JointBus for LegacyJoints<T> {
             latched_fault: None,
             board_reset: None,
             errors,
+            age_s,
         })
     }
 
@@ -534,5 +546,32 @@ mod tests {
         assert_eq!(bus.joint(2).unwrap().duty(), 0);
         j.stop(false).unwrap();
         assert_eq!(bus.joint(3).unwrap().duty(), 0);
+    }
+
+    /// A legacy cycle reads its links one after another: each joint's angle comes with the
+    /// age of its own sample, the first link's the oldest, each at least one link's reads
+    /// (four bytes on the wire) older than the next.
+    #[test]
+    fn legacy_joints_report_each_sample_s_age() {
+        let bus = MockBus::legacy(3, 115_200);
+        let scale = JointScale {
+            counts_per_rad: 4096.0 * 62.6 / std::f64::consts::TAU,
+            offset_rad: 0.0,
+            volts_full_scale: 24.0,
+            limits_rad: (-1.0, 1.0),
+            brake: false,
+        };
+        let mut j = LegacyJoints::new(LegacyClient::new(bus.port()), &[scale; 3], 800.0);
+        j.start(100, None).unwrap();
+        let r = j.exchange(&Vector6::zeros()).unwrap();
+        let link_reads = crate::bus::timing::wire_time(4, 115_200).as_secs_f64();
+        let age = r.age_s;
+        assert!(age[2] > 0.0, "{age:?}");
+        assert!(
+            age[0] - age[1] > link_reads && age[1] - age[2] > link_reads,
+            "{age:?}"
+        );
+        // the whole cycle: three links' reads and writes, well under 10 ms at this baud
+        assert!(age[0] < 0.01 && age[3..] == [0.0; 3], "{age:?}");
     }
 }

@@ -47,6 +47,7 @@ impl SimDrives {
             latched_fault: None,
             board_reset: None,
             errors: 0,
+            age_s: [0.0; 6],
         }
     }
 }

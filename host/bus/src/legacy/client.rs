@@ -25,6 +25,10 @@ pub struct LinkReading {
     pub raw: u16,
     /// The count unwrapped into a continuous position (counts from the reset value 0x8000).
     pub position: i64,
+    /// When the board latched the count, on the transport's clock: op 0's byte received, one
+    /// byte time after it was sent. A cycle reads its links one after another, so each link's
+    /// count is of its own moment.
+    pub at: Duration,
 }
 
 /// What one read-then-write cycle over several links did.
@@ -170,12 +174,14 @@ impl<T: Transport> LegacyClient<T> {
 
     /// Reads `link`'s count and unwraps it into a continuous position.
     pub fn read_encoder(&mut self, link: u8) -> BusResult<LinkReading> {
+        let at = self.t.now() + wire_time(1, self.timing.baud);
         let raw = self.read_raw(link)?;
         let position = self.unwrap[link as usize].update(raw);
         Ok(LinkReading {
             link,
             raw,
             position,
+            at,
         })
     }
 

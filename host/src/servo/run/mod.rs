@@ -115,8 +115,9 @@ pub fn run(
     let n_joints = backend.joints().len();
     ctrl.reset(&first.q);
     let mut q = first.q;
-    let mut qd = Vector6::zeros();
-    let mut last_read_t = backend.now();
+    let mut qd = Vector6::<f64>::zeros();
+    // when each joint's angle in `q` was sampled
+    let mut sampled_t = [backend.now(); 6];
     let mut volts = Vector6::zeros();
     // (features, q at exposure) of the latest measurement.
     let mut latest: Option<(Vec<Feature>, Vector6<f64>, f64)> = None;
@@ -222,13 +223,20 @@ pub fn run(
                 &st,
             );
         }
-        let dt_read = t_read - last_read_t;
-        if dt_read > 0.0 && st.ticks > 0 {
-            let raw = (reading.q - q) / dt_read;
-            let a = dt_read / (cfg.velocity_filter_s + dt_read);
-            qd += (raw - qd) * a;
+        // Each joint's velocity over the time between its own samples: legacy boards are read
+        // one after another, and a cycle's reads can be milliseconds apart on a loaded host,
+        // where the times of the reads' ends would make a jog's steady motion look several
+        // times as fast as it is (and trip the velocity limit).
+        for i in 0..6 {
+            let t = t_read - reading.age_s[i];
+            let dt = t - sampled_t[i];
+            if dt > 0.0 && st.ticks > 0 {
+                let raw = (reading.q[i] - q[i]) / dt;
+                let a = dt / (cfg.velocity_filter_s + dt);
+                qd[i] += (raw - qd[i]) * a;
+            }
+            sampled_t[i] = t;
         }
-        last_read_t = t_read;
         q = reading.q;
         q_history.push_back((t_read, q));
         while q_history.len() > 256 {

@@ -24,6 +24,20 @@ struct Joints {
     q: Vector6<f64>,
     /// How far each joint moves per cycle (rad).
     step: Vector6<f64>,
+    /// Exchanges that take time, with joint 1 moving at a steady speed (see [`Timed`]).
+    timed: Option<Timed>,
+    /// The backend's clock when the exchange began, and when it returns.
+    now: f64,
+    busy_until: f64,
+}
+
+/// Exchanges that take `durations` s in turn, like a legacy cycle on a loaded host, with joint
+/// 1 at `speed` rad/s sampled as the exchange begins, and that sample's age reported
+/// (`report_age`) or not.
+struct Timed {
+    speed: f64,
+    durations: [f64; 2],
+    report_age: bool,
 }
 
 impl JointBus for Joints {
@@ -43,8 +57,17 @@ impl JointBus for Joints {
             .is_some_and(|r| r.contains(&self.cycle) && self.cycle.is_multiple_of(2));
         let ok = !self.failing.contains(&self.cycle) && !scattered;
         self.q += self.step;
+        let mut reading = self.reading(ok);
+        if let Some(timed) = &self.timed {
+            let took = timed.durations[self.cycle as usize % 2];
+            reading.q[0] = timed.speed * self.now;
+            self.busy_until = self.now + took;
+            if timed.report_age {
+                reading.age_s[0] = took;
+            }
+        }
         self.cycle += 1;
-        Ok(self.reading(ok))
+        Ok(reading)
     }
     fn stop(&mut self, _: bool) -> Result<(), JointError> {
         Ok(())
@@ -65,6 +88,7 @@ impl Joints {
             latched_fault: None,
             board_reset: None,
             errors: u32::from(!ok),
+            age_s: [0.0; 6],
         }
     }
 }
@@ -90,17 +114,18 @@ struct Scripted {
 
 impl Backend for Scripted {
     fn now(&self) -> f64 {
-        self.t
+        self.t.max(self.joints.busy_until)
     }
     fn wait_until(&mut self, t: f64) {
-        self.t = self.t.max(t);
+        self.t = self.now().max(t);
     }
     fn joints(&mut self) -> &mut dyn JointBus {
+        self.joints.now = self.now();
         &mut self.joints
     }
     fn poll_features(&mut self, t: f64, _: &Vector6<f64>, _: &Prediction) -> Option<Measurement> {
         if (self.slow.0..self.slow.1).contains(&t) {
-            self.t += self.slow.2;
+            self.t = self.now() + self.slow.2;
         }
         let mut latest = None;
         while self.next_exposure + self.delay_s <= t {
@@ -165,6 +190,9 @@ fn scripted(stall: (f64, f64), failing: std::ops::Range<u64>) -> (Scripted, Push
             every_other: None,
             step: Vector6::zeros(),
             q: Vector6::new(0.0, 0.5, -0.5, 0.0, 0.3, 0.0),
+            timed: None,
+            now: 0.0,
+            busy_until: 0.0,
         },
         frame_s: 1.0 / 30.0,
         delay_s: 0.02,
@@ -326,6 +354,39 @@ fn a_joint_past_its_limit_or_too_fast_stops_the_run() {
     b.joints.step[3] = 1e-4;
     let r = run_scripted(&mut b, &mut ctrl, &cfg);
     assert_eq!(r.end, EndReason::Duration, "{r:?}");
+}
+
+/// A joint read at the start of exchanges that take 8 and 1 ms in turn (a legacy cycle on a
+/// loaded host, its first link read before a preemption) moves at a steady 2 rad/s against a
+/// 3 rad/s limit. Its velocity is taken over the times of its own samples, and the run goes
+/// on; over the times the exchanges returned, the same motion reads up to 8 times as fast
+/// and trips the limit.
+#[test]
+fn a_joint_sampled_early_in_a_slow_exchange_is_not_taken_for_a_fast_one() {
+    let cfg = LoopConfig {
+        velocity_limit: Vector6::repeat(3.0),
+        max_missed_in_row: u32::MAX,
+        ..config()
+    };
+    let timed = |report_age| {
+        let (mut b, mut ctrl) = scripted((0.0, 0.0), 0..0);
+        b.joints.timed = Some(Timed {
+            speed: 2.0,
+            durations: [0.008, 0.001],
+            report_age,
+        });
+        let r = run_scripted(&mut b, &mut ctrl, &cfg);
+        (r, b.joints.cycle)
+    };
+    let (r, cycles) = timed(true);
+    assert_eq!(r.end, EndReason::Duration, "{r:?}");
+    assert!(cycles > 500, "{cycles} exchanges");
+    let (r, _) = timed(false);
+    assert!(
+        matches!(r.end, EndReason::VelocityLimit { joint: 1, qd } if qd > 3.0),
+        "{:?}",
+        r.end
+    );
 }
 
 /// Every tick from 1 s on takes longer than the 5 ms period: the run stops once more than
