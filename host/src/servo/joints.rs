@@ -522,18 +522,23 @@ mod tests {
     use super::*;
     use crate::bus::MockBus;
 
-    /// Joint i is driven and read at its configured link, whatever the order: a config that
-    /// lists link 3 first drives board 3 with joint 1's command.
-    #[test]
-    fn legacy_joints_use_their_configured_links() {
-        let bus = MockBus::legacy(3, 115_200);
-        let scale = JointScale {
+    /// A waist-like joint of a legacy board: 4096 counts per motor turn, a 62.6:1 gear.
+    fn legacy_scale() -> JointScale {
+        JointScale {
             counts_per_rad: 4096.0 * 62.6 / std::f64::consts::TAU,
             offset_rad: 0.0,
             volts_full_scale: 24.0,
             limits_rad: (-1.0, 1.0),
             brake: false,
-        };
+        }
+    }
+
+    /// Joint i is driven and read at its configured link, whatever the order: a config that
+    /// lists link 3 first drives board 3 with joint 1's command.
+    #[test]
+    fn legacy_joints_use_their_configured_links() {
+        let bus = MockBus::legacy(3, 115_200);
+        let scale = legacy_scale();
         let mut j = LegacyJoints::new(LegacyClient::new(bus.port()), &[scale; 2], 800.0)
             .with_links(&[3, 1]);
         j.start(100, None).unwrap();
@@ -554,13 +559,7 @@ mod tests {
     #[test]
     fn legacy_joints_report_each_sample_s_age() {
         let bus = MockBus::legacy(3, 115_200);
-        let scale = JointScale {
-            counts_per_rad: 4096.0 * 62.6 / std::f64::consts::TAU,
-            offset_rad: 0.0,
-            volts_full_scale: 24.0,
-            limits_rad: (-1.0, 1.0),
-            brake: false,
-        };
+        let scale = legacy_scale();
         let mut j = LegacyJoints::new(LegacyClient::new(bus.port()), &[scale; 3], 800.0);
         j.start(100, None).unwrap();
         let r = j.exchange(&Vector6::zeros()).unwrap();
