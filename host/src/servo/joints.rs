@@ -470,7 +470,7 @@ impl<T: Transport> JointBus for LegacyJoints<T> {
             })
             .collect();
         let cycle = self.client.cycle(&commands)?;
-        let end = self.client.transport_mut().now();
+        let end = self.client.transport().now();
         let mut answered = [false; 6];
         let mut age_s = [0.0; 6];
         let mut errors = 0;
