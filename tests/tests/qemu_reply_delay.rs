@@ -2,8 +2,16 @@
 //! 30 ms reply delay configured, no reply byte leaves a board sooner than that after the
 //! request's last byte (addressed requests) or after the previous board's sync reply
 //! (chained sync replies). The delay is far above QEMU's latencies, so an early start of the
-//! UART (a transmit path that ignored the core's release time) shows; the host-side times
-//! (the hub's) can only make the measured gap longer than the board's own, never shorter.
+//! UART (a transmit path that ignored the core's release time) shows.
+//!
+//! The times are the hub's. A board hears the host, and the board before it, only through the
+//! hub, after the hub has stamped those bytes, so a late stamp can only make a measured gap
+//! longer than the board's own. One release does not wait for the board before: a chained
+//! reply also goes at its slot's deadline (`reply delay + slot x sync_slot_us` after the
+//! request) when the board before is still silent, as it is when that board's emulator has
+//! been starved of the CPU. Such a reply may start sooner than the delay after a late reply of
+//! the board before, and is right to: it is checked against its deadline instead, measured
+//! from the host's own stamp of the request, which is earlier than any board hears it.
 
 use std::time::{Duration, Instant};
 
@@ -45,19 +53,33 @@ fn no_reply_byte_before_the_reply_delay() {
     // Replay the wire: gaps from the end of a host frame (or a board frame, for the next
     // board's chained reply) to the first byte of the next board frame.
     let delay = Duration::from_micros(DELAY_US as u64);
+    let slot = Duration::from_micros(cfg.sync_slot_us as u64);
     let mut last_end: Option<(Source, Instant)> = None;
+    let mut request_end: Option<Instant> = None;
     let mut in_frame = [false; 2];
-    let (mut addressed, mut chained) = (Vec::new(), Vec::new());
+    let (mut addressed, mut chained, mut at_deadline) = (Vec::new(), Vec::new(), 0);
     for ev in bus.hub.log().into_iter().filter(|e| e.at >= t_checks) {
         match ev.from {
-            Source::Host => last_end = ev.bytes.last().map(|_| (Source::Host, ev.at)),
+            Source::Host => {
+                last_end = ev.bytes.last().map(|_| (Source::Host, ev.at));
+                request_end = Some(ev.at);
+            }
             Source::Board(p) => {
                 if !in_frame[p] {
                     if let Some((src, end)) = last_end {
                         let gap = ev.at - end;
                         match src {
                             Source::Host => addressed.push(gap),
-                            Source::Board(_) => chained.push(gap),
+                            Source::Board(_) => {
+                                // board port p answers in sync slot p (addresses 1, 2)
+                                let deadline = delay + slot * p as u32;
+                                let since_request = request_end.map(|r| ev.at - r);
+                                if gap < delay && since_request.is_some_and(|s| s >= deadline) {
+                                    at_deadline += 1;
+                                } else {
+                                    chained.push(gap);
+                                }
+                            }
                         }
                     }
                 }
@@ -69,7 +91,8 @@ fn no_reply_byte_before_the_reply_delay() {
         }
     }
     eprintln!(
-        "reply delay {DELAY_US} µs: shortest gap after a request {:?}, after a board's reply {:?}",
+        "reply delay {DELAY_US} µs: shortest gap after a request {:?}, after a board's reply {:?} \
+         ({at_deadline} more chained replies went at their slot's deadline)",
         addressed.iter().min(),
         chained.iter().min()
     );
@@ -79,9 +102,16 @@ fn no_reply_byte_before_the_reply_delay() {
         addressed.len()
     );
     assert!(
-        chained.len() >= 10,
+        chained.len() + at_deadline >= 10,
         "only {} chained replies seen",
-        chained.len()
+        chained.len() + at_deadline
+    );
+    assert!(
+        chained.len() >= 5,
+        "only {} of {} chained replies waited for the board before (the others went at their \
+         slot's deadline): too few to check the delay",
+        chained.len(),
+        chained.len() + at_deadline
     );
     for g in addressed.iter().chain(&chained) {
         assert!(
