@@ -197,11 +197,7 @@ fn teach_jog_and_servo_back(served: &Served) {
     let (cfg, goal, _) = teach(served, dir.path());
     let (cfg, goal) = (cfg.as_str(), goal.as_str());
     for (j, by) in [("1", "2.0"), ("5", "-2.0")] {
-        let (ok, text) = vservo(&[
-            "servo", "jog", "--config", cfg, "--joint", j, "--value", by, "--by",
-        ]);
-        assert!(ok, "jog {j} failed:\n{text}");
-        served.assert_stopped();
+        jog_in_real_time(served, cfg, j, by);
     }
     let log = dir.path().join("run.csv");
     let (ok, text) = vservo(&[
@@ -262,11 +258,49 @@ fn teach(served: &Served, dir: &Path) -> (String, String, World) {
 /// Teaches at home and jogs joint 1 away, so a run has somewhere to go; returns (config, goal).
 fn taught_and_offset(served: &Served, dir: &Path) -> (String, String) {
     let (cfg, goal, _) = teach(served, dir);
-    let (ok, text) = vservo(&[
-        "servo", "jog", "--config", &cfg, "--joint", "1", "--value", "3", "--by",
-    ]);
-    assert!(ok, "{text}");
+    jog_in_real_time(served, &cfg, "1", "3");
     (cfg, goal)
+}
+
+/// Jogs `joint` by `by` deg, and checks that it ended with every joint stopped.
+///
+/// The joint PID's gains are made for the loop's rate. Where the machine is starved and the
+/// loop runs at a fraction of that rate (CI has seen 45 Hz of the 100 Hz asked, each duty
+/// held twice as long), the PID swings until the velocity limit or the missed-deadline limit
+/// stops the arm: a right stop, which says nothing of the jog. Only such a stop, with every
+/// joint stopped and the loop below 3/4 of its rate, is tried again (at most twice, clearing
+/// the fault the stop latched); any other failure fails at once.
+fn jog_in_real_time(served: &Served, cfg: &str, joint: &str, by: &str) {
+    for attempt in 0..3 {
+        let mut args = vec![
+            "servo", "jog", "--config", cfg, "--joint", joint, "--value", by, "--by",
+        ];
+        if attempt > 0 {
+            args.push("--clear-faults");
+        }
+        let (ok, text) = vservo(&args);
+        served.assert_stopped();
+        if ok {
+            return;
+        }
+        let safety_stop = text.contains("VelocityLimit") || text.contains("MissedDeadlines");
+        let starved = loop_rate(&text).is_some_and(|(got, asked)| got < 0.75 * asked);
+        assert!(
+            safety_stop && starved && attempt < 2,
+            "jog {joint} failed:\n{text}"
+        );
+        eprintln!("jog {joint}: a starved loop stopped safely; once more\n{text}");
+    }
+}
+
+/// The loop's rate and the rate asked (Hz), from the report's `control` line ("66 ticks in
+/// 0.67 s (99 Hz; asked 100 Hz)").
+fn loop_rate(text: &str) -> Option<(f64, f64)> {
+    let line = text.lines().find(|l| l.starts_with("control"))?;
+    let inner = line.split_once('(')?.1.split_once(')')?.0;
+    let (got, asked) = inner.split_once("; asked ")?;
+    let hz = |s: &str| s.trim().strip_suffix(" Hz")?.parse::<f64>().ok();
+    Some((hz(got)?, hz(asked)?))
 }
 
 /// Starts `vservo servo run` (with `extra` arguments) and waits until it is servoing (a

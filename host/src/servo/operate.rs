@@ -6,7 +6,7 @@ use super::arm::*;
 use crate::camera::render::SharedJoints;
 use crate::config::Goal;
 use crate::control::depth::DepthSource;
-use crate::control::joint_move::JointMove;
+use crate::control::joint_move::{JointMove, Trapezoidal};
 use crate::control::VisualModel;
 use crate::servo::live::LiveBackend;
 use crate::servo::run::Backend;
@@ -207,6 +207,13 @@ pub fn move_joints(
     })
 }
 
+/// A jog moves at this fraction of the joint's speed limit (`max_velocity_deg_s`; the loop
+/// stops the arm at 1.5 times that limit).
+const JOG_SPEED_FRACTION: f64 = 0.5;
+
+/// A jog reaches its speed in this time (s), at constant acceleration, and stops the same way.
+const JOG_RAMP_S: f64 = 0.1;
+
 /// A jog, checked and planned: the move, where it ends, and how long it may take.
 pub struct Jog {
     /// The joint move.
@@ -244,11 +251,12 @@ pub fn plan_jog(cfg: &Arm, joint: usize, value: f64, by: bool) -> anyhow::Result
     }
     let mut to = from;
     to[joint - 1] = target_deg.to_radians();
-    let speed = j.max_velocity_deg_s.to_radians() * 0.5;
+    let speed = j.max_velocity_deg_s.to_radians() * JOG_SPEED_FRACTION;
+    let accel = speed / JOG_RAMP_S;
     let drives = cfg.drives(&robot());
     let gains = cfg.controller.gains.proportional().pid;
-    let mv = JointMove::straight(from, to, speed, gains, &drives).with_gravity(robot());
-    let duration = (to - from).amax() / speed + 10.0;
+    let duration = Trapezoidal::new((to - from).amax(), speed, accel).duration() + 10.0;
+    let mv = JointMove::straight(from, to, speed, accel, gains, &drives).with_gravity(robot());
     Ok(Jog {
         motion: mv,
         target: to,

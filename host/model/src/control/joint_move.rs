@@ -49,19 +49,34 @@ impl JointMove {
         self
     }
 
-    /// A straight move from `from` to `to` with every joint at most `speed` rad/s (all joints
-    /// arrive together).
+    /// A straight move from `from` to `to`, every joint at most `speed` rad/s and `accel`
+    /// rad/s² (all joints arrive together): a trapezoidal velocity profile
+    /// ([`trapezoidal`]) for the joint that moves farthest, the others in proportion.
+    ///
+    /// Why not a constant velocity from the first tick: its step asks the PID's derivative
+    /// term for the whole speed at once. On the live-loop tests' simulated legacy boards
+    /// (bare motors, 100 Hz), a 2 deg waist jog planned at 0.52 rad/s peaked at 1.09 rad/s
+    /// that way, and a wrist-bend jog planned at 0.79 rad/s at 1.25 rad/s; with the profile,
+    /// and the jog's 0.1 s ramps, they peak at 0.60–0.70 and 0.68–0.70 rad/s.
     pub fn straight(
         from: Vector6<f64>,
         to: Vector6<f64>,
         speed: f64,
+        accel: f64,
         gains: PidGains,
         drives: &Drives,
     ) -> JointMove {
         let d = to - from;
-        let duration = (d.amax() / speed.max(1e-6)).max(1e-3);
+        let profile = Trapezoidal::new(d.amax(), speed, accel);
+        let far = d.amax();
         JointMove::with_gains(
-            Box::new(move |t| from + d * (t / duration).clamp(0.0, 1.0)),
+            Box::new(move |t| {
+                if far > 0.0 {
+                    from + d * (profile.at(t) / far)
+                } else {
+                    to
+                }
+            }),
             gains,
             drives,
         )
@@ -100,10 +115,128 @@ impl Controller for JointMove {
     }
 }
 
+/// A trapezoidal velocity profile from rest to rest over a distance, Corke's `trapezoidal`
+/// (a linear segment with parabolic blends): constant acceleration up to the speed, cruise,
+/// constant deceleration; a triangle, below the speed, when the distance is too short to reach
+/// it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Trapezoidal {
+    distance: f64,
+    accel: f64,
+    /// Time of each blend, s.
+    t_blend: f64,
+    /// The whole duration, s.
+    duration: f64,
+}
+
+impl Trapezoidal {
+    /// Covers `distance` (>= 0) at no more than `speed` and `accel` (> 0; smaller values are
+    /// taken as 1e-6).
+    pub fn new(distance: f64, speed: f64, accel: f64) -> Trapezoidal {
+        let (v, a) = (speed.max(1e-6), accel.max(1e-6));
+        let distance = distance.max(0.0);
+        let (t_blend, duration) = if distance >= v * v / a {
+            (v / a, distance / v + v / a)
+        } else {
+            let t = (distance / a).sqrt();
+            (t, 2.0 * t)
+        };
+        Trapezoidal {
+            distance,
+            accel: a,
+            t_blend,
+            duration,
+        }
+    }
+
+    /// How long the move takes, s.
+    pub fn duration(&self) -> f64 {
+        self.duration
+    }
+
+    /// The distance covered at time `t` (s), 0 before the start and `distance` after the end.
+    pub fn at(&self, t: f64) -> f64 {
+        let (a, tb, tf) = (self.accel, self.t_blend, self.duration);
+        if t <= 0.0 {
+            0.0
+        } else if t < tb {
+            0.5 * a * t * t
+        } else if t < tf - tb {
+            0.5 * a * tb * tb + a * tb * (t - tb)
+        } else if t < tf {
+            self.distance - 0.5 * a * (tf - t) * (tf - t)
+        } else {
+            self.distance
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::robot::{Arm, Drive, Robot};
+
+    /// Rest to rest, within the speed and the acceleration, covering the distance: a long
+    /// move cruises at the speed, a short one peaks below it.
+    #[test]
+    fn the_trapezoidal_profile_keeps_its_bounds() {
+        for (d, v, a, cruises) in [(0.5, 0.5, 2.0, true), (0.035, 0.52, 5.2, false)] {
+            let p = Trapezoidal::new(d, v, a);
+            let dt = 1e-4;
+            let n = (p.duration() / dt).ceil() as usize + 10;
+            let x: Vec<f64> = (0..n).map(|k| p.at(k as f64 * dt)).collect();
+            let vel: Vec<f64> = x.windows(2).map(|w| (w[1] - w[0]) / dt).collect();
+            let acc: Vec<f64> = vel.windows(2).map(|w| (w[1] - w[0]) / dt).collect();
+            let peak = vel.iter().cloned().fold(0.0, f64::max);
+            assert_eq!(p.at(0.0), 0.0);
+            assert_eq!(p.at(p.duration()), d);
+            assert!(vel.iter().all(|&s| s >= 0.0), "never backwards");
+            assert!(peak <= v * (1.0 + 1e-9), "peak {peak} > {v}");
+            assert!(
+                acc.iter().all(|x| x.abs() <= a * 1.001),
+                "acceleration past {a}"
+            );
+            assert_eq!((peak - v).abs() < 1e-3, cruises, "peak {peak} of {v}");
+            // from rest and to rest
+            assert!(vel[0] < a * 2.0 * dt && vel[vel.len() - 1].abs() < 1e-9);
+        }
+        // no distance, no time
+        assert_eq!(Trapezoidal::new(0.0, 1.0, 1.0).duration(), 0.0);
+    }
+
+    /// A straight move's first ticks ask for little: the velocity a loop tick's derivative
+    /// term sees grows with the acceleration bound, not as a step to the whole speed.
+    #[test]
+    fn a_straight_move_starts_from_rest() {
+        let robot = Robot::puma560();
+        let drives = Drives::puma(&robot);
+        let q0 = Vector6::zeros();
+        let q1 = Vector6::new(0.1, 0.0, 0.0, 0.0, 0.0, 0.0);
+        let mut c = JointMove::straight(q0, q1, 0.5, 5.0, PidGains::default(), &drives);
+        c.reset(&q0);
+        let dt = 0.01;
+        let step = |c: &mut JointMove| {
+            c.step(&ControlInput {
+                features: &[],
+                new_frame: false,
+                desired: &[],
+                q: q0,
+                qd: Vector6::zeros(),
+                dt,
+            })
+        };
+        step(&mut c);
+        // after one 10 ms tick the path has moved a t^2 / 2 = 0.25 mrad
+        assert!(
+            (c.target()[0] - 0.5 * 5.0 * dt * dt).abs() < 1e-12,
+            "{}",
+            c.target()
+        );
+        for _ in 0..1000 {
+            step(&mut c);
+        }
+        assert_eq!(c.target(), q1);
+    }
 
     #[test]
     fn a_straight_move_reaches_its_target_on_the_simulated_arm() {
@@ -112,7 +245,7 @@ mod tests {
         let q0 = Vector6::new(0.0, 0.5, -1.6, 0.0, -1.0, 0.0);
         let q1 = q0 + Vector6::new(0.2, -0.1, 0.1, 0.3, 0.2, -0.3);
         let mut arm = Arm::new(robot, q0);
-        let mut c = JointMove::straight(q0, q1, 0.5, PidGains::default(), &drives);
+        let mut c = JointMove::straight(q0, q1, 0.5, 2.0, PidGains::default(), &drives);
         c.reset(&q0);
         let dt = 1e-3;
         let mut err_at = vec![];
