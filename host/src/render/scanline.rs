@@ -13,9 +13,10 @@
 //! - **Edge sub-samples the same way.** The edge pass's sub-samples ([`Scanline::sub_sample`])
 //!   use the same boxes, and step a plane's rays along each sub-row.
 //! - **Runs and SIMD.** Pixels are shaded a run of one object at a time, with the shape's and
-//!   material's branches decided once per run; on a CPU with AVX2 the row runs a build of the
-//!   same code for it (four plane rays at a time), which gives the same bits: Rust neither
-//!   fuses nor reorders floating-point operations, and a test compares the two builds.
+//!   material's branches decided once per run; on a CPU with AVX2 or AVX-512 the row runs a
+//!   build of the same code for it (four or eight plane rays at a time), which gives the same
+//!   bits: Rust neither fuses nor reorders floating-point operations, and a test compares the
+//!   builds.
 //!
 //! The stepped directions can round differently from the tracer's matrix product, by a few
 //! units in the last place; a hit on a plane moves by as much (about 1e-16 m). What could
@@ -213,15 +214,29 @@ impl PlaneRow {
     }
 }
 
-/// Whether this CPU runs [`Scanline::row`]'s AVX2 build.
-fn avx2_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
+/// Which build of [`Scanline::row`] runs: the same code, compiled for what this CPU has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum RowBuild {
+    Portable,
+    /// Four f64 lanes.
+    Avx2,
+    /// Eight f64 lanes (and AVX2); off with `VSERVO_NO_AVX512=1`, as the tracker's kernels.
+    Avx512,
+}
+
+impl RowBuild {
+    /// The widest build this CPU runs.
+    fn detect() -> RowBuild {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if crate::vision::similarity::avx512_enabled() {
+                return RowBuild::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return RowBuild::Avx2;
+            }
+        }
+        RowBuild::Portable
     }
 }
 
@@ -239,8 +254,8 @@ pub(crate) struct Scanline<'a, 'b> {
     markers: Vec<Vec<ScreenBox>>,
     k: &'a Intrinsics,
     background: f32,
-    /// Whether rows run the AVX2 build of the same code ([`Scanline::row`]).
-    avx2: bool,
+    /// Which build of the same code rows run ([`Scanline::row`]).
+    build: RowBuild,
 }
 
 impl<'a, 'b> Scanline<'a, 'b> {
@@ -251,15 +266,15 @@ impl<'a, 'b> Scanline<'a, 'b> {
             prepared,
             k,
             background,
-            avx2: avx2_available(),
+            build: RowBuild::detect(),
         }
     }
 
-    /// The same, with rows run by the portable build even on a CPU with AVX2 (for the tests
-    /// that compare the two).
+    /// The same, with rows run by `build`, one this CPU has (for the tests that compare the
+    /// builds).
     #[cfg(test)]
-    fn portable(mut self) -> Self {
-        self.avx2 = false;
+    fn with_build(mut self, build: RowBuild) -> Self {
+        self.build = build;
         self
     }
 
@@ -332,10 +347,26 @@ impl<'a, 'b> Scanline<'a, 'b> {
         s: &mut RowScratch,
     ) {
         #[cfg(target_arch = "x86_64")]
-        if self.avx2 {
-            // SAFETY: `avx2` is set only where the CPU has AVX2 (`Scanline::new`)
-            return unsafe { self.row_avx2(v, span, vals, ids, s) };
+        match self.build {
+            // SAFETY: `build` names only what the CPU has (`RowBuild::detect`)
+            RowBuild::Avx512 => return unsafe { self.row_avx512(v, span, vals, ids, s) },
+            RowBuild::Avx2 => return unsafe { self.row_avx2(v, span, vals, ids, s) },
+            RowBuild::Portable => {}
         }
+        self.row_with(v, span, vals, ids, s)
+    }
+
+    /// [`Scanline::row_avx2`] with eight lanes: the same bits again.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn row_avx512(
+        &self,
+        v: usize,
+        span: Range<usize>,
+        vals: &mut [f32],
+        ids: &mut [u32],
+        s: &mut RowScratch,
+    ) {
         self.row_with(v, span, vals, ids, s)
     }
 
@@ -460,8 +491,11 @@ impl<'a, 'b> Scanline<'a, 'b> {
                 image,
                 texels_per_metre,
             },
-        ) = (self.avx2, markers.is_empty(), &material.pattern)
-        {
+        ) = (
+            self.build != RowBuild::Portable,
+            markers.is_empty(),
+            &material.pattern,
+        ) {
             // a lit plane's normal faces the camera, (0, 0, -sign dl.z): dl.z is affine in u
             // and rounding keeps it monotone, so one sign at both ends of the run is the sign
             // all along it, and the Lambert factor is one number
@@ -475,7 +509,24 @@ impl<'a, 'b> Scanline<'a, 'b> {
                 None
             };
             if let Some(gain) = gain {
-                // SAFETY: `avx2` is set only where the CPU has AVX2 (`Scanline::new`)
+                if self.build == RowBuild::Avx512 {
+                    // SAFETY: `Avx512` is detected only where the CPU has AVX-512F
+                    let done = unsafe {
+                        texture_run_avx512(
+                            image,
+                            *texels_per_metre,
+                            gain,
+                            &o,
+                            &row,
+                            ts,
+                            run.clone(),
+                            vals,
+                        )
+                    };
+                    run.start += done;
+                }
+                // SAFETY: a build other than the portable one runs only where the CPU has AVX2
+                // (`RowBuild::detect`)
                 let done = unsafe {
                     texture_run_avx2(
                         image,
@@ -618,6 +669,96 @@ unsafe fn texture_run_avx2(
                 out,
                 gain.map_or(albedo, |g| _mm_mul_ps(albedo, _mm_set1_ps(g))),
             );
+        }
+    }
+    n
+}
+
+/// [`texture_run_avx2`] eight pixels at a time: the same lanes' arithmetic, twice as wide, so
+/// the same bits. Returns how many pixels it shaded, from the start of `run` (a multiple of 8).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn texture_run_avx512(
+    image: &GreyImage,
+    tpm: f64,
+    gain: Option<f32>,
+    o: &Vector3<f64>,
+    row: &PlaneRow,
+    ts: &[f64],
+    run: std::ops::Range<usize>,
+    vals: &mut [f32],
+) -> usize {
+    use std::arch::x86_64::*;
+    let (w, h) = (image.width(), image.height());
+    let n = run.len() / 8 * 8;
+    // every index below stays inside these bounds
+    assert!(run.start + n <= ts.len() && run.start + n <= vals.len());
+    if w < 2 || h < 2 || w * h > i32::MAX as usize {
+        return 0;
+    }
+    let data = image.data().as_ptr();
+    let cu = _mm512_set1_pd((w as f64 - 1.0) * 0.5);
+    let cv = _mm512_set1_pd((h as f64 - 1.0) * 0.5);
+    let tpm = _mm512_set1_pd(tpm);
+    let (bx, by) = (_mm512_set1_pd(row.base.x), _mm512_set1_pd(row.base.y));
+    let (sx, sy) = (_mm512_set1_pd(row.step.x), _mm512_set1_pd(row.step.y));
+    let (ox, oy) = (_mm512_set1_pd(o.x), _mm512_set1_pd(o.y));
+    let lanes = _mm512_set_pd(7.0, 6.0, 5.0, 4.0, 3.0, 2.0, 1.0, 0.0);
+    let (wi, below) = (_mm256_set1_epi32(w as i32), _mm256_set1_epi32(-1));
+    let (last_u, last_v) = (
+        _mm256_set1_epi32(w as i32 - 1),
+        _mm256_set1_epi32(h as i32 - 1),
+    );
+    let gains = gain.map(|g| _mm256_set1_ps(g));
+    for u in (run.start..run.start + n).step_by(8) {
+        // SAFETY: as in `texture_run_avx2`, eight lanes instead of four
+        unsafe {
+            let uf = _mm512_add_pd(_mm512_set1_pd(u as f64), lanes);
+            let t = _mm512_loadu_pd(ts.as_ptr().add(u));
+            let x = _mm512_add_pd(
+                ox,
+                _mm512_mul_pd(_mm512_add_pd(bx, _mm512_mul_pd(sx, uf)), t),
+            );
+            let y = _mm512_add_pd(
+                oy,
+                _mm512_mul_pd(_mm512_add_pd(by, _mm512_mul_pd(sy, uf)), t),
+            );
+            let su = _mm512_cvtpd_ps(_mm512_add_pd(_mm512_mul_pd(x, tpm), cu));
+            let sv = _mm512_cvtpd_ps(_mm512_add_pd(_mm512_mul_pd(y, tpm), cv));
+            let (fl_u, fl_v) = (_mm256_floor_ps(su), _mm256_floor_ps(sv));
+            let (iu, iv) = (_mm256_cvttps_epi32(fl_u), _mm256_cvttps_epi32(fl_v));
+            let inside = _mm256_and_si256(
+                _mm256_and_si256(
+                    _mm256_cmpgt_epi32(iu, below),
+                    _mm256_cmpgt_epi32(last_u, iu),
+                ),
+                _mm256_and_si256(
+                    _mm256_cmpgt_epi32(iv, below),
+                    _mm256_cmpgt_epi32(last_v, iv),
+                ),
+            );
+            let out = vals.as_mut_ptr().add(u);
+            if _mm256_movemask_ps(_mm256_castsi256_ps(inside)) != 0xFF {
+                let (mut a, mut b) = ([0f32; 8], [0f32; 8]);
+                _mm256_storeu_ps(a.as_mut_ptr(), su);
+                _mm256_storeu_ps(b.as_mut_ptr(), sv);
+                for k in 0..8 {
+                    let albedo = image.sample(a[k], b[k]);
+                    *out.add(k) = gain.map_or(albedo, |g| albedo * g);
+                }
+                continue;
+            }
+            let (fu, fv) = (_mm256_sub_ps(su, fl_u), _mm256_sub_ps(sv, fl_v));
+            let idx = _mm256_add_epi32(_mm256_mullo_epi32(iv, wi), iu);
+            let p00 = _mm256_i32gather_ps::<4>(data, idx);
+            let p10 = _mm256_i32gather_ps::<4>(data.add(1), idx);
+            let p01 = _mm256_i32gather_ps::<4>(data.add(w), idx);
+            let p11 = _mm256_i32gather_ps::<4>(data.add(w + 1), idx);
+            let top = _mm256_add_ps(p00, _mm256_mul_ps(fu, _mm256_sub_ps(p10, p00)));
+            let bottom = _mm256_add_ps(p01, _mm256_mul_ps(fu, _mm256_sub_ps(p11, p01)));
+            let albedo = _mm256_add_ps(top, _mm256_mul_ps(fv, _mm256_sub_ps(bottom, top)));
+            _mm256_storeu_ps(out, gains.map_or(albedo, |g| _mm256_mul_ps(albedo, g)));
         }
     }
     n
@@ -797,22 +938,33 @@ mod tests {
                 background: 60.0,
             };
             let scan = Scanline::new(&prepared, &k, 60.0);
-            let portable = Scanline::new(&prepared, &k, 60.0).portable();
+            // every build this CPU runs besides its own
+            let others: Vec<_> = [RowBuild::Portable, RowBuild::Avx2]
+                .into_iter()
+                .filter(|&b| {
+                    b != scan.build && (b != RowBuild::Avx2 || scan.build == RowBuild::Avx512)
+                })
+                .map(|b| Scanline::new(&prepared, &k, 60.0).with_build(b))
+                .collect();
             let mut scratch = RowScratch::new(w);
             let (mut vals, mut ids) = (vec![0f32; w], vec![0u32; w]);
             let (mut vals_p, mut ids_p) = (vec![0f32; w], vec![0u32; w]);
             let (mut vals_s, mut ids_s) = (vec![0f32; w], vec![0u32; w]);
             for v in 0..h {
                 scan.row(v, 0..w, &mut vals, &mut ids, &mut scratch);
-                // the AVX2 build (where the CPU has it) gives the portable build's bits
-                portable.row(v, 0..w, &mut vals_p, &mut ids_p, &mut scratch);
-                assert_eq!(ids, ids_p, "row {v}");
-                assert!(
-                    vals.iter()
-                        .zip(&vals_p)
-                        .all(|(a, b)| a.to_bits() == b.to_bits()),
-                    "row {v}"
-                );
+                // the AVX-512 and AVX2 builds (where the CPU has them) give the portable
+                // build's bits
+                for other in &others {
+                    other.row(v, 0..w, &mut vals_p, &mut ids_p, &mut scratch);
+                    assert_eq!(ids, ids_p, "row {v}, {:?} build", other.build);
+                    assert!(
+                        vals.iter()
+                            .zip(&vals_p)
+                            .all(|(a, b)| a.to_bits() == b.to_bits()),
+                        "row {v}, {:?} build",
+                        other.build
+                    );
+                }
                 // and the row in three spans cut anywhere, the bits of the whole row
                 let cut = (v * 37) % w;
                 let short = (cut + 7).min(w);

@@ -39,10 +39,10 @@ pub use ncc::{
 pub use ncc_int::{int_kernel_available, ncc_many_int, quantise_row, NccTemplateInt, QuantRegion};
 pub use search::{ncc_search, Match};
 
-/// Whether the AVX-512F kernels may run: the CPU has AVX-512F and `VSERVO_NO_AVX512` is unset
-/// (or `0`).
+/// Whether the AVX-512F kernels may run (the tracker's, and the renderer's rows): the CPU has
+/// AVX-512F and `VSERVO_NO_AVX512` is unset (or `0`).
 #[cfg(target_arch = "x86_64")]
-pub(crate) fn avx512_enabled() -> bool {
+pub fn avx512_enabled() -> bool {
     static ENABLED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *ENABLED.get_or_init(|| {
         !env_flag("VSERVO_NO_AVX512") && std::arch::is_x86_feature_detected!("avx512f")
