@@ -48,6 +48,10 @@ cargo bench -q -p vservo-bus --bench bus -- "${crit[@]}" "v2_6_boards_1000000" >
 target/release/vservo sim --json >"$log/sim.json"
 
 cpu=$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//')
+# a virtual machine's model name can be as bare as "AMD EPYC": the family and model tell its
+# generation (AMD family 25 is Zen 3 and Zen 4, 26 is Zen 5)
+field() { grep -m1 "^$1[[:space:]]*:" /proc/cpuinfo | cut -d: -f2 | tr -d ' '; }
+cpu="$cpu, family $(field 'cpu family') model $(field model)"
 flags=$(grep -m1 '^flags' /proc/cpuinfo | tr ' ' '\n' | grep -Ex 'avx2|fma|avx512f|avx512bw|avx512_vnni|avx512vnni' | sort -u | paste -sd' ')
 echo "date: $(date -u +%Y-%m-%d), CPU: $cpu ($(nproc) cores; $flags)"
 echo "command: scripts/bench.sh $*"
