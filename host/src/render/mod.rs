@@ -250,8 +250,8 @@ fn radiance_with(
             .enumerate()
             .map(|(i, row)| (span.start + i, row));
         rows.for_each_init(
-            || (Vec::new(), Vec::new()),
-            |(edges, spans), (v, vals)| {
+            || (Vec::new(), Vec::new(), Vec::new()),
+            |(edges, spans, objects), (v, vals)| {
                 spans_of(within, v, spans);
                 if spans.is_empty() {
                     return;
@@ -293,12 +293,18 @@ fn radiance_with(
                     });
                     for u in u0..u1 {
                         if edges[u - a] {
+                            // the objects a sub-sample can see, once for the pixel's n x n
+                            if let Some((scan, _)) = &subs {
+                                scan.candidates(u, v, objects);
+                            }
                             let mut acc = 0.0;
                             for a in 0..n {
                                 for b in 0..n {
                                     let (su, sv) = (u as f64 + offset(a), v as f64 + offset(b));
                                     acc += match &subs {
-                                        Some((scan, rows)) => scan.sub_sample(&rows[b], u, v, su),
+                                        Some((scan, rows)) => {
+                                            scan.sub_sample(&rows[b], objects, su)
+                                        }
                                         None => tracer.sample(su, sv).0,
                                     };
                                 }

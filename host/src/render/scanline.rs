@@ -299,18 +299,32 @@ impl<'a, 'b> Scanline<'a, 'b> {
         }
     }
 
+    /// The objects whose screen boxes hold pixel (u, v), each with whether one of its marker
+    /// boxes holds it too: all that [`Scanline::sub_sample`] looks at of the objects, for every
+    /// sub-sample of the pixel. Replaces the contents of `out`.
+    pub fn candidates(&self, u: usize, v: usize, out: &mut Vec<(usize, bool)>) {
+        let holds = |b: &ScreenBox| (b.u0..b.u1).contains(&u) && (b.v0..b.v1).contains(&v);
+        out.clear();
+        out.extend(
+            self.boxes
+                .iter()
+                .enumerate()
+                .filter(|(_, b)| holds(b))
+                .map(|(i, _)| (i, self.markers[i].iter().any(holds))),
+        );
+    }
+
     /// The radiance at real column `u_real` of sub-row `sub`, a sample within half a pixel of
-    /// the centre of pixel (u, v): what [`super::Tracer::sample`] gives there, with the
-    /// objects whose screen boxes hold the pixel, a plane's ray stepped along the sub-row as
-    /// [`Scanline::row`] steps it, and a marker board's markers only inside their boxes (the
-    /// boxes are one pixel wider than the projections, so they hold every such sample).
-    pub fn sub_sample(&self, sub: &SubRow, u: usize, v: usize, u_real: f64) -> f32 {
+    /// the centre of pixel (u, v) whose [`Scanline::candidates`] are `objects`: what
+    /// [`super::Tracer::sample`] gives there, with the objects whose screen boxes hold the
+    /// pixel, a plane's ray stepped along the sub-row as [`Scanline::row`] steps it, and a
+    /// marker board's markers only inside their boxes (the boxes are one pixel wider than the
+    /// projections, so they hold every such sample).
+    pub fn sub_sample(&self, sub: &SubRow, objects: &[(usize, bool)], u_real: f64) -> f32 {
         let k = self.k;
-        let mut best: Option<(usize, Hit)> = None;
-        for (i, (p, b)) in self.prepared.iter().zip(&self.boxes).enumerate() {
-            if !(b.u0..b.u1).contains(&u) || !(b.v0..b.v1).contains(&v) {
-                continue;
-            }
+        let mut best: Option<(usize, bool, Hit)> = None;
+        for &(i, near) in objects {
+            let p = &self.prepared[i];
             let hit = match (&p.object.shape, sub.planes[i]) {
                 (Shape::Quad { half_size } | Shape::MarkerBoard { half_size, .. }, Some(row)) => {
                     plane_hit_on(&p.origin, &row.dir(u_real), *half_size)
@@ -318,19 +332,14 @@ impl<'a, 'b> Scanline<'a, 'b> {
                 _ => p.intersect(&Vector3::new((u_real - k.u0) / k.fx, sub.y, 1.0)),
             };
             if let Some(hit) = hit {
-                if best.as_ref().is_none_or(|(_, b)| hit.t < b.t) {
-                    best = Some((i, hit));
+                if best.as_ref().is_none_or(|(_, _, b)| hit.t < b.t) {
+                    best = Some((i, near, hit));
                 }
             }
         }
         match best {
             None => self.background,
-            Some((i, hit)) => {
-                let near = self.markers[i]
-                    .iter()
-                    .any(|b| (b.u0..b.u1).contains(&u) && (b.v0..b.v1).contains(&v));
-                self.prepared[i].shade_near_markers(&hit, near)
-            }
+            Some((i, near, hit)) => self.prepared[i].shade_near_markers(&hit, near),
         }
     }
 
