@@ -220,7 +220,9 @@ enum RowBuild {
     Portable,
     /// Four f64 lanes.
     Avx2,
-    /// Eight f64 lanes (and AVX2); off with `VSERVO_NO_AVX512=1`, as the tracker's kernels.
+    /// Eight f64 lanes where the compiler vectorises (a row's plane rays); off with
+    /// `VSERVO_NO_AVX512=1`, as the tracker's kernels. Textured runs stay the AVX2 run
+    /// ([`texture_run_avx2`]): an eight-pixel version of it measured no faster.
     Avx512,
 }
 
@@ -244,6 +246,25 @@ impl RowBuild {
 pub(crate) struct SubRow {
     y: f64,
     planes: Vec<Option<PlaneRow>>,
+}
+
+/// A `Scanline` method `$name` that runs [`Scanline::row`]'s code compiled with CPU feature
+/// `$feature` (the caller makes sure the CPU has it).
+macro_rules! row_built_for {
+    ($name:ident, $feature:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $feature)]
+        unsafe fn $name(
+            &self,
+            v: usize,
+            span: Range<usize>,
+            vals: &mut [f32],
+            ids: &mut [u32],
+            s: &mut RowScratch,
+        ) {
+            self.row_with(v, span, vals, ids, s)
+        }
+    };
 }
 
 /// One frame's objects, ready for rows.
@@ -365,35 +386,11 @@ impl<'a, 'b> Scanline<'a, 'b> {
         self.row_with(v, span, vals, ids, s)
     }
 
-    /// [`Scanline::row_avx2`] with eight lanes: the same bits again.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn row_avx512(
-        &self,
-        v: usize,
-        span: Range<usize>,
-        vals: &mut [f32],
-        ids: &mut [u32],
-        s: &mut RowScratch,
-    ) {
-        self.row_with(v, span, vals, ids, s)
-    }
-
-    /// [`Scanline::row`] compiled for AVX2: the same operations in the same order, four rays
-    /// at a time where the compiler can (no fused multiply-add: Rust never contracts), so the
-    /// same bits as the portable build.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    unsafe fn row_avx2(
-        &self,
-        v: usize,
-        span: Range<usize>,
-        vals: &mut [f32],
-        ids: &mut [u32],
-        s: &mut RowScratch,
-    ) {
-        self.row_with(v, span, vals, ids, s)
-    }
+    // [`Scanline::row`] compiled for AVX2 and for AVX-512F: the same operations in the same
+    // order, four or eight rays at a time where the compiler can (no fused multiply-add: Rust
+    // never contracts), so the same bits as the portable build.
+    row_built_for!(row_avx2, "avx2");
+    row_built_for!(row_avx512, "avx512f");
 
     #[inline(always)]
     fn row_with(
@@ -518,22 +515,6 @@ impl<'a, 'b> Scanline<'a, 'b> {
                 None
             };
             if let Some(gain) = gain {
-                if self.build == RowBuild::Avx512 {
-                    // SAFETY: `Avx512` is detected only where the CPU has AVX-512F
-                    let done = unsafe {
-                        texture_run_avx512(
-                            image,
-                            *texels_per_metre,
-                            gain,
-                            &o,
-                            &row,
-                            ts,
-                            run.clone(),
-                            vals,
-                        )
-                    };
-                    run.start += done;
-                }
                 // SAFETY: a build other than the portable one runs only where the CPU has AVX2
                 // (`RowBuild::detect`)
                 let done = unsafe {
@@ -678,96 +659,6 @@ unsafe fn texture_run_avx2(
                 out,
                 gain.map_or(albedo, |g| _mm_mul_ps(albedo, _mm_set1_ps(g))),
             );
-        }
-    }
-    n
-}
-
-/// [`texture_run_avx2`] eight pixels at a time: the same lanes' arithmetic, twice as wide, so
-/// the same bits. Returns how many pixels it shaded, from the start of `run` (a multiple of 8).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn texture_run_avx512(
-    image: &GreyImage,
-    tpm: f64,
-    gain: Option<f32>,
-    o: &Vector3<f64>,
-    row: &PlaneRow,
-    ts: &[f64],
-    run: std::ops::Range<usize>,
-    vals: &mut [f32],
-) -> usize {
-    use std::arch::x86_64::*;
-    let (w, h) = (image.width(), image.height());
-    let n = run.len() / 8 * 8;
-    // every index below stays inside these bounds
-    assert!(run.start + n <= ts.len() && run.start + n <= vals.len());
-    if w < 2 || h < 2 || w * h > i32::MAX as usize {
-        return 0;
-    }
-    let data = image.data().as_ptr();
-    let cu = _mm512_set1_pd((w as f64 - 1.0) * 0.5);
-    let cv = _mm512_set1_pd((h as f64 - 1.0) * 0.5);
-    let tpm = _mm512_set1_pd(tpm);
-    let (bx, by) = (_mm512_set1_pd(row.base.x), _mm512_set1_pd(row.base.y));
-    let (sx, sy) = (_mm512_set1_pd(row.step.x), _mm512_set1_pd(row.step.y));
-    let (ox, oy) = (_mm512_set1_pd(o.x), _mm512_set1_pd(o.y));
-    let lanes = _mm512_set_pd(7.0, 6.0, 5.0, 4.0, 3.0, 2.0, 1.0, 0.0);
-    let (wi, below) = (_mm256_set1_epi32(w as i32), _mm256_set1_epi32(-1));
-    let (last_u, last_v) = (
-        _mm256_set1_epi32(w as i32 - 1),
-        _mm256_set1_epi32(h as i32 - 1),
-    );
-    let gains = gain.map(|g| _mm256_set1_ps(g));
-    for u in (run.start..run.start + n).step_by(8) {
-        // SAFETY: as in `texture_run_avx2`, eight lanes instead of four
-        unsafe {
-            let uf = _mm512_add_pd(_mm512_set1_pd(u as f64), lanes);
-            let t = _mm512_loadu_pd(ts.as_ptr().add(u));
-            let x = _mm512_add_pd(
-                ox,
-                _mm512_mul_pd(_mm512_add_pd(bx, _mm512_mul_pd(sx, uf)), t),
-            );
-            let y = _mm512_add_pd(
-                oy,
-                _mm512_mul_pd(_mm512_add_pd(by, _mm512_mul_pd(sy, uf)), t),
-            );
-            let su = _mm512_cvtpd_ps(_mm512_add_pd(_mm512_mul_pd(x, tpm), cu));
-            let sv = _mm512_cvtpd_ps(_mm512_add_pd(_mm512_mul_pd(y, tpm), cv));
-            let (fl_u, fl_v) = (_mm256_floor_ps(su), _mm256_floor_ps(sv));
-            let (iu, iv) = (_mm256_cvttps_epi32(fl_u), _mm256_cvttps_epi32(fl_v));
-            let inside = _mm256_and_si256(
-                _mm256_and_si256(
-                    _mm256_cmpgt_epi32(iu, below),
-                    _mm256_cmpgt_epi32(last_u, iu),
-                ),
-                _mm256_and_si256(
-                    _mm256_cmpgt_epi32(iv, below),
-                    _mm256_cmpgt_epi32(last_v, iv),
-                ),
-            );
-            let out = vals.as_mut_ptr().add(u);
-            if _mm256_movemask_ps(_mm256_castsi256_ps(inside)) != 0xFF {
-                let (mut a, mut b) = ([0f32; 8], [0f32; 8]);
-                _mm256_storeu_ps(a.as_mut_ptr(), su);
-                _mm256_storeu_ps(b.as_mut_ptr(), sv);
-                for k in 0..8 {
-                    let albedo = image.sample(a[k], b[k]);
-                    *out.add(k) = gain.map_or(albedo, |g| albedo * g);
-                }
-                continue;
-            }
-            let (fu, fv) = (_mm256_sub_ps(su, fl_u), _mm256_sub_ps(sv, fl_v));
-            let idx = _mm256_add_epi32(_mm256_mullo_epi32(iv, wi), iu);
-            let p00 = _mm256_i32gather_ps::<4>(data, idx);
-            let p10 = _mm256_i32gather_ps::<4>(data.add(1), idx);
-            let p01 = _mm256_i32gather_ps::<4>(data.add(w), idx);
-            let p11 = _mm256_i32gather_ps::<4>(data.add(w + 1), idx);
-            let top = _mm256_add_ps(p00, _mm256_mul_ps(fu, _mm256_sub_ps(p10, p00)));
-            let bottom = _mm256_add_ps(p01, _mm256_mul_ps(fu, _mm256_sub_ps(p11, p01)));
-            let albedo = _mm256_add_ps(top, _mm256_mul_ps(fv, _mm256_sub_ps(bottom, top)));
-            _mm256_storeu_ps(out, gains.map_or(albedo, |g| _mm256_mul_ps(albedo, g)));
         }
     }
     n
