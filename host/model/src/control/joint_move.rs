@@ -51,7 +51,7 @@ impl JointMove {
 
     /// A straight move from `from` to `to`, every joint at most `speed` rad/s and `accel`
     /// rad/s² (all joints arrive together): a trapezoidal velocity profile
-    /// ([`trapezoidal`]) for the joint that moves farthest, the others in proportion.
+    /// ([`Trapezoidal`]) for the joint that moves farthest, the others in proportion.
     ///
     /// Why not a constant velocity from the first tick: its step asks the PID's derivative
     /// term for the whole speed at once. On the live-loop tests' simulated legacy boards
@@ -67,8 +67,8 @@ impl JointMove {
         drives: &Drives,
     ) -> JointMove {
         let d = to - from;
-        let profile = Trapezoidal::new(d.amax(), speed, accel);
         let far = d.amax();
+        let profile = Trapezoidal::new(far, speed, accel);
         JointMove::with_gains(
             Box::new(move |t| {
                 if far > 0.0 {
