@@ -903,6 +903,45 @@ mod tests {
         );
     }
 
+    /// An edge-pass sub-sample anywhere in the frame, with the pixel's candidate objects, is
+    /// the tracer's sample there: the same surface and marker tint to within 1e-3 grey levels
+    /// but where the sample lies on an edge to within rounding (at most one in 10,000). The
+    /// frames' test alone would miss a wrong marker flag, which matters only where a marker
+    /// meets a silhouette.
+    #[test]
+    fn sub_samples_with_their_candidates_are_the_tracers_samples() {
+        let k = Intrinsics::reference_camera();
+        let (w, h) = (k.width as usize, k.height as usize);
+        let scene = scene();
+        let lens = Distortion::default();
+        let (mut n, mut off) = (0usize, 0usize);
+        let mut objects = Vec::new();
+        for (x, y, tilt) in POSES {
+            let pose = camera(x, y, tilt);
+            let prepared = Prepared::with_steps(&scene, &pose, k.fx, k.fy);
+            let tracer = Tracer {
+                prepared: &prepared,
+                k: &k,
+                lens: &lens,
+                background: 60.0,
+            };
+            let scan = Scanline::new(&prepared, &k, 60.0);
+            for v in (0..h).step_by(3) {
+                let sub = scan.sub_row(v as f64 - 0.375);
+                for u in 0..w {
+                    let su = u as f64 + 0.125;
+                    scan.candidates(u, v, &mut objects);
+                    let got = scan.sub_sample(&sub, &objects, su);
+                    let (want, _) = tracer.sample(su, v as f64 - 0.375);
+                    n += 1;
+                    off += usize::from((got - want).abs() > 1e-3);
+                }
+            }
+        }
+        eprintln!("{off} of {n} sub-samples differ");
+        assert!(off * 10_000 <= n, "{off} of {n} sub-samples differ");
+    }
+
     /// Both passes, the edge pass's stepped sub-samples included, against the tracer's frames:
     /// a pixel may differ by more than 1e-3 grey levels only where a sample lies on an edge to
     /// within rounding (at most one in 10,000).
