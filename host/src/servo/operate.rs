@@ -255,7 +255,7 @@ pub fn plan_jog(cfg: &Arm, joint: usize, value: f64, by: bool) -> anyhow::Result
     let accel = speed / JOG_RAMP_S;
     let drives = cfg.drives(&robot());
     let gains = cfg.controller.gains.proportional().pid;
-    let duration = Trapezoidal::new((to - from).amax(), speed, accel).duration() + 10.0;
+    let duration = Trapezoidal::between(&from, &to, speed, accel).duration() + 10.0;
     let mv = JointMove::straight(from, to, speed, accel, gains, &drives).with_gravity(robot());
     Ok(Jog {
         motion: mv,

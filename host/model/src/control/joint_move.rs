@@ -68,7 +68,7 @@ impl JointMove {
     ) -> JointMove {
         let d = to - from;
         let far = d.amax();
-        let profile = Trapezoidal::new(far, speed, accel);
+        let profile = Trapezoidal::between(&from, &to, speed, accel);
         JointMove::with_gains(
             Box::new(move |t| {
                 if far > 0.0 {
@@ -147,6 +147,12 @@ impl Trapezoidal {
             t_blend,
             duration,
         }
+    }
+
+    /// The profile of [`JointMove::straight`] from `from` to `to`: over the distance of the
+    /// joint that moves farthest.
+    pub fn between(from: &Vector6<f64>, to: &Vector6<f64>, speed: f64, accel: f64) -> Trapezoidal {
+        Trapezoidal::new((to - from).amax(), speed, accel)
     }
 
     /// How long the move takes, s.
